@@ -1,0 +1,240 @@
+"""The receding-horizon loop (DESIGN.md section 5) and ``simulate``, the library's entry point.
+
+Horizon h starts at the plant's state at t_h. After optimising it, the plant (the exact model, explicit
+Euler) runs K = N - n steps under the tracking controller, which tracks points 1..K+n of the horizon's
+trajectory, so the last n points of one horizon are the first n of the next and t advances K dt.
+
+Data flow: :class:`~fpirhc.config.SimulationConfig` -> :func:`build` (plants, costs, settings, nominal)
+-> :class:`ClosedLoop` -> :class:`~fpirhc.result.Result`.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+import pandas as pd
+
+from .config import SimulationConfig, validate
+from .costs import HorizonCosts
+from .horizon import HorizonProblem
+from .optimizer import HorizonOptimizer, OptimizerSettings
+from .plant import TABLE1_FACTORS, VanDerPolChain, VanDerPolParams, approximate_params, euler_step, free_motion
+from .result import Result, Status
+from .scenarios import DEFAULT_SCENARIO, scenario_config
+from .tracking import AdaptiveTracker, TrackingSettings
+
+__all__ = ["ClosedLoop", "Components", "build", "simulate_config", "simulate", "free_run"]
+
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass
+class Components:
+    """Everything a run needs, built from a config."""
+
+    exact: object
+    model: object
+    costs: HorizonCosts
+    optimizer: OptimizerSettings
+    tracking: TrackingSettings
+    config: SimulationConfig
+
+
+def _plants(cfg: SimulationConfig):
+    p = cfg.plant
+    dof = 1 if p.name == "vdp" else len(p.m)
+    exact = VanDerPolParams(m=tuple(p.m[:dof]), k=tuple(p.k[:dof]), L0=tuple(p.L0[:dof]), b=tuple(p.b[:dof]),
+                            a=tuple(p.a[:dof]), sigma=p.sigma, k12=p.k12 if dof > 1 else 0.0, L12=p.L12)
+    if p.model_error:
+        factors = dict(m=p.factor_m[:dof], k=p.factor_k[:dof], L0=p.factor_L0[:dof], b=p.factor_b[:dof],
+                       a=p.factor_a[:dof], sigma=p.factor_sigma, k12=p.factor_k12, L12=p.factor_L12)
+        approx = approximate_params(exact, factors)
+    else:
+        approx = exact
+    return VanDerPolChain(exact), VanDerPolChain(approx)
+
+
+def build(cfg: SimulationConfig) -> Components:
+    """Validate ``cfg`` and build the plants, costs and settings."""
+    validate(cfg)
+    exact, model = _plants(cfg)
+    c = cfg.cost
+    costs = HorizonCosts.from_params(c.A_c, c.alpha_c, c.A_t, c.alpha_t, c.A_f, c.alpha_f, c.B_u, c.M, c.tamed)
+    o, t = cfg.optimizer, cfg.tracking
+    opt = OptimizerSettings(rule=o.rule, iterations=o.iterations, jacobian_every=o.jacobian_every, dx=o.dx, A=o.A,
+                            D=o.D, sign=o.sign, jacobian=o.jacobian, lm_mu=o.lm_mu,
+                            record_eigenvalues=o.record_eigenvalues)
+    trk = TrackingSettings(target=t.target, adaptive=t.adaptive, A=t.A, D=t.D, sign=t.sign, Lambda=t.Lambda,
+                           t_switch=t.t_switch, integral_from=t.integral_from)
+    return Components(exact, model, costs, opt, trk, cfg)
+
+
+def _state_names(n: int, D: int) -> list[list[str]]:
+    return [[f"q{j + 1}" if m == 0 else f"d{m}q{j + 1}" for j in range(D)] for m in range(n)]
+
+
+class ClosedLoop:
+    """The FPI-based adaptive RHC loop.
+
+    Parameters
+    ----------
+    exact : Plant, the controlled system.
+    model : Plant, the approximate model (constraints and force computation).
+    costs : HorizonCosts
+    optimizer : OptimizerSettings
+    tracking : TrackingSettings
+    horizon : int, grid points N per horizon.
+    dt : float, time step.
+    bound : float, |q| or |q'| beyond this stops the run as ``diverged``.
+    """
+
+    def __init__(self, exact, model, costs: HorizonCosts, optimizer: OptimizerSettings, tracking: TrackingSettings,
+                 horizon: int = 6, dt: float = 1e-3, bound: float = 1e3):
+        if exact.order != model.order or exact.dof != model.dof:
+            raise ValueError("exact plant and model must have the same order and DoF")
+        if horizon < model.order + 2:
+            raise ValueError(f"horizon={horizon} too short; needs >= {model.order + 2}")
+        self.exact, self.model, self.costs = exact, model, costs
+        self.optimizer = HorizonOptimizer(optimizer)
+        self.tracking = tracking
+        self.N, self.dt, self.bound = int(horizon), float(dt), float(bound)
+
+    def run(self, T: float, nominal: np.ndarray, z0=None, progress: Optional[ProgressFn] = None,
+            config=None) -> Result:
+        """Simulate ``T`` seconds tracking ``nominal`` (states (S, n, D), S >= T/dt + N)."""
+        t_wall = time.perf_counter()
+        n, D, N, dt = self.model.order, self.model.dof, self.N, self.dt
+        K = N - n
+        n_h = int(round(T / dt)) // K
+        if nominal.shape[0] < n_h * K + N:
+            raise ValueError(f"nominal has {nominal.shape[0]} points; needs {n_h * K + N}")
+        qN = nominal[:, 0, :]
+        z = np.array(nominal[0] if z0 is None else z0, float)
+        S = n_h * K
+        rec = {k: np.full((S, D), np.nan) for k in
+               ("r", "r_des", "r_def", "r_est", "q_track", "q_opt", "q_est", "F", "F_opt", "lam")}
+        Zrec = np.full((S, n, D), np.nan)
+        hrows = []
+        tracker = AdaptiveTracker(self.model, dt, self.tracking)
+        target = self.tracking.target
+        status, message, k = Status.OK, "", 0
+        nan_DK = np.full((D, K), np.nan)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            for h in range(n_h):
+                k0 = h * K
+                hp = HorizonProblem(self.model, z, qN[k0:k0 + N], dt, self.costs)
+                if target == "nominal":
+                    x = hp.initial_guess()
+                    sol = None
+                    track = qN[k0:k0 + N]
+                    F_opt = lam = nan_DK
+                else:
+                    sol = self.optimizer.solve(hp)
+                    x = sol.x
+                    _, F_opt, lam = hp.split(x)
+                    track = hp.points(x) if target == "optimized" else hp.estimate(F_opt)
+                q_opt = hp.points(x) if sol is not None else np.full((N, D), np.nan)
+                q_est = hp.estimate(F_opt) if sol is not None else np.full((N, D), np.nan)
+                diffs = hp.differences(track)  # (K, n+1, D)
+                hrows.append(dict(
+                    horizon=h, t=k0 * dt,
+                    grad_before=sol.grad_before if sol else np.nan, grad_after=sol.grad_after if sol else np.nan,
+                    iterations=sol.iterations if sol else 0, residual_norm=sol.residual_norm if sol else np.nan,
+                    cost=sol.cost if sol else np.nan, opt_status=sol.status.value if sol else "skipped",
+                    grad_evals=sol.grad_evals if sol else 0,
+                    F_opt=np.asarray(F_opt, float).ravel().copy(), lambda_opt=np.asarray(lam, float).ravel().copy(),
+                    eigenvalues=(sol.eigenvalues.copy() if sol is not None and sol.eigenvalues is not None
+                                 else np.zeros(0))))
+                for s in range(K):
+                    k = k0 + s
+                    F, r_des, r_def = tracker.control(k * dt, diffs[s], z)
+                    z_next, r = euler_step(self.exact, z, F, dt)
+                    tracker.observe(r)
+                    Zrec[k] = z
+                    rec["r"][k], rec["r_des"][k], rec["r_def"][k], rec["F"][k] = r, r_des, r_def, F
+                    rec["r_est"][k], rec["q_track"][k] = diffs[s, n], track[s]
+                    rec["q_opt"][k], rec["q_est"][k] = q_opt[s], q_est[s]
+                    rec["F_opt"][k], rec["lam"][k] = F_opt[:, s], lam[:, s]
+                    z = z_next
+                    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(F))) or np.abs(z[:2]).max() > self.bound:
+                        status = Status.DIVERGED
+                        message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h})"
+                        break
+                if status is not Status.OK:
+                    break
+                if progress is not None:
+                    progress(h + 1, n_h)
+        n_rec = (k + 1) if S else 0
+        steps = {"t": np.arange(n_rec) * dt, "horizon": np.arange(n_rec) // K}
+        names = _state_names(n, D)
+        for m in range(n):
+            for j in range(D):
+                steps[names[m][j]] = Zrec[:n_rec, m, j]
+        for j in range(D):
+            steps[f"qN{j + 1}"] = qN[:n_rec, j]
+        for key, arr in rec.items():
+            for j in range(D):
+                steps[f"{key}{j + 1}"] = arr[:n_rec, j]
+        return Result(pd.DataFrame(steps), pd.DataFrame(hrows, columns=_HORIZON_COLUMNS), status, message,
+                      time.perf_counter() - t_wall, D, dt, config)
+
+
+_HORIZON_COLUMNS = ["horizon", "t", "grad_before", "grad_after", "iterations", "residual_norm", "cost",
+                    "opt_status", "grad_evals", "F_opt", "lambda_opt", "eigenvalues"]
+
+
+def free_run(exact, T: float, dt: float, z0=None, config=None) -> Result:
+    """Free motion (F = 0) as a Result: the nominal is the motion itself (paper Figs. 2-3)."""
+    t_wall = time.perf_counter()
+    t, Z, R = free_motion(exact, T, dt, z0)
+    n, D = exact.order, exact.dof
+    steps = {"t": t, "horizon": np.zeros(t.size, int)}
+    names = _state_names(n, D)
+    for m in range(n):
+        for j in range(D):
+            steps[names[m][j]] = Z[:, m, j]
+    for j in range(D):
+        steps[f"qN{j + 1}"] = Z[:, 0, j]
+        steps[f"r{j + 1}"] = R[:, j]
+        steps[f"F{j + 1}"] = np.zeros(t.size)
+    return Result(pd.DataFrame(steps), pd.DataFrame(columns=_HORIZON_COLUMNS), Status.OK, "",
+                  time.perf_counter() - t_wall, D, dt, config)
+
+
+def simulate_config(cfg: SimulationConfig, progress: Optional[ProgressFn] = None) -> Result:
+    """Run one validated configuration."""
+    c = build(cfg)
+    D = c.exact.dof
+    n = c.exact.order
+    if cfg.controller == "none":
+        return free_run(c.exact, cfg.T, cfg.dt, config=cfg)
+    # nominal: free motion of the exact model from rest, long enough for the last horizon
+    _, Znom, _ = free_motion(c.exact, cfg.T + (cfg.horizon + 1) * cfg.dt, cfg.dt)
+    z0 = Znom[0].copy()
+    z0[0] += np.asarray(cfg.q0_offset[:D], float)
+    if n > 1:
+        z0[1] += np.asarray(cfg.qd0_offset[:D], float)
+    loop = ClosedLoop(c.exact, c.model, c.costs, c.optimizer, c.tracking, cfg.horizon, cfg.dt, cfg.bound)
+    return loop.run(cfg.T, Znom, z0, progress=progress, config=cfg)
+
+
+def simulate(scenario: str = DEFAULT_SCENARIO, progress: Optional[ProgressFn] = None, **overrides) -> Result:
+    """Run a paper scenario with overrides, e.g. ``simulate("fig9", horizon=10, T=1.0, **{"optimizer.rule": "lm"})``.
+
+    Parameters
+    ----------
+    scenario : str
+        A key of :data:`fpirhc.scenarios.SCENARIOS` (default ``fig9``).
+    progress : callable(done, total), optional
+        Called after every horizon.
+    **overrides
+        Top-level keys (``horizon``, ``T``, ``dt``, ...), dotted group keys, or group dicts
+        (``optimizer={"iterations": 5}``).
+
+    Returns
+    -------
+    Result
+    """
+    return simulate_config(scenario_config(scenario, **overrides), progress=progress)

@@ -1,0 +1,326 @@
+"""Configuration: one dataclass per group, the same classes for the library and for Hydra.
+
+``SimulationConfig`` is the whole run; its groups ``plant``, ``cost``, ``optimizer`` and ``tracking``
+mirror the ``conf/`` folders. :func:`validate` checks a config and raises :class:`ConfigError` with a
+one-line message naming the key and what is allowed; :func:`apply_overrides` applies
+``{"optimizer.iterations": 5}``-style overrides and rejects unknown keys.
+
+This module does not import Hydra: :func:`register_configs` does that lazily.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass, field
+from typing import Any, List, Optional
+
+from .jacobian import JACOBIAN_MODES
+from .kinematics import INTEGRAL_FROM
+from .optimizer import STEP_RULES
+from .tracking import TRACK_TARGETS
+
+__all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig",
+           "SimulationConfig", "PLANTS", "CONTROLLERS", "validate", "apply_overrides", "to_dict",
+           "from_dict", "flatten", "register_configs"]
+
+PLANTS = ("coupled_vdp", "vdp_chain", "vdp")
+"""'coupled_vdp': the paper's 2-DoF plant; 'vdp_chain': len(m) oscillators in a chain; 'vdp': one oscillator."""
+
+CONTROLLERS = ("rhc", "none")
+"""'rhc': the FPI-based adaptive RHC; 'none': free motion (paper Figs. 2-3)."""
+
+
+class ConfigError(ValueError):
+    """A configuration value is not allowed; the message is one line naming the key."""
+
+
+@dataclass
+class PlantConfig:
+    """The exact plant and its approximate model (Table 1)."""
+
+    name: str = "coupled_vdp"
+    """Plant: one of PLANTS."""
+    m: List[float] = field(default_factory=lambda: [1.0, 2.0])
+    """Masses [kg] of the exact model."""
+    k: List[float] = field(default_factory=lambda: [10.0, 15.0])
+    """Spring constants [N/m]."""
+    L0: List[float] = field(default_factory=lambda: [-5.0, 3.0])
+    """Zero-force positions [m] (L10 = -5, see DESIGN.md 1)."""
+    b: List[float] = field(default_factory=lambda: [1.2, 1.3])
+    """Damping / excitation coefficients [N s/m]."""
+    a: List[float] = field(default_factory=lambda: [0.4, 0.5])
+    """Excitation / damping separators [m]."""
+    sigma: float = 1.2
+    """Coupling exponent."""
+    k12: float = 16.0
+    """Coupling stiffness of the exact model (0: decoupled)."""
+    L12: float = 8.0
+    """Coupling length [m] (not in Table 1; L20 - L10)."""
+    model_error: bool = True
+    """Approximate model = exact times the factors below (True) or = exact (False)."""
+    factor_m: List[float] = field(default_factory=lambda: [0.5, 1.2])
+    """Approximate / exact mass ratios (Table 1)."""
+    factor_k: List[float] = field(default_factory=lambda: [1.2, 0.8])
+    factor_L0: List[float] = field(default_factory=lambda: [1.3, 0.9])
+    factor_b: List[float] = field(default_factory=lambda: [1.2, 1.2])
+    factor_a: List[float] = field(default_factory=lambda: [0.5, 1.2])
+    factor_sigma: float = 1.2
+    factor_k12: float = 1.1
+    factor_L12: float = 1.0
+    """L12 is not in Table 1: kept exact by default."""
+
+
+@dataclass
+class CostConfig:
+    """The horizon costs C, T, P in the paper's symbols."""
+
+    A_c: float = 1e-3
+    """Tracking-cost scale A_C [m] at the inner points."""
+    alpha_c: float = 8.0
+    """Tracking-cost exponent alpha_C."""
+    A_t: float = 1e-3
+    """Terminal-cost scale A_T [m]."""
+    alpha_t: float = 8.0
+    """Terminal-cost exponent alpha_T."""
+    A_f: float = 1e2
+    """Force-penalty scale A_F [N]."""
+    alpha_f: float = 6.0
+    """Force-penalty exponent alpha_F."""
+    B_u: float = 1e4
+    """Force-penalty weight B_u (0 switches it off)."""
+    M: float = 0.1
+    """Taming parameter M inside the log."""
+    tamed: bool = True
+    """False: the bare power law |e/A|^alpha."""
+
+
+@dataclass
+class OptimizerConfig:
+    """The horizon optimisation (see :class:`fpirhc.optimizer.OptimizerSettings`)."""
+
+    rule: str = "transpose"
+    """Step rule: transpose (paper) | newton | lm."""
+    iterations: int = 21
+    """Internal steps per horizon."""
+    jacobian_every: int = 10
+    """Re-estimate J every this many steps."""
+    dx: float = 1e-10
+    """Forward-difference step."""
+    A: float = 1e-3
+    """Deformation gain."""
+    D: float = 0.3
+    """Deformation offset."""
+    sign: float = -1.0
+    """-1 convergent sign (fpirhc), +1 as printed."""
+    jacobian: str = "auto"
+    """full | coloured | auto."""
+    lm_mu: float = 1e-3
+    """Initial LM damping (relative)."""
+    record_eigenvalues: bool = True
+    """Store the J^T J eigenvalues per horizon."""
+
+
+@dataclass
+class TrackingConfig:
+    """The tracking controller (see :class:`fpirhc.tracking.TrackingSettings`)."""
+
+    target: str = "estimated"
+    """estimated | optimized | nominal."""
+    adaptive: bool = True
+    """Adaptive deformation on/off."""
+    A: float = 1.0
+    """Deformation gain."""
+    D: float = 0.3
+    """Deformation offset."""
+    sign: float = -1.0
+    """-1 convergent sign (fpirhc), +1 as printed."""
+    Lambda: float = 6.0
+    """Kinematic-block Lambda [1/s]."""
+    t_switch: float = 1.0
+    """PD -> PID switch time [s] (0: PID from the start)."""
+    integral_from: str = "switch"
+    """PID integral from the 'switch' or the 'start'."""
+
+
+@dataclass
+class SimulationConfig:
+    """One run. Defaults are the fig9/10 scenario."""
+
+    scenario: str = "fig9"
+    """Name of the preset this config came from (informational)."""
+    controller: str = "rhc"
+    """rhc | none (free motion)."""
+    horizon: int = 6
+    """Grid points per horizon N (>= order + 2, i.e. >= 4)."""
+    dt: float = 1e-3
+    """Time step [s] of the grid, the plant and the nominal."""
+    T: float = 6.0
+    """Simulated time [s]."""
+    bound: float = 1e3
+    """A run whose |q| or |q'| exceeds this stops with status 'diverged'."""
+    q0_offset: List[float] = field(default_factory=lambda: [0.0, 0.0])
+    """Plant's initial position minus the nominal's [m]."""
+    qd0_offset: List[float] = field(default_factory=lambda: [0.0, 0.0])
+    """Plant's initial velocity minus the nominal's [m/s]."""
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+
+_GROUPS = {"plant": PlantConfig, "cost": CostConfig, "optimizer": OptimizerConfig, "tracking": TrackingConfig}
+
+
+def _fields(cls) -> dict:
+    return {f.name: f for f in dataclasses.fields(cls)}
+
+
+def _unknown(key: str, allowed) -> ConfigError:
+    allowed = sorted(allowed)
+    near = difflib.get_close_matches(key.split(".")[-1], allowed, n=1)
+    hint = f" (did you mean {near[0]!r}?)" if near else ""
+    return ConfigError(f"unknown config key {key!r}{hint}; allowed: {', '.join(allowed)}")
+
+
+def _coerce(key: str, value, f: dataclasses.Field):
+    """Check and convert one value to the declared type of field ``f``."""
+    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if t == "bool":
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise ConfigError(f"{key} must be true or false, got {value!r}")
+    if t == "int":
+        if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+            raise ConfigError(f"{key} must be an integer, got {value!r}")
+        return int(value)
+    if t == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if t == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} must be a string, got {value!r}")
+        return value
+    if t.startswith("List"):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = [value]
+        try:
+            return [float(v) for v in value]
+        except (TypeError, ValueError):
+            raise ConfigError(f"{key} must be a list of numbers, got {value!r}") from None
+    return value
+
+
+def apply_overrides(config: SimulationConfig, overrides: dict) -> SimulationConfig:
+    """A copy of ``config`` with overrides applied.
+
+    Keys are top-level fields (``horizon=10``), dotted group keys (``"optimizer.iterations": 5``) or a
+    group name with a dict (``optimizer={"iterations": 5}``). Unknown keys and wrong types raise
+    :class:`ConfigError`.
+    """
+    top = _fields(SimulationConfig)
+    groups = {g: dataclasses.asdict(getattr(config, g)) for g in _GROUPS}
+    values = {k: getattr(config, k) for k in top if k not in _GROUPS}
+    flat = {}
+    for key, v in overrides.items():
+        if key in _GROUPS and isinstance(v, dict):
+            flat.update({f"{key}.{k}": vv for k, vv in v.items()})
+        else:
+            flat[key] = v
+    for key, v in flat.items():
+        if "." in key:
+            g, name = key.split(".", 1)
+            if g not in _GROUPS:
+                raise _unknown(key, [*top])
+            gf = _fields(_GROUPS[g])
+            if name not in gf:
+                raise _unknown(key, [f"{g}.{n}" for n in gf])
+            groups[g][name] = _coerce(key, v, gf[name])
+        else:
+            if key not in top or key in _GROUPS:
+                raise _unknown(key, [k for k in top if k not in _GROUPS] + [f"{g}.<key>" for g in _GROUPS])
+            values[key] = _coerce(key, v, top[key])
+    return SimulationConfig(**values, **{g: _GROUPS[g](**groups[g]) for g in _GROUPS})
+
+
+def to_dict(config: SimulationConfig) -> dict:
+    """Nested plain dict (lists stay lists)."""
+    return dataclasses.asdict(config)
+
+
+def from_dict(d: dict) -> SimulationConfig:
+    """Inverse of :func:`to_dict`, checking every key and type (missing keys keep their defaults)."""
+    return apply_overrides(SimulationConfig(), {k: v for k, v in d.items()})
+
+
+def flatten(config: SimulationConfig) -> dict:
+    """One level of dotted keys: ``{"horizon": 6, "optimizer.iterations": 21, ...}``."""
+    out = {}
+    for k, v in to_dict(config).items():
+        if isinstance(v, dict):
+            out.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+        else:
+            out[k] = v
+    return out
+
+
+def _check(cond: bool, msg: str):
+    if not cond:
+        raise ConfigError(msg)
+
+
+def validate(config: SimulationConfig) -> SimulationConfig:
+    """Check every value; raise :class:`ConfigError` with a one-line message, else return ``config``."""
+    from .scenarios import SCENARIOS  # late: scenarios imports this module
+
+    c, p = config, config.plant
+    _check(c.scenario in SCENARIOS or c.scenario == "custom",
+           f"scenario={c.scenario!r} unknown; allowed: {', '.join(SCENARIOS)}")
+    _check(c.controller in CONTROLLERS, f"controller={c.controller!r} unknown; allowed: {', '.join(CONTROLLERS)}")
+    _check(p.name in PLANTS, f"plant.name={p.name!r} unknown; allowed: {', '.join(PLANTS)}")
+    dof = 1 if p.name == "vdp" else len(p.m)
+    _check(isinstance(c.horizon, int) and c.horizon >= 4, f"horizon={c.horizon!r} too short; allowed: an integer >= 4")
+    _check(c.dt > 0, f"dt={c.dt!r} must be > 0")
+    _check(c.T > 0, f"T={c.T!r} must be > 0")
+    _check(c.T >= c.horizon * c.dt, f"T={c.T} shorter than one horizon ({c.horizon} x dt={c.dt})")
+    _check(c.bound > 0, f"bound={c.bound!r} must be > 0")
+    for name in ("m", "k", "L0", "b", "a", "factor_m", "factor_k", "factor_L0", "factor_b", "factor_a"):
+        v = getattr(p, name)
+        _check(len(v) >= dof, f"plant.{name} has {len(v)} entries; allowed: {dof} (one per oscillator)")
+    _check(all(m > 0 for m in p.m[:dof]), f"plant.m={p.m} must be positive")
+    _check(p.name != "coupled_vdp" or len(p.m) == 2, f"plant.m has {len(p.m)} entries; coupled_vdp needs 2 (use vdp_chain)")
+    for key in ("q0_offset", "qd0_offset"):
+        _check(len(getattr(c, key)) >= dof, f"{key} has {len(getattr(c, key))} entries; allowed: {dof}")
+    k = c.cost
+    for key in ("A_c", "A_t", "A_f"):
+        _check(getattr(k, key) > 0, f"cost.{key}={getattr(k, key)!r} must be > 0")
+    for key in ("alpha_c", "alpha_t", "alpha_f"):
+        _check(getattr(k, key) >= 1, f"cost.{key}={getattr(k, key)!r} must be >= 1")
+    _check(k.B_u >= 0, f"cost.B_u={k.B_u!r} must be >= 0")
+    _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
+    o = c.optimizer
+    _check(o.rule in STEP_RULES, f"optimizer.rule={o.rule!r} unknown; allowed: {', '.join(STEP_RULES)}")
+    _check(o.iterations >= 0, f"optimizer.iterations={o.iterations!r} must be >= 0")
+    _check(o.jacobian_every >= 1, f"optimizer.jacobian_every={o.jacobian_every!r} must be >= 1")
+    _check(o.dx > 0, f"optimizer.dx={o.dx!r} must be > 0")
+    _check(o.jacobian in JACOBIAN_MODES, f"optimizer.jacobian={o.jacobian!r} unknown; allowed: {', '.join(JACOBIAN_MODES)}")
+    _check(o.sign in (-1.0, 1.0), f"optimizer.sign={o.sign!r}; allowed: -1, 1")
+    t = c.tracking
+    _check(t.target in TRACK_TARGETS, f"tracking.target={t.target!r} unknown; allowed: {', '.join(TRACK_TARGETS)}")
+    _check(t.integral_from in INTEGRAL_FROM, f"tracking.integral_from={t.integral_from!r} unknown; allowed: {', '.join(INTEGRAL_FROM)}")
+    _check(t.Lambda > 0, f"tracking.Lambda={t.Lambda!r} must be > 0")
+    _check(t.t_switch >= 0, f"tracking.t_switch={t.t_switch!r} must be >= 0")
+    _check(t.sign in (-1.0, 1.0), f"tracking.sign={t.sign!r}; allowed: -1, 1")
+    return config
+
+
+def register_configs() -> None:
+    """Register the structured configs with Hydra's ConfigStore (schema for ``conf/``)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="simulation_schema", node=SimulationConfig)
+    for g, cls in _GROUPS.items():
+        cs.store(group=g, name=f"{g}_schema", node=cls)

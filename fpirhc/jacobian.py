@@ -1,0 +1,85 @@
+"""The Jacobian J = grad grad Psi by forward differences, and the spectrum of J^T J.
+
+The paper estimates J "by separately increasing the components of x with dx = 1e-10". Two modes give
+the same entries:
+
+- ``full``: one perturbed copy of x per column (nx gradient evaluations, done as one batched call);
+- ``coloured``: J is block-banded in time (a variable at time index p reaches gradient entries within
+  +-n of p, n the plant order), so variables whose time indices differ by a multiple of 2n+1 are
+  perturbed together. The number of gradient evaluations, 3 D (2n+1), does not grow with N.
+
+The step actually taken is ``(x + dx) - x`` as represented in floating point, not ``dx`` itself.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["JACOBIAN_MODES", "forward_difference", "coloring", "jtj_eigenvalues"]
+
+JACOBIAN_MODES = ("full", "coloured", "auto")
+
+
+def coloring(D: int, K: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Colour of each of the 3 D K variables and the sparsity pattern (nx, nx) of J.
+
+    Variable m has time index ``idx[m]`` in its block (0..K-1); J[r, m] can be non-zero only if
+    ``|idx[r] - idx[m]| <= n``.
+    """
+    idx = np.tile(np.arange(K), 3 * D)
+    group = np.repeat(np.arange(3 * D), K)
+    width = 2 * n + 1
+    colour = group * width + idx % width
+    pattern = np.abs(idx[:, None] - idx[None, :]) <= n
+    return colour, pattern
+
+
+def forward_difference(grad, x, dx: float = 1e-10, g0=None, mode: str = "full", structure=None):
+    """Forward-difference Jacobian of ``grad`` at ``x``.
+
+    Parameters
+    ----------
+    grad : callable
+        Vectorised gradient, (..., nx) -> (..., nx).
+    x : array (nx,)
+    dx : float
+        Nominal step (paper: 1e-10).
+    g0 : array (nx,), optional
+        ``grad(x)`` if already known.
+    mode : {'full', 'coloured', 'auto'}
+        ``auto`` picks whichever needs fewer gradient evaluations.
+    structure : (D, K, n), optional
+        Needed for ``coloured``/``auto``.
+
+    Returns
+    -------
+    J : array (nx, nx), ``J[r, m] = d grad_r / d x_m``
+    evaluations : int, gradient evaluations used (rows of the batch)
+    """
+    x = np.asarray(x, float)
+    nx = x.size
+    if mode not in JACOBIAN_MODES:
+        raise ValueError(f"unknown jacobian mode {mode!r}; allowed: {', '.join(JACOBIAN_MODES)}")
+    if g0 is None:
+        g0 = grad(x)
+    h = (x + dx) - x
+    if mode != "full":
+        if structure is None:
+            raise ValueError("coloured Jacobian needs structure=(D, K, n)")
+        colour, pattern = coloring(*structure)
+        ncol = int(colour.max()) + 1
+        if mode == "auto" and ncol >= nx:
+            mode = "full"
+    if mode == "full":
+        X = x + np.diag(h)
+        G = grad(X)
+        return ((G - g0) / h[:, None]).T, nx
+    X = np.broadcast_to(x, (ncol, nx)).copy()
+    X[colour, np.arange(nx)] = x + h
+    G = grad(X)
+    J = np.where(pattern, ((G[colour] - g0) / h[:, None]).T, 0.0)
+    return J, ncol
+
+
+def jtj_eigenvalues(J) -> np.ndarray:
+    """Eigenvalues of J^T J in ascending order (symmetric solver; tiny negatives are round-off)."""
+    return np.linalg.eigvalsh(J.T @ J)

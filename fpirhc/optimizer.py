@@ -1,0 +1,165 @@
+"""Solving one horizon: drive grad Psi toward zero with one of three step rules.
+
+- ``transpose`` (the paper as read): ``h = J^T grad Psi(x)``, ``x <- deform(x, h)``. Inversion-free; it
+  moves each eigen-direction of J^T J at its own rate, which is the slowness the paper reports.
+- ``newton`` (Fig. 1 applied to the optimisation, J the "approximate model"): desired response 0,
+  ``h = grad Psi(x)``; the deformed target ``r_def`` starts at 0 and is deformed by ``h`` every step,
+  then ``x <- x + lstsq(J, r_def - grad Psi(x))`` (undamped, minimum-norm where J is singular).
+- ``lm``: Levenberg-Marquardt on ``grad Psi = 0``, a non-FPI reference: ``x <- x - (J^T J + mu I)^-1 J^T g``,
+  a step accepted only if |grad Psi| drops (mu / 3), else rejected (mu * 4).
+
+J is a forward difference of the analytic gradient, re-estimated every ``jacobian_every`` steps
+(paper: 10), starting at step 0. A step that produces a non-finite gradient is not taken: the solver
+stops with status ``nonfinite`` and returns the last finite iterate.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .deformation import Deformation
+from .horizon import HorizonProblem
+from .jacobian import JACOBIAN_MODES, forward_difference, jtj_eigenvalues
+
+__all__ = ["STEP_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
+
+STEP_RULES = ("transpose", "newton", "lm")
+
+
+class HorizonStatus(str, enum.Enum):
+    """How one horizon solve ended."""
+
+    DONE = "done"
+    """All requested steps were made."""
+    NONFINITE = "nonfinite"
+    """A step produced a non-finite gradient (overflow); the last finite iterate is returned."""
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """Settings of the horizon optimisation."""
+
+    rule: str = "transpose"
+    """Step rule: 'transpose' (paper), 'newton' (Fig. 1 with J as model) or 'lm' (reference)."""
+    iterations: int = 21
+    """Internal steps per horizon (paper: 1, 100 or 21)."""
+    jacobian_every: int = 10
+    """Re-estimate J every this many steps (paper: 10)."""
+    dx: float = 1e-10
+    """Forward-difference step of the Jacobian (paper: 1e-10)."""
+    A: float = 1e-3
+    """Deformation gain (paper: 1e-3, 'very cautious')."""
+    D: float = 0.3
+    """Deformation offset D_ad (paper: 0.3)."""
+    sign: float = -1.0
+    """Deformation sign: -1 convergent (fpirhc), +1 as printed in the paper."""
+    jacobian: str = "auto"
+    """'full' (column by column, as the paper), 'coloured' (banded groups) or 'auto' (fewer evaluations)."""
+    lm_mu: float = 1e-3
+    """Initial LM damping relative to the largest diagonal entry of J^T J."""
+    record_eigenvalues: bool = True
+    """Compute the eigenvalues of J^T J of the last Jacobian of every horizon."""
+
+    def __post_init__(self):
+        if self.rule not in STEP_RULES:
+            raise ValueError(f"optimizer.rule={self.rule!r} unknown; allowed: {', '.join(STEP_RULES)}")
+        if self.iterations < 0:
+            raise ValueError(f"optimizer.iterations must be >= 0, got {self.iterations}")
+        if self.jacobian_every < 1:
+            raise ValueError(f"optimizer.jacobian_every must be >= 1, got {self.jacobian_every}")
+        if not self.dx > 0:
+            raise ValueError(f"optimizer.dx must be > 0, got {self.dx}")
+        if self.jacobian not in JACOBIAN_MODES:
+            raise ValueError(f"optimizer.jacobian={self.jacobian!r} unknown; allowed: {', '.join(JACOBIAN_MODES)}")
+
+
+@dataclass
+class HorizonSolution:
+    """Outcome of one horizon solve."""
+
+    x: np.ndarray
+    """Final iterate."""
+    grad_before: float
+    """|grad Psi| at the initial guess."""
+    grad_after: float
+    """|grad Psi| at the final iterate."""
+    iterations: int
+    """Steps made."""
+    residual_norm: float
+    """|c| (constraint residuals) at the final iterate."""
+    cost: float
+    """C + T + P at the final iterate."""
+    status: HorizonStatus = HorizonStatus.DONE
+    jacobian: np.ndarray | None = None
+    """Last Jacobian estimated (None if no step was made)."""
+    eigenvalues: np.ndarray | None = None
+    """Eigenvalues of J^T J of the last Jacobian (if recorded)."""
+    grad_evals: int = 0
+    """Gradient evaluations, counting each row of a batched Jacobian call."""
+    message: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.status is HorizonStatus.DONE
+
+
+class HorizonOptimizer:
+    """Solves :class:`~fpirhc.horizon.HorizonProblem` instances with one step rule."""
+
+    def __init__(self, settings: OptimizerSettings = OptimizerSettings()):
+        self.settings = settings
+        self.deformation = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
+
+    def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:
+        s = self.settings
+        x = problem.initial_guess() if x0 is None else np.array(x0, float)
+        g = problem.grad(x)
+        gnorm0 = gnorm = float(np.linalg.norm(g))
+        evals = 1
+        J = None
+        r_def = np.zeros_like(x)
+        mu = None
+        status, message, done = HorizonStatus.DONE, "", 0
+        structure = (problem.D, problem.K, problem.n)
+        for it in range(s.iterations):
+            if it % s.jacobian_every == 0:
+                J, ne = forward_difference(problem.grad, x, s.dx, g0=g, mode=s.jacobian, structure=structure)
+                evals += ne
+                if s.rule == "lm":
+                    JtJ = J.T @ J
+                    if mu is None:
+                        mu = s.lm_mu * max(float(np.max(np.diag(JtJ))), 1.0)
+            if s.rule == "transpose":
+                x_new = self.deformation.step(x, J.T @ g)
+            elif s.rule == "newton":
+                r_def = self.deformation.step(r_def, g)
+                x_new = x + np.linalg.lstsq(J, r_def - g, rcond=None)[0]
+            else:  # lm
+                step = np.linalg.solve(JtJ + mu * np.eye(x.size), J.T @ g)
+                x_new = x - step
+            g_new = problem.grad(x_new)
+            evals += 1
+            done = it + 1
+            if not np.all(np.isfinite(g_new)):
+                status, message = HorizonStatus.NONFINITE, f"non-finite gradient at step {it + 1}"
+                break
+            gnorm_new = float(np.linalg.norm(g_new))
+            if s.rule == "lm":
+                if gnorm_new < gnorm:
+                    mu /= 3.0
+                else:
+                    mu *= 4.0
+                    continue
+            x, g, gnorm = x_new, g_new, gnorm_new
+        eig = jtj_eigenvalues(J) if (J is not None and s.record_eigenvalues) else None
+        return HorizonSolution(
+            x=x, grad_before=gnorm0, grad_after=gnorm, iterations=done,
+            residual_norm=float(np.linalg.norm(problem.residuals(x))), cost=float(problem.cost(x)),
+            status=status, jacobian=J, eigenvalues=eig, grad_evals=evals, message=message)
+
+
+def solve_horizon(problem: HorizonProblem, settings: OptimizerSettings = OptimizerSettings(), x0=None) -> HorizonSolution:
+    """Solve one horizon (wrapper of :class:`HorizonOptimizer`)."""
+    return HorizonOptimizer(settings).solve(problem, x0)

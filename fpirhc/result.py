@@ -1,0 +1,133 @@
+"""The outcome of one run: per-step and per-horizon tables, status and summary metrics.
+
+Column names (D degrees of freedom, j = 1..D; ``r`` is the response q^(n), i.e. q'' for the paper):
+
+steps
+    ``t``, ``horizon``, ``q{j}``, ``d1q{j}`` .. ``d{n-1}q{j}`` (the state), ``r{j}`` (realised response),
+    ``r_des{j}``, ``r_def{j}``, ``r_est{j}`` (tracked trajectory's n-th difference), ``qN{j}``,
+    ``q_track{j}``, ``q_opt{j}``, ``q_est{j}``, ``F{j}`` (applied), ``F_opt{j}``, ``lam{j}``.
+horizons
+    ``horizon``, ``t``, ``grad_before``, ``grad_after``, ``iterations``, ``residual_norm``, ``cost``,
+    ``opt_status``, ``grad_evals``, ``F_opt``, ``lambda_opt``, ``eigenvalues`` (list cells).
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["Status", "Result", "tracking_delay", "summarize"]
+
+
+class Status(str, enum.Enum):
+    """How a run ended."""
+
+    OK = "ok"
+    """Ran to the end time."""
+    DIVERGED = "diverged"
+    """Left finite values or the bound; what was recorded up to then is kept."""
+    FAILED = "failed"
+    """Raised an exception (set by the sweep runner, which records the traceback)."""
+
+
+def tracking_delay(reference, signal, dt: float, max_lag: float = 1.0) -> float:
+    """Delay [s] of ``signal`` behind ``reference`` by cross-correlation of the mean-removed signals.
+
+    Positive when ``signal`` lags. Searched over |lag| <= max_lag; NaN for too short or flat signals.
+    """
+    a = np.asarray(reference, float) - np.mean(reference)
+    b = np.asarray(signal, float) - np.mean(signal)
+    n = a.size
+    L = min(int(round(max_lag / dt)), n - 2)
+    if L < 1 or not np.any(a) or not np.any(b):
+        return float("nan")
+    nfft = 1 << int(np.ceil(np.log2(2 * n)))
+    xc = np.fft.irfft(np.conj(np.fft.rfft(a, nfft)) * np.fft.rfft(b, nfft), nfft)
+    lags = np.r_[np.arange(0, L + 1), np.arange(-L, 0)]
+    vals = np.r_[xc[:L + 1], xc[-L:]]
+    return float(lags[int(np.argmax(vals))] * dt)
+
+
+def summarize(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int, dt: float) -> dict:
+    """Scalar metrics of a run (see :class:`Result`)."""
+    out: dict = {"n_steps": int(len(steps)), "n_horizons": int(len(horizons)),
+                 "t_end": float(steps["t"].iloc[-1]) if len(steps) else 0.0}
+    for j in range(1, dof + 1):
+        if len(steps):
+            e = steps[f"q{j}"].to_numpy() - steps[f"qN{j}"].to_numpy()
+            out[f"rms_error_q{j}"] = float(np.sqrt(np.mean(e * e)))
+            out[f"max_error_q{j}"] = float(np.max(np.abs(e)))
+            out[f"delay_q{j}"] = tracking_delay(steps[f"qN{j}"], steps[f"q{j}"], dt)
+            out[f"max_abs_F{j}"] = float(np.max(np.abs(steps[f"F{j}"].to_numpy())))
+        else:
+            for k in ("rms_error_q", "max_error_q", "delay_q", "max_abs_F"):
+                out[f"{k}{j}"] = float("nan")
+    out["rms_error"] = float(np.sqrt(np.mean([out[f"rms_error_q{j}"] ** 2 for j in range(1, dof + 1)])))
+    gb = horizons["grad_before"].to_numpy(float) if len(horizons) else np.array([np.nan])
+    ga = horizons["grad_after"].to_numpy(float) if len(horizons) else np.array([np.nan])
+    with np.errstate(all="ignore"):
+        out["grad_before_median"] = float(np.nanmedian(gb)) if np.any(np.isfinite(gb)) else float("nan")
+        out["grad_after_median"] = float(np.nanmedian(ga)) if np.any(np.isfinite(ga)) else float("nan")
+        ratio = ga / gb
+        out["grad_ratio_median"] = float(np.nanmedian(ratio)) if np.any(np.isfinite(ratio)) else float("nan")
+        out["grad_reduced_fraction"] = float(np.mean(ga < gb)) if np.any(np.isfinite(ratio)) else float("nan")
+    eig = [np.asarray(e, float) for e in horizons.get("eigenvalues", []) if e is not None and len(e)]
+    if eig:
+        E = np.concatenate(eig)
+        out["eig_min"] = float(E.min())
+        out["eig_max"] = float(E.max())
+        pos = E[E > 0]
+        out["eig_span_decades"] = float(np.log10(pos.max() / pos.min())) if pos.size else float("nan")
+    else:
+        out["eig_min"] = out["eig_max"] = out["eig_span_decades"] = float("nan")
+    out["max_abs_F"] = float(np.nanmax([out[f"max_abs_F{j}"] for j in range(1, dof + 1)]))
+    if len(horizons):
+        out["optimizer_nonfinite"] = int((horizons["opt_status"] == "nonfinite").sum())
+    else:
+        out["optimizer_nonfinite"] = 0
+    return out
+
+
+@dataclass
+class Result:
+    """One simulation run.
+
+    Attributes
+    ----------
+    steps : DataFrame, one row per control step (see module docstring for columns).
+    horizons : DataFrame, one row per horizon.
+    status : Status
+    message : str, why the run stopped early (empty when ``ok``).
+    summary : dict of scalars: per-DoF ``rms_error_q{j}``, ``max_error_q{j}`` (against the nominal),
+        ``delay_q{j}`` [s] (cross-correlation), ``max_abs_F{j}``; ``grad_before_median``,
+        ``grad_after_median``, ``grad_ratio_median``, ``eig_min``, ``eig_max``,
+        ``eig_span_decades``, ``max_abs_F``, ``wall_time`` [s], ``status``, counters.
+    config : the resolved configuration (a :class:`~fpirhc.config.SimulationConfig`) or None.
+    """
+
+    steps: pd.DataFrame
+    horizons: pd.DataFrame
+    status: Status
+    message: str = ""
+    wall_time: float = 0.0
+    dof: int = 2
+    dt: float = 1e-3
+    config: object = None
+    summary: dict = field(init=False)
+
+    def __post_init__(self):
+        self.summary = summarize(self.steps, self.horizons, self.dof, self.dt)
+        self.summary["wall_time"] = float(self.wall_time)
+        self.summary["status"] = self.status.value
+        self.summary["message"] = self.message
+
+    @property
+    def success(self) -> bool:
+        return self.status is Status.OK
+
+    def __repr__(self):
+        s = self.summary
+        return (f"Result(status={self.status.value!r}, steps={s['n_steps']}, horizons={s['n_horizons']}, "
+                f"rms_error={s['rms_error']:.4g}, wall_time={s['wall_time']:.2f}s)")
