@@ -223,10 +223,13 @@ def select_run(runs: pd.DataFrame, scenario: str, T: Optional[float] = None, **o
     """The runs row of preset ``scenario`` with ``overrides`` (dotted keys as ``simulate`` takes them).
 
     Every config column present in ``runs`` must equal the preset's value, except ``T`` when ``T`` is None
-    (then the longest stored run is taken). Ties are broken by ``run_id``; None when nothing matches.
+    (then the longest stored run is taken); ``T="preset"`` asks for the preset's own simulated time. Ties are
+    broken by ``run_id``; None when nothing matches.
     """
     if runs is None or not len(runs) or "scenario" not in runs.columns:
         return None
+    if isinstance(T, str) and T == "preset":
+        T = SCENARIOS[scenario].T
     want = flatten(apply_overrides(SCENARIOS[scenario], {**overrides, **({"T": T} if T is not None else {})}))
     cand = runs[runs["scenario"].astype(str) == scenario]
     for col in config_columns(runs):
@@ -331,7 +334,8 @@ def _rid(row) -> str:
 def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFrame:
     """Each qualitative claim of the paper with its numbers and a verdict, computed from ``runs`` only.
 
-    ``T`` selects runs of that simulated time (None: the longest stored run of each preset). Returns one row
+    ``T`` selects runs of that simulated time (None: the longest stored run of each preset; ``"preset"``: the
+    preset's own T, 6 s for the control scenarios). Returns one row
     per claim: ``claim``, ``paper`` (what the paper says), ``measure`` (what is compared), ``value`` (the
     numbers, formatted), ``threshold``, ``verdict`` (supported / contradicted / not measurable), ``runs``.
     """

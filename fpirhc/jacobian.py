@@ -6,7 +6,7 @@ the same entries:
 - ``full``: one perturbed copy of x per column (nx gradient evaluations, done as one batched call);
 - ``coloured``: J is block-banded in time (a variable at time index p reaches gradient entries within
   +-n of p, n the plant order), so variables whose time indices differ by a multiple of 2n+1 are
-  perturbed together. The number of gradient evaluations, 3 D (2n+1), does not grow with N.
+  perturbed together. The number of gradient evaluations, 3 D min(K, 2n+1), does not grow with N.
 
 The step actually taken is ``(x + dx) - x`` as represented in floating point, not ``dx`` itself.
 """
@@ -28,7 +28,7 @@ def coloring(D: int, K: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     idx = np.tile(np.arange(K), 3 * D)
     group = np.repeat(np.arange(3 * D), K)
     width = 2 * n + 1
-    colour = group * width + idx % width
+    colour = np.unique(group * width + idx % width, return_inverse=True)[1]  # compact: 3 D min(K, 2n+1)
     pattern = np.abs(idx[:, None] - idx[None, :]) <= n
     return colour, pattern
 
@@ -43,8 +43,10 @@ def forward_difference(grad, x, dx: float = 1e-10, g0=None, mode: str = "full", 
     x : array (nx,)
     dx : float
         Nominal step (paper: 1e-10).
-    g0 : array (nx,), optional
-        ``grad(x)`` if already known.
+    g0 : ignored
+        Kept for call compatibility: the base gradient is evaluated in the same batched call as the
+        perturbed ones, so that every row goes through the same floating-point path (a separately
+        computed ``grad(x)`` can differ in the last bits, which /dx turns into O(1) noise).
     mode : {'full', 'coloured', 'auto'}
         ``auto`` picks whichever needs fewer gradient evaluations.
     structure : (D, K, n), optional
@@ -59,8 +61,6 @@ def forward_difference(grad, x, dx: float = 1e-10, g0=None, mode: str = "full", 
     nx = x.size
     if mode not in JACOBIAN_MODES:
         raise ValueError(f"unknown jacobian mode {mode!r}; allowed: {', '.join(JACOBIAN_MODES)}")
-    if g0 is None:
-        g0 = grad(x)
     h = (x + dx) - x
     if mode != "full":
         if structure is None:
@@ -70,13 +70,13 @@ def forward_difference(grad, x, dx: float = 1e-10, g0=None, mode: str = "full", 
         if mode == "auto" and ncol >= nx:
             mode = "full"
     if mode == "full":
-        X = x + np.diag(h)
+        X = np.concatenate([x[None], x + np.diag(h)])
         G = grad(X)
-        return ((G - g0) / h[:, None]).T, nx
-    X = np.broadcast_to(x, (ncol, nx)).copy()
-    X[colour, np.arange(nx)] = x + h
+        return ((G[1:] - G[0]) / h[:, None]).T, nx
+    X = np.broadcast_to(x, (ncol + 1, nx)).copy()
+    X[1 + colour, np.arange(nx)] = x + h
     G = grad(X)
-    J = np.where(pattern, ((G[colour] - g0) / h[:, None]).T, 0.0)
+    J = np.where(pattern, ((G[1 + colour] - G[0]) / h[:, None]).T, 0.0)
     return J, ncol
 
 

@@ -113,6 +113,15 @@ class HorizonOptimizer:
         self.deformation = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
 
     def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:
+        """Run the step rule from ``x0`` (default: the problem's initial guess).
+
+        Overflow is an expected outcome of the undamped rules: it is caught (status ``nonfinite``),
+        so floating-point warnings are silenced here.
+        """
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return self._solve(problem, x0)
+
+    def _solve(self, problem: HorizonProblem, x0) -> HorizonSolution:
         s = self.settings
         x = problem.initial_guess() if x0 is None else np.array(x0, float)
         g = problem.grad(x)

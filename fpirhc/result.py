@@ -33,21 +33,37 @@ class Status(str, enum.Enum):
 
 
 def tracking_delay(reference, signal, dt: float, max_lag: float = 1.0) -> float:
-    """Delay [s] of ``signal`` behind ``reference`` by cross-correlation of the mean-removed signals.
+    """Delay [s] of ``signal`` behind ``reference``: the lag of the largest cross-correlation.
 
-    Positive when ``signal`` lags. Searched over |lag| <= max_lag; NaN for too short or flat signals.
+    The correlation at each lag is the Pearson coefficient over the overlapping samples (so neither
+    the shrinking overlap nor the edges bias the estimate toward small lags). Positive when
+    ``signal`` lags. Searched over |lag| <= max_lag; NaN for too short or flat signals.
     """
-    a = np.asarray(reference, float) - np.mean(reference)
-    b = np.asarray(signal, float) - np.mean(signal)
+    a = np.asarray(reference, float)
+    b = np.asarray(signal, float)
     n = a.size
-    L = min(int(round(max_lag / dt)), n - 2)
-    if L < 1 or not np.any(a) or not np.any(b):
+    L = min(int(round(max_lag / dt)), n // 2)
+    if L < 1 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return float("nan")
+    a = a - a.mean()
+    b = b - b.mean()
     nfft = 1 << int(np.ceil(np.log2(2 * n)))
-    xc = np.fft.irfft(np.conj(np.fft.rfft(a, nfft)) * np.fft.rfft(b, nfft), nfft)
-    lags = np.r_[np.arange(0, L + 1), np.arange(-L, 0)]
-    vals = np.r_[xc[:L + 1], xc[-L:]]
-    return float(lags[int(np.argmax(vals))] * dt)
+    xc = np.fft.irfft(np.conj(np.fft.rfft(a, nfft)) * np.fft.rfft(b, nfft), nfft)  # sum_i a[i] b[i+l]
+    ca, cb = np.r_[0.0, np.cumsum(a)], np.r_[0.0, np.cumsum(b)]
+    ca2, cb2 = np.r_[0.0, np.cumsum(a * a)], np.r_[0.0, np.cumsum(b * b)]
+    lags = np.arange(-L, L + 1)
+    m = n - np.abs(lags)
+    # lag l >= 0 pairs a[0:n-l] with b[l:n]; l < 0 pairs a[-l:n] with b[0:n+l]
+    a0 = np.where(lags >= 0, 0, -lags)
+    b0 = np.where(lags >= 0, lags, 0)
+    sa, sb = ca[a0 + m] - ca[a0], cb[b0 + m] - cb[b0]
+    saa, sbb = ca2[a0 + m] - ca2[a0], cb2[b0 + m] - cb2[b0]
+    sab = xc[lags % nfft]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = (sab - sa * sb / m) / np.sqrt((saa - sa * sa / m) * (sbb - sb * sb / m))
+    if not np.any(np.isfinite(rho)):
+        return float("nan")
+    return float(lags[int(np.nanargmax(rho))] * dt)
 
 
 def summarize(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int, dt: float) -> dict:

@@ -1,0 +1,176 @@
+"""The horizon NLP of :class:`fpirhc.horizon.HorizonProblem` written for CasADi + IPOPT (benchmark reference).
+
+This is what a user who would not use fpirhc would do (do-mpc style): state the same optimisation problem
+symbolically and hand it to IPOPT. Variables, constraints and objective are the ones of the horizon:
+
+- variables ``w = [q_1(3..N), ..., q_D(3..N), F_1(1..K), ..., F_D(1..K)]`` (the first 2 D K entries of
+  fpirhc's ``x``, same order);
+- equality constraints ``c_j(i) = 0`` with ``c`` exactly :meth:`HorizonProblem.residuals` (order-2 forward
+  differences minus the approximate model's ``q''``), stacked j-major like ``residuals(x).ravel()``;
+- objective ``C + T + P`` exactly :meth:`HorizonProblem.cost` (log-tamed or bare power law).
+
+The solver is built once per (model, costs, N, dt) with the plant state z0 and the nominal window as NLP
+parameters, so repeated solves time IPOPT, not CasADi's symbolic construction.
+
+Multiplier sign: CasADi's Lagrangian is ``f + lam_g^T g`` (stationarity ``grad f + J_g^T lam_g + lam_x = 0``),
+so ``lambda = +lam_g`` is fpirhc's lambda in ``Psi = cost + sum lambda c``. :meth:`IpoptHorizon.grad_at_solution`
+checks this numerically (it evaluates fpirhc's |grad Psi| with both signs and reports which is smaller).
+
+Only the van der Pol chain (order 2) is supported: that is the plant of every paper scenario.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+try:  # optional: the [bench] extra
+    import casadi as ca
+except ImportError:  # pragma: no cover - exercised when casadi is absent
+    ca = None
+
+from .costs import PowerCost
+
+__all__ = ["available", "casadi_version", "IpoptHorizon"]
+
+
+def available() -> bool:
+    """True if CasADi (with its bundled IPOPT) can be imported."""
+    return ca is not None
+
+
+def casadi_version() -> str | None:
+    return None if ca is None else ca.__version__
+
+
+def _cost_expr(cost: PowerCost, e):
+    """``w log(1 + M |e/A|^alpha)`` (or ``w |e/A|^alpha``) on a CasADi expression.
+
+    ``pow(fabs(.), alpha)`` keeps the derivative finite at e = 0 for alpha >= 1 (fabs' derivative is
+    sign(e), 0 at 0, and alpha |u|^(alpha-1) is finite there), so the exact Hessian IPOPT uses is defined.
+    """
+    p = ca.power(ca.fabs(e / cost.A), cost.alpha)
+    return cost.weight * (ca.log1p(cost.M * p) if cost.tamed else p)
+
+
+def _vdp_response(params, q, v, F):
+    """q'' of the van der Pol chain (fpirhc.plant.VanDerPolChain.response) on CasADi scalars (lists over j)."""
+    D = len(params.m)
+    force = []
+    for j in range(D):
+        y = q[j] - params.L0[j]
+        force.append(-params.k[j] * y - params.b[j] * (y * y - params.a[j] ** 2) * v[j] + F[j])
+    if D > 1 and params.k12 != 0.0:
+        for j in range(D - 1):
+            d = q[j + 1] - q[j] - params.L12
+            # |d|^sigma sign(d): derivative sigma |d|^(sigma-1) is finite at d = 0 for sigma >= 1
+            g = ca.sign(d) * ca.power(ca.fabs(d), params.sigma)
+            force[j] = force[j] + params.k12 * g
+            force[j + 1] = force[j + 1] - params.k12 * g
+    return [force[j] / params.m[j] for j in range(D)]
+
+
+class IpoptHorizon:
+    """IPOPT solver for the horizon NLP of a given model, costs, N and dt (z0 and nominal are parameters).
+
+    Parameters
+    ----------
+    model : fpirhc.plant.VanDerPolChain
+        The constraint model (``problem.plant``).
+    costs : fpirhc.costs.HorizonCosts
+    N : int, grid points.
+    dt : float
+    tol : float, IPOPT ``tol``.
+    warm_start : bool
+        Pass the initial multipliers (lambda = 0, as fpirhc starts) with ``warm_start_init_point=yes``;
+        False lets IPOPT compute its own least-squares multiplier estimate.
+    options : dict, extra IPOPT options (``{"max_iter": 500}``).
+    """
+
+    def __init__(self, model, costs, N: int, dt: float, tol: float = 1e-8, warm_start: bool = True,
+                 options: dict | None = None):
+        if ca is None:
+            raise ImportError("casadi is not installed: pip install 'fpirhc[bench]'")
+        if getattr(model, "order", None) != 2 or not hasattr(model, "params"):
+            raise NotImplementedError("IpoptHorizon supports the order-2 van der Pol chain only")
+        t0 = time.perf_counter()
+        self.model, self.costs = model, costs
+        self.N, self.dt = int(N), float(dt)
+        self.D = D = model.dof
+        self.K = K = self.N - 2
+        self.n_var = 2 * D * K
+        self.warm_start = warm_start
+        w = ca.SX.sym("w", self.n_var)
+        p = ca.SX.sym("p", 2 * D + self.N * D)  # z0 (2, D) row-major, nominal (N, D) row-major
+        z0q = [p[j] for j in range(D)]
+        z0v = [p[D + j] for j in range(D)]
+        nom = [[p[2 * D + s * D + j] for j in range(D)] for s in range(self.N)]
+        q = [[w[j * K + i] for i in range(K)] for j in range(D)]
+        F = [[w[D * K + j * K + i] for i in range(K)] for j in range(D)]
+        # grid points: P(1) = q(t), P(2) = q(t) + dt q'(t), P(3..N) = variables
+        P = [z0q, [z0q[j] + dt * z0v[j] for j in range(D)]] + [[q[j][i] for j in range(D)] for i in range(K)]
+        cons = [[None] * K for _ in range(D)]
+        for i in range(K):
+            pos = P[i]
+            vel = [(P[i + 1][j] - P[i][j]) / dt for j in range(D)]
+            acc = [(P[i + 2][j] - 2.0 * P[i + 1][j] + P[i][j]) / dt ** 2 for j in range(D)]
+            r = _vdp_response(model.params, pos, vel, [F[j][i] for j in range(D)])
+            for j in range(D):
+                cons[j][i] = acc[j] - r[j]
+        g = ca.vertcat(*[cons[j][i] for j in range(D) for i in range(K)])
+        f = 0
+        for j in range(D):
+            for i in range(K):
+                e = nom[i + 2][j] - q[j][i]
+                f = f + _cost_expr(costs.C if i < K - 1 else costs.T, e) + _cost_expr(costs.P, F[j][i])
+        opts = {"ipopt.tol": tol, "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
+        if warm_start:
+            opts["ipopt.warm_start_init_point"] = "yes"
+        for k, v in (options or {}).items():
+            opts[k if "." in k else f"ipopt.{k}"] = v
+        self.options = opts
+        self.solver = ca.nlpsol("horizon", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
+        self.cost_fn = ca.Function("cost", [w, p], [f])
+        self.residual_fn = ca.Function("residuals", [w, p], [g])
+        self.build_time = time.perf_counter() - t0
+
+    def parameters(self, problem) -> np.ndarray:
+        """NLP parameter vector of a HorizonProblem: z0 (q and q' rows) then the nominal window."""
+        if problem.N != self.N or problem.D != self.D:
+            raise ValueError(f"problem has N={problem.N}, D={problem.D}; solver built for N={self.N}, D={self.D}")
+        return np.concatenate([np.asarray(problem.z0, float)[:2].ravel(), np.asarray(problem.nominal, float).ravel()])
+
+    def solve(self, problem) -> dict:
+        """Solve from fpirhc's initial guess (q = nominal, F = 0, lambda = 0); time only the solver call.
+
+        Returns a dict with ``w`` (q, F), ``lam_g``, ``time`` (wall seconds of the call), ``status``
+        (IPOPT's return status), ``success``, ``iterations`` and ``ipopt_time`` (IPOPT's own t_wall_total).
+        """
+        x0 = problem.initial_guess()[:self.n_var]
+        args = dict(x0=x0, p=self.parameters(problem), lbg=0.0, ubg=0.0)  # c = 0: equalities
+        if self.warm_start:
+            args["lam_g0"] = np.zeros(self.D * self.K)
+        t0 = time.perf_counter()
+        out = self.solver(**args)
+        elapsed = time.perf_counter() - t0
+        st = self.solver.stats()
+        return dict(w=np.asarray(out["x"], float).ravel(), lam_g=np.asarray(out["lam_g"], float).ravel(),
+                    time=elapsed, status=str(st.get("return_status", "")), success=bool(st.get("success", False)),
+                    iterations=int(st.get("iter_count", -1)), ipopt_time=float(st.get("t_wall_total", np.nan)))
+
+    def grad_at_solution(self, problem, sol: dict) -> dict:
+        """fpirhc's |grad Psi| at IPOPT's (q*, F*, lambda*), for lambda = +lam_g and -lam_g.
+
+        Returns ``grad`` (the smaller), ``sign`` (+1 or -1, which gave it), ``grad_plus``, ``grad_minus``.
+        The expected sign is +1 (CasADi's Lagrangian is f + lam_g^T g, fpirhc's Psi is cost + lambda^T c).
+        """
+        D, K = self.D, self.K
+        q = sol["w"][:D * K].reshape(D, K)
+        F = sol["w"][D * K:].reshape(D, K)
+        lam = sol["lam_g"].reshape(D, K)
+        with np.errstate(all="ignore"):
+            gp = float(np.linalg.norm(problem.grad(problem.join(q, F, lam))))
+            gm = float(np.linalg.norm(problem.grad(problem.join(q, F, -lam))))
+        sign = -1 if (gm < gp or (not np.isfinite(gp) and np.isfinite(gm))) else 1
+        return dict(grad=gp if sign == 1 else gm, sign=sign,
+                    grad_plus=gp, grad_minus=gm, x=problem.join(q, F, sign * lam))

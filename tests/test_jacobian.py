@@ -1,0 +1,72 @@
+"""Jacobian: forward differences against central differences of the analytic gradient; coloured = full."""
+import numpy as np
+import pytest
+
+from fpirhc.costs import HorizonCosts
+from fpirhc.horizon import HorizonProblem
+from fpirhc.jacobian import coloring, forward_difference, jtj_eigenvalues
+from fpirhc.plant import TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, approximate_params, free_motion
+
+COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)
+
+
+def fig9_problem(N, offset=0.01, k=700):
+    exact = CoupledVanDerPol(TABLE1_EXACT)
+    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
+    _, Z, _ = free_motion(exact, T=1.0)
+    z0 = Z[k].copy()
+    z0[0] += offset
+    return HorizonProblem(model, z0, Z[k:k + N, 0], 1e-3, COSTS9)
+
+
+@pytest.mark.parametrize("N", [6, 10, 20])
+def test_forward_difference_matches_central_difference(N):
+    hp = fig9_problem(N)
+    rng = np.random.default_rng(N)
+    x = hp.initial_guess() + rng.normal(scale=[1e-3] * (2 * hp.D * hp.K) + [1e-2] * (hp.D * hp.K), size=hp.nx)
+    J, evals = forward_difference(hp.grad, x, dx=1e-10, mode="full")
+    assert evals == hp.nx
+    h = 1e-6
+    E = np.eye(hp.nx) * h
+    Jc = ((hp.grad(x + E) - hp.grad(x - E)) / (2 * h)).T
+    # DESIGN.md 2: forward differences at dx = 1e-10 agree with central ones to about 1e-6 relative
+    assert np.abs(J - Jc).max() / np.abs(Jc).max() < 1e-5
+
+
+@pytest.mark.parametrize("N", [6, 12, 40])
+@pytest.mark.parametrize("third_order", [False, True])
+def test_coloured_equals_full(N, third_order):
+    if third_order:
+        hp = HorizonProblem(ThirdOrderOscillator(), np.array([[0.1], [0.2], [0.3]]), np.zeros((N, 1)), 1e-3, COSTS9)
+    else:
+        hp = fig9_problem(N)
+    x = hp.initial_guess() + 1e-3
+    Jf, nf = forward_difference(hp.grad, x, mode="full")
+    Jc, nc = forward_difference(hp.grad, x, mode="coloured", structure=(hp.D, hp.K, hp.n))
+    assert nc == 3 * hp.D * min(hp.K, 2 * hp.n + 1)
+    assert np.abs(Jc - Jf).max() <= 1e-9 * np.abs(Jf).max()
+    _, pattern = coloring(hp.D, hp.K, hp.n)
+    assert not np.any(Jf[~pattern]), "entries outside the band must be exactly zero"
+
+
+def test_auto_picks_fewer_evaluations():
+    hp6, hp40 = fig9_problem(6), fig9_problem(40)
+    for hp in (hp6, hp40):
+        _, n = forward_difference(hp.grad, hp.initial_guess(), mode="auto", structure=(hp.D, hp.K, hp.n))
+        assert n == min(hp.nx, 3 * hp.D * min(hp.K, 5))
+
+
+def test_jacobian_is_nearly_symmetric_and_jtj_spans_decades():
+    hp = fig9_problem(6)
+    J, _ = forward_difference(hp.grad, hp.initial_guess() + 1e-4)
+    assert np.abs(J - J.T).max() < 1e-5 * np.abs(J).max()  # a Hessian, up to FD error
+    ev = jtj_eigenvalues(J)
+    assert ev.shape == (24,) and np.all(np.diff(ev) >= 0)
+    assert ev.min() > -1e-9 * ev.max()
+    assert ev.max() > 1e12  # DESIGN.md 2: up to about 1e13, dominated by 1/dt^2
+
+
+def test_unknown_mode():
+    hp = fig9_problem(6)
+    with pytest.raises(ValueError, match="allowed: full, coloured, auto"):
+        forward_difference(hp.grad, hp.initial_guess(), mode="sparse")

@@ -1,0 +1,86 @@
+"""Horizon optimiser: the three step rules behind one interface."""
+import numpy as np
+import pytest
+
+from fpirhc.costs import HorizonCosts
+from fpirhc.horizon import HorizonProblem
+from fpirhc.optimizer import STEP_RULES, HorizonStatus, OptimizerSettings, solve_horizon
+from fpirhc.plant import TABLE1_EXACT, CoupledVanDerPol, approximate_params, free_motion
+from dataclasses import replace
+
+COSTS4 = HorizonCosts.from_params(1e-2, 6, 1e-2, 6, 1.0, 6, 0.0, 0.1)
+COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)
+
+
+def offset_problem(costs, offset=0.01, k=700, N=6, coupled=False):
+    """A horizon with the plant 1 cm off the nominal (the fig4 set-up: approx = exact, decoupled)."""
+    p = TABLE1_EXACT if coupled else replace(TABLE1_EXACT, k12=0.0)
+    plant = CoupledVanDerPol(p)
+    _, Z, _ = free_motion(plant, T=1.0)
+    z0 = Z[k].copy()
+    z0[0] += offset
+    return HorizonProblem(plant, z0, Z[k:k + N, 0], 1e-3, costs)
+
+
+@pytest.mark.parametrize("rule", ["newton", "lm"])
+@pytest.mark.parametrize("N", [6, 10])
+def test_newton_and_lm_cut_gradient_by_1e4_within_10_steps(rule, N):
+    hp = offset_problem(COSTS4, N=N)
+    sol = solve_horizon(hp, OptimizerSettings(rule=rule, iterations=10))
+    assert sol.success and sol.iterations == 10
+    assert sol.grad_before == pytest.approx(np.linalg.norm(hp.grad(hp.initial_guess())))
+    assert sol.grad_after == pytest.approx(np.linalg.norm(hp.grad(sol.x)))
+    assert sol.grad_after <= 1e-4 * sol.grad_before, (sol.grad_before, sol.grad_after)
+    # a converged point satisfies the constraints: the residual norm is part of |grad Psi|
+    assert sol.residual_norm <= sol.grad_after
+
+
+def test_transpose_step_is_bounded_by_the_deformation():
+    # each transpose step moves x by at most atanh(1/2) - x* = 0.29 (DESIGN.md 3), whatever |J^T g|
+    hp = offset_problem(COSTS4)
+    x0 = hp.initial_guess()
+    sol = solve_horizon(hp, OptimizerSettings(rule="transpose", iterations=1))
+    step = np.linalg.norm(sol.x - x0)
+    assert 0.2 < step <= np.arctanh(0.5) - 0.2594563670316659 + 1e-12
+
+
+def test_transpose_as_measured_in_design_raises_the_gradient():
+    # DESIGN.md 3, measured: transpose with A = 1e-3 raised |grad Psi| from 2e4 to 3e5 on this horizon.
+    # Recorded as the paper's rule behaves, not hidden: the test fails if that behaviour changes.
+    sol = solve_horizon(offset_problem(COSTS4), OptimizerSettings(rule="transpose", iterations=10))
+    assert 1e4 < sol.grad_before < 3e4
+    assert sol.grad_after > 10 * sol.grad_before
+
+
+def test_undamped_newton_overflows_on_fig9_costs_and_reports_it():
+    sol = solve_horizon(offset_problem(COSTS9), OptimizerSettings(rule="newton", iterations=21))
+    assert sol.status is HorizonStatus.NONFINITE and not sol.success
+    assert "non-finite" in sol.message
+    assert np.all(np.isfinite(sol.x)) and np.isfinite(sol.grad_after)
+    assert sol.iterations < 21
+
+
+def test_jacobian_every_and_counters():
+    hp = offset_problem(COSTS4)
+    s = OptimizerSettings(rule="transpose", iterations=21, jacobian_every=10, jacobian="full")
+    sol = solve_horizon(hp, s)
+    # 1 initial gradient + 21 steps + 3 Jacobians (steps 0, 10, 20) of nx rows each
+    assert sol.grad_evals == 1 + 21 + 3 * hp.nx
+    assert sol.eigenvalues.shape == (hp.nx,)
+    sol0 = solve_horizon(hp, OptimizerSettings(iterations=0))
+    assert sol0.iterations == 0 and sol0.jacobian is None and sol0.grad_after == sol0.grad_before
+
+
+@pytest.mark.parametrize("rule", STEP_RULES)
+def test_every_rule_returns_the_same_record(rule):
+    sol = solve_horizon(offset_problem(COSTS9, coupled=True), OptimizerSettings(rule=rule, iterations=3))
+    for name in ("grad_before", "grad_after", "residual_norm", "cost"):
+        assert np.isfinite(getattr(sol, name))
+    assert sol.x.shape == (24,)
+
+
+def test_bad_settings():
+    with pytest.raises(ValueError, match="allowed: transpose, newton, lm"):
+        OptimizerSettings(rule="gauss")
+    with pytest.raises(ValueError, match="jacobian_every"):
+        OptimizerSettings(jacobian_every=0)
