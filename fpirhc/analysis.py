@@ -286,6 +286,10 @@ EIG_SPAN_MIN_DECADES = 6.0
 first-order iteration like the transpose rule then needs about 1e6 times more steps for its slowest mode
 than for its fastest, which is the slow convergence the paper attributes to the spread."""
 
+HORIZON_RMS_REL = 0.9
+"""The same question asked of the RMS error against the nominal (the delay is what the paper names, but a
+deviation that is not a time shift shows up only here): longest horizon below 90 % of N = 6."""
+
 HORIZON_DELAY_REL = 0.9
 """'Longer horizons reduce the delay': the mean |delay| at the longest horizon is below 90 % of the one at
 the paper's N = 6 (smaller changes are within the 1-step resolution of the delay for typical values);
@@ -437,6 +441,17 @@ def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFra
             "; ".join([f"N=6: {_fmt(d6)} s (rms {_fmt(_num(base, 'rms_error'))} m)"]
                       + [f"N={n}: {_fmt(d)} s (rms {_fmt(_num(r, 'rms_error'))} m)" for (n, d), (_, r) in zip(ds, longer)]),
             f"< {HORIZON_DELAY_REL} x N=6 (and N=6 delay > {DELAY_MIN_S} s)", verdict, [base] + [r for _, r in longer])
+        e6 = _num(base, "rms_error") if _usable(base) else float("nan")
+        es = [(n, _num(r, "rms_error")) for n, r in longer]
+        if math.isnan(e6) or not es or math.isnan(es[-1][1]) or e6 <= 0:
+            verdict = NOT_MEASURABLE
+        else:
+            verdict = SUPPORTED if es[-1][1] < HORIZON_RMS_REL * e6 else CONTRADICTED
+        add(f"{s}: a longer horizon reduces the tracking error",
+            "Conclusions (as for the delay): a longer horizon should reduce the deviation from the nominal",
+            "rms error [m] against the nominal at N = 6 vs the longest stored N (10, 20)",
+            "; ".join([f"N=6: {_fmt(e6)} m"] + [f"N={n}: {_fmt(e)} m" for n, e in es]),
+            f"< {HORIZON_RMS_REL} x N=6", verdict, [base] + [r for _, r in longer])
     return pd.DataFrame(rows)
 
 
@@ -506,8 +521,9 @@ def _adaptive_note(s_or_flag) -> str:
 def _trajectories(axes, steps, which, adaptive, title):
     """One column of Figs. 4/5/9: per DoF the chosen trajectories vs t."""
     names = {"qN": "qN{j}", "q_opt": "qOpt{j}", "q_est": "qRealEst{j}", "q": "q{j}"}
-    styles = {"qN": dict(color="k", lw=1.4), "q_opt": dict(color="tab:orange", lw=0.8, ls="--"),
-              "q_est": dict(color="tab:green", lw=0.9, ls=":"), "q": dict(color="tab:blue", lw=0.9)}
+    styles = {"qN": dict(color="k", lw=1.2, zorder=5), "q_opt": dict(color="tab:orange", lw=0.7, zorder=3),
+              "q_est": dict(color="tab:green", lw=1.0, ls="--", zorder=4),
+              "q": dict(color="tab:blue", lw=0.7, alpha=0.8, zorder=2)}
     for ax, j in zip(axes, _dofs(steps)):
         for w in which:
             col = f"{w}{j}"
@@ -601,7 +617,7 @@ def plot_fig3(decoupled: pd.DataFrame, coupled: pd.DataFrame):
 def plot_fig4(tamed: pd.DataFrame, untamed: pd.DataFrame):
     """Fig. 4: nominal / optimised / estimated / realised per DoF; tamed (LHS), untamed (RHS) costs."""
     fig, axes = _new(2, 2)
-    t = "The Nominal, Optimized, Estimated, and Adaptively Realized Trajectories"
+    t = "Nominal, Optimized, Estimated, Realized Trajectories"
     _trajectories(axes[:, 0], tamed, ("qN", "q_opt", "q_est", "q"), _flag(tamed, False), t + " (tamed cost)")
     _trajectories(axes[:, 1], untamed, ("qN", "q_opt", "q_est", "q"), _flag(untamed, False), t + " (untamed cost)")
     return _finish(fig, tamed, untamed)
