@@ -44,7 +44,7 @@ PAPER_SCENARIOS = ("free_decoupled", "free_coupled", "fig4", "fig4_untamed", "fi
 SWEEPS = (
     ("sweep=paper",),
     ("scenario=fig9", "tracking.t_switch=0"),
-    ("scenario=fig4,fig9", "horizon=10,20"),
+    ("scenario=fig4,fig9", "+horizon=10,20"),
 )
 """Sweep CLI argument sets: the paper sweep, then the extra runs the claims need (analysis.EXTRA_RUNS)."""
 

@@ -1,0 +1,197 @@
+"""Worked study: does a longer horizon reduce the tracking delay? (the paper's open question, Conclusions)
+
+The paper attributes the deviation of Fig. 4 to an "accumulated delay" caused by the finite-difference
+constraints and guesses that a longer horizon (more than N = 6 grid points) would reduce it. This script
+reads the store with pandas, runs what is missing through the sweep CLI, and answers with numbers:
+
+    python analysis/horizon_study.py [--store PATH] [--out DIR] [--T SECONDS] [--scenarios fig4,fig9]
+                                     [--horizons 6,10,20] [--no-run]
+
+It writes to DIR (default ``paper_out/horizon_study``): ``horizon_study.png`` (RMS error and delay against
+the horizon length; the error q1 - qN1 over time per horizon), ``horizon_study.csv`` and
+``horizon_study.md`` (one row per scenario x horizon).
+
+The delay is measured two ways: over the whole run (``delay_q*`` of the runs table, cross-correlation of q
+against qN) and per 1 s window (the same estimator on each window of the stored steps), which shows whether
+a delay *accumulates*. ``rms_q_minus_qtrack`` separates how well the plant follows the trajectory it was
+given from how far that trajectory is from the nominal (``rms_qtrack_minus_qN``).
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fpirhc import __version__
+from fpirhc import analysis as A
+from fpirhc.result import tracking_delay
+from fpirhc.store import Store, resolve_store
+
+WINDOW_S = 1.0
+"""Length [s] of the windows the accumulated delay is measured on (a 6 s run gives six)."""
+
+
+def missing_runs(runs, scenarios, horizons, T):
+    return [(s, n) for s in scenarios for n in horizons if A.select_run(runs, s, T, horizon=n) is None]
+
+
+def run_missing(store, scenarios, horizons, T):
+    cmd = [sys.executable, "-m", "fpirhc.sweep", f"scenario={','.join(scenarios)}",
+           f"+horizon={','.join(map(str, horizons))}", f"store={store}"]
+    if T is not None:
+        cmd.append(f"T={T:g}")
+    print("$ " + " ".join(cmd[1:]))
+    rc = subprocess.run(cmd).returncode
+    if rc == 2:
+        raise SystemExit("the sweep rejected its arguments")
+    return rc
+
+
+def window_delays(steps: pd.DataFrame, dt: float, window: float = WINDOW_S) -> list[float]:
+    """Mean over the DoFs of |delay| of q behind qN in consecutive windows of ``window`` seconds."""
+    dofs = sorted({int(c[1:]) for c in steps.columns if c[:1] == "q" and c[1:].isdigit()})
+    t = steps["t"].to_numpy(float)
+    out = []
+    start = t[0] if len(t) else 0.0
+    while len(t) and start + window <= t[-1] + dt / 2:
+        m = (t >= start - dt / 2) & (t < start + window - dt / 2)
+        d = [abs(tracking_delay(steps.loc[m, f"qN{j}"].to_numpy(), steps.loc[m, f"q{j}"].to_numpy(), dt,
+                                max_lag=window / 2)) for j in dofs]
+        out.append(float(np.nanmean(d)) if np.any(np.isfinite(d)) else float("nan"))
+        start += window
+    return out
+
+
+def _rms(a, b):
+    d = np.asarray(a, float) - np.asarray(b, float)
+    return float(np.sqrt(np.nanmean(d * d)))
+
+
+def study(store, scenarios, horizons, T):
+    st = Store(store)
+    runs = st.runs()
+    rows, series = [], {}
+    for s in scenarios:
+        for n in horizons:
+            row = A.select_run(runs, s, T, horizon=n)
+            rec = {"scenario": s, "horizon": n, "run_id": None, "status": "missing"}
+            if row is not None:
+                rec.update({k: row.get(k) for k in ("run_id", "status", "T", "t_end", "rms_error", "rms_error_q1",
+                                                    "rms_error_q2", "delay_q1", "delay_q2", "max_error_q1",
+                                                    "max_error_q2", "max_abs_F")})
+                rec["mean_abs_delay"] = float(np.nanmean([abs(float(row["delay_q1"])), abs(float(row["delay_q2"]))]))
+                steps = st.steps(run_ids=[row["run_id"]])
+                if len(steps):
+                    dt = float(row["dt"])
+                    wd = window_delays(steps, dt)
+                    rec["window_delays"] = " ".join(f"{d:.3f}" for d in wd)
+                    rec["last_window_delay"] = wd[-1] if wd else float("nan")
+                    rec["rms_q_minus_qtrack"] = _rms(steps[["q1", "q2"]], steps[["q_track1", "q_track2"]].to_numpy())
+                    rec["rms_qtrack_minus_qN"] = _rms(steps[["q_track1", "q_track2"]], steps[["qN1", "qN2"]].to_numpy())
+                    series[(s, n)] = (steps["t"].to_numpy(), steps["q1"].to_numpy() - steps["qN1"].to_numpy(),
+                                      str(row["run_id"]))
+            rows.append(rec)
+    return pd.DataFrame(rows), series
+
+
+def verdict_lines(table: pd.DataFrame) -> list[str]:
+    out = []
+    for s, g in table.groupby("scenario", sort=False):
+        g = g[g["status"].isin(["ok", "diverged"])].sort_values("horizon")
+        if len(g) < 2:
+            out.append(f"- {s}: not enough runs")
+            continue
+        first, last = g.iloc[0], g.iloc[-1]
+        d0, d1 = first["mean_abs_delay"], last["mean_abs_delay"]
+        e0, e1 = first["rms_error"], last["rms_error"]
+        dtxt = ("no measurable delay at N = %d (%.3g s)" % (first["horizon"], d0) if d0 <= A.DELAY_MIN_S else
+                "delay %.3g s -> %.3g s (%s)" % (d0, d1, "reduced" if d1 < A.HORIZON_DELAY_REL * d0 else "not reduced"))
+        etxt = "rms error %.4g m -> %.4g m (%s)" % (e0, e1, "reduced" if e1 < A.HORIZON_RMS_REL * e0 else "not reduced")
+        out.append(f"- {s}, N = {int(first['horizon'])} -> {int(last['horizon'])}: {dtxt}; {etxt}; "
+                   f"q - q_track {first.get('rms_q_minus_qtrack', float('nan')):.3g} -> "
+                   f"{last.get('rms_q_minus_qtrack', float('nan')):.3g} m, q_track - qN "
+                   f"{first.get('rms_qtrack_minus_qN', float('nan')):.3g} -> {last.get('rms_qtrack_minus_qN', float('nan')):.3g} m")
+    return out
+
+
+def plot(table, series, scenarios, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(scenarios), figsize=(6 * len(scenarios), 7), squeeze=False)
+    for c, s in enumerate(scenarios):
+        g = table[(table["scenario"] == s) & table["status"].isin(["ok", "diverged"])].sort_values("horizon")
+        ax = axes[0, c]
+        ax.plot(g["horizon"], g["rms_error"], "o-", label="rms error q - qN [m]")
+        ax.set_xlabel("Horizon length N [grid points]")
+        ax.set_ylabel("[m]")
+        ax2 = ax.twinx()
+        ax2.plot(g["horizon"], g["mean_abs_delay"], "s--", color="tab:red", label="mean |delay| [s]")
+        ax2.set_ylabel("delay [s]")
+        ax.set_title(f"{s}: error and delay against the nominal", fontsize=9)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=7)
+        ax.grid(alpha=0.3)
+        ax = axes[1, c]
+        for (ss, n), (t, e, _) in sorted(series.items()):
+            if ss == s:
+                ax.plot(t, e, lw=0.6, label=f"N = {n}")
+        ax.set_xlabel("Time [s]")
+        ax.set_ylabel("q1 - qN1 [m]")
+        ax.set_title(f"{s}: error of q1 over time", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    ids = [r for r in table["run_id"] if isinstance(r, str)]
+    fig.text(0.01, 0.005, f"fpirhc {__version__}  |  run ids: {', '.join(ids)}", fontsize=6, color="0.35")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--store", default=None)
+    p.add_argument("--out", default="paper_out/horizon_study")
+    p.add_argument("--T", type=float, default=None, help="simulated time (default: the presets' 6 s)")
+    p.add_argument("--scenarios", default="fig4,fig9")
+    p.add_argument("--horizons", default="6,10,20")
+    p.add_argument("--no-run", action="store_true", help="only read the store")
+    a = p.parse_args(argv)
+    store = resolve_store(a.store)
+    scenarios = [s for s in a.scenarios.split(",") if s]
+    horizons = [int(n) for n in a.horizons.split(",") if n]
+    Tsel = "preset" if a.T is None else a.T
+    missing = missing_runs(Store(store).runs(), scenarios, horizons, Tsel)
+    if missing and not a.no_run:
+        print(f"missing {len(missing)} runs: {missing}; running them")
+        run_missing(store, scenarios, horizons, a.T)
+    table, series = study(store, scenarios, horizons, Tsel)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cols = [c for c in ("scenario", "horizon", "run_id", "status", "T", "rms_error", "rms_error_q1", "rms_error_q2",
+                        "delay_q1", "delay_q2", "mean_abs_delay", "window_delays", "last_window_delay",
+                        "rms_q_minus_qtrack", "rms_qtrack_minus_qN", "max_abs_F") if c in table.columns]
+    table = table[cols]
+    table.to_csv(out / "horizon_study.csv", index=False, lineterminator="\n")
+    plot(table, series, scenarios, out / "horizon_study.png")
+    lines = verdict_lines(table)
+    (out / "horizon_study.md").write_text("\n".join([
+        "# Does a longer horizon reduce the tracking delay?\n",
+        f"Store `{store}`; delays by cross-correlation of q against qN (whole run, and per {WINDOW_S:g} s window: "
+        "`window_delays`, mean over DoFs of |delay| in s). Thresholds: `fpirhc.analysis.DELAY_MIN_S`, "
+        "`HORIZON_DELAY_REL`, `HORIZON_RMS_REL`.\n",
+        A.format_markdown(table), "\n## Answer\n", *lines, ""]))
+    print("\n".join(lines))
+    print(f"wrote {out}/horizon_study.png, .csv, .md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
