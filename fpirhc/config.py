@@ -324,3 +324,7 @@ def register_configs() -> None:
     cs.store(name="simulation_schema", node=SimulationConfig)
     for g, cls in _GROUPS.items():
         cs.store(group=g, name=f"{g}_schema", node=cls)
+    # the sweep's primary schema (conf/config.yaml): the same fields, nullable, without `horizon`
+    from ._hydra import register_schema
+
+    register_schema()

@@ -1,0 +1,3 @@
+# One job after the other, in the launching process (Hydra's basic launcher).
+defaults:
+  - basic

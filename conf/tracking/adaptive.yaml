@@ -1,0 +1,2 @@
+# Adaptive deformation of q''_des on.
+adaptive: true

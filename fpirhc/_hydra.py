@@ -1,0 +1,132 @@
+"""Hydra glue for :mod:`fpirhc.sweep`: where the YAML lives, the structured schema, job configs.
+
+The schema (``fpirhc_schema`` in Hydra's ConfigStore) is generated from
+:class:`fpirhc.config.SimulationConfig`, so it cannot drift from it: every field, with the same type, but
+``Optional`` with default ``null``, meaning "the scenario preset's value". Only what the user (or a
+``conf/<group>/<option>.yaml`` the user selected) sets is not null, and :func:`job_config` applies
+exactly those keys on top of ``fpirhc.scenarios.scenario_config(scenario)``. ``horizon`` is left out of
+the schema on purpose (``+horizon=N`` must be able to add it); the runner keys ``store``, ``force``,
+``progress`` and the test-only ``fail_at_horizon`` are added.
+"""
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import field, make_dataclass
+from pathlib import Path
+from typing import Optional
+
+from . import config as _config
+from .config import SimulationConfig
+
+__all__ = ["conf_dir", "sweeps_dir", "register_schema", "RUNNER_KEYS", "ADD_KEYS", "job_config",
+           "runner_options", "SCHEMA_NAME"]
+
+SCHEMA_NAME = "fpirhc_schema"
+RUNNER_KEYS = ("store", "force", "progress", "fail_at_horizon")
+"""Keys of the sweep runner itself: not part of the simulation config nor of the run id."""
+ADD_KEYS = ("horizon",)
+"""SimulationConfig keys absent from the primary config (set with ``+key=`` / ``++key=``)."""
+
+_PKG = Path(__file__).resolve().parent
+
+
+def _data_dir(name: str) -> Path:
+    """A YAML folder: the packaged copy (wheel: ``fpirhc/_<name>``), else the checkout's ``<name>/``."""
+    for cand in (_PKG / f"_{name}", _PKG.parent / name):
+        if cand.is_dir():
+            return cand
+    raise FileNotFoundError(f"fpirhc: cannot find the {name}/ folder (looked in {_PKG / ('_' + name)} and "
+                            f"{_PKG.parent / name}); reinstall the package")
+
+
+def conf_dir() -> Path:
+    """The Hydra config folder (``conf/`` at the repo root, packaged as ``fpirhc/_conf`` in a wheel)."""
+    return _data_dir("conf")
+
+
+def sweeps_dir() -> Path:
+    """The named-sweep folder (``sweeps/`` at the repo root, packaged as ``fpirhc/_sweeps``)."""
+    return _data_dir("sweeps")
+
+
+def _null_fields(cls, skip=()) -> list:
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        if f.name in skip or f.name in _config._GROUPS:
+            continue
+        out.append((f.name, Optional[hints[f.name]], field(default=None)))
+    return out
+
+
+_SCHEMA_CACHE: dict = {}
+
+
+def schema_class():
+    """The primary structured config (a dataclass): SimulationConfig's fields, all nullable, no horizon."""
+    if "primary" in _SCHEMA_CACHE:
+        return _SCHEMA_CACHE["primary"]
+    groups = []
+    for g, cls in _config._GROUPS.items():
+        gcls = make_dataclass(f"{cls.__name__}Overrides", _null_fields(cls))
+        groups.append((g, gcls, field(default_factory=gcls)))
+    top = _null_fields(SimulationConfig, skip=("scenario",) + ADD_KEYS)
+    runner = [
+        ("scenario", str, field(default="fig9")),
+        ("store", Optional[str], field(default=None)),
+        ("force", bool, field(default=False)),
+        ("progress", Optional[bool], field(default=None)),
+        ("fail_at_horizon", Optional[int], field(default=None)),
+    ]
+    cls = make_dataclass("SweepConfig", runner + top + groups)
+    cls.__module__ = __name__
+    _SCHEMA_CACHE["primary"] = cls
+    return cls
+
+
+def register_schema() -> None:
+    """Store the primary schema as ``fpirhc_schema`` in Hydra's ConfigStore (idempotent)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name=SCHEMA_NAME, node=schema_class())
+
+
+def _plain(cfg) -> dict:
+    from omegaconf import DictConfig, OmegaConf
+
+    if isinstance(cfg, DictConfig):
+        d = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    else:
+        d = dict(cfg)
+    d.pop("hydra", None)
+    return d
+
+
+def user_overrides(cfg) -> tuple[str, dict]:
+    """``(scenario, {dotted key: value})`` of every non-null simulation key of a composed config."""
+    d = _plain(cfg)
+    scenario = d.pop("scenario", _config.SimulationConfig.scenario)
+    out: dict = {}
+    for k, v in d.items():
+        if k in RUNNER_KEYS:
+            continue
+        if k in _config._GROUPS and isinstance(v, dict):
+            out.update({f"{k}.{kk}": vv for kk, vv in v.items() if vv is not None})
+        elif v is not None:
+            out[k] = v
+    return scenario, out
+
+
+def job_config(cfg) -> SimulationConfig:
+    """The validated :class:`SimulationConfig` of a composed job config: preset + the keys set."""
+    from .scenarios import scenario_config
+
+    scenario, overrides = user_overrides(cfg)
+    return scenario_config(scenario, **overrides)
+
+
+def runner_options(cfg) -> dict:
+    """The runner keys of a composed config (store, force, progress, fail_at_horizon)."""
+    d = _plain(cfg)
+    return {k: d.get(k) for k in RUNNER_KEYS}
