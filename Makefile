@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+export MPLBACKEND ?= Agg
 
-.PHONY: venv sweep test test-fast clean
+.PHONY: venv sweep summary paper study test test-fast clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -14,8 +15,20 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# the main job: fig9 at horizons 6, 10, 20 into ./results (cached runs are reused), then the summary table
 sweep: $(STAMP)
 	$(BIN)/python -m fpirhc.sweep +horizon=6,10,20
+	$(BIN)/python -m fpirhc.analysis summary --by scenario,horizon
+
+summary: $(STAMP)
+	$(BIN)/python -m fpirhc.analysis summary --by scenario,horizon
+
+# the paper's figures and tables into paper_out/, and the generated part of REPRODUCTION.md
+paper: $(STAMP)
+	$(BIN)/python -m fpirhc.paper --reproduction REPRODUCTION.md
+
+study: $(STAMP)
+	$(BIN)/python analysis/horizon_study.py
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

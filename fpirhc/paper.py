@@ -12,7 +12,8 @@
    - ``table1.md``: the exact and approximate parameters the runs actually used (built from their configs);
    - ``results.md`` / ``results.csv``: one row per scenario with the summary metrics, plus numbers read from
      the stored steps (forces, multipliers, tracking error against the tracked trajectory);
-   - ``claims.md``: the paper's claims with numbers and verdicts (:func:`fpirhc.analysis.evaluate_claims`).
+   - ``claims.md``: the paper's claims with numbers and verdicts (:func:`fpirhc.analysis.evaluate_claims`);
+   - ``comparison.md``: figure by figure, what the paper shows next to the same quantity in this run.
 
 The tables contain no wall times or timestamps, so two runs on the same store give identical tables.
 ``--reproduction FILE`` also rewrites the generated part of ``REPRODUCTION.md`` (between the markers
@@ -35,7 +36,7 @@ from . import analysis as A
 from .closed_loop import build
 
 __all__ = ["SWEEPS", "PAPER_SCENARIOS", "run_sweeps", "write_outputs", "table1_markdown", "results_table",
-           "step_numbers", "update_reproduction", "main"]
+           "step_numbers", "comparison_table", "PAPER_REPORTS", "update_reproduction", "main"]
 
 PAPER_SCENARIOS = ("free_decoupled", "free_coupled", "fig4", "fig4_untamed", "fig5_nonadaptive", "fig5",
                    "fig7", "fig9")
@@ -235,6 +236,102 @@ def results_markdown(results: pd.DataFrame, extra: pd.DataFrame) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------------
+# figure-by-figure comparison with what the paper shows
+# ---------------------------------------------------------------------------------------------------------
+
+# (figure, quantity, what the paper's figure shows (its axis ranges, or its words), scenario, how to measure it)
+# kinds: ("range", column prefix, dof) over steps; ("hrange", column) over horizons; ("eig", indices);
+# ("runs", column) from the runs row; ("count",) number of horizons.
+PAPER_REPORTS = (
+    ("fig2", "q1 range, decoupled [m]", "axis -6 .. 0", "free_decoupled", ("range", "q", 1)),
+    ("fig2", "q2 range, decoupled [m]", "axis 0 .. 5", "free_decoupled", ("range", "q", 2)),
+    ("fig2", "q1 range, coupled [m]", "axis -6 .. 0", "free_coupled", ("range", "q", 1)),
+    ("fig2", "q2 range, coupled [m]", "axis 0 .. 6", "free_coupled", ("range", "q", 2)),
+    ("fig3", "q1' range, decoupled [m/s]", "axis -5 .. 5", "free_decoupled", ("range", "d1q", 1)),
+    ("fig3", "q2' range, decoupled [m/s]", "axis -5 .. 5", "free_decoupled", ("range", "d1q", 2)),
+    ("fig3", "q1' range, coupled [m/s]", "axis -10 .. 5", "free_coupled", ("range", "d1q", 1)),
+    ("fig3", "q2' range, coupled [m/s]", "axis -5 .. 15", "free_coupled", ("range", "d1q", 2)),
+    ("fig4", "rms q - qN, tamed [m]", "'an accumulated delay was produced'", "fig4", ("runs", "rms_error")),
+    ("fig4", "delay q1 / q2, tamed [s]", "a lag (no number in the text)", "fig4", ("runs", "delay_q1", "delay_q2")),
+    ("fig4", "rms q - qN, untamed [m]", "'practically the same result'", "fig4_untamed", ("runs", "rms_error")),
+    ("fig4", "max |F| applied, tamed [N]", "not shown", "fig4", ("absmax", "F")),
+    ("fig5", "rms q - qN, non-adaptive [m]", "LHS panel (no number in the text)", "fig5_nonadaptive", ("runs", "rms_error")),
+    ("fig5", "rms q - qN, adaptive [m]", "RHS: 'significance of ... the adaptive dynamic tracking'", "fig5", ("runs", "rms_error")),
+    ("fig5", "q1 range, adaptive [m]", "axis -8 .. 0", "fig5", ("range", "q", 1)),
+    ("fig6", "F_opt range [N]", "axis -0.2 .. 0.2", "fig5", ("range2", "F_opt")),
+    ("fig6", "F applied (F_Ad) range [N]", "axis -100 .. 400", "fig5", ("range2", "F")),
+    ("fig6", "|grad Psi| before, max [1e6]", "axis 0 .. 8", "fig5", ("hmax", "grad_before")),
+    ("fig6", "|grad Psi| after, max [1e6]", "below 'before' (reduced)", "fig5", ("hmax", "grad_after")),
+    ("fig6", "number of horizons", "axis 0 .. 1600", "fig5", ("count",)),
+    ("fig7", "F_opt range [N]", "axis -2 .. 4", "fig7", ("range2", "F_opt")),
+    ("fig7", "F applied range [N]", "axis -100 .. 400", "fig7", ("range2", "F")),
+    ("fig7", "|grad Psi| before / after, median [1e6]", "after below before", "fig7", ("hmed", "grad_before", "grad_after")),
+    ("fig8", "q''1 realised range [m/s^2]", "axis -750 .. 250", "fig7", ("range", "r", 1)),
+    ("fig8", "q''2 realised range [m/s^2]", "axis -100 .. 200", "fig7", ("range", "r", 2)),
+    ("fig8", "max of eigenvalues 1,2,3,10,11,12", "axis up to 1.5e11", "fig7", ("eig", (1, 2, 3, 10, 11, 12))),
+    ("fig8", "max of eigenvalues 13,14,15,22,23,24", "axis up to 0.8e14", "fig7", ("eig", (13, 14, 15, 22, 23, 24))),
+    ("fig9", "rms q - qN [m]", "'good adaptive tracking'", "fig9", ("runs", "rms_error")),
+    ("fig9", "|grad Psi| before / after, median [1e6]", "'reduced essentially during 21 steps'", "fig9",
+     ("hmed", "grad_before", "grad_after")),
+    ("fig10", "lambda range", "axis -5 .. 3", "fig9", ("range2", "lam")),
+    ("fig10", "F_opt range [N]", "axis -4 .. 2", "fig9", ("range2", "F_opt")),
+    ("fig10", "F applied range [N]", "axis -40 .. 60", "fig9", ("range2", "F")),
+)
+"""What the paper's figures show, next to what the stored runs give (the paper column is typed from the
+paper; the measured column is computed, never typed)."""
+
+
+def _g(v: float) -> str:
+    return A._fmt(float(v))
+
+
+def _measure(kind, steps, horizons, row) -> str:
+    nan = float("nan")
+    if row is None or steps is None:
+        return "missing"
+    k = kind[0]
+    if k == "runs":
+        return " / ".join(_g(A._num(row, c)) for c in kind[1:])
+    if k == "count":
+        return str(len(horizons)) if horizons is not None else "0"
+    if k in ("range", "range2", "absmax"):
+        cols = [f"{kind[1]}{kind[2]}"] if k == "range" else \
+            [c for c in steps.columns if c.startswith(kind[1]) and c[len(kind[1]):].isdigit()]
+        cols = [c for c in cols if c in steps.columns]
+        if not cols:
+            return "not recorded"
+        v = steps[cols].to_numpy(float)
+        if k == "absmax":
+            return _g(np.nanmax(np.abs(v)))
+        return f"{_g(np.nanmin(v))} .. {_g(np.nanmax(v))}"
+    if horizons is None or not len(horizons):
+        return "no horizons"
+    if k == "hmax":
+        return _g(np.nanmax(horizons[kind[1]].to_numpy(float)) / 1e6)
+    if k == "hmed":
+        return " / ".join(_g(np.nanmedian(horizons[c].to_numpy(float)) / 1e6) for c in kind[1:])
+    if k == "eig":
+        M = A._eig_matrix(horizons)
+        idx = [i - 1 for i in kind[1] if i - 1 < M.shape[1]]
+        return _g(np.nanmax(M[:, idx])) if idx else nan
+    raise ValueError(kind)
+
+
+def comparison_table(frames: A.Frames, selected: dict) -> pd.DataFrame:
+    """One row per quantity of :data:`PAPER_REPORTS`: figure, quantity, paper, this run, run id."""
+    cache = {}
+    rows = []
+    for fig, quantity, paper, scen, kind in PAPER_REPORTS:
+        row = selected.get(scen)
+        if row is not None and scen not in cache:
+            cache[scen] = frames.run(str(row["run_id"]))
+        steps, hors = cache.get(scen, (None, None))
+        rows.append(dict(figure=fig, quantity=quantity, paper=paper, this_run=_measure(kind, steps, hors, row),
+                         scenario=scen, run_id="-" if row is None else str(row["run_id"])))
+    return pd.DataFrame(rows)
+
+
+# ---------------------------------------------------------------------------------------------------------
 # writing
 # ---------------------------------------------------------------------------------------------------------
 
@@ -284,7 +381,12 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
     (out / "results.md").write_text(results_markdown(results, extra))
     claims = A.evaluate_claims(runs, Tsel)
     (out / "claims.md").write_text(A.claims_markdown(claims))
-    for k in ("table1.md", "results.csv", "results.md", "claims.md"):
+    comp = comparison_table(frames, selected)
+    (out / "comparison.md").write_text(
+        "# The paper's figures next to this run\n\nThe `paper` column is read from the paper's figure axes and text; "
+        "`this_run` is computed from the stored runs (|grad Psi| in units of 1e6 as in the paper).\n\n"
+        + A.format_markdown(comp))
+    for k in ("table1.md", "results.csv", "results.md", "claims.md", "comparison.md"):
         written[k] = out / k
     echo(f"wrote {len(written)} files to {out}/")
     return written
@@ -299,6 +401,7 @@ def update_reproduction(path, out) -> None:
     body = "\n".join([
         f"_Generated by `python -m fpirhc.paper --reproduction {path.name}` (fpirhc {__version__}) from the "
         "stored runs; do not edit by hand._\n",
+        _demote((out / "comparison.md").read_text()),
         _demote((out / "results.md").read_text()),
         _demote((out / "claims.md").read_text()),
         _demote((out / "table1.md").read_text()),
