@@ -103,6 +103,19 @@ def _git_commit() -> str | None:
     return None
 
 
+def core_fingerprint() -> str:
+    """Hash of the package's .py sources: if it changes during a run, workers and the harness measured
+    different code (the core is edited in place in an editable install)."""
+    import hashlib
+    h = hashlib.sha1()
+    here = os.path.dirname(os.path.abspath(__file__))
+    for name in sorted(os.listdir(here)):
+        if name.endswith(".py"):
+            with open(os.path.join(here, name), "rb") as f:
+                h.update(name.encode() + b"\0" + f.read())
+    return h.hexdigest()[:12]
+
+
 def machine_info() -> dict:
     """Cores, CPU model, versions: what the numbers depend on."""
     try:
@@ -116,7 +129,14 @@ def machine_info() -> dict:
                 git_commit=_git_commit(), hostname=platform.node(),
                 thread_env={k: os.environ[k] for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
                             if k in os.environ},
-                date_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+                load_average=_loadavg(), date_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+
+
+def _loadavg():
+    try:
+        return list(os.getloadavg())
+    except OSError:  # pragma: no cover
+        return None
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -396,8 +416,16 @@ def _sweep_job(T: float, value: float) -> dict:
         return dict(status=res.status.value, wall=time.perf_counter() - t0, pid=os.getpid())
 
 
-def _sweep_joblib(T, n_jobs):
+def _sweep_joblib(T, n_jobs, fresh=True):
+    """Wall time of the 6 jobs through joblib; ``fresh`` shuts the reusable loky pool down first, so the
+    time includes starting the workers (and their imports), as a new sweep does."""
     from joblib import Parallel, delayed
+    if fresh and n_jobs > 1:
+        try:
+            from joblib.externals.loky import get_reusable_executor
+            get_reusable_executor().shutdown(wait=True)
+        except Exception:  # noqa: BLE001 - best effort; then the pool may be warm
+            pass
     t0 = time.perf_counter()
     jobs = Parallel(n_jobs=n_jobs)(delayed(_sweep_job)(T, v) for v in SWEEP_VALUES)
     return time.perf_counter() - t0, jobs
@@ -436,14 +464,17 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
     method, note = "joblib", ""
     if prefer_cli and importlib.util.find_spec("fpirhc.sweep") is not None:
         try:
-            _log(f"sweep via python -m fpirhc.sweep, T={T}, n_jobs=2 (probe)")
-            _sweep_cli(T, 2)
+            _log("sweep: probing python -m fpirhc.sweep (T=0.02, n_jobs=2)")
+            _sweep_cli(0.02, 2)
             method = "fpirhc.sweep"
         except Exception as exc:  # noqa: BLE001 - fall back, and say why
             note = f"fpirhc.sweep failed, used joblib: {exc}"[:600]
-    else:
+    elif prefer_cli:
         note = "fpirhc.sweep not importable; joblib.Parallel over fpirhc.simulate"
+    else:
+        note = "joblib.Parallel over fpirhc.simulate (chosen: --quick or --sweep-joblib)"
     walls = {1: [], 2: []}
+    warm = []
     details = {}
     for n_jobs in (1, 2):
         for r in range(max(1, repeats)):
@@ -451,21 +482,26 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
             if method == "fpirhc.sweep":
                 w, det = _sweep_cli(T, n_jobs)
             else:
-                w, jobs = _sweep_joblib(T, n_jobs)
+                w, jobs = _sweep_joblib(T, n_jobs, fresh=True)
                 det = dict(job_walls=[j["wall"] for j in jobs], statuses=[j["status"] for j in jobs],
                            workers=len({j["pid"] for j in jobs}))
+                if n_jobs > 1:  # the same sweep again on the now-running pool
+                    warm.append(_sweep_joblib(T, n_jobs, fresh=False)[0])
             walls[n_jobs].append(w)
             details[n_jobs] = det
     w1, w2 = median(walls[1]), median(walls[2])
-    return dict(method=method, note=note, jobs=len(SWEEP_VALUES), param=SWEEP_PARAM, values=list(SWEEP_VALUES),
-                T=T, wall_1=w1, wall_2=w2, walls_1=walls[1], walls_2=walls[2], speedup=w1 / w2,
-                details={str(k): v for k, v in details.items()})
+    res = dict(method=method, note=note, jobs=len(SWEEP_VALUES), param=SWEEP_PARAM, values=list(SWEEP_VALUES),
+               T=T, wall_1=w1, wall_2=w2, walls_1=walls[1], walls_2=walls[2], speedup=w1 / w2,
+               details={str(k): v for k, v in details.items()})
+    if warm:  # joblib only: wall with the workers already started (not what a new sweep costs)
+        res.update(wall_2_warm=median(warm), walls_2_warm=warm, speedup_warm=w1 / median(warm))
+    return res
 
 
 # ---------------------------------------------------------------------------------------------------------
 # the whole run
 # ---------------------------------------------------------------------------------------------------------
-def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=True,
+def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=None,
         ipopt_tol=1e-8, closed_loop_T=None) -> dict:
     """Run the benchmark; returns the JSON-ready dict."""
     p = dict(QUICK if quick else FULL)
@@ -478,6 +514,7 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     if closed_loop_T:
         p["closed_loop_T"] = closed_loop_T
     t_start = time.perf_counter()
+    fingerprint = core_fingerprint()
     out = dict(schema=1, quick=bool(quick), settings=dict(p, iterations=PAPER_ITERATIONS,
                                                          jacobian_every=PAPER_JACOBIAN_EVERY, ipopt_tol=ipopt_tol),
                machine=machine_info(), horizon={}, ipopt={}, targets=dict(TARGETS))
@@ -522,7 +559,9 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     out["real_time_factor"] = cl["real_time_factor"]
     out["steps_per_second"] = cl["steps_per_second"]
     if sweep:
-        sw = bench_sweep(p["sweep_job_seconds"], 1 if quick else min(3, p["repeats"]), prefer_cli=sweep_cli)
+        # --quick measures through joblib (Hydra start-up would dominate its tiny jobs) unless asked otherwise
+        sw = bench_sweep(p["sweep_job_seconds"], 1 if quick else min(3, p["repeats"]),
+                         prefer_cli=sweep_cli if sweep_cli is not None else not quick)
         out["sweep"] = sw
         out["sweep_speedup"] = sw["speedup"]
     else:
@@ -530,6 +569,11 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
         out["sweep_speedup"] = None
     out["verdicts"] = _verdicts(out)
     out["total_time"] = time.perf_counter() - t_start
+    end_fp = core_fingerprint()
+    out["code"] = dict(fingerprint_start=fingerprint, fingerprint_end=end_fp, changed_during_run=end_fp != fingerprint)
+    out["machine"]["load_average_end"] = _loadavg()
+    if end_fp != fingerprint:
+        _log("WARNING: fpirhc sources changed during the run; the numbers mix code versions, run again")
     return _clean(out)
 
 
@@ -605,8 +649,9 @@ def _rows(out):
         tables.append(("sweep", ["status"], [[f"skipped: {sw.get('reason')}"]]))
     else:
         tables.append((f"sweep ({sw['jobs']} fig9 jobs, {sw['param']} varied, T={sw['T']} each, via {sw['method']})",
-                       ["wall n_jobs=1", "wall n_jobs=2", "speed-up"],
-                       [[_f(sw["wall_1"], " s"), _f(sw["wall_2"], " s"), _f(sw["speedup"], fmt="{:.2f}x")]]))
+                       ["wall n_jobs=1", "wall n_jobs=2", "speed-up", "n_jobs=2, workers warm", "speed-up warm"],
+                       [[_f(sw["wall_1"], " s"), _f(sw["wall_2"], " s"), _f(sw["speedup"], fmt="{:.2f}x"),
+                         _f(sw.get("wall_2_warm"), " s"), _f(sw.get("speedup_warm"), fmt="{:.2f}x")]]))
     vr = out["verdicts"]
     tables.append(("targets (issue 5)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))
@@ -617,18 +662,25 @@ def _machine_line(out):
     m = out["machine"]
     return (f"machine: {m['cpu_model']}, cpu_count={m['cpu_count']}, affinity={m['affinity_cores']}; "
             f"Python {m['python']}, numpy {m['numpy']}, casadi {m['casadi'] or 'absent'}, fpirhc {m['fpirhc']} "
-            f"({m['git_commit'] or 'no git'}); {m['date_utc']}" + ("; QUICK configuration" if out["quick"] else ""))
+            f"({m['git_commit'] or 'no git'}); {m['date_utc']}"
+            + (f"; load average {m['load_average'][0]:.2f} at start" if m.get("load_average") else "")
+            + (f", {m['load_average_end'][0]:.2f} at end" if m.get("load_average_end") else "")
+            + ("; QUICK configuration" if out["quick"] else ""))
 
 
 def to_markdown(out) -> str:
     lines = [_machine_line(out), ""]
     for title, hdr, rows in _rows(out):
-        lines += [f"**{title}**", "", "| " + " | ".join(map(str, hdr)) + " |", "|" + "---|" * len(hdr)]
-        lines += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
+        def cell(v):
+            return str(v).replace("|", "\\|")
+        lines += [f"**{title}**", "", "| " + " | ".join(map(cell, hdr)) + " |", "|" + "---|" * len(hdr)]
+        lines += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
         lines.append("")
     if out["sweep"].get("note"):
         lines.append(f"Sweep note: {out['sweep']['note']}")
         lines.append("")
+    if out.get("code", {}).get("changed_during_run"):
+        lines += ["**WARNING: fpirhc sources changed during the run; numbers mix code versions.**", ""]
     return "\n".join(lines)
 
 
@@ -645,6 +697,8 @@ def to_text(out) -> str:
         lines.append("")
     if out["sweep"].get("note"):
         lines.append(f"sweep note: {out['sweep']['note']}")
+    if out.get("code", {}).get("changed_during_run"):
+        lines.append("WARNING: fpirhc sources changed during the run; numbers mix code versions")
     lines.append(f"total benchmark time {out['total_time']:.1f} s")
     return "\n".join(lines)
 
@@ -678,14 +732,17 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt-tol", type=float, default=1e-8)
     ap.add_argument("--no-ipopt", action="store_true", help="skip the CasADi/IPOPT comparison")
     ap.add_argument("--no-sweep", action="store_true", help="skip the sweep scaling")
-    ap.add_argument("--sweep-joblib", action="store_true", help="measure the sweep with joblib even if fpirhc.sweep exists")
+    ap.add_argument("--sweep-joblib", action="store_const", const=False, dest="sweep_cli",
+                    help="measure the sweep with joblib even if fpirhc.sweep exists")
+    ap.add_argument("--sweep-cli", action="store_const", const=True, dest="sweep_cli",
+                    help="measure the sweep through python -m fpirhc.sweep (default except with --quick)")
     a = ap.parse_args(argv)
     if a.from_json:
         with open(a.from_json) as f:
             out = json.load(f)
     else:
         out = run(quick=a.quick, horizons=a.horizons, repeats=a.repeats, problems=a.problems,
-                  ipopt=not a.no_ipopt, sweep=not a.no_sweep, sweep_cli=not a.sweep_joblib,
+                  ipopt=not a.no_ipopt, sweep=not a.no_sweep, sweep_cli=a.sweep_cli,
                   ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T)
     if a.json:
         with open(a.json, "w") as f:

@@ -1,0 +1,196 @@
+"""The benchmark harness: runs in its tiny configuration, output schema and sanity (never its speed)."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fpirhc import _ipopt, bench
+from fpirhc.horizon import HorizonProblem
+
+
+def _pos(v):
+    return isinstance(v, (int, float)) and math.isfinite(v) and v > 0
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """One subprocess run of ``python -m fpirhc.bench --quick --json``: (json dict, stdout)."""
+    path = tmp_path_factory.mktemp("bench") / "bench.json"
+    out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--quick", "--json", str(path)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    with open(path) as f:
+        return json.load(f), out.stdout
+
+
+@pytest.mark.slow
+def test_quick_run_schema(quick):
+    data, stdout = quick
+    for key in ("ipopt_ratio", "real_time_factor", "steps_per_second", "machine", "horizon", "ipopt",
+                "closed_loop", "sweep", "sweep_speedup", "growth", "verdicts", "settings"):
+        assert key in data, key
+    m = data["machine"]
+    assert m["cpu_count"] >= 1 and 1 <= m["affinity_cores"] <= m["cpu_count"]
+    assert m["python"] and m["numpy"]
+    assert data["quick"] is True
+    assert sorted(data["horizon"], key=int) == ["6", "10"]
+    assert set(data["ipopt_ratio"]) == {"6", "10"}
+    assert "fpirhc per horizon" in stdout and "closed loop" in stdout
+
+
+@pytest.mark.slow
+def test_quick_run_horizon_numbers(quick):
+    data, _ = quick
+    for N, h in data["horizon"].items():
+        assert h["nx"] == 3 * 2 * (int(N) - 2)
+        for key in ("grad_time", "jacobian_full_time", "jacobian_coloured_time", "grad_before"):
+            assert _pos(h[key]), (N, key, h[key])
+        assert h["jacobian_full_evals"] == h["nx"]
+        assert 1 <= h["jacobian_coloured_evals"] <= h["nx"]
+        for p in h["problems"]:  # the recreated problem is the one the closed loop solved
+            assert p["reconstruction_error"] < 1e-9
+        for rule in ("transpose", "newton", "lm"):
+            r = h["rules"][rule]
+            assert len(r["statuses"]) == len(h["problems"])
+            if all(s != "error" for s in r["statuses"]):
+                assert _pos(r["time"]) and _pos(r["grad_after"]), (N, rule)
+        # lm at the paper's settings lowers |grad Psi| on these problems (a sanity check of the problems)
+        assert h["rules"]["lm"]["grad_after"] < h["grad_before"]
+
+
+@pytest.mark.slow
+def test_quick_run_closed_loop_and_sweep(quick):
+    data, _ = quick
+    cl = data["closed_loop"]
+    assert _pos(cl["wall"]) and cl["n_steps"] > 0
+    assert math.isclose(data["real_time_factor"], cl["T"] / cl["wall"], rel_tol=1e-9)
+    assert math.isclose(data["steps_per_second"], cl["n_steps"] / cl["wall"], rel_tol=1e-9)
+    assert cl["n_steps"] == round(cl["T"] / 1e-3) // (cl["horizon"] - 2) * (cl["horizon"] - 2)
+    sw = data["sweep"]
+    assert sw["jobs"] == 6 and sw["method"] in ("joblib", "fpirhc.sweep")
+    assert _pos(sw["wall_1"]) and _pos(sw["wall_2"])
+    assert math.isclose(data["sweep_speedup"], sw["wall_1"] / sw["wall_2"], rel_tol=1e-9)
+
+
+@pytest.mark.slow
+def test_quick_run_ipopt_part(quick):
+    data, _ = quick
+    ip = data["ipopt"]
+    if not _ipopt.available():
+        assert ip["skipped"] is True and "casadi" in ip["reason"]
+        assert all(v is None for v in data["ipopt_ratio"].values())
+        return
+    assert ip["skipped"] is False
+    for N, r in data["ipopt_ratio"].items():
+        e = ip[N]
+        assert _pos(e["time"]) and _pos(e["build_time"]) and _pos(e["fpirhc_matched_time"])
+        assert math.isclose(r, e["time"] / e["fpirhc_matched_time"], rel_tol=1e-9)
+        assert all(s == "Solve_Succeeded" for s in e["statuses"])
+        # IPOPT's solution makes grad Psi (nearly) vanish with lambda = +lam_g: CasADi's f + lam_g^T g
+        assert e["lambda_sign"] == [1]
+        assert e["grad"] < 1e-3 * data["horizon"][N]["grad_before"]
+        for p in e["problems"]:
+            assert p["residual_norm"] < 1e-6
+
+
+@pytest.mark.slow
+def test_quick_run_without_casadi_reports_ipopt_skipped(tmp_path):
+    """With casadi unimportable (a shim module that raises ImportError) the harness still runs."""
+    shim = tmp_path / "shim"
+    shim.mkdir()
+    (shim / "casadi.py").write_text("raise ImportError('casadi hidden by the test')\n")
+    path = tmp_path / "nocasadi.json"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(shim)] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))
+    out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--quick", "--horizons", "6", "--no-sweep",
+                          "--json", str(path)], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    data = json.loads(path.read_text())
+    assert data["machine"]["casadi"] is None
+    assert data["ipopt"]["skipped"] is True and "casadi not installed" in data["ipopt"]["reason"]
+    assert data["ipopt_ratio"] == {"6": None}
+    assert data["verdicts"]["ipopt_ratio_N6"] is None
+    assert _pos(data["real_time_factor"]) and _pos(data["horizon"]["6"]["rules"]["lm"]["time"])
+    assert data["sweep"]["skipped"] is True
+    assert "skipped: casadi not installed" in out.stdout
+
+
+def _problem(N=6):
+    problems, _ = bench.capture_problems(N, 2, 0.05)
+    return problems[-1]
+
+
+def test_capture_problems_match_the_recorded_run():
+    problems, meta = bench.capture_problems(6, 3, 0.05)
+    assert len(problems) == len(meta) >= 2
+    assert all(isinstance(p, HorizonProblem) and p.N == 6 for p in problems)
+    assert all(m["reconstruction_error"] < 1e-9 for m in meta)
+    assert len({m["horizon"] for m in meta}) == len(meta)
+
+
+def test_text_and_markdown_render_a_skipped_ipopt():
+    """The tables render from a minimal result with IPOPT and the sweep skipped (casadi-free path)."""
+    h = dict(nx=24, grad_before=1.0, grad_time=1e-4, jacobian_full_time=2e-4, jacobian_coloured_time=1e-4,
+             jacobian_coloured_evals=12, rules={r: dict(time=1e-3, grad_after=0.1) for r in ("transpose", "newton", "lm")})
+    out = dict(quick=True, machine=bench.machine_info(), horizon={"6": h}, ipopt=dict(skipped=True, reason="casadi not installed"),
+               growth=dict(N_from=6, N_to=6, exponents={"grad_time": None}),
+               closed_loop=dict(horizon=6, rule="transpose", iterations=21, n_steps=100, T=0.1, wall=0.2,
+                                steps_per_second=500.0, real_time_factor=0.5, extrapolated_wall_6s=12.0),
+               sweep=dict(skipped=True, reason="disabled"), targets=bench.TARGETS, total_time=1.0,
+               ipopt_ratio={"6": None}, real_time_factor=0.5, sweep_speedup=None)
+    out["verdicts"] = bench._verdicts(out)
+    assert out["verdicts"]["real_time_factor"] is False and out["verdicts"]["ipopt_ratio_N6"] is None
+    md = bench.to_markdown(out)
+    assert "skipped: casadi not installed" in md and md.count("\n|---") >= 3
+    assert "skipped" in bench.to_text(out)
+
+
+def test_update_markdown_replaces_only_between_markers(tmp_path):
+    p = tmp_path / "B.md"
+    p.write_text(f"head\n{bench.BEGIN}\nold\n{bench.END}\ntail\n")
+    out = json.loads(json.dumps(dict(quick=True, machine=bench.machine_info(), horizon={}, ipopt=dict(skipped=True, reason="x"),
+                                     growth=dict(N_from=6, N_to=6, exponents={}),
+                                     closed_loop=dict(horizon=6, rule="t", iterations=21, n_steps=1, T=0.1, wall=1.0,
+                                                      steps_per_second=1.0, real_time_factor=0.1,
+                                                      extrapolated_wall_6s=60.0),
+                                     sweep=dict(skipped=True, reason="x"), targets=bench.TARGETS,
+                                     verdicts={}, total_time=0.0)))
+    bench.update_markdown_file(p, out)
+    text = p.read_text()
+    assert text.startswith("head\n") and text.endswith("tail\n") and "old" not in text
+    assert "closed loop (fig9 preset)" in text
+
+
+casadi_only = pytest.mark.skipif(not _ipopt.available(), reason="casadi not installed (the [bench] extra)")
+
+
+@casadi_only
+def test_casadi_nlp_is_the_horizon_problem():
+    """Residuals and cost of the CasADi NLP equal HorizonProblem's at the initial guess and a random point."""
+    hp = _problem()
+    ip = _ipopt.IpoptHorizon(hp.plant, hp.costs, hp.N, hp.dt)
+    p = ip.parameters(hp)
+    rng = np.random.default_rng(0)
+    x0 = hp.initial_guess()
+    for x in (x0, x0 + rng.normal(scale=1e-3, size=x0.size)):
+        w = x[:ip.n_var]
+        np.testing.assert_allclose(np.asarray(ip.residual_fn(w, p)).ravel(), hp.residuals(x).ravel(),
+                                   rtol=1e-10, atol=1e-6)
+        assert math.isclose(float(ip.cost_fn(w, p)), float(hp.cost(x)), rel_tol=1e-10, abs_tol=1e-12)
+
+
+@casadi_only
+def test_ipopt_solution_zeroes_grad_psi_with_plus_sign():
+    hp = _problem()
+    ip = _ipopt.IpoptHorizon(hp.plant, hp.costs, hp.N, hp.dt)
+    sol = ip.solve(hp)
+    assert sol["success"], sol["status"]
+    g = ip.grad_at_solution(hp, sol)
+    g0 = float(np.linalg.norm(hp.grad(hp.initial_guess())))
+    assert g["sign"] == 1 and g["grad"] < 1e-6 * g0 < g["grad_minus"]
+    assert np.linalg.norm(hp.residuals(g["x"])) < 1e-6
