@@ -1,0 +1,223 @@
+"""fpirhc.store: run ids, atomic writes, commit marker, locks, readers and filters (fast, in-process)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+import fpirhc
+from fpirhc import store as st
+from fpirhc.config import apply_overrides, flatten
+from fpirhc.scenarios import SCENARIOS, scenario_config
+
+CONTRACT_RUN_COLUMNS = ["run_id", "status", "error", "traceback", "started", "finished", "pid", "host", "version",
+                        "git_commit"]
+
+
+@pytest.fixture(scope="module")
+def results():
+    """Two short real runs: fig9 (with horizons/eigenvalues) and free motion (no horizons)."""
+    a = fpirhc.simulate("fig9", T=0.03, **{"optimizer.iterations": 1})
+    b = fpirhc.simulate("free_coupled", T=0.03)
+    return a, b
+
+
+def _write(store, result, status=None, **kw):
+    rid = st.run_id(result.config)
+    with store.lock(rid):
+        store.write(rid, st.result_row(result.config, result, status=status or result.status.value, **kw),
+                    result.steps, result.horizons)
+    return rid
+
+
+def test_run_id_is_a_hash_of_the_resolved_config_only():
+    a = scenario_config("fig9", horizon=10, **{"optimizer.iterations": 5})
+    b = scenario_config("fig9", **{"optimizer.iterations": 5.0}, horizon=10)  # other order, other spelling
+    assert st.run_id(a) == st.run_id(b)
+    assert st.run_id(a) == st.run_id(flatten(a))
+    assert len(st.run_id(a)) == 16 and int(st.run_id(a), 16) >= 0
+    assert st.run_id(a) != st.run_id(apply_overrides(a, {"cost.alpha_c": 6}))
+    assert st.run_id(SCENARIOS["fig9"]) == st.run_id(scenario_config("fig9", horizon=6))  # default horizon
+    # independent reference: sha256 of the sorted JSON of the flat config
+    import hashlib
+    ref = hashlib.sha256(json.dumps(flatten(a), sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+    assert st.run_id(a) == ref
+    # stable across processes (no hash randomisation, no time or path)
+    code = "import fpirhc.store as s, fpirhc.scenarios as c; print(s.run_id(c.scenario_config('fig9', horizon=10, **{'optimizer.iterations': 5})))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONHASHSEED": "123"})
+    assert out.stdout.strip() == st.run_id(a)
+
+
+def test_resolve_store(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv(st.STORE_ENV, raising=False)
+    assert st.resolve_store() == tmp_path / "results"
+    monkeypatch.setenv(st.STORE_ENV, str(tmp_path / "env_store"))
+    assert st.resolve_store() == tmp_path / "env_store"
+    assert st.resolve_store("rel") == tmp_path / "rel"
+    assert not (tmp_path / "results").exists() and not (tmp_path / "env_store").exists()
+
+
+def test_round_trip_of_the_three_datasets(tmp_path, results):
+    a, b = results
+    store = st.Store(tmp_path / "s")
+    ra, rb = _write(store, a, overrides=["T=0.03"]), _write(store, b)
+    assert sorted(p.name for p in (tmp_path / "s" / "runs").iterdir()) == sorted([f"{ra}.parquet", f"{rb}.parquet"])
+    runs = store.runs()
+    assert len(runs) == 2 and set(runs.run_id) == {ra, rb}
+    for c in CONTRACT_RUN_COLUMNS + list(flatten(a.config)):
+        assert c in runs.columns, c
+    summary_keys = [k for k in a.summary if k not in ("status", "message")]
+    for k in summary_keys:
+        assert k in runs.columns, k
+    row = runs.set_index("run_id").loc[ra]
+    assert row["status"] == "ok" and row["scenario"] == "fig9" and row["optimizer.iterations"] == 1
+    assert row["rms_error"] == pytest.approx(a.summary["rms_error"])
+    assert row["plant.m"] == (1.0, 2.0)
+    assert row["pid"] == os.getpid() and row["version"] == fpirhc.__version__
+    assert row["overrides"] == "T=0.03"
+    assert isinstance(row["started"], pd.Timestamp) and row["finished"] >= row["started"]
+
+    steps = store.steps(run_ids=[ra])
+    assert list(steps.columns) == ["run_id"] + list(a.steps.columns)
+    pd.testing.assert_frame_equal(steps.drop(columns="run_id"), a.steps, check_dtype=False)
+    hz = store.horizons(run_ids=ra)
+    assert len(hz) == len(a.horizons) > 0
+    for col in ("F_opt", "lambda_opt", "eigenvalues"):
+        assert pq.read_schema(store.file("horizons", ra)).field(col).type == pa.list_(pa.float64())
+        for got, want in zip(hz[col], a.horizons[col]):
+            assert isinstance(got, np.ndarray)
+            np.testing.assert_array_equal(got, want)
+    assert store.horizons(run_ids=[rb]).shape[0] == 0        # free motion: an empty table, still a file
+    assert store.is_complete(ra) and store.is_complete(rb)
+    assert len(store.steps()) == len(a.steps) + len(b.steps)
+
+
+def test_filters(tmp_path, results):
+    a, b = results
+    store = st.Store(tmp_path)
+    ra, rb = _write(store, a), _write(store, b)
+    assert store.runs(scenario="fig9").run_id.tolist() == [ra]
+    assert set(store.runs(scenario=["fig9", "free_coupled"]).run_id) == {ra, rb}
+    assert store.runs(where={"optimizer.iterations": 1, "controller": "rhc"}).run_id.tolist() == [ra]
+    assert store.runs(where={"plant.model_error": False}).run_id.tolist() == [rb]
+    assert store.runs(where={"plant.m": (1.0, 2.0)}).shape[0] == 2
+    assert len(store.steps(scenario="free_coupled")) == len(b.steps)
+    assert set(store.horizons(where={"controller": "rhc"}).run_id) == {ra}
+    assert len(st.read_runs(tmp_path, status="ok")) == 2
+    with pytest.raises(KeyError, match="scenaro.*did you mean 'scenario'"):
+        store.runs(scenaro="fig9")
+
+
+def test_empty_or_missing_store_reads_empty(tmp_path):
+    store = st.Store(tmp_path / "nothing")
+    assert store.runs().empty and "run_id" in store.runs().columns
+    assert store.steps().empty and store.horizons().empty
+    assert not (tmp_path / "nothing").exists()
+
+
+def test_unreadable_and_temp_files_are_skipped(tmp_path, results):
+    a, _ = results
+    store = st.Store(tmp_path)
+    ra = _write(store, a)
+    (tmp_path / "runs" / "broken.parquet").write_bytes(b"PAR1 not really")
+    (tmp_path / "runs" / f".{ra}.parquet.999.tmp").write_bytes(b"half")
+    with pytest.warns(UserWarning, match="broken.parquet"):
+        runs = store.runs()
+    assert runs.run_id.tolist() == [ra]
+
+
+def test_runs_row_is_the_commit_marker(tmp_path, results):
+    a, _ = results
+    store = st.Store(tmp_path)
+    ra = _write(store, a)
+    store.uncommit(ra)  # a run whose runs row was never written (killed between files)
+    assert store.runs().empty and store.steps().empty and not store.is_complete(ra)
+    assert store.file("steps", ra).exists()
+
+
+def test_write_is_atomic_under_kill(tmp_path, results):
+    """A writer killed mid-file leaves only a hidden temp file without a footer; a rewrite cleans it."""
+    a, _ = results
+    rid = st.run_id(a.config)
+    code = f"""
+import fpirhc, fpirhc.store as st
+r = fpirhc.simulate("fig9", T=0.03, **{{"optimizer.iterations": 1}})
+s = st.Store({str(tmp_path)!r})
+with s.lock({rid!r}):
+    s.write({rid!r}, st.result_row(r.config, r, status="ok"), r.steps, r.horizons)
+"""
+    p = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, st.WRITE_DELAY_ENV: "30"})
+    try:
+        import time
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            tmps = list((tmp_path / "steps").glob(".*.tmp")) if (tmp_path / "steps").exists() else []
+            if tmps and tmps[0].stat().st_size > 0:
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("the writer never started writing")
+        p.kill()
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert store_listing(tmp_path)["steps"] == []           # no final-named steps file
+    with pytest.raises(Exception):
+        pq.read_table(tmps[0])                              # the partial file is not readable
+    store = st.Store(tmp_path)
+    assert store.runs().empty and not store.is_complete(rid)
+    _write(store, a)                                        # the stale lock (dead pid) is taken over
+    assert store.is_complete(rid)
+    assert not list(tmp_path.rglob("*.tmp")) and not list((tmp_path / "locks").iterdir())
+
+
+def store_listing(path):
+    return {ds: sorted(p.name for p in (path / ds).glob("*.parquet")) if (path / ds).exists() else []
+            for ds in st.DATASETS}
+
+
+def test_lock_excludes_a_second_writer_and_takes_over_stale_locks(tmp_path):
+    store = st.Store(tmp_path)
+    with store.lock("abc"):
+        with pytest.raises(st.LockHeld, match="being computed by pid"):
+            with store.lock("abc"):
+                pass
+    assert not (tmp_path / "locks" / "abc.lock").exists()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    import socket
+    (tmp_path / "locks" / "abc.lock").write_text(json.dumps({"pid": int(dead.stdout), "host": socket.gethostname()}))
+    with store.lock("abc"):
+        assert json.loads((tmp_path / "locks" / "abc.lock").read_text())["pid"] == os.getpid()
+    (tmp_path / "locks" / "abc.lock").write_text(json.dumps({"pid": 1, "host": "another-host"}))
+    with pytest.raises(st.LockHeld):
+        with store.lock("abc"):
+            pass
+    with store.lock("abc", force=True):
+        pass
+
+
+def test_failed_row_and_is_complete(tmp_path, results):
+    a, _ = results
+    store = st.Store(tmp_path)
+    rid = st.run_id(a.config)
+    with store.lock(rid):
+        store.write(rid, st.result_row(a.config, None, status="failed", error="RuntimeError: x",
+                                       traceback="Traceback ...\nRuntimeError: x"))
+    runs = store.runs()
+    assert runs.status.tolist() == ["failed"] and runs.traceback.iloc[0].endswith("RuntimeError: x")
+    assert "rms_error" not in runs.columns
+    assert not store.is_complete(rid)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert store.steps().empty
