@@ -62,9 +62,13 @@ class Frames:
     horizons: Optional[pd.DataFrame] = None
 
     def run(self, run_id: str) -> tuple[pd.DataFrame, pd.DataFrame]:
-        """(steps, horizons) of one run."""
+        """(steps, horizons) of one run (columns another run recorded and this one did not are dropped)."""
         s = self.steps[self.steps["run_id"] == run_id] if self.steps is not None else None
         h = self.horizons[self.horizons["run_id"] == run_id] if self.horizons is not None else None
+        if s is not None:
+            s = s.dropna(axis=1, how="all").reset_index(drop=True)
+        if h is not None:
+            h = h.reset_index(drop=True)
         return s, h
 
 
