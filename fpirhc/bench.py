@@ -736,7 +736,16 @@ def main(argv=None) -> int:
                     help="measure the sweep with joblib even if fpirhc.sweep exists")
     ap.add_argument("--sweep-cli", action="store_const", const=True, dest="sweep_cli",
                     help="measure the sweep through python -m fpirhc.sweep (default except with --quick)")
+    ap.add_argument("--blas-threads", type=int, metavar="N",
+                    help="re-run with OPENBLAS/OMP/MKL_NUM_THREADS=N (BLAS threads must be set before numpy loads)")
     a = ap.parse_args(argv)
+    if a.blas_threads is not None:
+        names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+        if any(os.environ.get(k) != str(a.blas_threads) for k in names):
+            env = dict(os.environ, **{k: str(a.blas_threads) for k in names})
+            args = list(sys.argv[1:] if argv is None else argv)
+            sys.stdout.flush()
+            os.execve(sys.executable, [sys.executable, "-m", "fpirhc.bench"] + args, env)
     if a.from_json:
         with open(a.from_json) as f:
             out = json.load(f)
