@@ -134,9 +134,10 @@ class ClosedLoop:
                     sol = self.optimizer.solve(hp)
                     x = sol.x
                     _, F_opt, lam = hp.split(x)
-                    track = hp.points(x) if target == "optimized" else hp.estimate(F_opt)
-                q_opt = hp.points(x) if sol is not None else np.full((N, D), np.nan)
-                q_est = hp.estimate(F_opt) if sol is not None else np.full((N, D), np.nan)
+                    q_opt, q_est = hp.points(x), hp.estimate(F_opt)
+                    track = q_opt if target == "optimized" else q_est
+                if sol is None:
+                    q_opt = q_est = np.full((N, D), np.nan)
                 diffs = hp.differences(track)  # (K, n+1, D)
                 hrows.append(dict(
                     horizon=h, t=k0 * dt,

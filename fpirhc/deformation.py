@@ -15,6 +15,7 @@ Two scalar functions are used: ``atanh(tanh(x + D) / 2)`` for the horizon optimi
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -39,7 +40,7 @@ def fixed_point(F: Callable[[float], float], x0: float = 0.0, tol: float = 1e-15
 
 def tanh_map(D: float = 0.3) -> Callable:
     """F(x) = atanh(tanh(x + D) / 2): contractive (0 < F' <= 1/2), |F| < atanh(1/2)."""
-    return lambda x: np.arctanh(np.tanh(x + D) / 2.0)
+    return lambda x: math.atanh(math.tanh(x + D) / 2.0)
 
 
 def linear_map(D: float = 0.3) -> Callable:
@@ -76,8 +77,9 @@ class Deformation:
     def correction(self, h) -> np.ndarray:
         """``[F(x* + A |h|) - x*] h / (|h| + eps)`` with |h| the Euclidean norm of h."""
         h = np.asarray(h, float)
-        nh = float(np.sqrt(np.dot(h.ravel(), h.ravel())))
-        return (self.F(self.x_star + self.A * nh) - self.x_star) * h / (nh + self.eps)
+        hr = h.ravel()
+        nh = math.sqrt(float(hr @ hr))
+        return ((self.F(self.x_star + self.A * nh) - self.x_star) / (nh + self.eps)) * h
 
     def step(self, u, h):
         """The next deformed value given the current one ``u`` and response error ``h``."""

@@ -26,6 +26,7 @@ from math import comb
 
 import numpy as np
 
+from ._kernels import make_grad_kernel
 from .costs import HorizonCosts
 from .plant import Plant
 
@@ -59,9 +60,12 @@ class HorizonProblem:
         Grid spacing.
     costs : HorizonCosts
         C, T and P.
+    backend : {'auto', 'numpy'}
+        'auto' evaluates :meth:`grad` with the compiled kernel of :mod:`fpirhc._kernels` where one
+        exists for this plant (numba installed); 'numpy' always uses the reference implementation.
     """
 
-    def __init__(self, plant: Plant, z0, nominal, dt: float, costs: HorizonCosts):
+    def __init__(self, plant: Plant, z0, nominal, dt: float, costs: HorizonCosts, backend: str = "auto"):
         self.plant = plant
         self.costs = costs
         self.dt = float(dt)
@@ -83,6 +87,10 @@ class HorizonProblem:
         # fixed points from the state: P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain)
         self.fixed = np.array([sum(comb(s, m) * self.dt ** m * z0[m] for m in range(s + 1)) for s in range(n)])
         self._window = np.arange(K)[:, None] + np.arange(n + 1)[None, :]  # (K, n+1) point index i+s
+        if backend not in ("auto", "numpy"):
+            raise ValueError(f"backend={backend!r} unknown; allowed: auto, numpy")
+        self._grad_kernel = make_grad_kernel(self) if backend == "auto" else None
+        self.backend = "numba" if self._grad_kernel is not None else "numpy"
 
     # ---- layout -------------------------------------------------------------------------------
     def split(self, x):
@@ -149,6 +157,12 @@ class HorizonProblem:
 
     def grad(self, x):
         """Analytic grad Psi, shape (..., nx), in the layout of :meth:`split`."""
+        if self._grad_kernel is not None:
+            return self._grad_kernel(x)
+        return self.grad_reference(x)
+
+    def grad_reference(self, x):
+        """grad Psi by the vectorised numpy formulas (the reference the compiled kernel is tested against)."""
         x = np.asarray(x, float)
         q, F, lam = self.split(x)
         n, K = self.n, self.K

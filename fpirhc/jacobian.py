@@ -12,6 +12,8 @@ The step actually taken is ``(x + dx) - x`` as represented in floating point, no
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 __all__ = ["JACOBIAN_MODES", "forward_difference", "coloring", "jtj_eigenvalues"]
@@ -19,6 +21,7 @@ __all__ = ["JACOBIAN_MODES", "forward_difference", "coloring", "jtj_eigenvalues"
 JACOBIAN_MODES = ("full", "coloured", "auto")
 
 
+@lru_cache(maxsize=64)
 def coloring(D: int, K: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Colour of each of the 3 D K variables and the sparsity pattern (nx, nx) of J.
 
@@ -30,6 +33,8 @@ def coloring(D: int, K: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     width = 2 * n + 1
     colour = np.unique(group * width + idx % width, return_inverse=True)[1]  # compact: 3 D min(K, 2n+1)
     pattern = np.abs(idx[:, None] - idx[None, :]) <= n
+    colour.flags.writeable = False  # cached: shared by every call
+    pattern.flags.writeable = False
     return colour, pattern
 
 

@@ -15,10 +15,12 @@ stops with status ``nonfinite`` and returns the last finite iterate.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._kernels import make_solver_kernel
 from .deformation import Deformation
 from .horizon import HorizonProblem
 from .jacobian import JACOBIAN_MODES, forward_difference, jtj_eigenvalues
@@ -108,8 +110,9 @@ class HorizonSolution:
 class HorizonOptimizer:
     """Solves :class:`~fpirhc.horizon.HorizonProblem` instances with one step rule."""
 
-    def __init__(self, settings: OptimizerSettings = OptimizerSettings()):
+    def __init__(self, settings: OptimizerSettings = OptimizerSettings(), compiled: bool = True):
         self.settings = settings
+        self.compiled = compiled  # use the fused loop of fpirhc._kernels where the problem has one
         self.deformation = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
 
     def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:
@@ -119,19 +122,34 @@ class HorizonOptimizer:
         so floating-point warnings are silenced here.
         """
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            return self._solve(problem, x0)
+            kernel = make_solver_kernel(problem, self.settings, self.deformation) if self.compiled else None
+            if kernel is None:
+                return self._solve(problem, x0)
+            x, g, gnorm0, gnorm, done, status, J, evals = kernel(problem.initial_guess() if x0 is None else x0)
+            return self._solution(problem, x, g, gnorm0, gnorm, done,
+                                  HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J, evals)
+
+    def _solution(self, problem, x, g, gnorm0, gnorm, done, status, J, evals) -> HorizonSolution:
+        eig = jtj_eigenvalues(J) if (J is not None and self.settings.record_eigenvalues) else None
+        message = f"non-finite gradient at step {done}" if status is HorizonStatus.NONFINITE else ""
+        return HorizonSolution(
+            x=x, grad_before=gnorm0, grad_after=gnorm, iterations=done,
+            residual_norm=_norm(problem.split(g)[2]),  # the lambda block of grad Psi is c
+            cost=float(problem.cost(x)), status=status, jacobian=J, eigenvalues=eig, grad_evals=evals,
+            message=message)
 
     def _solve(self, problem: HorizonProblem, x0) -> HorizonSolution:
         s = self.settings
         x = problem.initial_guess() if x0 is None else np.array(x0, float)
         g = problem.grad(x)
-        gnorm0 = gnorm = float(np.linalg.norm(g))
+        gnorm0 = gnorm = _norm(g)
         evals = 1
         J = None
         r_def = np.zeros_like(x)
         mu = None
-        status, message, done = HorizonStatus.DONE, "", 0
+        status, done = HorizonStatus.DONE, 0
         structure = (problem.D, problem.K, problem.n)
+        eye = np.eye(x.size) if s.rule == "lm" else None
         for it in range(s.iterations):
             if it % s.jacobian_every == 0:
                 J, ne = forward_difference(problem.grad, x, s.dx, g0=g, mode=s.jacobian, structure=structure)
@@ -146,15 +164,15 @@ class HorizonOptimizer:
                 r_def = self.deformation.step(r_def, g)
                 x_new = x + np.linalg.lstsq(J, r_def - g, rcond=None)[0]
             else:  # lm
-                step = np.linalg.solve(JtJ + mu * np.eye(x.size), J.T @ g)
+                step = np.linalg.solve(JtJ + mu * eye, J.T @ g)
                 x_new = x - step
             g_new = problem.grad(x_new)
             evals += 1
             done = it + 1
-            if not np.all(np.isfinite(g_new)):
-                status, message = HorizonStatus.NONFINITE, f"non-finite gradient at step {it + 1}"
+            gnorm_new = _norm(g_new)  # non-finite iff some entry is inf or nan
+            if not math.isfinite(gnorm_new):
+                status = HorizonStatus.NONFINITE
                 break
-            gnorm_new = float(np.linalg.norm(g_new))
             if s.rule == "lm":
                 if gnorm_new < gnorm:
                     mu /= 3.0
@@ -162,11 +180,13 @@ class HorizonOptimizer:
                     mu *= 4.0
                     continue
             x, g, gnorm = x_new, g_new, gnorm_new
-        eig = jtj_eigenvalues(J) if (J is not None and s.record_eigenvalues) else None
-        return HorizonSolution(
-            x=x, grad_before=gnorm0, grad_after=gnorm, iterations=done,
-            residual_norm=float(np.linalg.norm(problem.residuals(x))), cost=float(problem.cost(x)),
-            status=status, jacobian=J, eigenvalues=eig, grad_evals=evals, message=message)
+        return self._solution(problem, x, g, gnorm0, gnorm, done, status, J, evals)
+
+
+def _norm(v) -> float:
+    """Euclidean norm of a flat array (inf or nan when any entry is)."""
+    v = v.ravel()
+    return math.sqrt(float(v @ v))
 
 
 def solve_horizon(problem: HorizonProblem, settings: OptimizerSettings = OptimizerSettings(), x0=None) -> HorizonSolution:

@@ -151,6 +151,9 @@ class VanDerPolChain(_ControlAffine):
         self._L0 = np.asarray(params.L0, float)
         self._b = np.asarray(params.b, float)
         self._a2 = np.asarray(params.a, float) ** 2
+        from ._kernels import make_response_kernel  # late: _kernels refers back to this class
+
+        self._response_one = make_response_kernel(self)
 
     def __repr__(self):
         return f"{type(self).__name__}({self.params})"
@@ -166,6 +169,8 @@ class VanDerPolChain(_ControlAffine):
 
     def response(self, z, F):
         z = np.asarray(z, float)
+        if z.ndim == 2 and self._response_one is not None:  # one state: the compiled kernel
+            return self._response_one(z, F)
         q, v = z[..., 0, :], z[..., 1, :]
         y = q - self._L0
         force = -self._k * y - self._b * (y * y - self._a2) * v + F
@@ -201,6 +206,10 @@ class VanDerPolChain(_ControlAffine):
         dr_dz[..., idx, 1, idx] = -self._b * (y * y - self._a2) / self._m
         dr_dF = np.broadcast_to(eye / self._m[:, None], shape + (D, D))
         return dr_dz, dr_dF
+
+    def force(self, z, r):
+        """F = m (r - f(z, 0)): exact here because dr/dF = diag(1/m) does not depend on the state."""
+        return self._m * (np.asarray(r, float) - self.response(z, np.zeros(np.shape(r))))
 
 
 def CoupledVanDerPol(params: VanDerPolParams = TABLE1_EXACT) -> VanDerPolChain:

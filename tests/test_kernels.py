@@ -1,0 +1,74 @@
+"""Compiled kernels against the numpy reference (they must be transcriptions, to round-off)."""
+import numpy as np
+import pytest
+
+from fpirhc import _kernels
+from fpirhc.costs import HorizonCosts
+from fpirhc.horizon import HorizonProblem
+from fpirhc.optimizer import STEP_RULES, HorizonOptimizer, OptimizerSettings
+from fpirhc.plant import (TABLE1_EXACT, CoupledVanDerPol, VanDerPol, VanDerPolChain, VanDerPolParams,
+                          approximate_params, free_motion)
+
+pytestmark = pytest.mark.skipif(not _kernels.enabled(), reason="numba not installed or FPIRHC_NUMBA=0")
+
+COSTS = {
+    "fig9": HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1),
+    "mid": HorizonCosts.from_params(1e-1, 6, 2e-1, 8, 1.0, 6, 1e1, 0.1),
+    "untamed": HorizonCosts.from_params(3e-1, 3, 3e-1, 4, 2.0, 2, 1.0, 0.1, tamed=False),
+}
+PLANTS = {
+    "coupled": CoupledVanDerPol(approximate_params(TABLE1_EXACT)),
+    "single": VanDerPol(),
+    "chain3": VanDerPolChain(VanDerPolParams(m=(1, 2, 1.5), k=(10, 15, 12), L0=(-5, 3, 11), b=(1.2, 1.3, 1.1),
+                                             a=(.4, .5, .3))),
+}
+
+
+@pytest.mark.parametrize("cost", COSTS)
+@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("N", [4, 6, 20])
+def test_grad_kernel_equals_reference(plant, cost, N):
+    p = PLANTS[plant]
+    rng = np.random.default_rng(N)
+    hp = HorizonProblem(p, rng.normal(size=(2, p.dof)), rng.normal(size=(N, p.dof)), 1e-2, COSTS[cost])
+    assert hp.backend == "numba"
+    X = hp.initial_guess() + 0.1 * rng.normal(size=(5, hp.nx))
+    ref = hp.grad_reference(X)
+    np.testing.assert_allclose(hp.grad(X), ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    np.testing.assert_allclose(hp.grad(X[0]), ref[0], rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+def test_response_kernel_equals_reference():
+    p = PLANTS["chain3"]
+    z = np.random.default_rng(0).normal(size=(2, 3))
+    F = np.array([0.1, -2.0, 3.0])
+    batched = p.response(z[None], F[None])[0]  # the numpy path (batched input)
+    np.testing.assert_allclose(p.response(z, F), batched, rtol=1e-14)
+
+
+def test_numpy_backend_and_env_switch(monkeypatch):
+    p = PLANTS["coupled"]
+    hp = HorizonProblem(p, np.zeros((2, 2)), np.ones((6, 2)), 1e-3, COSTS["fig9"], backend="numpy")
+    assert hp.backend == "numpy"
+    monkeypatch.setenv("FPIRHC_NUMBA", "0")
+    assert HorizonProblem(p, np.zeros((2, 2)), np.ones((6, 2)), 1e-3, COSTS["fig9"]).backend == "numpy"
+
+
+@pytest.mark.parametrize("rule", STEP_RULES)
+@pytest.mark.parametrize("jacobian", ["full", "coloured"])
+@pytest.mark.parametrize("N", [6, 12])
+def test_fused_solver_equals_python_loop(rule, jacobian, N):
+    exact = CoupledVanDerPol(TABLE1_EXACT)
+    _, Z, _ = free_motion(exact, T=1.0)
+    z0 = Z[700].copy()
+    z0[0] += 0.01
+    hp = HorizonProblem(PLANTS["coupled"], z0, Z[700:700 + N, 0], 1e-3, COSTS["mid"])
+    s = OptimizerSettings(rule=rule, iterations=12, jacobian_every=5, jacobian=jacobian)
+    a = HorizonOptimizer(s, compiled=True).solve(hp)
+    b = HorizonOptimizer(s, compiled=False).solve(hp)
+    assert (a.status, a.iterations, a.grad_evals) == (b.status, b.iterations, b.grad_evals)
+    assert a.grad_before == pytest.approx(b.grad_before, rel=1e-12)
+    # forward differences at dx = 1e-10 amplify round-off differences; the iterates still agree closely
+    assert a.grad_after == pytest.approx(b.grad_after, rel=1e-5)
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-6, atol=1e-8 * np.abs(b.x).max())
+    np.testing.assert_allclose(a.eigenvalues, b.eigenvalues, rtol=1e-5, atol=1e-6 * b.eigenvalues.max())
