@@ -1,0 +1,367 @@
+"""fpirhc.sweep: config composition (in-process) and real multiruns in subprocesses (slow)."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from fpirhc import _hydra
+from fpirhc import store as st
+from fpirhc.config import SimulationConfig, apply_overrides, flatten, register_configs
+from fpirhc.scenarios import SCENARIOS
+from fpirhc.sweep import SweepError, prepare
+
+REPO = Path(__file__).resolve().parent.parent
+# short jobs: fig9 preset, one internal step, a fraction of a second of simulated time
+QUICK = ["scenario=fig9", "T=0.1", "optimizer.iterations=1"]
+ENV = {**os.environ, "FPIRHC_NUMBA": "0", "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+ENV.pop(st.STORE_ENV, None)
+
+
+# ------------------------------------------------------------------------------------------ composition
+@pytest.fixture()
+def hydra_compose():
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(_hydra.conf_dir()), version_base="1.3"):
+        yield lambda *o: compose("config", overrides=list(o))
+    GlobalHydra.instance().clear()
+
+
+def test_conf_and_sweeps_are_the_repo_root_folders():
+    assert _hydra.conf_dir() == REPO / "conf"
+    assert _hydra.sweeps_dir() == REPO / "sweeps"
+
+
+def test_one_scenario_yaml_per_preset_and_it_composes_to_exactly_the_preset(hydra_compose):
+    files = sorted(p.stem for p in (REPO / "conf" / "scenario").glob("*.yaml"))
+    assert files == sorted(SCENARIOS)
+    for name in SCENARIOS:
+        assert _hydra.job_config(hydra_compose(f"scenario={name}")) == SCENARIOS[name], name
+    assert _hydra.job_config(hydra_compose()) == SCENARIOS["fig9"]  # default scenario, horizon 6
+    assert SCENARIOS["fig9"].horizon == 6
+
+
+def test_user_overrides_apply_on_top_of_the_preset_and_only_the_keys_set(hydra_compose):
+    cfg = _hydra.job_config(hydra_compose("scenario=fig4", "cost.alpha_c=8", "+horizon=10", "T=0.5",
+                                          "optimizer.iterations=3", "q0_offset=[0.01,0]"))
+    want = apply_overrides(SCENARIOS["fig4"], {"cost.alpha_c": 8, "horizon": 10, "T": 0.5,
+                                               "optimizer.iterations": 3, "q0_offset": [0.01, 0.0]})
+    assert cfg == want
+    assert cfg.cost.A_c == SCENARIOS["fig4"].cost.A_c == 1e-2 and cfg.cost.B_u == 0  # fig4's, not fig9's
+    assert cfg.tracking == SCENARIOS["fig4"].tracking
+    assert _hydra.job_config(hydra_compose("++horizon=20")).horizon == 20
+
+
+def test_group_options_change_only_their_keys(hydra_compose):
+    fig9 = SCENARIOS["fig9"]
+    assert _hydra.job_config(hydra_compose("plant=decoupled")) == apply_overrides(fig9, {"plant.k12": 0.0})
+    assert _hydra.job_config(hydra_compose("cost=untamed")) == apply_overrides(fig9, {"cost.tamed": False})
+    assert _hydra.job_config(hydra_compose("optimizer=newton", "scenario=fig5")) == \
+        apply_overrides(SCENARIOS["fig5"], {"optimizer.rule": "newton"})
+    assert _hydra.job_config(hydra_compose("tracking=nonadaptive")).tracking.adaptive is False
+    # every shipped option composes and validates on every scenario-independent basis
+    for g in ("plant", "cost", "optimizer", "tracking"):
+        for p in (REPO / "conf" / g).glob("*.yaml"):
+            _hydra.job_config(hydra_compose(f"{g}={p.stem}"))
+
+
+def test_schema_mirrors_simulation_config_without_horizon(hydra_compose):
+    cfg = hydra_compose()
+    keys = {k for k in flatten_schema(cfg)}
+    sim = set(flatten(SimulationConfig())) - {"horizon"}
+    assert keys == sim | set(_hydra.RUNNER_KEYS)
+    assert "horizon" not in cfg
+
+
+def flatten_schema(cfg):
+    from omegaconf import OmegaConf
+    d = OmegaConf.to_container(cfg)
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+        else:
+            out[k] = v
+    return out
+
+
+def test_default_launcher_is_joblib_with_two_jobs():
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(_hydra.conf_dir()), version_base="1.3"):
+        cfg = compose("config", return_hydra_config=True)
+    GlobalHydra.instance().clear()
+    assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
+    assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and cfg.hydra.job.chdir is False
+
+
+def test_prepare_expands_the_grid_like_hydra():
+    args, jobs = prepare(["+horizon=6,10,20", "optimizer.iterations=1,21", "cost.alpha_c=6,8", "T=0.5"])
+    assert len(jobs) == 12 and [j.num for j in jobs] == list(range(12))
+    assert {(j.config.horizon, j.config.optimizer.iterations, j.config.cost.alpha_c) for j in jobs} == \
+        {(h, i, a) for h in (6, 10, 20) for i in (1, 21) for a in (6.0, 8.0)}
+    assert all(j.config.T == 0.5 and j.run_id == st.run_id(j.config) for j in jobs)
+    assert len({j.run_id for j in jobs}) == 12
+    _, jobs = prepare(["horizon=8"])  # plain horizon= is accepted too
+    assert jobs[0].config.horizon == 8
+
+
+def test_named_sweeps():
+    _, jobs = prepare(["sweep=paper", "T=0.5"])
+    assert [j.config.scenario for j in jobs] == list(SCENARIOS)
+    for j in jobs:
+        assert j.config == apply_overrides(SCENARIOS[j.config.scenario], {"T": 0.5})
+    _, jobs = prepare(["sweep=horizon_iterations"])
+    assert len(jobs) == 27
+    assert {(j.config.horizon, j.config.optimizer.iterations, j.config.optimizer.rule) for j in jobs} == \
+        {(h, i, r) for h in (6, 10, 20) for i in (1, 21, 100) for r in ("transpose", "newton", "lm")}
+    _, jobs = prepare(["sweep=cost_shape"])
+    assert len(jobs) == 9 and all(j.config.cost.A_t == j.config.cost.A_c for j in jobs)
+    assert {(j.config.cost.A_c, j.config.cost.alpha_t) for j in jobs} == \
+        {(a, e) for a in (1e-3, 1e-2, 1e-1) for e in (4.0, 6.0, 8.0)}
+    _, jobs = prepare(["sweep=horizon_iterations", "+horizon=6"])  # the user's key wins over the sweep's
+    assert len(jobs) == 9 and {j.config.horizon for j in jobs} == {6}
+
+
+BAD = [  # (arguments, text the one-line message must contain)
+    (["stor=x"], "'stor' (did you mean 'store'?)"),
+    (["cost.alpah_c=6"], "'cost.alpah_c' (did you mean 'cost.alpha_c'?)"),
+    (["optimizer.iterations=abc"], "optimizer.iterations must be an integer"),
+    (["T=abc"], "T must be a number"),
+    (["+horizon=6,3"], "horizon=3 too short; allowed: an integer >= 4"),
+    (["dt=0"], "dt=0.0 must be > 0"),
+    (["T=-1"], "T=-1.0 must be > 0"),
+    (["scenario=fig99"], "scenario='fig99' unknown; allowed: free_decoupled"),
+    (["plant=foo"], "plant='foo' unknown; allowed: coupled_vdp"),
+    (["plant.name=foo"], "plant.name='foo' unknown; allowed: coupled_vdp, vdp_chain, vdp"),
+    (["sweep=nope"], "sweep='nope' unknown; allowed: cost_shape, horizon_iterations, paper"),
+    (["force=maybe"], "force='maybe' must be true or false"),
+]
+
+
+@pytest.mark.parametrize("args,msg", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_prepare_rejects_bad_input_in_one_line(args, msg):
+    with pytest.raises(SweepError) as e:
+        prepare(args)
+    assert msg in str(e.value) and "\n" not in str(e.value)
+
+
+# ------------------------------------------------------------------------------------------ subprocesses
+def sweep(cwd, *args, env=None, timeout=240):
+    t0 = time.time()
+    p = subprocess.run([sys.executable, "-m", "fpirhc.sweep", *args], cwd=cwd, capture_output=True, text=True,
+                       env={**ENV, **(env or {})}, timeout=timeout)
+    p.wall = time.time() - t0
+    return p
+
+
+def listing(path: Path):
+    """Every file under path with its size and mtime (to show a store was not touched)."""
+    if not path.exists():
+        return None
+    return sorted((str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns) for p in path.rglob("*"))
+
+
+@pytest.fixture(scope="module")
+def horizon_sweep(tmp_path_factory):
+    """python -m fpirhc.sweep +horizon=6,10,20 (joblib, 2 workers) into <cwd>/results."""
+    cwd = tmp_path_factory.mktemp("sweep")
+    p = sweep(cwd, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5")
+    return cwd, p
+
+
+@pytest.mark.slow
+def test_three_parallel_jobs_land_in_the_store(horizon_sweep):
+    cwd, p = horizon_sweep
+    assert p.returncode == 0, p.stdout + p.stderr
+    runs = st.read_runs(cwd / "results")
+    assert sorted(runs.horizon) == [6, 10, 20] and set(runs.status) == {"ok"}
+    assert (runs["T"] == 1.0).all() and (runs["optimizer.iterations"] == 5).all()
+    assert (runs["cost.alpha_c"] == 8.0).all() and (runs.scenario == "fig9").all()  # rest = the preset
+    assert runs.rms_error.notna().all() and runs.n_steps.between(980, 1001).all()  # whole horizons
+    # the jobs ran in 2 worker processes, at the same time
+    assert runs.pid.nunique() == 2 and os.getpid() not in set(runs.pid)
+    iv = sorted(zip(runs.started, runs.finished, runs.pid))
+    overlaps = [(a, b) for i, a in enumerate(iv) for b in iv[i + 1:] if a[2] != b[2] and b[0] < a[1] and a[0] < b[1]]
+    assert overlaps, iv
+    # steps / horizons readable, one file per run and dataset
+    steps, hz = st.read_steps(cwd / "results"), st.read_horizons(cwd / "results", horizon=20)
+    assert set(steps.run_id) == set(runs.run_id) and len(steps) == runs.n_steps.sum()
+    assert hz.run_id.nunique() == 1 and len(hz.eigenvalues.iloc[0]) > 0
+    for ds in st.DATASETS:
+        assert sorted(x.stem for x in (cwd / "results" / ds).glob("*.parquet")) == sorted(runs.run_id)
+    # output: a start and an end line per job, a summary
+    out = p.stdout
+    for h in (6, 10, 20):
+        assert f"start    +horizon={h}" in out and f"ok       +horizon={h}" in out
+    assert "ok 3 / cached 0 / diverged 0 / failed 0" in out
+    assert list(cwd.glob("multirun/*/*/*/.hydra/config.yaml"))  # Hydra's own output stays outside the store
+
+
+@pytest.mark.slow
+def test_rerun_is_cached_and_force_recomputes(horizon_sweep):
+    cwd, p0 = horizon_sweep
+    assert p0.returncode == 0
+    before = listing(cwd / "results")
+    p = sweep(cwd, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.count("already has a complete ok result") == 3
+    assert "ok 0 / cached 3 / diverged 0 / failed 0" in p.stdout
+    assert listing(cwd / "results") == before
+    old = st.read_runs(cwd / "results").set_index("run_id")
+    p = sweep(cwd, "+horizon=6,10", "scenario=fig9", "T=1", "optimizer.iterations=5", "force=true")
+    assert p.returncode == 0, p.stderr
+    assert "ok 2 / cached 0" in p.stdout
+    new = st.read_runs(cwd / "results").set_index("run_id")
+    assert set(new.index) == set(old.index)
+    changed = new.finished > old.finished.reindex(new.index)
+    assert sorted(new[changed].horizon) == [6, 10]
+
+
+@pytest.mark.slow
+def test_a_failing_job_is_recorded_while_the_others_land(tmp_path):
+    p = sweep(tmp_path, "+horizon=6,10,20", *QUICK, "fail_at_horizon=10")
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "ok 2 / cached 0 / diverged 0 / failed 1" in p.stdout
+    runs = st.read_runs(tmp_path / "results").set_index("horizon")
+    assert runs.loc[10, "status"] == "failed"
+    assert "RuntimeError: forced failure" in runs.loc[10, "error"]
+    assert "Traceback" in runs.loc[10, "traceback"] and "fail_at_horizon" in runs.loc[10, "traceback"]
+    assert list(runs.loc[[6, 20], "status"]) == ["ok", "ok"]
+    assert len(st.read_steps(tmp_path / "results", status="ok")) == runs.loc[[6, 20], "n_steps"].sum() > 0
+    assert st.read_steps(tmp_path / "results", status="failed").empty  # a failure has no tables
+    # a rerun without the fault computes only the failed run
+    p = sweep(tmp_path, "+horizon=6,10,20", *QUICK)
+    assert p.returncode == 0 and "ok 1 / cached 2 / diverged 0 / failed 0" in p.stdout, p.stdout
+    assert set(st.read_runs(tmp_path / "results").status) == {"ok"}
+
+
+@pytest.mark.slow
+def test_a_diverging_job_keeps_what_it_recorded(tmp_path):
+    p = sweep(tmp_path, *QUICK, "bound=0.001", "hydra/launcher=serial")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "ok 0 / cached 0 / diverged 1 / failed 0" in p.stdout
+    runs = st.read_runs(tmp_path / "results")
+    assert runs.status.tolist() == ["diverged"] and "left the bound" in runs.error.iloc[0]
+    assert len(st.read_steps(tmp_path / "results")) == runs.n_steps.iloc[0] >= 1
+
+
+@pytest.mark.slow
+def test_sigkill_mid_write_leaves_no_readable_partial_file_and_a_rerun_completes(tmp_path):
+    args = [*QUICK, "hydra/launcher=serial"]
+    proc = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", *args], cwd=tmp_path, env={
+        **ENV, st.WRITE_DELAY_ENV: "60"}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        tmps = []
+        while time.time() < deadline and not tmps:
+            tmps = [q for q in (tmp_path / "results").rglob(".*.tmp") if q.stat().st_size > 0] \
+                if (tmp_path / "results").exists() else []
+            time.sleep(0.05)
+        assert tmps, "the job never started writing"
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    store = st.Store(tmp_path / "results")
+    for q in (tmp_path / "results").rglob("*.parquet"):
+        pq.read_table(q)  # every final-named file is complete
+    for q in tmps:
+        with pytest.raises(Exception):
+            pq.read_table(q)  # the partial file has no footer, and a hidden temp name
+    assert store.runs().empty and store.steps().empty
+    p = sweep(tmp_path, *args)
+    assert p.returncode == 0 and "ok 1 / cached 0" in p.stdout, p.stdout + p.stderr
+    assert store.runs().status.tolist() == ["ok"] and len(store.steps()) == 100
+    assert "100% 25/25 horizons" in p.stderr  # single job: the progress bar
+    assert not list((tmp_path / "results").rglob("*.tmp")) and not list((tmp_path / "results" / "locks").iterdir())
+
+
+SUBPROCESS_BAD = [
+    (["stor=x"], "stor"), (["optimizer.iterations=abc"], "optimizer.iterations"), (["+horizon=6,10,3"], "horizon"),
+    (["dt=0"], "dt"), (["T=0"], "T"), (["scenario=fig99"], "scenario"), (["plant.name=foo"], "plant.name"),
+    (["plant=foo"], "plant"), (["cost.alpah_c=6,8"], "cost.alpah_c"),
+]
+
+
+@pytest.mark.slow
+def test_bad_input_exits_2_with_one_line_and_touches_nothing(tmp_path):
+    store = tmp_path / "results"
+    (store / "runs").mkdir(parents=True)
+    (store / "runs" / "keep.txt").write_text("x")
+    before = listing(store)
+    for args, key in SUBPROCESS_BAD:
+        p = sweep(tmp_path, *args, *([] if any(a.startswith("T=") for a in args) else ["T=0.1"]))
+        assert p.returncode == 2, (args, p.stdout, p.stderr)
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("fpirhc.sweep: error:") and key in lines[0], lines
+        assert "allowed" in lines[0] or "must be" in lines[0] or "did you mean" in lines[0], lines
+        assert p.stdout == ""
+        assert listing(store) == before and not (tmp_path / "multirun").exists()
+
+
+@pytest.mark.slow
+def test_submitit_local_gives_the_same_runs_table(horizon_sweep, tmp_path):
+    cwd, p0 = horizon_sweep
+    assert p0.returncode == 0
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+              "hydra/launcher=submitit_local", f"store={tmp_path / 'sub'}")
+    assert p.returncode == 0, p.stdout + p.stderr
+    a = st.read_runs(cwd / "results")
+    b = st.read_runs(tmp_path / "sub")
+    assert b.run_id.tolist() == a.run_id.tolist() and b.status.tolist() == a.status.tolist()
+    cfg_cols = [c for c in flatten(SimulationConfig())]
+    pd.testing.assert_frame_equal(a[["run_id"] + cfg_cols], b[["run_id"] + cfg_cols])
+    assert (b.n_steps == a.n_steps).all()
+    pd.testing.assert_series_equal(a.rms_error, b.rms_error)  # deterministic simulation, same numbers
+    assert not (tmp_path / "results").exists()                  # store=PATH was honoured
+
+
+@pytest.mark.slow
+def test_built_wheel_runs_from_another_directory(tmp_path):
+    """Build the wheel, install it (no deps) into a fresh venv that sees .venv's packages, sweep elsewhere."""
+    dist = tmp_path / "dist"
+    b = subprocess.run([sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "-q", "-w", str(dist)],
+                       capture_output=True, text=True, timeout=300)
+    if b.returncode != 0:
+        pytest.fail(f"wheel build failed: {b.stderr[-2000:]}")
+    wheel = next(dist.glob("fpirhc-*.whl"))
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    py = venv / "bin" / "python"
+    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    deps = [q for q in sys.path if q.endswith("site-packages")]
+    Path(site, "zz_deps.pth").write_text("\n".join(deps) + "\n")  # dependencies only: the wheel comes first
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps",
+                    str(wheel)], check=True, capture_output=True, timeout=300)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    where = subprocess.run([str(py), "-c", "import fpirhc, fpirhc._hydra as h; print(fpirhc.__file__); "
+                            "print(h.conf_dir()); print(h.sweeps_dir())"], cwd=work, capture_output=True,
+                           text=True, check=True, env=ENV).stdout.split()
+    assert all(w.startswith(str(venv)) for w in where), where
+    p = subprocess.run([str(py), "-m", "fpirhc.sweep", "+horizon=6,10", *QUICK], cwd=work, capture_output=True,
+                       text=True, env=ENV, timeout=240)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert sorted(st.read_runs(work / "results").horizon) == [6, 10]
+    p = subprocess.run([str(py), "-m", "fpirhc.sweep", "sweep=nope"], cwd=work, capture_output=True, text=True,
+                       env=ENV)
+    assert p.returncode == 2 and "cost_shape, horizon_iterations, paper" in p.stderr
+    _, jobs = None, None
+    p = subprocess.run([str(py), "-c", "from fpirhc.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
+                       cwd=work, capture_output=True, text=True, env=ENV, check=True)
+    assert p.stdout.strip() == str(len(SCENARIOS))
