@@ -46,8 +46,13 @@ SWEEPS = (
     ("sweep=paper",),
     ("scenario=fig9", "tracking.t_switch=0"),
     ("scenario=fig4,fig9", "+horizon=10,20"),
+    ("scenario=fig5,fig9", "optimizer.rule=newton,lm"),
 )
-"""Sweep CLI argument sets: the paper sweep, then the extra runs the claims need (analysis.EXTRA_RUNS)."""
+"""Sweep CLI argument sets: the paper sweep, the extra runs the claims need (analysis.EXTRA_RUNS), and the
+other two step rules on fig5 / fig9 (:data:`RULE_RUNS`: are the tiny optimised forces the transpose rule's?)."""
+
+RULE_RUNS = tuple((s, r) for s in ("fig5", "fig9") for r in ("transpose", "newton", "lm"))
+"""(scenario, optimizer.rule) pairs of the step-rule table in results.md."""
 
 RESULT_COLUMNS = ("scenario", "run_id", "status", "T", "horizon", "optimizer.rule", "optimizer.iterations",
                   "tracking.target", "tracking.adaptive", "n_horizons", "t_end", "rms_error", "rms_error_q1",
@@ -56,7 +61,7 @@ RESULT_COLUMNS = ("scenario", "run_id", "status", "T", "horizon", "optimizer.rul
                   "grad_reduced_fraction", "eig_min", "eig_max", "eig_span_decades", "optimizer_nonfinite")
 """results.csv columns from the runs table (no wall time: the tables must be reproducible)."""
 
-STEP_COLUMNS = ("max_abs_F_opt", "max_abs_F_applied", "lam_min", "lam_max", "rms_q_minus_qtrack",
+STEP_COLUMNS = ("max_abs_F_opt", "max_abs_F_applied", "rms_F_applied", "lam_min", "lam_max", "rms_q_minus_qtrack",
                 "rms_qest_minus_qN", "rms_q_minus_qN", "grad_before_max", "grad_after_max")
 """results.csv columns computed from the stored steps / horizons of each run."""
 
@@ -162,6 +167,9 @@ def step_numbers(steps: Optional[pd.DataFrame], horizons: Optional[pd.DataFrame]
 
     out["max_abs_F_opt"] = absmax("F_opt")
     out["max_abs_F_applied"] = absmax("F")
+    if cols("F"):
+        f = steps[cols("F")].to_numpy(float)
+        out["rms_F_applied"] = float(np.sqrt(np.nanmean(f * f)))
     if cols("lam"):
         lam = steps[cols("lam")].to_numpy(float)
         out["lam_min"], out["lam_max"] = float(np.nanmin(lam)), float(np.nanmax(lam))
@@ -215,7 +223,24 @@ def _extra_rows(runs, T) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def results_markdown(results: pd.DataFrame, extra: pd.DataFrame) -> str:
+def _rule_rows(frames: A.Frames, runs, T) -> pd.DataFrame:
+    rows = []
+    for s, rule in RULE_RUNS:
+        row = A.select_run(runs, s, T, **({"optimizer.rule": rule} if rule != "transpose" else {}))
+        r = {"scenario": s, "optimizer.rule": rule}
+        for c in ("run_id", "status", "rms_error", "grad_ratio_median"):
+            r[c] = _rounded(row[c]) if row is not None and c in row.index else None
+        if row is None:
+            r["status"] = "missing"
+        nums = step_numbers(*frames.run(str(row["run_id"]))) if row is not None and frames.steps is not None \
+            else step_numbers(None, None)
+        for c in ("max_abs_F_opt", "rms_qest_minus_qN", "rms_q_minus_qtrack"):
+            r[c] = _rounded(nums[c])
+        rows.append(r)
+    return pd.DataFrame(rows)
+
+
+def results_markdown(results: pd.DataFrame, extra: pd.DataFrame, rules: Optional[pd.DataFrame] = None) -> str:
     main = ["scenario", "run_id", "status", "T", "horizon", "rms_error", "rms_error_q1", "rms_error_q2",
             "delay_q1", "delay_q2", "max_abs_F1", "max_abs_F2", "grad_before_median", "grad_after_median",
             "grad_ratio_median", "eig_span_decades"]
@@ -232,6 +257,11 @@ def results_markdown(results: pd.DataFrame, extra: pd.DataFrame) -> str:
         A.format_markdown(results[steps]),
         "\n## Additional runs for the claims\n",
         A.format_markdown(extra),
+        *([] if rules is None else [
+            "\n## The three step rules on fig5 and fig9\n",
+            "Are the tiny optimised forces a property of the paper's transpose rule? max |F_opt| [N], RMS [m] of "
+            "the estimated trajectory against the nominal and of the realised against the tracked one.\n",
+            A.format_markdown(rules)]),
     ])
 
 
@@ -360,7 +390,12 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
     else:
         runs = A.load(store, steps=False, horizons=False).runs
         selected = {s: A.select_run(runs, s, Tsel) for s in PAPER_SCENARIOS}
-        ids = sorted({str(r["run_id"]) for r in selected.values() if r is not None})
+        ids = {str(r["run_id"]) for r in selected.values() if r is not None}
+        for s, rule in RULE_RUNS:
+            r = A.select_run(runs, s, Tsel, **({"optimizer.rule": rule} if rule != "transpose" else {}))
+            if r is not None:
+                ids.add(str(r["run_id"]))
+        ids = sorted(ids)
         frames = A.load(store, run_id=ids) if ids else A.Frames(runs)
         frames.runs = runs
     written = {}
@@ -378,7 +413,7 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
     results = results_table(frames, selected)
     results.to_csv(out / "results.csv", index=False, lineterminator="\n")
     extra = _extra_rows(runs, Tsel)
-    (out / "results.md").write_text(results_markdown(results, extra))
+    (out / "results.md").write_text(results_markdown(results, extra, _rule_rows(frames, runs, Tsel)))
     claims = A.evaluate_claims(runs, Tsel)
     (out / "claims.md").write_text(A.claims_markdown(claims))
     comp = comparison_table(frames, selected)

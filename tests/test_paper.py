@@ -61,6 +61,11 @@ def test_paper_writes_every_file(paper_run):
     # the extra runs the claims need are in the store
     for s, ov in A.EXTRA_RUNS:
         assert A.select_run(runs, s, T, **ov) is not None, (s, ov)
+    md = (out1 / "results.md").read_text()
+    rules = md.split("## The three step rules on fig5 and fig9", 1)[1]
+    for s, rule in P.RULE_RUNS:
+        assert f"| {s} | {rule} |" in rules
+    assert "missing" not in rules
     table1 = (out1 / "table1.md").read_text()
     assert "| L10 | m | -5 | -6.5 | 1.3 | 5 | 1.3 |" in table1
     assert "| k12 | N m^-sigma | 16 | 17.6 | 1.1 | 16 | 1.1 |" in table1
