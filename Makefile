@@ -23,9 +23,10 @@ sweep: $(STAMP)
 summary: $(STAMP)
 	$(BIN)/python -m fpirhc.analysis summary --by scenario,horizon
 
-# the paper's figures and tables into paper_out/, and the generated part of REPRODUCTION.md
+# the paper's figures and tables into analysis/paper_snapshot/ (committed), and the generated part of
+# REPRODUCTION.md; `python -m fpirhc.paper` alone writes to paper_out/
 paper: $(STAMP)
-	$(BIN)/python -m fpirhc.paper --reproduction REPRODUCTION.md
+	$(BIN)/python -m fpirhc.paper --out analysis/paper_snapshot --reproduction REPRODUCTION.md
 
 study: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py
