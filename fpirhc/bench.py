@@ -57,6 +57,9 @@ SWEEP_VALUES = (0.5e-3, 1e-3, 1.5e-3, 2e-3, 2.5e-3, 3e-3)
 """The 6-job sweep: fig9 (N = 6) with six deformation gains. Jobs of equal cost (the gain does not change
 the work per horizon), so the speed-up measures the parallel runner, not the job mix."""
 
+SWEEP_MAX_T = 30.0
+"""Upper bound of the calibrated simulated time per sweep job [s] (the fig9 preset is 6 s)."""
+
 TARGETS = {
     "real_time_factor": "fig9 closed loop (6 s, N = 6, 21 steps) at least 10x real time",
     "ipopt_ratio_N6": "per-horizon solve at matched |grad Psi| at least 10x faster than IPOPT for N = 6",
@@ -366,6 +369,14 @@ def bench_ipopt(N, problems, fp, repeats, ladder, tol, max_scan):
                          iterations=sol["iterations"], ipopt_internal_time=sol["ipopt_time"],
                          residual_norm=float(np.linalg.norm(hp.residuals(ga["x"]))), cost=float(hp.cost(ga["x"])),
                          match=m, lm21_grad=lm21, lm21_time=lm21_t, ipopt_to_lm21=lvl))
+    # the literal warm start (multipliers lambda = 0 via warm_start_init_point=yes), for the record: not used
+    # for the ratio because IPOPT often fails from it (Restoration_Failed), while its default multiplier
+    # initialisation from the same primal point converges
+    ws = _ipopt.IpoptHorizon(model, costs, N, dt, tol=tol, warm_start=True)
+    ws_sol = [ws.solve(hp) for hp in problems]
+    lambda0 = dict(statuses=[s_["status"] for s_ in ws_sol],
+                   grads=[ws.grad_at_solution(hp, s_)["grad"] for hp, s_ in zip(problems, ws_sol)],
+                   times=[s_["time"] for s_ in ws_sol])
     ipopt_time = _med([r["time"] for r in rows])
     matched_time = _med([r["match"]["time"] for r in rows if r["match"]])
     lvl_time = _med([r["ipopt_to_lm21"]["time"] for r in rows])
@@ -382,7 +393,8 @@ def bench_ipopt(N, problems, fp, repeats, ladder, tol, max_scan):
         ratio=(ipopt_time / matched_time) if (ipopt_time and matched_time) else None,
         ipopt_time_to_lm21_level=lvl_time, lm21_time=lm21_time,
         ratio_at_lm21_level=(lvl_time / lm21_time) if (lvl_time and lm21_time) else None,
-        problems=rows)
+        multipliers="IPOPT's own initial multiplier estimate (primal start = fpirhc's initial guess)",
+        lambda0_warm_start=lambda0, problems=rows)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -460,9 +472,12 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
         t0 = time.perf_counter()
         simulate_config(scenario_config("fig9", T=t_cal))
         per_s = (time.perf_counter() - t0) / t_cal
-    T = float(min(6.0, max(0.05, round(job_seconds / per_s, 2))))
+    T = float(min(SWEEP_MAX_T, max(0.05, round(job_seconds / per_s, 2))))
     method, note = "joblib", ""
-    if prefer_cli and importlib.util.find_spec("fpirhc.sweep") is not None:
+    if prefer_cli == "joblib":
+        prefer_cli = False
+        note = "joblib.Parallel over fpirhc.simulate (the runner's own overhead excluded)"
+    elif prefer_cli and importlib.util.find_spec("fpirhc.sweep") is not None:
         try:
             _log("sweep: probing python -m fpirhc.sweep (T=0.02, n_jobs=2)")
             _sweep_cli(0.02, 2)
@@ -471,7 +486,7 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
             note = f"fpirhc.sweep failed, used joblib: {exc}"[:600]
     elif prefer_cli:
         note = "fpirhc.sweep not importable; joblib.Parallel over fpirhc.simulate"
-    else:
+    elif not note:
         note = "joblib.Parallel over fpirhc.simulate (chosen: --quick or --sweep-joblib)"
     walls = {1: [], 2: []}
     warm = []
@@ -564,6 +579,8 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
                          prefer_cli=sweep_cli if sweep_cli is not None else not quick)
         out["sweep"] = sw
         out["sweep_speedup"] = sw["speedup"]
+        if sw["method"] == "fpirhc.sweep":  # the same jobs without the runner: parallel compute alone
+            out["sweep_joblib"] = bench_sweep(p["sweep_job_seconds"], min(3, p["repeats"]), prefer_cli="joblib")
     else:
         out["sweep"] = dict(skipped=True, reason="disabled (--no-sweep)")
         out["sweep_speedup"] = None
@@ -648,10 +665,15 @@ def _rows(out):
     if sw.get("skipped"):
         tables.append(("sweep", ["status"], [[f"skipped: {sw.get('reason')}"]]))
     else:
-        tables.append((f"sweep ({sw['jobs']} fig9 jobs, {sw['param']} varied, T={sw['T']} each, via {sw['method']})",
-                       ["wall n_jobs=1", "wall n_jobs=2", "speed-up", "n_jobs=2, workers warm", "speed-up warm"],
-                       [[_f(sw["wall_1"], " s"), _f(sw["wall_2"], " s"), _f(sw["speedup"], fmt="{:.2f}x"),
-                         _f(sw.get("wall_2_warm"), " s"), _f(sw.get("speedup_warm"), fmt="{:.2f}x")]]))
+        rows = []
+        for s in (sw, out.get("sweep_joblib")):
+            if s:
+                rows.append([s["method"], s["jobs"], _f(s["T"], " s"), _f(s["wall_1"], " s"), _f(s["wall_2"], " s"),
+                             _f(s["speedup"], fmt="{:.2f}x"), _f(s.get("wall_2_warm"), " s"),
+                             _f(s.get("speedup_warm"), fmt="{:.2f}x")])
+        tables.append((f"sweep scaling (fig9 jobs, {sw['param']} varied; first row is the measured target)",
+                       ["via", "jobs", "T per job", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
+                        "n_jobs=2, workers warm", "speed-up warm"], rows))
     vr = out["verdicts"]
     tables.append(("targets (issue 5)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))
@@ -706,8 +728,16 @@ def to_text(out) -> str:
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
 
-def update_markdown_file(path, out) -> None:
-    """Replace the text between the bench markers of ``path`` with the tables of ``out``."""
+def markers(block: str = "main") -> tuple[str, str]:
+    """The comment lines delimiting a generated block of BENCHMARKS.md (``main`` is the plain one)."""
+    if block == "main":
+        return BEGIN, END
+    return f"<!-- bench:{block}:begin -->", f"<!-- bench:{block}:end -->"
+
+
+def update_markdown_file(path, out, block: str = "main") -> None:
+    """Replace the text between the bench markers of ``path`` (block ``block``) with the tables of ``out``."""
+    BEGIN, END = markers(block)
     with open(path) as f:
         text = f.read()
     if BEGIN not in text or END not in text:
@@ -725,6 +755,7 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", action="store_true", help="print Markdown tables (for BENCHMARKS.md)")
     ap.add_argument("--from-json", metavar="FILE", help="do not measure: render the tables of a previous --json")
     ap.add_argument("--update-md", metavar="FILE", help="replace the tables between the bench markers of FILE")
+    ap.add_argument("--md-block", default="main", help="which generated block of --update-md FILE (default main)")
     ap.add_argument("--horizons", type=lambda s: [int(v) for v in s.split(",")], help="e.g. 6,10,20,40")
     ap.add_argument("--repeats", type=int)
     ap.add_argument("--problems", type=int, help="horizon problems per N")
@@ -758,7 +789,7 @@ def main(argv=None) -> int:
             json.dump(out, f, indent=1, allow_nan=False)
         _log(f"wrote {a.json}")
     if a.update_md:
-        update_markdown_file(a.update_md, out)
+        update_markdown_file(a.update_md, out, a.md_block)
         _log(f"updated {a.update_md}")
     print(to_markdown(out) if a.markdown else to_text(out))
     return 0
