@@ -27,6 +27,7 @@ summary: $(STAMP)
 # REPRODUCTION.md; `python -m fpirhc.paper` alone writes to paper_out/
 paper: $(STAMP)
 	$(BIN)/python -m fpirhc.paper --out analysis/paper_snapshot --reproduction REPRODUCTION.md
+	$(BIN)/python analysis/horizon_study.py --out analysis/paper_snapshot/horizon_study
 
 study: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py

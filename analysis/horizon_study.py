@@ -57,7 +57,7 @@ def window_delays(steps: pd.DataFrame, dt: float, window: float = WINDOW_S) -> l
     t = steps["t"].to_numpy(float)
     out = []
     start = t[0] if len(t) else 0.0
-    while len(t) and start + window <= t[-1] + dt / 2:
+    while len(t) and start + window <= t[-1] + 1.5 * dt:  # a 6 s run (t = 0 .. 5.999) has six windows
         m = (t >= start - dt / 2) & (t < start + window - dt / 2)
         d = [abs(tracking_delay(steps.loc[m, f"qN{j}"].to_numpy(), steps.loc[m, f"q{j}"].to_numpy(), dt,
                                 max_lag=window / 2)) for j in dofs]
@@ -186,7 +186,8 @@ def main(argv=None):
         "# Does a longer horizon reduce the tracking delay?\n",
         f"Store `{store}`; delays by cross-correlation of q against qN (whole run, and per {WINDOW_S:g} s window: "
         "`window_delays`, mean over DoFs of |delay| in s). Thresholds: `fpirhc.analysis.DELAY_MIN_S`, "
-        "`HORIZON_DELAY_REL`, `HORIZON_RMS_REL`.\n",
+        "`HORIZON_DELAY_REL`, `HORIZON_RMS_REL`. A window delay equal to half the window "
+        f"({WINDOW_S / 2:g} s) is the limit of the lag search: the motions have drifted out of phase.\n",
         A.format_markdown(table), "\n## Answer\n", *lines, ""]))
     print("\n".join(lines))
     print(f"wrote {out}/horizon_study.png, .csv, .md")
