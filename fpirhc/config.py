@@ -323,7 +323,8 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="simulation_schema", node=SimulationConfig)
     for g, cls in _GROUPS.items():
-        cs.store(group=g, name=f"{g}_schema", node=cls)
+        # under schema/, not in the conf/ groups: `plant=...` must only offer the YAML options
+        cs.store(group="schema", name=g, node=cls)
     # the sweep's primary schema (conf/config.yaml): the same fields, nullable, without `horizon`
     from ._hydra import register_schema
 

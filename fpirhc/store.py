@@ -98,6 +98,9 @@ def git_commit() -> Optional[str]:
     if "commit" not in _GIT:
         src = Path(__file__).resolve().parent.parent
         commit = None
+        if not (src / ".git").exists():  # an installed wheel: no checkout to ask
+            _GIT["commit"] = None
+            return None
         try:
             out = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
                                  timeout=10)
@@ -314,7 +317,9 @@ class Store:
         for rid in run_ids:
             p = self.file(dataset, rid)
             if not p.exists():
-                warnings.warn(f"fpirhc.store: run {rid} has no {dataset} file ({p})", stacklevel=3)
+                row = self.run_row(rid)
+                if row is not None and row.get("status") != "failed":  # a failed run has no tables
+                    warnings.warn(f"fpirhc.store: run {rid} has no {dataset} file ({p})", stacklevel=3)
                 continue
             df = self._read(p)
             if df is not None:

@@ -429,7 +429,8 @@ def _summary(jobs: list[Job], store: Path, wall: float) -> int:
         s = j.outcome.get("status")
         counts[s] = counts.get(s, 0) + 1
     print(f"[{PROG}] " + " / ".join(f"{k} {v}" for k, v in counts.items()), flush=True)
-    bad = sum(v for k, v in counts.items() if k not in ("ok", "cached", "diverged"))
+    # 'locked': another live job is computing that very run (it reports its own outcome)
+    bad = sum(v for k, v in counts.items() if k not in ("ok", "cached", "diverged", "locked"))
     return 1 if bad else 0
 
 

@@ -219,5 +219,5 @@ def test_failed_row_and_is_complete(tmp_path, results):
     assert "rms_error" not in runs.columns
     assert not store.is_complete(rid)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        assert store.steps().empty
+        warnings.simplefilter("error")  # a failed run has no tables: no warning either
+        assert store.steps().empty and store.horizons(status="failed").empty

@@ -333,8 +333,15 @@ def test_submitit_local_gives_the_same_runs_table(horizon_sweep, tmp_path):
 @pytest.mark.slow
 def test_built_wheel_runs_from_another_directory(tmp_path):
     """Build the wheel, install it (no deps) into a fresh venv that sees .venv's packages, sweep elsewhere."""
-    dist = tmp_path / "dist"
-    b = subprocess.run([sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "-q", "-w", str(dist)],
+    import shutil
+    src, dist = tmp_path / "src", tmp_path / "dist"
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        if (REPO / name).exists():
+            shutil.copy(REPO / name, src / name)
+    for name in ("fpirhc", "conf", "sweeps"):  # a copy: the build leaves the checkout alone
+        shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    b = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "-q", "-w", str(dist)],
                        capture_output=True, text=True, timeout=300)
     if b.returncode != 0:
         pytest.fail(f"wheel build failed: {b.stderr[-2000:]}")
@@ -361,7 +368,6 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     p = subprocess.run([str(py), "-m", "fpirhc.sweep", "sweep=nope"], cwd=work, capture_output=True, text=True,
                        env=ENV)
     assert p.returncode == 2 and "cost_shape, horizon_iterations, paper" in p.stderr
-    _, jobs = None, None
     p = subprocess.run([str(py), "-c", "from fpirhc.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
                        cwd=work, capture_output=True, text=True, env=ENV, check=True)
     assert p.stdout.strip() == str(len(SCENARIOS))
