@@ -124,7 +124,7 @@ def _hydra_error(e: BaseException) -> str:
     parts = []
     while e is not None and len(parts) < 3:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        if first not in parts:
+        if first not in parts and "$VALUE" not in first:
             parts.append(first)
         e = e.__cause__ or e.__context__
     return _one_line(": ".join(parts))
@@ -155,7 +155,16 @@ def _values(o) -> list:
 def _check_override(o):
     """Check one parsed override's key and every value (one-line :class:`SweepError` on bad input)."""
     key = o.key_or_group
-    if key == "hydra" or key.startswith("hydra.") or key.startswith("hydra/"):
+    if (key == "hydra" or key.startswith(("hydra.", "hydra/"))) and o.is_sweep_override():
+        raise SweepError(f"{o.input_line!r}: sweeping over Hydra's own configuration is not supported")
+    if key.startswith("hydra/"):
+        from hydra.core.global_hydra import GlobalHydra
+        allowed = sorted(GlobalHydra.instance().config_loader().get_group_options(key))
+        for v in _values(o):
+            if v not in allowed:
+                raise SweepError(f"{key}={v!r} unknown; allowed: {', '.join(allowed)}")
+        return
+    if key == "hydra" or key.startswith("hydra."):
         return
     if o.is_delete():
         raise SweepError(f"{o.input_line!r}: deleting keys is not supported")
@@ -246,9 +255,16 @@ def prepare(args: list[str]) -> tuple[list[str], list[Job]]:
         parsed = []
         for a in args:
             try:
-                parsed.extend(parser.parse_overrides([a]))
+                parsed.append(parser.parse_overrides([a])[0])
             except HydraException as e:
                 raise SweepError(f"cannot parse {a!r}: {_hydra_error(e)}") from None
+        # the same key twice: the last one wins (as in Hydra's sweeper), and only it is handed over
+        last = {}
+        for i, o in enumerate(parsed):
+            last[_bare(o.key_or_group)] = i
+        keep = sorted(last.values())
+        parsed = [parsed[i] for i in keep]
+        args = [args[i] for i in keep]
         for o in parsed:
             _check_override(o)
         try:

@@ -148,6 +148,10 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["plant.name=foo"], "plant.name='foo' unknown; allowed: coupled_vdp, vdp_chain, vdp"),
     (["sweep=nope"], "sweep='nope' unknown; allowed: cost_shape, horizon_iterations, paper"),
     (["force=maybe"], "force='maybe' must be true or false"),
+    (["hydra/launcher=bogus"], "hydra/launcher='bogus' unknown; allowed: basic, joblib, parallel, serial"),
+    (["hydra/launcher=serial,parallel"], "sweeping over Hydra's own configuration is not supported"),
+    (["T=0.1", "T=0"], "T=0.0 must be > 0"),  # the last of a repeated key wins, as in Hydra
+    (["~T"], "deleting keys is not supported"),
 ]
 
 
