@@ -477,17 +477,29 @@ def main(argv: Optional[list[str]] = None) -> int:
         sweep_dir = str(Path("multirun", stamp).absolute())
         args = [a for a in args if not a.startswith("hydra.sweep.dir=")] + [f"hydra.sweep.dir={_quote(sweep_dir)}"]
     sweep_dir = Path(sweep_dir.strip("'\"")).absolute()
-    os.environ.setdefault("FPIRHC_GIT_COMMIT", git_commit() or "")
-    if len(jobs) == 1:
-        os.environ[_PROGRESS_ENV] = "1"
+    saved = {k: os.environ.get(k) for k in ("FPIRHC_GIT_COMMIT", _PROGRESS_ENV)}
+    saved_argv = sys.argv
+    os.environ["FPIRHC_GIT_COMMIT"] = git_commit() or ""
+    os.environ[_PROGRESS_ENV] = "1" if len(jobs) == 1 else "0"
     ids = {j.run_id for j in jobs}
     dup = f" ({len(jobs) - len(ids)} duplicate configs)" if len(ids) < len(jobs) else ""
     print(f"[{PROG}] {len(jobs)} job(s){dup} -> store {store}; Hydra logs {sweep_dir}", flush=True)
     t0 = time.time()
-    sys.argv = [PROG] + args
-    task()
+    hydra_code = 0
+    try:
+        sys.argv = [PROG] + args
+        task()
+    except SystemExit as e:  # Hydra reports its own errors and exits 1
+        hydra_code = 1 if e.code not in (0, None) else 0
+    finally:
+        sys.argv = saved_argv
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     _collect(sweep_dir, jobs)
-    return _summary(jobs, store, time.time() - t0)
+    return max(_summary(jobs, store, time.time() - t0), hydra_code)
 
 
 if __name__ == "__main__":

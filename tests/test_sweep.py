@@ -375,3 +375,21 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     p = subprocess.run([str(py), "-c", "from fpirhc.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
                        cwd=work, capture_output=True, text=True, env=ENV, check=True)
     assert p.stdout.strip() == str(len(SCENARIOS))
+
+
+def test_main_in_process_with_the_serial_launcher(tmp_path, monkeypatch, capsys):
+    """main() is callable from Python: exit codes, cached reruns, argv and env restored."""
+    from fpirhc.sweep import main
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("FPIRHC_NUMBA", "0")
+    argv = list(sys.argv)
+    assert main(["+horizon=6,10", *QUICK, "hydra/launcher=serial", "store=s"]) == 0
+    assert sys.argv == argv and "FPIRHC_PROGRESS" not in os.environ
+    runs = st.read_runs(tmp_path / "s")
+    assert sorted(runs.horizon) == [6, 10] and set(runs.pid) == {os.getpid()}
+    assert main(["+horizon=6,10", *QUICK, "hydra/launcher=serial", "store=s"]) == 0
+    assert "ok 0 / cached 2" in capsys.readouterr().out
+    assert main(["+horizon=6,10", *QUICK, "hydra/launcher=serial", "store=s", "fail_at_horizon=6",
+                 "force=true"]) == 1
+    assert main(["+horizon=2", "store=s"]) == 2
+    assert st.read_runs(tmp_path / "s").set_index("horizon").status.to_dict() == {6: "failed", 10: "ok"}
