@@ -393,3 +393,15 @@ def test_main_in_process_with_the_serial_launcher(tmp_path, monkeypatch, capsys)
                  "force=true"]) == 1
     assert main(["+horizon=2", "store=s"]) == 2
     assert st.read_runs(tmp_path / "s").set_index("horizon").status.to_dict() == {6: "failed", 10: "ok"}
+
+
+@pytest.mark.slow
+def test_two_jobs_with_the_same_config_never_write_the_same_file(tmp_path):
+    p = sweep(tmp_path, "+horizon=6,6", "scenario=fig9", "T=1", "optimizer.iterations=5")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "(1 duplicate configs)" in p.stdout
+    assert "ok 1 / cached 1" in p.stdout or ("ok 1 / cached 0" in p.stdout and "locked 1" in p.stdout), p.stdout
+    assert "being computed by pid" in p.stdout or "complete ok result" in p.stdout or "meanwhile" in p.stdout
+    runs = st.read_runs(tmp_path / "results")
+    assert len(runs) == 1 and runs.status.tolist() == ["ok"]
+    assert [len(list((tmp_path / "results" / ds).glob("*.parquet"))) for ds in st.DATASETS] == [1, 1, 1]
