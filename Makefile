@@ -26,8 +26,8 @@ summary: $(STAMP)
 # the paper's figures and tables into analysis/paper_snapshot/ (committed), and the generated part of
 # REPRODUCTION.md; `python -m fpirhc.paper` alone writes to paper_out/
 paper: $(STAMP)
-	$(BIN)/python -m fpirhc.paper --out analysis/paper_snapshot --reproduction REPRODUCTION.md
 	$(BIN)/python analysis/horizon_study.py --out analysis/paper_snapshot/horizon_study
+	$(BIN)/python -m fpirhc.paper --out analysis/paper_snapshot --reproduction REPRODUCTION.md
 
 study: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py

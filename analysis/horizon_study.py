@@ -155,6 +155,14 @@ def plot(table, series, scenarios, path):
     plt.close(fig)
 
 
+def _shown(path: Path) -> str:
+    """The store path relative to the working directory when inside it (so the table does not name the machine)."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--store", default=None)
@@ -184,7 +192,7 @@ def main(argv=None):
     lines = verdict_lines(table)
     (out / "horizon_study.md").write_text("\n".join([
         "# Does a longer horizon reduce the tracking delay?\n",
-        f"Store `{store}`; delays by cross-correlation of q against qN (whole run, and per {WINDOW_S:g} s window: "
+        f"Store `{_shown(store)}`; delays by cross-correlation of q against qN (whole run, and per {WINDOW_S:g} s window: "
         "`window_delays`, mean over DoFs of |delay| in s). Thresholds: `fpirhc.analysis.DELAY_MIN_S`, "
         "`HORIZON_DELAY_REL`, `HORIZON_RMS_REL`. A window delay equal to half the window "
         f"({WINDOW_S / 2:g} s) is the limit of the lag search: the motions have drifted out of phase.\n",

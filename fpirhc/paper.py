@@ -428,7 +428,10 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
 
 
 def update_reproduction(path, out) -> None:
-    """Replace the text between the GENERATED markers of ``path`` with results.md and claims.md of ``out``."""
+    """Replace the text between the GENERATED markers of ``path`` with the tables of ``out``.
+
+    comparison.md, results.md, claims.md, table1.md, and ``horizon_study/horizon_study.md`` if present
+    (``analysis/horizon_study.py --out OUT/horizon_study``)."""
     path, out = Path(path), Path(out)
     text = path.read_text()
     if BEGIN not in text or END not in text:
@@ -440,6 +443,8 @@ def update_reproduction(path, out) -> None:
         _demote((out / "results.md").read_text()),
         _demote((out / "claims.md").read_text()),
         _demote((out / "table1.md").read_text()),
+        *([_demote((out / "horizon_study" / "horizon_study.md").read_text())]
+          if (out / "horizon_study" / "horizon_study.md").is_file() else []),
     ])
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
