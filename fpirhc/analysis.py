@@ -153,7 +153,10 @@ def summary_table(runs: pd.DataFrame, by: Sequence[str] = ("scenario", "horizon"
     Unknown column names raise ``KeyError`` naming the allowed ones.
     """
     by = [b for b in by if b]
-    metrics = [m for m in (metrics or DEFAULT_METRICS) if m in runs.columns or metrics]
+    if metrics:
+        metrics = list(metrics)
+    else:  # the defaults that this table has
+        metrics = [m for m in DEFAULT_METRICS if m in runs.columns]
     missing = [c for c in [*by, *metrics] if c not in runs.columns]
     if missing:
         raise KeyError(f"unknown column(s) {missing}; allowed: {', '.join(map(str, runs.columns))}")
@@ -475,9 +478,12 @@ def claims_markdown(claims: pd.DataFrame, title: str = "Claims of the paper, che
 # ---------------------------------------------------------------------------------------------------------
 
 def _plt():
+    """pyplot, on the file-only Agg backend unless the user chose one (MPLBACKEND or an earlier import)."""
+    import os
+
     import matplotlib
 
-    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "png") and "MPLBACKEND" not in __import__("os").environ:
+    if "matplotlib.pyplot" not in sys.modules and "MPLBACKEND" not in os.environ:
         matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
