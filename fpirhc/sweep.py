@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import difflib
-import itertools
 import json
 import os
 import sys
@@ -207,8 +206,6 @@ def _check_override(o):
             apply_overrides(SimulationConfig(), {key: v})
         except ConfigError as e:
             raise SweepError(str(e)) from None
-    if key in _hydra.ADD_KEYS and not (o.is_add() or o.is_force_add()):
-        raise AssertionError("normalised before")  # pragma: no cover
 
 
 def _normalise(args: list[str]) -> list[str]:
@@ -235,10 +232,58 @@ def _merge_sweep(args: list[str]) -> list[str]:
     return [a for a in load_sweep(name) if _bare(a.split("=", 1)[0]) not in mine] + rest
 
 
-def prepare(args: list[str]) -> tuple[list[str], list[Job]]:
+def _is_structural(o) -> bool:
+    """A group choice (scenario=, plant=, hydra/launcher=) or a Hydra key: needs a real composition."""
+    k = o.key_or_group
+    return k in ("scenario",) + _GROUPS or k == "hydra" or k.startswith(("hydra.", "hydra/")) or o.package is not None
+
+
+def _fast_compose(compose, parser, combo, bases: dict):
+    """Compose a job as Hydra would, composing once per distinct set of group choices.
+
+    The group choices are composed by Hydra (cached); the plain ``key=value`` overrides are then set on
+    a copy with OmegaConf, which applies the same typed schema. Returns None when anything is unusual
+    (the caller then composes the whole job with Hydra, which also gives the proper error message).
+    """
+    import copy
+
+    from omegaconf import OmegaConf, open_dict
+
+    try:
+        parsed = [parser.parse_overrides([c])[0] for c in combo]
+        structural = tuple(c for c, o in zip(combo, parsed) if _is_structural(o))
+        if structural not in bases:
+            bases[structural] = compose("config", overrides=list(structural))
+        cfg = copy.deepcopy(bases[structural])
+        for o in parsed:
+            if _is_structural(o):
+                continue
+            if o.is_delete() or o.is_sweep_override():
+                return None
+            value = o.value()
+            if isinstance(value, (dict, list)) and any(isinstance(v, (dict, list)) for v in
+                                                       (value.values() if isinstance(value, dict) else value)):
+                return None
+            if o.is_add() or o.is_force_add():
+                if o.is_add() and OmegaConf.select(cfg, o.key_or_group, default="__absent__") != "__absent__" \
+                        and OmegaConf.select(cfg, o.key_or_group) is not None:
+                    return None  # Hydra: "Could not append"; let it say so
+                with open_dict(cfg):
+                    OmegaConf.update(cfg, o.key_or_group, value, merge=False, force_add=True)
+            else:
+                if OmegaConf.select(cfg, o.key_or_group, default="__absent__") == "__absent__":
+                    return None
+                OmegaConf.update(cfg, o.key_or_group, value, merge=False)
+        return cfg
+    except Exception:  # noqa: BLE001 - fall back to a full composition
+        return None
+
+
+def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
     """Validate a command line; return (the overrides to hand to Hydra, the predicted jobs).
 
-    Raises :class:`SweepError` (one line) on bad input; composes every job with Hydra and validates its
+    Raises :class:`SweepError` (one line) on bad input; composes every job (``fast``: Hydra composes each
+    distinct set of group choices once, the values are set on copies) and validates its
     :class:`SimulationConfig` with :func:`fpirhc.config.validate`.
     """
     from hydra import compose, initialize_config_dir
@@ -272,11 +317,14 @@ def prepare(args: list[str]) -> tuple[list[str], list[Job]]:
         except HydraException as e:
             raise SweepError(_hydra_error(e)) from None
         jobs = []
+        bases: dict = {}
         for num, combo in enumerate(combos):
-            try:
-                cfg = compose("config", overrides=list(combo))
-            except Exception as e:  # noqa: BLE001 - Hydra's composition errors, made one line
-                raise SweepError(f"{_hydra_error(e)} (job {' '.join(combo)})") from None
+            cfg = _fast_compose(compose, parser, combo, bases) if fast else None
+            if cfg is None:
+                try:
+                    cfg = compose("config", overrides=list(combo))
+                except Exception as e:  # noqa: BLE001 - Hydra's composition errors, made one line
+                    raise SweepError(f"{_hydra_error(e)} (job {' '.join(combo)})") from None
             try:
                 sim = _hydra.job_config(cfg)
             except ConfigError as e:

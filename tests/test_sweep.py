@@ -1,13 +1,11 @@
 """fpirhc.sweep: config composition (in-process) and real multiruns in subprocesses (slow)."""
 from __future__ import annotations
 
-import dataclasses
 import os
 import signal
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -405,3 +403,15 @@ def test_two_jobs_with_the_same_config_never_write_the_same_file(tmp_path):
     runs = st.read_runs(tmp_path / "results")
     assert len(runs) == 1 and runs.status.tolist() == ["ok"]
     assert [len(list((tmp_path / "results" / ds).glob("*.parquet"))) for ds in st.DATASETS] == [1, 1, 1]
+
+
+@pytest.mark.parametrize("args", [
+    ["sweep=horizon_iterations"], ["sweep=cost_shape"], ["sweep=paper", "T=0.5"],
+    ["scenario=fig4,fig9", "plant=decoupled,preset", "+horizon=6,8", "q0_offset=[0.01,0],[0,0]",
+     "cost.A_t=${cost.A_c}", "tracking.adaptive=true,false", "cost=untamed"],
+])
+def test_fast_validation_composes_exactly_like_hydra(args):
+    _, fast = prepare(args)
+    _, full = prepare(args, fast=False)
+    assert [j.config for j in fast] == [j.config for j in full]
+    assert [j.run_id for j in fast] == [j.run_id for j in full]
