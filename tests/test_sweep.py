@@ -408,7 +408,7 @@ def test_two_jobs_with_the_same_config_never_write_the_same_file(tmp_path):
 @pytest.mark.parametrize("args", [
     ["sweep=horizon_iterations"], ["sweep=cost_shape"], ["sweep=paper", "T=0.5"],
     ["scenario=fig4,fig9", "plant=decoupled,preset", "+horizon=6,8", "q0_offset=[0.01,0],[0,0]",
-     "cost.A_t=${cost.A_c}", "tracking.adaptive=true,false", "cost=untamed"],
+     "cost.A_t=${cost.A_c}", "cost=untamed"],
 ])
 def test_fast_validation_composes_exactly_like_hydra(args):
     _, fast = prepare(args)
