@@ -423,9 +423,10 @@ def _sweep_job(T: float, value: float) -> dict:
     """One job of the joblib sweep (module level so loky workers can import it)."""
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = simulate_config(scenario_config("fig9", T=T, **{SWEEP_PARAM: value}))
-        return dict(status=res.status.value, wall=time.perf_counter() - t0, pid=os.getpid())
+        return dict(status=res.status.value, wall=time.perf_counter() - t0, cpu=time.process_time() - c0,
+                    pid=os.getpid())
 
 
 def _sweep_joblib(T, n_jobs, fresh=True):
@@ -449,9 +450,13 @@ def _sweep_cli(T, n_jobs):
                f"{SWEEP_PARAM}=" + ",".join(repr(v) for v in SWEEP_VALUES),
                f"store={os.path.join(tmp, 'store')}", f"hydra.launcher.n_jobs={n_jobs}",
                f"hydra.sweep.dir={os.path.join(tmp, 'multirun')}", f"hydra.run.dir={os.path.join(tmp, 'run')}"]
+        import resource
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         out = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp, timeout=1800)
         wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
         if out.returncode != 0:
             raise RuntimeError(f"fpirhc.sweep exited {out.returncode}: {out.stderr.strip()[-500:]}")
         n_ok = None
@@ -461,7 +466,8 @@ def _sweep_cli(T, n_jobs):
             n_ok = int(len(runs))
         except Exception:  # noqa: BLE001 - the count is informational
             pass
-    return wall, dict(command=" ".join(cmd[1:]), runs=n_ok)
+    # cpu: the sweep process and every descendant it waited for (Hydra, loky workers), start-up included
+    return wall, dict(command=" ".join(cmd[1:]), runs=n_ok, cpu=cpu, cpu_per_wall=cpu / wall)
 
 
 def bench_sweep(job_seconds, repeats, prefer_cli=True):
@@ -490,7 +496,7 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
         note = "joblib.Parallel over fpirhc.simulate (chosen: --quick or --sweep-joblib)"
     walls = {1: [], 2: []}
     warm = []
-    details = {}
+    details, cpw = {}, {}
     for n_jobs in (1, 2):
         for r in range(max(1, repeats)):
             _log(f"sweep n_jobs={n_jobs} repeat {r + 1}/{repeats} ({method}, T={T})")
@@ -498,15 +504,20 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
                 w, det = _sweep_cli(T, n_jobs)
             else:
                 w, jobs = _sweep_joblib(T, n_jobs, fresh=True)
-                det = dict(job_walls=[j["wall"] for j in jobs], statuses=[j["status"] for j in jobs],
-                           workers=len({j["pid"] for j in jobs}))
+                det = dict(job_walls=[j["wall"] for j in jobs], job_cpu=[j["cpu"] for j in jobs],
+                           statuses=[j["status"] for j in jobs], workers=len({j["pid"] for j in jobs}),
+                           # CPU seconds the jobs got per wall second of the sweep: about n_jobs on an idle
+                           # machine; about 1 or less for n_jobs = 2 means no free second core (shared box)
+                           cpu_per_wall=sum(j["cpu"] for j in jobs) / w)
                 if n_jobs > 1:  # the same sweep again on the now-running pool
                     warm.append(_sweep_joblib(T, n_jobs, fresh=False)[0])
             walls[n_jobs].append(w)
+            cpw.setdefault(n_jobs, []).append(det.get("cpu_per_wall"))
             details[n_jobs] = det
     w1, w2 = median(walls[1]), median(walls[2])
     res = dict(method=method, note=note, jobs=len(SWEEP_VALUES), param=SWEEP_PARAM, values=list(SWEEP_VALUES),
                T=T, wall_1=w1, wall_2=w2, walls_1=walls[1], walls_2=walls[2], speedup=w1 / w2,
+               cpu_per_wall_1=_med(cpw.get(1, [])), cpu_per_wall_2=_med(cpw.get(2, [])),
                details={str(k): v for k, v in details.items()})
     if warm:  # joblib only: wall with the workers already started (not what a new sweep costs)
         res.update(wall_2_warm=median(warm), walls_2_warm=warm, speedup_warm=w1 / median(warm))
@@ -670,10 +681,11 @@ def _rows(out):
             if s:
                 rows.append([s["method"], s["jobs"], _f(s["T"], " s"), _f(s["wall_1"], " s"), _f(s["wall_2"], " s"),
                              _f(s["speedup"], fmt="{:.2f}x"), _f(s.get("wall_2_warm"), " s"),
-                             _f(s.get("speedup_warm"), fmt="{:.2f}x")])
+                             _f(s.get("speedup_warm"), fmt="{:.2f}x"),
+                             f"{_f(s.get('cpu_per_wall_1'), fmt='{:.2f}')} / {_f(s.get('cpu_per_wall_2'), fmt='{:.2f}')}"])
         tables.append((f"sweep scaling (fig9 jobs, {sw['param']} varied; first row is the measured target)",
                        ["via", "jobs", "T per job", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
-                        "n_jobs=2, workers warm", "speed-up warm"], rows))
+                        "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)"], rows))
     vr = out["verdicts"]
     tables.append(("targets (issue 5)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))
