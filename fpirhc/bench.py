@@ -70,7 +70,7 @@ TARGETS = {
 
 QUICK = dict(horizons=(6, 10), repeats=1, problems=1, capture_T=0.1, closed_loop_T=0.1, match_ladder=(21, 42),
              sweep_job_seconds=0.2, ipopt_max_scan=30)
-FULL = dict(horizons=(6, 10, 20, 40), repeats=5, problems=3, capture_T=0.3, closed_loop_T=1.0,
+FULL = dict(horizons=(6, 10, 20, 40), repeats=5, problems=3, capture_T=0.3, closed_loop_T=6.0,
             match_ladder=(21, 42, 84, 168, 336), sweep_job_seconds=1.5, ipopt_max_scan=200)
 
 
