@@ -316,6 +316,11 @@ def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
             combos = BasicSweeper.split_arguments(parsed, None)[0]
         except HydraException as e:
             raise SweepError(_hydra_error(e)) from None
+        # how each fixed override reads in the job list: as typed (Hydra re-escapes interpolations)
+        typed = {}
+        for o in parsed:
+            if not o.is_sweep_override():
+                typed[f"{o.get_key_element()}={o.get_value_element_as_str()}"] = o.input_line
         jobs = []
         bases: dict = {}
         for num, combo in enumerate(combos):
@@ -329,7 +334,7 @@ def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
                 sim = _hydra.job_config(cfg)
             except ConfigError as e:
                 raise SweepError(f"{e}" + (f" (job {' '.join(combo)})" if len(combos) > 1 else "")) from None
-            shown = [c for c in combo if not c.startswith(("hydra.", "hydra/", "store=", "force="))]
+            shown = [typed.get(c, c) for c in combo if not c.startswith(("hydra.", "hydra/", "store=", "force="))]
             jobs.append(Job(num, shown, sim, run_id(sim)))
     GlobalHydra.instance().clear()
     return args, jobs
