@@ -11,6 +11,7 @@ on disk (``cache=True``) so that only the first process pays the compile time.
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -239,14 +240,8 @@ def make_solver_kernel(problem, settings, deformation):
     kernel = problem._grad_kernel
     if kernel is None or deformation.kind != "tanh":
         return None
-    from .jacobian import coloring
-
     rule = {"transpose": 0, "newton": 1, "lm": 2}[settings.rule]
-    nx = problem.nx
-    colour, pattern = coloring(problem.D, problem.K, problem.n)
-    ncol = int(colour.max()) + 1
-    if settings.jacobian == "full" or (settings.jacobian == "auto" and ncol >= nx):
-        colour, pattern, ncol = np.arange(nx), np.ones((nx, nx), dtype=np.bool_), nx
+    colour, pattern, ncol = _columns(problem.D, problem.K, problem.n, settings.jacobian)
     args = kernel.args
 
     def solve(x0):
@@ -259,10 +254,36 @@ def make_solver_kernel(problem, settings, deformation):
     return solve
 
 
-def _vdp_args(plant):
-    p = plant.params
+@functools.lru_cache(maxsize=64)
+def _columns(D: int, K: int, n: int, mode: str):
+    """(colour, pattern, ncol) of the perturbation groups: jacobian.coloring, or one column per group."""
+    from .jacobian import coloring
+
+    nx = 3 * D * K
+    colour, pattern = coloring(D, K, n)
+    ncol = int(colour.max()) + 1
+    if mode == "full" or (mode == "auto" and ncol >= nx):
+        return np.arange(nx), np.ones((nx, nx), dtype=np.bool_), nx
+    return colour, pattern, ncol
+
+
+@functools.lru_cache(maxsize=64)
+def _vdp_params(p):
     return (np.asarray(p.m, float), np.asarray(p.k, float), np.asarray(p.L0, float), np.asarray(p.b, float),
             np.asarray(p.a, float) ** 2, float(p.sigma), float(p.k12), float(p.L12))
+
+
+def _vdp_args(plant):
+    """Kernel arguments of a VanDerPolChain (cached per parameter set: a frozen, hashable dataclass)."""
+    return _vdp_params(plant.params)
+
+
+@functools.lru_cache(maxsize=64)
+def _cost_args(c):
+    """(cost vector, tamed) of HorizonCosts ``c`` for the kernels, or None if they cannot express it."""
+    if not (c.C.tamed == c.T.tamed == c.P.tamed and c.C.M == c.T.M == c.P.M and c.C.weight == c.T.weight == 1.0):
+        return None
+    return np.array([c.C.A, c.C.alpha, c.T.A, c.T.alpha, c.P.A, c.P.alpha, c.P.weight, c.C.M], float), bool(c.C.tamed)
 
 
 def _supported(plant) -> bool:
@@ -275,15 +296,14 @@ def make_grad_kernel(problem):
     """A compiled ``grad(x)`` for ``problem`` (same contract as HorizonProblem.grad), or None."""
     if not _supported(problem.plant):
         return None
-    c = problem.costs
-    if not (c.C.tamed == c.T.tamed == c.P.tamed and c.C.M == c.T.M == c.P.M and c.C.weight == c.T.weight == 1.0):
+    ca = _cost_args(problem.costs)
+    if ca is None:
         return None
-    cost = np.array([c.C.A, c.C.alpha, c.T.A, c.T.alpha, c.P.A, c.P.alpha, c.P.weight, c.C.M], float)
+    cost, tamed = ca
     args = _vdp_args(problem.plant)
     fixed = np.ascontiguousarray(problem.fixed)
     qN = np.ascontiguousarray(problem.nominal)
     dt = problem.dt
-    tamed = bool(c.C.tamed)
     nx = problem.nx
 
     def grad(x):
@@ -309,7 +329,7 @@ def make_response_kernel(plant):
 
     def response(z, F):
         out = np.empty(plant.dof)
-        _vdp_response(np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(F, dtype=float), *args, out)
+        _vdp_response(z, F, *args, out)  # numba checks dtype/layout; the callers pass float arrays
         return out
 
     return response

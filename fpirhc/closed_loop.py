@@ -9,6 +9,7 @@ Data flow: :class:`~fpirhc.config.SimulationConfig` -> :func:`build` (plants, co
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable, Optional
@@ -159,7 +160,8 @@ class ClosedLoop:
                     rec["q_opt"][k], rec["q_est"][k] = q_opt[s], q_est[s]
                     rec["F_opt"][k], rec["lam"][k] = F_opt[:, s], lam[:, s]
                     z = z_next
-                    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(F))) or np.abs(z[:2]).max() > self.bound:
+                    # False for nan too: a non-finite state or force fails the test
+                    if not (np.abs(z[:2]).max() <= self.bound and math.isfinite(F.sum())):
                         status = Status.DIVERGED
                         message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h})"
                         break

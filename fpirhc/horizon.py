@@ -22,6 +22,7 @@ variables (only over the n+1 stencil offsets).
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from math import comb
 
 import numpy as np
@@ -36,12 +37,22 @@ MIN_HORIZON_MARGIN = 2
 """N must be at least order + 2, i.e. N >= 4 for a second-order plant (K >= 2 active points)."""
 
 
+@lru_cache(maxsize=64)
+def _fixed_matrix(n: int, dt: float) -> np.ndarray:
+    """``P(1+s) = sum_m C(s, m) dt^m z_m``: the first n points from the state (the Euler chain)."""
+    Cm = np.array([[comb(s, m) * dt ** m if m <= s else 0.0 for m in range(n)] for s in range(n)])
+    Cm.flags.writeable = False
+    return Cm
+
+
+@lru_cache(maxsize=64)
 def difference_stencils(n: int, dt: float) -> np.ndarray:
     """Forward-difference weights ``S[m, s]`` with ``Delta^m q(i) / dt^m = sum_s S[m, s] q(i+s)``, m = 0..n."""
     S = np.zeros((n + 1, n + 1))
     for m in range(n + 1):
         for s in range(m + 1):
             S[m, s] = (-1) ** (m - s) * comb(m, s) / dt ** m
+    S.flags.writeable = False  # cached: shared
     return S
 
 
@@ -85,7 +96,7 @@ class HorizonProblem:
         z0 = np.asarray(z0, float).reshape(n, D)
         self.z0 = z0
         # fixed points from the state: P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain)
-        self.fixed = np.array([sum(comb(s, m) * self.dt ** m * z0[m] for m in range(s + 1)) for s in range(n)])
+        self.fixed = _fixed_matrix(n, self.dt) @ z0
         self._window = np.arange(K)[:, None] + np.arange(n + 1)[None, :]  # (K, n+1) point index i+s
         if backend not in ("auto", "numpy"):
             raise ValueError(f"backend={backend!r} unknown; allowed: auto, numpy")
@@ -111,14 +122,14 @@ class HorizonProblem:
     def points(self, x):
         """All N grid points (..., N, D): the n fixed ones and the optimised q."""
         q = np.swapaxes(self.split(x)[0], -1, -2)
+        if q.ndim == 2:
+            return np.concatenate([self.fixed, q])
         fixed = np.broadcast_to(self.fixed, q.shape[:-2] + self.fixed.shape)
         return np.concatenate([fixed, q], axis=-2)
 
     def initial_guess(self):
         """Paper's start: q(n+1..N) = nominal, F = 0, lambda = 0."""
-        q = self.nominal[self.n:].T
-        z = np.zeros_like(q)
-        return self.join(q, z, z)
+        return np.concatenate([self.nominal[self.n:].T.ravel(), np.zeros(2 * self.D * self.K)])
 
     # ---- model on the grid --------------------------------------------------------------------
     def differences(self, P):

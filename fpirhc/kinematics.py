@@ -12,6 +12,7 @@ The paper starts with PD and "later" switches to PID; the switch time is a param
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from math import comb
 
 import numpy as np
@@ -22,14 +23,20 @@ INTEGRAL_FROM = ("switch", "start")
 """When the PID integral starts: at the PD->PID switch or at the start of control."""
 
 
+@lru_cache(maxsize=32)
 def pd_gains(n: int, Lam: float) -> np.ndarray:
     """Gains on ``[e, e', ..., e^(n-1)]`` of the PD-type law: ``gain[m] = C(n, n-m) Lambda^(n-m)``."""
-    return np.array([comb(n, n - m) * Lam ** (n - m) for m in range(n)], float)
+    g = np.array([comb(n, n - m) * Lam ** (n - m) for m in range(n)], float)
+    g.flags.writeable = False  # cached: shared
+    return g
 
 
+@lru_cache(maxsize=32)
 def pid_gains(n: int, Lam: float) -> np.ndarray:
     """Gains on ``[e_int, e, e', ..., e^(n-1)]`` of the PID-type law: ``gain[m] = C(n+1, n+1-m) Lambda^(n+1-m)``."""
-    return np.array([comb(n + 1, n + 1 - m) * Lam ** (n + 1 - m) for m in range(n + 1)], float)
+    g = np.array([comb(n + 1, n + 1 - m) * Lam ** (n + 1 - m) for m in range(n + 1)], float)
+    g.flags.writeable = False  # cached: shared
+    return g
 
 
 def desired_response(track_n, errors, Lam: float, pid: bool, e_int=None) -> np.ndarray:

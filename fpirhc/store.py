@@ -27,6 +27,7 @@ module functions :func:`read_runs`, :func:`read_steps`, :func:`read_horizons` do
 from __future__ import annotations
 
 import contextlib
+import functools
 import datetime as _dt
 import difflib
 import hashlib
@@ -53,7 +54,7 @@ WRITE_DELAY_ENV = "FPIRHC_TEST_WRITE_DELAY"
 """Test-only: seconds to pause in the middle of writing each steps/horizons file (to kill a job mid-write)."""
 
 _RUN_FIRST = ["run_id", "status", "error"]
-_RUN_LAST = ["started", "finished", "pid", "host", "version", "git_commit", "overrides", "traceback"]
+_RUN_LAST = ["started", "finished", "pid", "host", "version", "git_commit", "code", "overrides", "traceback"]
 
 
 def resolve_store(path=None) -> Path:
@@ -85,6 +86,25 @@ def _json_default(v):
 
 
 _GIT: dict = {}
+
+
+SIMULATION_MODULES = ("plant", "costs", "horizon", "jacobian", "deformation", "optimizer", "kinematics",
+                      "tracking", "closed_loop", "result", "scenarios", "config", "_kernels")
+"""The modules whose code decides a run's numbers (the store, sweep and analysis code does not)."""
+
+
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """Hash of the simulation modules' source: a stored result computed by other code is not reused.
+
+    The run id stays the hash of the config (so the same run keeps its files); the fingerprint is stored
+    in the runs row (column ``code``) and :meth:`Store.is_complete` compares it.
+    """
+    h = hashlib.sha256()
+    here = Path(__file__).resolve().parent
+    for name in SIMULATION_MODULES:
+        h.update(name.encode() + b"\0" + (here / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
 
 
 def git_commit() -> Optional[str]:
@@ -270,10 +290,15 @@ class Store:
             return None
         return df.iloc[0].to_dict()
 
-    def is_complete(self, rid: str) -> bool:
-        """True if ``rid`` has a committed ``ok`` runs row and readable steps and horizons files."""
+    def is_complete(self, rid: str, code: Optional[str] = None) -> bool:
+        """True if ``rid`` has a committed ``ok`` runs row and readable steps and horizons files.
+
+        With ``code`` (a :func:`code_fingerprint`), the row must also have been computed by that code.
+        """
         row = self.run_row(rid)
         if row is None or row.get("status") != "ok":
+            return False
+        if code is not None and row.get("code") != code:
             return False
         for ds in ("steps", "horizons"):
             p = self.file(ds, rid)
@@ -437,5 +462,6 @@ def result_row(config, result=None, *, status: str, error: str = "", traceback: 
         row.update({k: v for k, v in result.summary.items() if k not in ("status", "message")})
     row.update({"started": started or _now(), "finished": finished or _now(), "pid": os.getpid(),
                 "host": socket.gethostname(), "version": __version__, "git_commit": git_commit(),
+                "code": code_fingerprint(),
                 "overrides": " ".join(overrides), "traceback": traceback or ""})
     return row

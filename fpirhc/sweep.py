@@ -51,7 +51,7 @@ from typing import Optional
 
 from . import _hydra
 from .config import ConfigError, SimulationConfig, apply_overrides, flatten, register_configs
-from .store import LockHeld, Store, git_commit, resolve_store, result_row, run_id
+from .store import LockHeld, Store, code_fingerprint, git_commit, resolve_store, result_row, run_id
 
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
 
@@ -401,13 +401,16 @@ def run_job(cfg) -> str:
         outcome["run_id"] = rid
         store = Store(opts["store"])
         force = bool(opts["force"])
-        if not force and store.is_complete(rid):
+        code = code_fingerprint()
+        if not force and store.is_complete(rid, code):
             outcome["status"] = "cached"
             _say(f"job {num} cached   {shown}: run {rid} already has a complete ok result in {store.path} "
                  f"(force=true recomputes)")
         else:
+            if not force and store.is_complete(rid):
+                _say(f"job {num} stale    {shown}: run {rid} was computed by other simulation code; recomputing")
             with store.lock(rid, force=force):
-                if not force and store.is_complete(rid):
+                if not force and store.is_complete(rid, code):
                     outcome["status"] = "cached"
                     _say(f"job {num} cached   {shown}: run {rid} completed by another job meanwhile")
                 else:

@@ -221,3 +221,19 @@ def test_failed_row_and_is_complete(tmp_path, results):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a failed run has no tables: no warning either
         assert store.steps().empty and store.horizons(status="failed").empty
+
+
+def test_result_from_other_simulation_code_is_not_complete(tmp_path):
+    import fpirhc
+    from fpirhc.store import Store, code_fingerprint, result_row, run_id
+
+    cfg = fpirhc.scenario_config("fig9", T=0.01)
+    res = fpirhc.simulate_config(cfg)
+    st = Store(tmp_path)
+    rid = run_id(cfg)
+    row = result_row(cfg, res, status="ok")
+    assert row["code"] == code_fingerprint() and len(row["code"]) == 16
+    st.write(rid, row, res.steps, res.horizons)
+    assert st.is_complete(rid) and st.is_complete(rid, code_fingerprint())
+    st.write(rid, {**row, "code": "0" * 16}, res.steps, res.horizons)
+    assert st.is_complete(rid) and not st.is_complete(rid, code_fingerprint())
