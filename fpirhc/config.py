@@ -99,7 +99,7 @@ class OptimizerConfig:
     """The horizon optimisation (see :class:`fpirhc.optimizer.OptimizerSettings`)."""
 
     rule: str = "transpose"
-    """Step rule: transpose (paper) | newton | lm."""
+    """Step rule: transpose (paper) | newton | lm | ipopt (converged reference, needs casadi)."""
     iterations: int = 21
     """Internal steps per horizon."""
     jacobian_every: int = 10
@@ -302,6 +302,10 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
     o = c.optimizer
     _check(o.rule in STEP_RULES, f"optimizer.rule={o.rule!r} unknown; allowed: {', '.join(STEP_RULES)}")
+    if o.rule == "ipopt":
+        from . import _ipopt
+
+        _check(_ipopt.available(), "optimizer.rule=ipopt needs casadi: pip install 'fpirhc[bench]'")
     _check(o.iterations >= 0, f"optimizer.iterations={o.iterations!r} must be >= 0")
     _check(o.jacobian_every >= 1, f"optimizer.jacobian_every={o.jacobian_every!r} must be >= 1")
     _check(o.dx > 0, f"optimizer.dx={o.dx!r} must be > 0")

@@ -1,4 +1,4 @@
-"""Solving one horizon: drive grad Psi toward zero with one of three step rules.
+"""Solving one horizon: drive grad Psi toward zero with one of three step rules (or the IPOPT reference).
 
 - ``transpose`` (the paper as read): ``h = J^T grad Psi(x)``, ``x <- deform(x, h)``. Inversion-free; it
   moves each eigen-direction of J^T J at its own rate, which is the slowness the paper reports.
@@ -7,6 +7,8 @@
   then ``x <- x + lstsq(J, r_def - grad Psi(x))`` (undamped, minimum-norm where J is singular).
 - ``lm``: Levenberg-Marquardt on ``grad Psi = 0``, a non-FPI reference: ``x <- x - (J^T J + mu I)^-1 J^T g``,
   a step accepted only if |grad Psi| drops (mu / 3), else rejected (mu * 4).
+- ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
+  (:mod:`fpirhc._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
 
 J is a forward difference of the analytic gradient, re-estimated every ``jacobian_every`` steps
 (paper: 10), starting at step 0. A step that produces a non-finite gradient is not taken: the solver
@@ -27,7 +29,7 @@ from .jacobian import JACOBIAN_MODES, forward_difference, jtj_eigenvalues
 
 __all__ = ["STEP_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
 
-STEP_RULES = ("transpose", "newton", "lm")
+STEP_RULES = ("transpose", "newton", "lm", "ipopt")
 
 
 class HorizonStatus(str, enum.Enum):
@@ -37,6 +39,8 @@ class HorizonStatus(str, enum.Enum):
     """All requested steps were made."""
     NONFINITE = "nonfinite"
     """A step produced a non-finite gradient (overflow); the last finite iterate is returned."""
+    SOLVER_FAILED = "solver_failed"
+    """The reference solver (ipopt) did not report success; its last iterate is returned."""
 
 
 @dataclass(frozen=True)
@@ -44,7 +48,7 @@ class OptimizerSettings:
     """Settings of the horizon optimisation."""
 
     rule: str = "transpose"
-    """Step rule: 'transpose' (paper), 'newton' (Fig. 1 with J as model) or 'lm' (reference)."""
+    """Step rule: 'transpose' (paper), 'newton' (Fig. 1 with J as model), 'lm' or 'ipopt' (references)."""
     iterations: int = 21
     """Internal steps per horizon (paper: 1, 100 or 21)."""
     jacobian_every: int = 10
@@ -122,12 +126,41 @@ class HorizonOptimizer:
         so floating-point warnings are silenced here.
         """
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            if self.settings.rule == "ipopt":
+                return self._solve_ipopt(problem)
             kernel = make_solver_kernel(problem, self.settings, self.deformation) if self.compiled else None
             if kernel is None:
                 return self._solve(problem, x0)
             x, g, gnorm0, gnorm, done, status, J, evals = kernel(problem.initial_guess() if x0 is None else x0)
             return self._solution(problem, x, g, gnorm0, gnorm, done,
                                   HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J, evals)
+
+    def _solve_ipopt(self, problem: HorizonProblem) -> HorizonSolution:
+        """The horizon solved to convergence by IPOPT (one solver per model, costs, N and dt, reused)."""
+        from ._ipopt import IpoptHorizon
+
+        key = (problem.plant.params, problem.costs, problem.N, problem.dt)
+        cache = self.__dict__.setdefault("_ipopt", {})
+        if key not in cache:
+            # IPOPT's own least-squares multiplier estimate: starting it from lambda = 0 fails at N = 10
+            cache[key] = IpoptHorizon(problem.plant, problem.costs, problem.N, problem.dt, warm_start=False)
+        ip = cache[key]
+        x0 = problem.initial_guess()
+        g0 = problem.grad(x0)
+        sol = ip.solve(problem)
+        D, K = problem.D, problem.K
+        x = problem.join(sol["w"][:D * K].reshape(D, K), sol["w"][D * K:].reshape(D, K), sol["lam_g"].reshape(D, K))
+        g = problem.grad(x)
+        J, evals = None, 2
+        if self.settings.record_eigenvalues:
+            J, ne = forward_difference(problem.grad, x, self.settings.dx, mode=self.settings.jacobian,
+                                       structure=(problem.D, problem.K, problem.n))
+            evals += ne
+        status = HorizonStatus.DONE if sol["success"] else HorizonStatus.SOLVER_FAILED
+        out = self._solution(problem, x, g, _norm(g0), _norm(g), sol["iterations"], status, J, evals)
+        if not sol["success"]:
+            out.message = f"IPOPT: {sol['status']}"
+        return out
 
     def _solution(self, problem, x, g, gnorm0, gnorm, done, status, J, evals) -> HorizonSolution:
         eig = jtj_eigenvalues(J) if (J is not None and self.settings.record_eigenvalues) else None

@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
+from . import _ipopt
 from . import analysis as A
 from .closed_loop import build
 
@@ -42,16 +43,19 @@ PAPER_SCENARIOS = ("free_decoupled", "free_coupled", "fig4", "fig4_untamed", "fi
                    "fig7", "fig9")
 """The scenarios of the ``paper`` sweep, in the paper's order."""
 
+RULES = ("transpose", "newton", "lm") + (("ipopt",) if _ipopt.available() else ())
+"""Step rules of the step-rule table; ``ipopt`` (the converged reference) when casadi is installed."""
+
 SWEEPS = (
     ("sweep=paper",),
     ("scenario=fig9", "tracking.t_switch=0"),
     ("scenario=fig4,fig9", "+horizon=10,20"),
-    ("scenario=fig5,fig9", "optimizer.rule=newton,lm"),
+    ("scenario=fig5,fig9", "optimizer.rule=" + ",".join(RULES[1:])),
 )
 """Sweep CLI argument sets: the paper sweep, the extra runs the claims need (analysis.EXTRA_RUNS), and the
 other two step rules on fig5 / fig9 (:data:`RULE_RUNS`: are the tiny optimised forces the transpose rule's?)."""
 
-RULE_RUNS = tuple((s, r) for s in ("fig5", "fig9") for r in ("transpose", "newton", "lm"))
+RULE_RUNS = tuple((s, r) for s in ("fig5", "fig9") for r in RULES)
 """(scenario, optimizer.rule) pairs of the step-rule table in results.md."""
 
 RESULT_COLUMNS = ("scenario", "run_id", "status", "T", "horizon", "optimizer.rule", "optimizer.iterations",
@@ -258,9 +262,11 @@ def results_markdown(results: pd.DataFrame, extra: pd.DataFrame, rules: Optional
         "\n## Additional runs for the claims\n",
         A.format_markdown(extra),
         *([] if rules is None else [
-            "\n## The three step rules on fig5 and fig9\n",
-            "Are the tiny optimised forces a property of the paper's transpose rule? max |F_opt| [N], RMS [m] of "
-            "the estimated trajectory against the nominal and of the realised against the tracked one.\n",
+            "\n## The step rules on fig5 and fig9\n",
+            "Are the tiny optimised forces a property of the paper's transpose rule? The FPI rules (transpose, "
+            "newton) and lm at the preset's iteration count, and (with casadi installed) ipopt, the horizon solved "
+            "to convergence. max |F_opt| [N], RMS [m] of the estimated trajectory against the nominal and of the "
+            "realised against the tracked one.\n",
             A.format_markdown(rules)]),
     ])
 

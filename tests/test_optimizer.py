@@ -84,3 +84,24 @@ def test_bad_settings():
         OptimizerSettings(rule="gauss")
     with pytest.raises(ValueError, match="jacobian_every"):
         OptimizerSettings(jacobian_every=0)
+
+
+def test_ipopt_reference_finds_the_forces_the_fpi_rules_miss():
+    pytest.importorskip("casadi")
+    # plant 1 m / -0.5 m off the nominal, fig9 costs, Table 1 model: the force penalty is flat at F = 0
+    exact = CoupledVanDerPol(TABLE1_EXACT)
+    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
+    _, Z, _ = free_motion(exact, T=1.0)
+    z0 = Z[700].copy()
+    z0[0] += [1.0, -0.5]
+    hp = HorizonProblem(model, z0, Z[700:706, 0], 1e-3, COSTS9)
+    ref = solve_horizon(hp, OptimizerSettings(rule="ipopt"))
+    assert ref.success and ref.grad_after < 1e-6 * ref.grad_before
+    assert ref.grad_after == pytest.approx(np.linalg.norm(hp.grad(ref.x)))
+    _, F_ref, _ = hp.split(ref.x)
+    lm = solve_horizon(hp, OptimizerSettings(rule="lm", iterations=50))
+    _, F_lm, _ = hp.split(lm.x)
+    # measured: IPOPT's forces are 4-8 N, LM stalls near F = 0 with |grad Psi| ~ 2e-4 and a cost only
+    # ~0.0025 higher: the optimum is real but the landscape in F is extremely flat
+    assert np.abs(F_ref).min() > 1.0 and np.abs(F_lm).max() < 1e-2
+    assert ref.cost <= lm.cost

@@ -62,7 +62,7 @@ def test_paper_writes_every_file(paper_run):
     for s, ov in A.EXTRA_RUNS:
         assert A.select_run(runs, s, T, **ov) is not None, (s, ov)
     md = (out1 / "results.md").read_text()
-    rules = md.split("## The three step rules on fig5 and fig9", 1)[1]
+    rules = md.split("## The step rules on fig5 and fig9", 1)[1]
     for s, rule in P.RULE_RUNS:
         assert f"| {s} | {rule} |" in rules
     assert "missing" not in rules
