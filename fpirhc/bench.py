@@ -43,7 +43,7 @@ from . import _ipopt
 from .closed_loop import build, simulate_config
 from .horizon import HorizonProblem
 from .jacobian import forward_difference
-from .optimizer import STEP_RULES, OptimizerSettings, solve_horizon
+from .optimizer import ITERATIVE_RULES as STEP_RULES, OptimizerSettings, solve_horizon
 from .plant import free_motion
 from .scenarios import scenario_config
 
@@ -57,7 +57,7 @@ SWEEP_VALUES = (0.5e-3, 1e-3, 1.5e-3, 2e-3, 2.5e-3, 3e-3)
 """The 6-job sweep: fig9 (N = 6) with six deformation gains. Jobs of equal cost (the gain does not change
 the work per horizon), so the speed-up measures the parallel runner, not the job mix."""
 
-SWEEP_MAX_T = 30.0
+SWEEP_MAX_T = 120.0
 """Upper bound of the calibrated simulated time per sweep job [s] (the fig9 preset is 6 s)."""
 
 TARGETS = {
@@ -528,7 +528,7 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
 # the whole run
 # ---------------------------------------------------------------------------------------------------------
 def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=None,
-        ipopt_tol=1e-8, closed_loop_T=None) -> dict:
+        ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None) -> dict:
     """Run the benchmark; returns the JSON-ready dict."""
     p = dict(QUICK if quick else FULL)
     if horizons:
@@ -539,6 +539,8 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
         p["problems"] = problems
     if closed_loop_T:
         p["closed_loop_T"] = closed_loop_T
+    if sweep_job_seconds:
+        p["sweep_job_seconds"] = sweep_job_seconds
     t_start = time.perf_counter()
     fingerprint = core_fingerprint()
     out = dict(schema=1, quick=bool(quick), settings=dict(p, iterations=PAPER_ITERATIONS,
@@ -775,6 +777,9 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt-tol", type=float, default=1e-8)
     ap.add_argument("--no-ipopt", action="store_true", help="skip the CasADi/IPOPT comparison")
     ap.add_argument("--no-sweep", action="store_true", help="skip the sweep scaling")
+    ap.add_argument("--sweep-job-seconds", type=float,
+                    help="wall seconds one sweep job should take (T is calibrated to it; default 1.5, quick 0.2); "
+                         "the runner's fixed start-up cost weighs less on longer jobs")
     ap.add_argument("--sweep-joblib", action="store_const", const=False, dest="sweep_cli",
                     help="measure the sweep with joblib even if fpirhc.sweep exists")
     ap.add_argument("--sweep-cli", action="store_const", const=True, dest="sweep_cli",
@@ -795,7 +800,7 @@ def main(argv=None) -> int:
     else:
         out = run(quick=a.quick, horizons=a.horizons, repeats=a.repeats, problems=a.problems,
                   ipopt=not a.no_ipopt, sweep=not a.no_sweep, sweep_cli=a.sweep_cli,
-                  ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T)
+                  ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T, sweep_job_seconds=a.sweep_job_seconds)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1, allow_nan=False)

@@ -63,13 +63,7 @@ def build(cfg: SimulationConfig) -> Components:
     exact, model = _plants(cfg)
     c = cfg.cost
     costs = HorizonCosts.from_params(c.A_c, c.alpha_c, c.A_t, c.alpha_t, c.A_f, c.alpha_f, c.B_u, c.M, c.tamed)
-    o, t = cfg.optimizer, cfg.tracking
-    opt = OptimizerSettings(rule=o.rule, iterations=o.iterations, jacobian_every=o.jacobian_every, dx=o.dx, A=o.A,
-                            D=o.D, sign=o.sign, jacobian=o.jacobian, lm_mu=o.lm_mu,
-                            record_eigenvalues=o.record_eigenvalues)
-    trk = TrackingSettings(target=t.target, adaptive=t.adaptive, A=t.A, D=t.D, sign=t.sign, Lambda=t.Lambda,
-                           t_switch=t.t_switch, integral_from=t.integral_from)
-    return Components(exact, model, costs, opt, trk, cfg)
+    return Components(exact, model, costs, cfg.optimizer, cfg.tracking, cfg)
 
 
 def _state_names(n: int, D: int) -> list[list[str]]:

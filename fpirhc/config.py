@@ -14,10 +14,8 @@ import difflib
 from dataclasses import dataclass, field
 from typing import Any, List, Optional
 
-from .jacobian import JACOBIAN_MODES
-from .kinematics import INTEGRAL_FROM
-from .optimizer import STEP_RULES
-from .tracking import TRACK_TARGETS
+from .optimizer import OptimizerSettings
+from .tracking import TrackingSettings
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig",
            "SimulationConfig", "PLANTS", "CONTROLLERS", "validate", "apply_overrides", "to_dict",
@@ -94,52 +92,11 @@ class CostConfig:
     """False: the bare power law |e/A|^alpha."""
 
 
-@dataclass
-class OptimizerConfig:
-    """The horizon optimisation (see :class:`fpirhc.optimizer.OptimizerSettings`)."""
+OptimizerConfig = OptimizerSettings
+"""The ``optimizer`` group: :class:`fpirhc.optimizer.OptimizerSettings` itself (one definition, validated on construction)."""
 
-    rule: str = "transpose"
-    """Step rule: transpose (paper) | newton | lm | ipopt (converged reference, needs casadi)."""
-    iterations: int = 21
-    """Internal steps per horizon."""
-    jacobian_every: int = 10
-    """Re-estimate J every this many steps."""
-    dx: float = 1e-10
-    """Forward-difference step."""
-    A: float = 1e-3
-    """Deformation gain."""
-    D: float = 0.3
-    """Deformation offset."""
-    sign: float = -1.0
-    """-1 convergent sign (fpirhc), +1 as printed."""
-    jacobian: str = "auto"
-    """full | coloured | auto."""
-    lm_mu: float = 1e-3
-    """Initial LM damping (relative)."""
-    record_eigenvalues: bool = True
-    """Store the J^T J eigenvalues per horizon."""
-
-
-@dataclass
-class TrackingConfig:
-    """The tracking controller (see :class:`fpirhc.tracking.TrackingSettings`)."""
-
-    target: str = "estimated"
-    """estimated | optimized | nominal."""
-    adaptive: bool = True
-    """Adaptive deformation on/off."""
-    A: float = 1.0
-    """Deformation gain."""
-    D: float = 0.3
-    """Deformation offset."""
-    sign: float = -1.0
-    """-1 convergent sign (fpirhc), +1 as printed."""
-    Lambda: float = 6.0
-    """Kinematic-block Lambda [1/s]."""
-    t_switch: float = 1.0
-    """PD -> PID switch time [s] (0: PID from the start)."""
-    integral_from: str = "switch"
-    """PID integral from the 'switch' or the 'start'."""
+TrackingConfig = TrackingSettings
+"""The ``tracking`` group: :class:`fpirhc.tracking.TrackingSettings` itself (one definition, validated on construction)."""
 
 
 @dataclass
@@ -242,7 +199,13 @@ def apply_overrides(config: SimulationConfig, overrides: dict) -> SimulationConf
             if key not in top or key in _GROUPS:
                 raise _unknown(key, [k for k in top if k not in _GROUPS] + [f"{g}.<key>" for g in _GROUPS])
             values[key] = _coerce(key, v, top[key])
-    return SimulationConfig(**values, **{g: _GROUPS[g](**groups[g]) for g in _GROUPS})
+    built = {}
+    for g, cls in _GROUPS.items():
+        try:
+            built[g] = cls(**groups[g])
+        except ValueError as e:  # the settings classes check their values on construction
+            raise ConfigError(str(e)) from None
+    return SimulationConfig(**values, **built)
 
 
 def to_dict(config: SimulationConfig) -> dict:
@@ -300,23 +263,11 @@ def validate(config: SimulationConfig) -> SimulationConfig:
         _check(getattr(k, key) >= 1, f"cost.{key}={getattr(k, key)!r} must be >= 1")
     _check(k.B_u >= 0, f"cost.B_u={k.B_u!r} must be >= 0")
     _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
-    o = c.optimizer
-    _check(o.rule in STEP_RULES, f"optimizer.rule={o.rule!r} unknown; allowed: {', '.join(STEP_RULES)}")
-    if o.rule == "ipopt":
+    # optimizer and tracking values are checked when their settings objects are constructed
+    if c.optimizer.rule == "ipopt":
         from . import _ipopt
 
         _check(_ipopt.available(), "optimizer.rule=ipopt needs casadi: pip install 'fpirhc[bench]'")
-    _check(o.iterations >= 0, f"optimizer.iterations={o.iterations!r} must be >= 0")
-    _check(o.jacobian_every >= 1, f"optimizer.jacobian_every={o.jacobian_every!r} must be >= 1")
-    _check(o.dx > 0, f"optimizer.dx={o.dx!r} must be > 0")
-    _check(o.jacobian in JACOBIAN_MODES, f"optimizer.jacobian={o.jacobian!r} unknown; allowed: {', '.join(JACOBIAN_MODES)}")
-    _check(o.sign in (-1.0, 1.0), f"optimizer.sign={o.sign!r}; allowed: -1, 1")
-    t = c.tracking
-    _check(t.target in TRACK_TARGETS, f"tracking.target={t.target!r} unknown; allowed: {', '.join(TRACK_TARGETS)}")
-    _check(t.integral_from in INTEGRAL_FROM, f"tracking.integral_from={t.integral_from!r} unknown; allowed: {', '.join(INTEGRAL_FROM)}")
-    _check(t.Lambda > 0, f"tracking.Lambda={t.Lambda!r} must be > 0")
-    _check(t.t_switch >= 0, f"tracking.t_switch={t.t_switch!r} must be >= 0")
-    _check(t.sign in (-1.0, 1.0), f"tracking.sign={t.sign!r}; allowed: -1, 1")
     return config
 
 

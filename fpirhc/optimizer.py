@@ -27,9 +27,12 @@ from .deformation import Deformation
 from .horizon import HorizonProblem
 from .jacobian import JACOBIAN_MODES, forward_difference, jtj_eigenvalues
 
-__all__ = ["STEP_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
+__all__ = ["STEP_RULES", "ITERATIVE_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
 
-STEP_RULES = ("transpose", "newton", "lm", "ipopt")
+ITERATIVE_RULES = ("transpose", "newton", "lm")
+"""The rules that iterate with the finite-difference Jacobian (fpirhc's own solvers)."""
+STEP_RULES = ITERATIVE_RULES + ("ipopt",)
+"""Every allowed ``rule``: the iterative ones and the IPOPT reference."""
 
 
 class HorizonStatus(str, enum.Enum):
@@ -72,13 +75,17 @@ class OptimizerSettings:
         if self.rule not in STEP_RULES:
             raise ValueError(f"optimizer.rule={self.rule!r} unknown; allowed: {', '.join(STEP_RULES)}")
         if self.iterations < 0:
-            raise ValueError(f"optimizer.iterations must be >= 0, got {self.iterations}")
+            raise ValueError(f"optimizer.iterations={self.iterations!r} must be >= 0")
         if self.jacobian_every < 1:
-            raise ValueError(f"optimizer.jacobian_every must be >= 1, got {self.jacobian_every}")
+            raise ValueError(f"optimizer.jacobian_every={self.jacobian_every!r} must be >= 1")
         if not self.dx > 0:
-            raise ValueError(f"optimizer.dx must be > 0, got {self.dx}")
+            raise ValueError(f"optimizer.dx={self.dx!r} must be > 0")
         if self.jacobian not in JACOBIAN_MODES:
             raise ValueError(f"optimizer.jacobian={self.jacobian!r} unknown; allowed: {', '.join(JACOBIAN_MODES)}")
+        if self.sign not in (-1.0, 1.0):
+            raise ValueError(f"optimizer.sign={self.sign!r}; allowed: -1, 1")
+        if not self.A > 0:
+            raise ValueError(f"optimizer.A={self.A!r} must be > 0")
 
 
 @dataclass

@@ -48,9 +48,11 @@ class TrackingSettings:
         if self.integral_from not in INTEGRAL_FROM:
             raise ValueError(f"tracking.integral_from={self.integral_from!r} unknown; allowed: {', '.join(INTEGRAL_FROM)}")
         if not self.Lambda > 0:
-            raise ValueError(f"tracking.Lambda must be > 0, got {self.Lambda}")
+            raise ValueError(f"tracking.Lambda={self.Lambda!r} must be > 0")
         if self.t_switch < 0:
-            raise ValueError(f"tracking.t_switch must be >= 0, got {self.t_switch}")
+            raise ValueError(f"tracking.t_switch={self.t_switch!r} must be >= 0")
+        if self.sign not in (-1.0, 1.0):
+            raise ValueError(f"tracking.sign={self.sign!r}; allowed: -1, 1")
 
 
 class AdaptiveTracker:

@@ -5,7 +5,7 @@ import pytest
 from fpirhc import _kernels
 from fpirhc.costs import HorizonCosts
 from fpirhc.horizon import HorizonProblem
-from fpirhc.optimizer import STEP_RULES, HorizonOptimizer, OptimizerSettings
+from fpirhc.optimizer import ITERATIVE_RULES, HorizonOptimizer, OptimizerSettings
 from fpirhc.plant import (TABLE1_EXACT, CoupledVanDerPol, VanDerPol, VanDerPolChain, VanDerPolParams,
                           approximate_params, free_motion)
 
@@ -54,7 +54,7 @@ def test_numpy_backend_and_env_switch(monkeypatch):
     assert HorizonProblem(p, np.zeros((2, 2)), np.ones((6, 2)), 1e-3, COSTS["fig9"]).backend == "numpy"
 
 
-@pytest.mark.parametrize("rule", STEP_RULES)
+@pytest.mark.parametrize("rule", ITERATIVE_RULES)
 @pytest.mark.parametrize("jacobian", ["full", "coloured"])
 @pytest.mark.parametrize("N", [6, 12])
 def test_fused_solver_equals_python_loop(rule, jacobian, N):

@@ -73,6 +73,8 @@ def test_jacobian_every_and_counters():
 
 @pytest.mark.parametrize("rule", STEP_RULES)
 def test_every_rule_returns_the_same_record(rule):
+    if rule == "ipopt":
+        pytest.importorskip("casadi")
     sol = solve_horizon(offset_problem(COSTS9, coupled=True), OptimizerSettings(rule=rule, iterations=3))
     for name in ("grad_before", "grad_after", "residual_norm", "cost"):
         assert np.isfinite(getattr(sol, name))
