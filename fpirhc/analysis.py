@@ -592,36 +592,33 @@ def _finish(fig, *frames, note=""):
     return fig
 
 
-def plot_fig2(decoupled: pd.DataFrame, coupled: pd.DataFrame):
-    """Fig. 2: free trajectories q1, q2 vs t; decoupled (LHS), coupled (RHS)."""
+def _free_panels(decoupled: pd.DataFrame, coupled: pd.DataFrame, titles, x, y, label, ylabel, xlabel, lw):
+    """Figs. 2-3: one column per run (decoupled, coupled), one row per DoF; ``x``/``y`` are column templates."""
     fig, axes = _new(2, 2)
-    for c, (s, title) in enumerate(((decoupled, "The Free Trajectories (decoupled, k12 = 0)"),
-                                    (coupled, "The Free Trajectories (coupled, k12 = 16)"))):
+    for c, (s, title) in enumerate(zip((decoupled, coupled), titles)):
         for r, j in enumerate(_dofs(s)[:2]):
             ax = axes[r, c]
-            ax.plot(s["t"], s[f"q{j}"], lw=1, label=f"q{j}")
-            ax.set_ylabel(f"q{j} [m]")
+            ax.plot(s[x.format(j=j)], s[y.format(j=j)], lw=lw, label=label.format(j=j))
+            ax.set_ylabel(ylabel.format(j=j))
             ax.legend(fontsize=7)
             ax.grid(alpha=0.3)
         axes[0, c].set_title(title, fontsize=9)
-        axes[1, c].set_xlabel("Time [s]")
+        axes[1, c].set_xlabel(xlabel)
     return _finish(fig, decoupled, coupled)
+
+
+def plot_fig2(decoupled: pd.DataFrame, coupled: pd.DataFrame):
+    """Fig. 2: free trajectories q1, q2 vs t; decoupled (LHS), coupled (RHS)."""
+    return _free_panels(decoupled, coupled, ("The Free Trajectories (decoupled, k12 = 0)",
+                                             "The Free Trajectories (coupled, k12 = 16)"),
+                        "t", "q{j}", "q{j}", "q{j} [m]", "Time [s]", 1)
 
 
 def plot_fig3(decoupled: pd.DataFrame, coupled: pd.DataFrame):
     """Fig. 3: free phase trajectories q' vs q; decoupled (LHS), coupled (RHS)."""
-    fig, axes = _new(2, 2)
-    for c, (s, title) in enumerate(((decoupled, "The Free Phase Trajectories (decoupled)"),
-                                    (coupled, "The Free Phase Trajectories (coupled)"))):
-        for r, j in enumerate(_dofs(s)[:2]):
-            ax = axes[r, c]
-            ax.plot(s[f"q{j}"], s[f"d1q{j}"], lw=0.8, label=f"q{j}'")
-            ax.set_ylabel(f"q{j}' [m/s]")
-            ax.legend(fontsize=7)
-            ax.grid(alpha=0.3)
-        axes[0, c].set_title(title, fontsize=9)
-        axes[1, c].set_xlabel("q1, q2 [m]")
-    return _finish(fig, decoupled, coupled)
+    return _free_panels(decoupled, coupled, ("The Free Phase Trajectories (decoupled)",
+                                             "The Free Phase Trajectories (coupled)"),
+                        "q{j}", "d1q{j}", "q{j}'", "q{j}' [m/s]", "q1, q2 [m]", 0.8)
 
 
 def plot_fig4(tamed: pd.DataFrame, untamed: pd.DataFrame):
