@@ -109,14 +109,9 @@ def _git_commit() -> str | None:
 def core_fingerprint() -> str:
     """Hash of the package's .py sources: if it changes during a run, workers and the harness measured
     different code (the core is edited in place in an editable install)."""
-    import hashlib
-    h = hashlib.sha1()
-    here = os.path.dirname(os.path.abspath(__file__))
-    for name in sorted(os.listdir(here)):
-        if name.endswith(".py"):
-            with open(os.path.join(here, name), "rb") as f:
-                h.update(name.encode() + b"\0" + f.read())
-    return h.hexdigest()[:12]
+    from .store import source_fingerprint
+
+    return source_fingerprint()
 
 
 def machine_info() -> dict:
@@ -253,13 +248,12 @@ def bench_fpirhc(N, problems, repeats):
     tg, tjf, tjc, ncol = [], [], [], None
     for hp in problems:
         x = hp.initial_guess()
-        g0 = hp.grad(x)
         tg.append(_time_call(lambda: hp.grad(x), repeats))
-        tjf.append(_time_call(lambda: forward_difference(hp.grad, x, 1e-10, g0=g0, mode="full",
+        tjf.append(_time_call(lambda: forward_difference(hp.grad, x, 1e-10, mode="full",
                                                           structure=(D, K, n)), repeats))
-        tjc.append(_time_call(lambda: forward_difference(hp.grad, x, 1e-10, g0=g0, mode="coloured",
+        tjc.append(_time_call(lambda: forward_difference(hp.grad, x, 1e-10, mode="coloured",
                                                           structure=(D, K, n)), repeats))
-        ncol = forward_difference(hp.grad, x, 1e-10, g0=g0, mode="coloured", structure=(D, K, n))[1]
+        ncol = forward_difference(hp.grad, x, 1e-10, mode="coloured", structure=(D, K, n))[1]
     out.update(grad_time=_med(tg), jacobian_full_time=_med(tjf), jacobian_coloured_time=_med(tjc),
                jacobian_full_evals=problems[0].nx, jacobian_coloured_evals=ncol)
     for rule in STEP_RULES:

@@ -21,7 +21,7 @@ from .config import SimulationConfig, validate
 from .costs import HorizonCosts
 from .horizon import HorizonProblem
 from .optimizer import HorizonOptimizer, OptimizerSettings
-from .plant import TABLE1_FACTORS, VanDerPolChain, VanDerPolParams, approximate_params, euler_step, free_motion
+from .plant import VanDerPolChain, VanDerPolParams, approximate_params, euler_step, free_motion
 from .result import Result, Status
 from .scenarios import DEFAULT_SCENARIO, scenario_config
 from .tracking import AdaptiveTracker, TrackingSettings
@@ -66,8 +66,18 @@ def build(cfg: SimulationConfig) -> Components:
     return Components(exact, model, costs, cfg.optimizer, cfg.tracking, cfg)
 
 
-def _state_names(n: int, D: int) -> list[list[str]]:
-    return [[f"q{j + 1}" if m == 0 else f"d{m}q{j + 1}" for j in range(D)] for m in range(n)]
+def _step_table(t, horizon, Z, per_dof: dict) -> pd.DataFrame:
+    """The steps table: t, horizon, the state columns q{j}, d{m}q{j} from Z (S, n, D), then ``{key}{j}``
+    for each (S, D) array of ``per_dof`` in its order."""
+    cols = {"t": t, "horizon": horizon}
+    S, n, D = Z.shape
+    for m in range(n):
+        for j in range(D):
+            cols[f"q{j + 1}" if m == 0 else f"d{m}q{j + 1}"] = Z[:, m, j]
+    for key, arr in per_dof.items():
+        for j in range(D):
+            cols[f"{key}{j + 1}"] = arr[:, j]
+    return pd.DataFrame(cols)
 
 
 class ClosedLoop:
@@ -164,17 +174,9 @@ class ClosedLoop:
                 if progress is not None:
                     progress(h + 1, n_h)
         n_rec = (k + 1) if S else 0
-        steps = {"t": np.arange(n_rec) * dt, "horizon": np.arange(n_rec) // K}
-        names = _state_names(n, D)
-        for m in range(n):
-            for j in range(D):
-                steps[names[m][j]] = Zrec[:n_rec, m, j]
-        for j in range(D):
-            steps[f"qN{j + 1}"] = qN[:n_rec, j]
-        for key, arr in rec.items():
-            for j in range(D):
-                steps[f"{key}{j + 1}"] = arr[:n_rec, j]
-        return Result(pd.DataFrame(steps), pd.DataFrame(hrows, columns=_HORIZON_COLUMNS), status, message,
+        steps = _step_table(np.arange(n_rec) * dt, np.arange(n_rec) // K, Zrec[:n_rec],
+                            {"qN": qN[:n_rec], **{key: arr[:n_rec] for key, arr in rec.items()}})
+        return Result(steps, pd.DataFrame(hrows, columns=_HORIZON_COLUMNS), status, message,
                       time.perf_counter() - t_wall, D, dt, config)
 
 
@@ -186,18 +188,9 @@ def free_run(exact, T: float, dt: float, z0=None, config=None) -> Result:
     """Free motion (F = 0) as a Result: the nominal is the motion itself (paper Figs. 2-3)."""
     t_wall = time.perf_counter()
     t, Z, R = free_motion(exact, T, dt, z0)
-    n, D = exact.order, exact.dof
-    steps = {"t": t, "horizon": np.zeros(t.size, int)}
-    names = _state_names(n, D)
-    for m in range(n):
-        for j in range(D):
-            steps[names[m][j]] = Z[:, m, j]
-    for j in range(D):
-        steps[f"qN{j + 1}"] = Z[:, 0, j]
-        steps[f"r{j + 1}"] = R[:, j]
-        steps[f"F{j + 1}"] = np.zeros(t.size)
-    return Result(pd.DataFrame(steps), pd.DataFrame(columns=_HORIZON_COLUMNS), Status.OK, "",
-                  time.perf_counter() - t_wall, D, dt, config)
+    steps = _step_table(t, np.zeros(t.size, int), Z, {"qN": Z[:, 0], "r": R, "F": np.zeros_like(R)})
+    return Result(steps, pd.DataFrame(columns=_HORIZON_COLUMNS), Status.OK, "",
+                  time.perf_counter() - t_wall, exact.dof, dt, config)
 
 
 def simulate_config(cfg: SimulationConfig, progress: Optional[ProgressFn] = None) -> Result:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 from dataclasses import dataclass, field
-from typing import Any, List, Optional
+from typing import List
 
 from .optimizer import OptimizerSettings
 from .tracking import TrackingSettings

@@ -38,7 +38,7 @@ def coloring(D: int, K: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     return colour, pattern
 
 
-def forward_difference(grad, x, dx: float = 1e-10, g0=None, mode: str = "full", structure=None):
+def forward_difference(grad, x, dx: float = 1e-10, mode: str = "full", structure=None):
     """Forward-difference Jacobian of ``grad`` at ``x``.
 
     Parameters
@@ -48,14 +48,14 @@ def forward_difference(grad, x, dx: float = 1e-10, g0=None, mode: str = "full", 
     x : array (nx,)
     dx : float
         Nominal step (paper: 1e-10).
-    g0 : ignored
-        Kept for call compatibility: the base gradient is evaluated in the same batched call as the
-        perturbed ones, so that every row goes through the same floating-point path (a separately
-        computed ``grad(x)`` can differ in the last bits, which /dx turns into O(1) noise).
     mode : {'full', 'coloured', 'auto'}
         ``auto`` picks whichever needs fewer gradient evaluations.
     structure : (D, K, n), optional
         Needed for ``coloured``/``auto``.
+
+    The base gradient ``grad(x)`` is evaluated in the same batched call as the perturbed ones, so that
+    every row goes through the same floating-point path (a separately computed ``grad(x)`` can differ in
+    the last bits, which /dx turns into O(1) noise).
 
     Returns
     -------

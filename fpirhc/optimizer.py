@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -192,7 +192,7 @@ class HorizonOptimizer:
         eye = np.eye(x.size) if s.rule == "lm" else None
         for it in range(s.iterations):
             if it % s.jacobian_every == 0:
-                J, ne = forward_difference(problem.grad, x, s.dx, g0=g, mode=s.jacobian, structure=structure)
+                J, ne = forward_difference(problem.grad, x, s.dx, mode=s.jacobian, structure=structure)
                 evals += ne
                 if s.rule == "lm":
                     JtJ = J.T @ J

@@ -93,6 +93,16 @@ SIMULATION_MODULES = ("plant", "costs", "horizon", "jacobian", "deformation", "o
 """The modules whose code decides a run's numbers (the store, sweep and analysis code does not)."""
 
 
+def source_fingerprint(modules=None) -> str:
+    """Hash of the package's module sources (``modules``: names without .py; None = every .py file)."""
+    here = Path(__file__).resolve().parent
+    names = sorted(p.stem for p in here.glob("*.py")) if modules is None else modules
+    h = hashlib.sha256()
+    for name in names:
+        h.update(name.encode() + b"\0" + (here / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
+
+
 @functools.lru_cache(maxsize=1)
 def code_fingerprint() -> str:
     """Hash of the simulation modules' source: a stored result computed by other code is not reused.
@@ -100,11 +110,7 @@ def code_fingerprint() -> str:
     The run id stays the hash of the config (so the same run keeps its files); the fingerprint is stored
     in the runs row (column ``code``) and :meth:`Store.is_complete` compares it.
     """
-    h = hashlib.sha256()
-    here = Path(__file__).resolve().parent
-    for name in SIMULATION_MODULES:
-        h.update(name.encode() + b"\0" + (here / f"{name}.py").read_bytes())
-    return h.hexdigest()[:16]
+    return source_fingerprint(SIMULATION_MODULES)
 
 
 def git_commit() -> Optional[str]:
