@@ -131,6 +131,75 @@ class HorizonProblem:
         """Paper's start: q(n+1..N) = nominal, F = 0, lambda = 0."""
         return np.concatenate([self.nominal[self.n:].T.ravel(), np.zeros(2 * self.D * self.K)])
 
+    # ---- the constraints solved for q (single shooting) -----------------------------------------
+    def rollout(self, F):
+        """The points q(n+1..N), shape (..., D, K), on which every constraint holds for the forces F (..., D, K).
+
+        ``c(i) = 0`` is linear in the newest point ``q(i+n)`` (coefficient ``S[n, n] = 1 / dt^n``), so the
+        trajectory is found point by point: the explicit-Euler integration of the model under F from
+        the horizon's state (``rollout(0)`` is the model's free motion; :meth:`estimate` is the same with
+        the fixed points included).
+        """
+        P = self._points_from_forces(np.swapaxes(np.asarray(F, float), -1, -2))
+        return np.swapaxes(P[..., self.n:, :], -1, -2)
+
+    def multipliers(self, q, F):
+        """The lambda (..., D, K) that makes the q block of grad Psi zero at (q, F): the adjoint equations.
+
+        The q block of grad Psi is linear in lambda and, at point p, involves lambda(p-n..p) with the
+        coefficient of lambda(p-n) equal to ``S[n, n] I``; so lambda follows by back-substitution from
+        the last point. At ``q = rollout(F)`` the F block of grad Psi is then the gradient of the reduced
+        cost ``F -> cost(rollout(F), F)``.
+        """
+        q = np.asarray(q, float)
+        F = np.asarray(F, float)
+        n, K, S = self.n, self.K, self.S
+        x = self.join(q, F, np.zeros_like(q))
+        z, _ = self._stencil_state(self.points(x))
+        dr_dz, _ = self.plant.partials(z, np.swapaxes(F, -1, -2))  # (..., K, D, n, D)
+        e = self.nominal[n:].T - q
+        dC = np.empty(e.shape)  # d cost / d e at the optimised points (..., D, K)
+        dC[..., :-1] = self.costs.C.derivative(e[..., :-1])
+        dC[..., -1] = self.costs.T.derivative(e[..., -1])
+        dC = np.swapaxes(dC, -1, -2)  # (..., K, D)
+        lam = np.zeros(dC.shape)
+        Lz = np.zeros(dC.shape[:-1] + (n, self.D))  # sum_j lambda_j(i) dr_j/dz_mk(i): (..., K, n, D)
+        for i in range(K - 1, -1, -1):
+            p = i + n  # grid point whose q-gradient fixes lambda(i)
+            acc = dC[..., i, :].copy()
+            for s in range(n):  # constraints ii = p - s > i touch point p with stencil offset s
+                ii = p - s
+                if ii < K:
+                    acc -= lam[..., ii, :] * S[n, s] - np.einsum("...mk,m->...k", Lz[..., ii, :, :], S[:n, s])
+            lam[..., i, :] = acc / S[n, n]
+            Lz[..., i, :, :] = np.einsum("...j,...jmk->...mk", lam[..., i, :], dr_dz[..., i, :, :, :])
+        return np.swapaxes(lam, -1, -2)
+
+    def feasible_point(self, F, polish: bool = True):
+        """x on the constraint manifold for the forces F (D, K): ``q = rollout(F)``, lambda from the adjoint.
+
+        The residuals of ``rollout(F)`` carry its round-off, O(eps |q| / dt^n) (about 1e-9 for dt = 1e-3).
+        ``polish`` removes it as seen by :meth:`grad`: one Newton step on ``c = 0`` in F alone,
+        ``F <- F + (dr/dF)^-1 c`` with ``c`` the lambda block of :meth:`grad` (the model is affine in F, so
+        one step is exact), then lambda again.
+        """
+        F = np.asarray(F, float)
+        q = self.rollout(F)
+        x = self.join(q, F, self.multipliers(q, F))
+        if polish:
+            c = np.swapaxes(self.split(self.grad(x))[2], -1, -2)  # (..., K, D)
+            z, _ = self._stencil_state(self.points(x))
+            _, B = self.plant.partials(z, np.swapaxes(F, -1, -2))
+            F = F + np.swapaxes(np.linalg.solve(B, c[..., None])[..., 0], -1, -2)
+            x = self.join(q, F, self.multipliers(q, F))
+        return x
+
+    def reduced_cost(self, F):
+        """``cost(rollout(F), F)``: C + T + P with the constraints eliminated."""
+        F = np.asarray(F, float)
+        q = self.rollout(F)
+        return self.cost(self.join(q, F, np.zeros_like(q)))
+
     # ---- model on the grid --------------------------------------------------------------------
     def differences(self, P):
         """Forward differences ``Delta^m q(i) / dt^m``, m = 0..n, at i = 1..K: shape (..., K, n+1, D).
@@ -208,14 +277,14 @@ class HorizonProblem:
         return self._points_from_forces(F)
 
     def _points_from_forces(self, F):
-        """Solve c(i) = 0 for q(i+n) point by point: the Euler recursion of the stencil."""
+        """Solve c(i) = 0 for q(i+n) point by point (the Euler recursion of the stencil); F (..., K, D)."""
         n, S = self.n, self.S
-        P = np.empty((self.N, self.D))
-        P[:n] = self.fixed
+        P = np.empty(F.shape[:-2] + (self.N, self.D))
+        P[..., :n, :] = self.fixed
         for i in range(self.K):
-            W = P[i:i + n]  # points i..i+n-1 known
+            W = P[..., i:i + n, :]  # points i..i+n-1 known
             z = S[:n, :n] @ W
-            r = self.plant.response(z, F[i])
+            r = self.plant.response(z, F[..., i, :])
             # S[n, n] q(i+n) + sum_{s<n} S[n, s] q(i+s) = r
-            P[i + n] = (r - S[n, :n] @ W) / S[n, n]
+            P[..., i + n, :] = (r - S[n, :n] @ W) / S[n, n]
         return P

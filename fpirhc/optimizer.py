@@ -7,6 +7,13 @@
   then ``x <- x + lstsq(J, r_def - grad Psi(x))`` (undamped, minimum-norm where J is singular).
 - ``lm``: Levenberg-Marquardt on ``grad Psi = 0``, a non-FPI reference: ``x <- x - (J^T J + mu I)^-1 J^T g``,
   a step accepted only if |grad Psi| drops (mu / 3), else rejected (mu * 4).
+- ``shooting``: not in the paper; a converging solver on the same NLP. The constraints are eliminated
+  (``q = rollout(F)``, lambda from the adjoint, :meth:`HorizonProblem.feasible_point`), leaving the reduced
+  cost ``F -> cost(rollout(F), F)`` of D K unknowns; damped Newton on it, with a forward-difference
+  Hessian of the reduced gradient (the F block of grad Psi), made positive definite by a multiple of I
+  where needed, and an Armijo backtracking line search on the reduced cost (a true merit function: every
+  iterate is feasible). It starts from the paper's F = 0 (so q = the model's free motion, not the
+  nominal) and stops when |grad Psi| <= ``tol`` or after ``iterations`` Newton steps.
 - ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
   (:mod:`fpirhc._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
 
@@ -27,12 +34,23 @@ from .deformation import Deformation
 from .horizon import HorizonProblem
 from .jacobian import JACOBIAN_MODES, forward_difference, jtj_eigenvalues
 
-__all__ = ["STEP_RULES", "ITERATIVE_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
+__all__ = ["STEP_RULES", "ITERATIVE_RULES", "CONVERGING_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
 
 ITERATIVE_RULES = ("transpose", "newton", "lm")
 """The rules that iterate with the finite-difference Jacobian (fpirhc's own solvers)."""
-STEP_RULES = ITERATIVE_RULES + ("ipopt",)
-"""Every allowed ``rule``: the iterative ones and the IPOPT reference."""
+CONVERGING_RULES = ("shooting", "ipopt")
+"""The rules that iterate to a tolerance: fpirhc's shooting Newton and the IPOPT reference."""
+STEP_RULES = ITERATIVE_RULES + CONVERGING_RULES
+"""Every allowed ``rule``."""
+
+ARMIJO_C1 = 1e-4
+"""Sufficient-decrease constant of the shooting rule's backtracking line search."""
+BACKTRACK = 0.5
+"""Step-length factor per rejected trial of the line search."""
+MIN_STEP = 1e-12
+"""Smallest step length tried before the line search gives up (status ``not_converged``)."""
+HESSIAN_SHIFT0 = 1e-10
+"""First multiple of max |diag H| added to the shooting Hessian when it is not positive definite (then x10)."""
 
 
 class HorizonStatus(str, enum.Enum):
@@ -44,6 +62,8 @@ class HorizonStatus(str, enum.Enum):
     """A step produced a non-finite gradient (overflow); the last finite iterate is returned."""
     SOLVER_FAILED = "solver_failed"
     """The reference solver (ipopt) did not report success; its last iterate is returned."""
+    NOT_CONVERGED = "not_converged"
+    """The shooting rule stopped above ``tol`` (iteration limit or failed line search); last iterate returned."""
 
 
 @dataclass(frozen=True)
@@ -51,9 +71,9 @@ class OptimizerSettings:
     """Settings of the horizon optimisation."""
 
     rule: str = "transpose"
-    """Step rule: 'transpose' (paper), 'newton' (Fig. 1 with J as model), 'lm' or 'ipopt' (references)."""
+    """Step rule: 'transpose' (paper), 'newton' (Fig. 1 with J as model), 'lm', 'shooting' or 'ipopt'."""
     iterations: int = 21
-    """Internal steps per horizon (paper: 1, 100 or 21)."""
+    """Internal steps per horizon (paper: 1, 100 or 21); for 'shooting' the most Newton steps."""
     jacobian_every: int = 10
     """Re-estimate J every this many steps (paper: 10)."""
     dx: float = 1e-10
@@ -70,6 +90,11 @@ class OptimizerSettings:
     """Initial LM damping relative to the largest diagonal entry of J^T J."""
     record_eigenvalues: bool = True
     """Compute the eigenvalues of J^T J of the last Jacobian of every horizon."""
+    tol: float = 1e-8
+    """'shooting': stop when |grad Psi| <= tol (the FPI rules always make ``iterations`` steps). The round-off
+    floor of |grad Psi| on the paper's grid is about 1e-10; IPOPT at its tol = 1e-8 stops at 1e-11 .. 3e-8."""
+    hessian_step: float = 1e-6
+    """'shooting': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
 
     def __post_init__(self):
         if self.rule not in STEP_RULES:
@@ -86,6 +111,10 @@ class OptimizerSettings:
             raise ValueError(f"optimizer.sign={self.sign!r}; allowed: -1, 1")
         if not self.A > 0:
             raise ValueError(f"optimizer.A={self.A!r} must be > 0")
+        if not self.tol >= 0:
+            raise ValueError(f"optimizer.tol={self.tol!r} must be >= 0")
+        if not self.hessian_step > 0:
+            raise ValueError(f"optimizer.hessian_step={self.hessian_step!r} must be > 0")
 
 
 @dataclass
@@ -135,6 +164,8 @@ class HorizonOptimizer:
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             if self.settings.rule == "ipopt":
                 return self._solve_ipopt(problem)
+            if self.settings.rule == "shooting":
+                return self._solve_shooting(problem, x0)
             kernel = make_solver_kernel(problem, self.settings, self.deformation) if self.compiled else None
             if kernel is None:
                 return self._solve(problem, x0)
@@ -158,15 +189,63 @@ class HorizonOptimizer:
         D, K = problem.D, problem.K
         x = problem.join(sol["w"][:D * K].reshape(D, K), sol["w"][D * K:].reshape(D, K), sol["lam_g"].reshape(D, K))
         g = problem.grad(x)
-        J, evals = None, 2
-        if self.settings.record_eigenvalues:
-            J, ne = forward_difference(problem.grad, x, self.settings.dx, mode=self.settings.jacobian,
-                                       structure=(problem.D, problem.K, problem.n))
-            evals += ne
+        J, ne = self._final_jacobian(problem, x)
         status = HorizonStatus.DONE if sol["success"] else HorizonStatus.SOLVER_FAILED
-        out = self._solution(problem, x, g, _norm(g0), _norm(g), sol["iterations"], status, J, evals)
+        out = self._solution(problem, x, g, _norm(g0), _norm(g), sol["iterations"], status, J, 2 + ne)
         if not sol["success"]:
             out.message = f"IPOPT: {sol['status']}"
+        return out
+
+    def _final_jacobian(self, problem, x):
+        """(J at x, evaluations) for the eigenvalue record of the converging rules, or (None, 0)."""
+        if not self.settings.record_eigenvalues:
+            return None, 0
+        return forward_difference(problem.grad, x, self.settings.dx, mode=self.settings.jacobian,
+                                  structure=(problem.D, problem.K, problem.n))
+
+    def _solve_shooting(self, problem: HorizonProblem, x0) -> HorizonSolution:
+        """Damped Newton on the reduced cost in F (numpy reference; see the module docstring)."""
+        s = self.settings
+        D, K = problem.D, problem.K
+        m = D * K
+        start = problem.initial_guess() if x0 is None else np.asarray(x0, float)
+        gnorm0 = _norm(problem.grad(start))
+        F = problem.split(start)[1].copy()
+        eye = np.eye(m)
+        status, evals, done = HorizonStatus.NOT_CONVERGED, 1, 0
+        message = f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps"
+        while True:
+            x = problem.feasible_point(F)  # polished: F moves by round-off
+            F = problem.split(x)[1]
+            g = problem.grad(x)
+            evals += 2
+            gnorm = _norm(g)
+            if not math.isfinite(gnorm):
+                status, message = HorizonStatus.NONFINITE, f"non-finite gradient at Newton step {done}"
+                break
+            if gnorm <= s.tol:
+                status, message = HorizonStatus.DONE, ""
+                break
+            if done == s.iterations:
+                break
+            # forward-difference Hessian of the reduced gradient, base row in the same batch
+            f = F.ravel()
+            h = (f + s.hessian_step * np.maximum(1.0, np.abs(f))) - f
+            FB = np.concatenate([f[None], f + np.diag(h)]).reshape(m + 1, D, K)
+            GF = problem.split(problem.grad(problem.feasible_point(FB, polish=False)))[1].reshape(m + 1, m)
+            evals += m + 1
+            H = ((GF[1:] - GF[0]) / h[:, None]).T
+            H = 0.5 * (H + H.T)
+            d = _newton_direction(H, problem.split(g)[1].ravel(), eye)
+            a = _line_search(problem, F, d.reshape(D, K), float(problem.split(g)[1].ravel() @ d))
+            if a is None:
+                message = f"line search failed at Newton step {done}"
+                break
+            F = F + a * d.reshape(D, K)
+            done += 1
+        J, ne = self._final_jacobian(problem, x)
+        out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J, evals + ne)
+        out.message = message
         return out
 
     def _solution(self, problem, x, g, gnorm0, gnorm, done, status, J, evals) -> HorizonSolution:
@@ -221,6 +300,33 @@ class HorizonOptimizer:
                     continue
             x, g, gnorm = x_new, g_new, gnorm_new
         return self._solution(problem, x, g, gnorm0, gnorm, done, status, J, evals)
+
+
+def _newton_direction(H, g, eye):
+    """-(H + tau I)^-1 g with the smallest tau in {0, HESSIAN_SHIFT0 s, 10x, ...} making H + tau I positive definite."""
+    tau = 0.0
+    scale = max(float(np.max(np.abs(np.diag(H)))), np.finfo(float).tiny)
+    while True:
+        try:
+            L = np.linalg.cholesky(H + tau * eye)
+            break
+        except np.linalg.LinAlgError:
+            tau = max(10.0 * tau, HESSIAN_SHIFT0 * scale)
+    y = np.linalg.solve(L, -g)
+    return np.linalg.solve(L.T, y)
+
+
+def _line_search(problem, F, d, slope):
+    """Armijo backtracking on the reduced cost along d from F; the step length, or None if none is accepted."""
+    if not slope < 0:
+        return None
+    phi0 = float(problem.reduced_cost(F))
+    a = 1.0
+    while a >= MIN_STEP:
+        if float(problem.reduced_cost(F + a * d)) <= phi0 + ARMIJO_C1 * a * slope:
+            return a
+        a *= BACKTRACK
+    return None
 
 
 def _norm(v) -> float:

@@ -101,7 +101,8 @@ def summarize(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int, dt: float) 
     out["max_abs_F"] = float(np.nanmax([out[f"max_abs_F{j}"] for j in range(1, dof + 1)]))
     if len(horizons):
         out["optimizer_nonfinite"] = int((horizons["opt_status"] == "nonfinite").sum())
-        out["optimizer_failed"] = int((horizons["opt_status"] == "solver_failed").sum())
+        # a converging rule (ipopt, shooting) that stopped short of its tolerance
+        out["optimizer_failed"] = int(horizons["opt_status"].isin(["solver_failed", "not_converged"]).sum())
     else:
         out["optimizer_nonfinite"] = out["optimizer_failed"] = 0
     return out

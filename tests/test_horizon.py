@@ -120,3 +120,58 @@ def test_power_cost_values():
     np.testing.assert_allclose(c.derivative(e), (c.value(e + h) - c.value(e - h)) / (2 * h), rtol=1e-5, atol=1e-8)
     with pytest.raises(ValueError, match="alpha"):
         PowerCost(A=1.0, alpha=0.5)
+
+
+# ---- single shooting: rollout, adjoint multipliers, reduced gradient ---------------------------------
+@pytest.mark.parametrize("name", PLANTS)
+def test_rollout_is_the_euler_integration_and_is_batched(name):
+    plant = PLANTS[name]
+    hp, _ = random_problem(plant, 9, COSTS_MID, seed=5)
+    rng = np.random.default_rng(6)
+    FB = rng.normal(size=(3, plant.dof, hp.K))
+    QB = hp.rollout(FB)
+    for b in range(3):
+        # independent reference: the plant's Euler step from z0; the position after s steps is point s+1
+        z, qs = hp.z0.copy(), [hp.z0[0].copy()]
+        for i in range(hp.N - 1):
+            z, _ = euler_step(plant, z, FB[b][:, i] if i < hp.K else np.zeros(plant.dof), hp.dt)
+            qs.append(z[0].copy())
+        np.testing.assert_allclose(QB[b], np.array(qs)[plant.order:].T, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(QB[b], hp.rollout(FB[b]))
+
+
+@pytest.mark.parametrize("N", [6, 10])
+@pytest.mark.parametrize("name", PLANTS)
+def test_multipliers_zero_the_q_block_and_give_the_reduced_gradient(name, N):
+    hp, _ = random_problem(PLANTS[name], N, COSTS_MID, seed=10 + N)
+    F = np.random.default_rng(N).normal(size=(hp.D, hp.K))
+    x = hp.feasible_point(F, polish=False)
+    q, F_x, lam = hp.split(x)
+    np.testing.assert_array_equal(F_x, F)
+    gq, gF, c = hp.split(hp.grad(x))
+    # scale of the terms that cancel in the q block: lambda times the largest stencil weight
+    scale = np.abs(lam).max() * np.abs(hp.S).max()
+    assert np.abs(gq).max() < 1e-12 * scale, (np.abs(gq).max(), scale)
+    assert np.abs(c).max() < 1e-12 * np.abs(hp.S).max() * max(1.0, np.abs(q).max())
+    # the F block is the gradient of the reduced cost: central difference of cost(rollout(F), F)
+    h = 1e-6
+    fd = np.empty_like(F)
+    for j in range(hp.D):
+        for i in range(hp.K):
+            E = np.zeros_like(F)
+            E[j, i] = h
+            fd[j, i] = (hp.reduced_cost(F + E) - hp.reduced_cost(F - E)) / (2 * h)
+    rel = np.abs(fd - gF).max() / np.abs(gF).max()
+    assert rel < 1e-6, rel
+
+
+def test_polish_removes_the_rollout_round_off_of_the_residuals():
+    # the paper's grid: dt = 1e-3, |q| ~ 5 m; c of the bare rollout carries eps |q| / dt^2 ~ 1e-9
+    plant = PLANTS["coupled"]
+    hp = HorizonProblem(plant, np.array([[-4.0, 3.5], [0.3, -0.2]]), np.full((10, 2), [-4.0, 3.5]), 1e-3, COSTS9)
+    F = np.random.default_rng(1).normal(0.0, 5.0, size=(2, hp.K))
+    raw, pol = hp.feasible_point(F, polish=False), hp.feasible_point(F)
+    np.testing.assert_array_equal(hp.split(raw)[0], hp.split(pol)[0])  # q untouched
+    np.testing.assert_allclose(hp.split(pol)[1], F, rtol=0, atol=1e-8)  # F moves by round-off only
+    c_raw, c_pol = (np.abs(hp.split(hp.grad(v))[2]).max() for v in (raw, pol))
+    assert c_pol < 1e-12 and c_pol < c_raw / 100, (c_raw, c_pol)

@@ -107,3 +107,66 @@ def test_ipopt_reference_finds_the_forces_the_fpi_rules_miss():
     # ~0.0025 higher: the optimum is real but the landscape in F is extremely flat
     assert np.abs(F_ref).min() > 1.0 and np.abs(F_lm).max() < 1e-2
     assert ref.cost <= lm.cost
+
+
+def fig9_problem(offset=(1.0, -0.5), N=6):
+    """Table 1 model, fig9 costs, the plant 1 m / -0.5 m off the nominal (the force penalty is flat at F = 0)."""
+    exact = CoupledVanDerPol(TABLE1_EXACT)
+    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
+    _, Z, _ = free_motion(exact, T=1.0)
+    z0 = Z[700].copy()
+    z0[0] += offset
+    return HorizonProblem(model, z0, Z[700:700 + N, 0], 1e-3, COSTS9)
+
+
+@pytest.mark.parametrize("N", [6, 20])
+def test_shooting_reaches_a_local_minimum_to_tol(N):
+    hp = fig9_problem(N=N)
+    sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=40, tol=1e-10))
+    assert sol.success and sol.status is HorizonStatus.DONE, sol.message
+    assert sol.grad_after <= 1e-10 and sol.grad_after == pytest.approx(np.linalg.norm(hp.grad(sol.x)))
+    assert sol.iterations < 40 and sol.residual_norm <= sol.grad_after
+    # a minimum, not just a stationary point: the reduced cost rises along random directions
+    _, F, _ = hp.split(sol.x)
+    rng = np.random.default_rng(0)
+    phi = hp.reduced_cost(F)
+    for _ in range(20):
+        d = rng.normal(size=F.shape)
+        assert hp.reduced_cost(F + 1e-2 * d) > phi and hp.reduced_cost(F - 1e-2 * d) > phi
+
+
+def test_shooting_matches_the_ipopt_optimum():
+    pytest.importorskip("casadi")
+    hp = fig9_problem()
+    ref = solve_horizon(hp, OptimizerSettings(rule="ipopt"))
+    sol = solve_horizon(hp, OptimizerSettings(rule="shooting", tol=1e-10))
+    assert ref.success and sol.success
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-10)
+    np.testing.assert_allclose(hp.split(sol.x)[1], hp.split(ref.x)[1], rtol=0, atol=1e-5)  # F in N
+    assert sol.grad_after <= ref.grad_after  # IPOPT (tol 1e-8) stops at |grad Psi| ~ 1e-9
+
+
+def test_shooting_on_the_third_order_plant():
+    from fpirhc.plant import ThirdOrderOscillator
+
+    costs = HorizonCosts.from_params(1e-1, 6, 2e-1, 8, 1.0, 6, 1e1, 0.1)
+    plant = ThirdOrderOscillator()
+    rng = np.random.default_rng(2)
+    hp = HorizonProblem(plant, rng.normal(size=(3, 1)), rng.normal(size=(12, 1)), 1e-2, costs)
+    sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60))
+    assert sol.success, sol.message
+    assert sol.grad_after <= 1e-10
+
+
+def test_shooting_stopped_early_says_so():
+    sol = solve_horizon(fig9_problem(), OptimizerSettings(rule="shooting", iterations=2))
+    assert sol.status is HorizonStatus.NOT_CONVERGED and not sol.success
+    assert sol.iterations == 2 and "tol" in sol.message
+    assert sol.grad_after > 1e-10
+
+
+def test_bad_shooting_settings():
+    with pytest.raises(ValueError, match="optimizer.tol"):
+        OptimizerSettings(tol=-1.0)
+    with pytest.raises(ValueError, match="optimizer.hessian_step"):
+        OptimizerSettings(hessian_step=0.0)
