@@ -17,7 +17,8 @@ import os
 
 import numpy as np
 
-__all__ = ["HAVE_NUMBA", "enabled", "make_grad_kernel", "make_response_kernel", "make_solver_kernel"]
+__all__ = ["HAVE_NUMBA", "enabled", "make_grad_kernel", "make_response_kernel", "make_solver_kernel",
+           "make_shooting_kernel", "make_feasible_kernel"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     import numba
@@ -37,13 +38,34 @@ if HAVE_NUMBA:
     _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
     @_jit
+    def _pow(u, p):
+        """u ** p for u >= 0; by repeated squaring when p is a small whole number (the paper's alphas are)."""
+        if p == math.floor(p) and 0.0 <= p <= 64.0:
+            n = int(p)
+            out = 1.0
+            base = u
+            while n > 0:
+                if n & 1:
+                    out *= base
+                base *= base
+                n >>= 1
+            return out
+        return u ** p
+
+    @_jit
     def _cost_d(e, A, alpha, M, w, tamed):
         """Derivative of w log(1 + M |e/A|^alpha) (or w |e/A|^alpha): PowerCost.derivative."""
         u = abs(e) / A
-        d = alpha * u ** (alpha - 1.0) * np.sign(e) / A
+        um1 = _pow(u, alpha - 1.0)
+        d = alpha * um1 * np.sign(e) / A
         if tamed:
-            d = d * M / (1.0 + M * u ** alpha)
+            d = d * M / (1.0 + M * um1 * u)
         return w * d
+
+    @_jit
+    def _force_grad(F, lam, m, cost, tamed):
+        """The F entry of grad Psi for one DoF and point: P'(F) - lambda / m (dr/dF = 1/m)."""
+        return _cost_d(F, cost[4], cost[5], cost[7], cost[6], tamed) - lam / m
 
     @_jit
     def _vdp_eval(q, v, F, m, k, L0, b, a2, sigma, k12, L12, r, dq, dv):
@@ -60,8 +82,9 @@ if HAVE_NUMBA:
             for l in range(D - 1):
                 d = q[l + 1] - q[l] - L12
                 ad = abs(d)
-                g = ad ** sigma * np.sign(d)
-                kd = k12 * sigma * ad ** (sigma - 1.0)
+                adm1 = _pow(ad, sigma - 1.0)
+                g = adm1 * ad * np.sign(d)
+                kd = k12 * sigma * adm1
                 r[l] += k12 * g
                 r[l + 1] -= k12 * g
                 dq[l, l] -= kd
@@ -111,7 +134,7 @@ if HAVE_NUMBA:
                 acc = (P[i + 2, j] - 2.0 * P[i + 1, j] + P[i, j]) * idt2
                 lam_j = x[2 * DK + j * K + i]
                 g[2 * DK + j * K + i] = acc - r[j]  # c_j(i)
-                g[DK + j * K + i] = _cost_d(Fi[j], A_f, al_f, M, B_u, tamed) - lam_j / m[j]
+                g[DK + j * K + i] = _force_grad(Fi[j], lam_j, m[j], cost, tamed)
             for kk in range(D):
                 lam_k = x[2 * DK + kk * K + i]
                 Lq = 0.0
@@ -229,6 +252,301 @@ if HAVE_NUMBA:
             g = g_new
             gnorm = gnorm_new
         return x, g, gnorm0, gnorm, done, status, J, have_J, evals
+
+
+if HAVE_NUMBA:
+
+    @_jit
+    def _cost_v(e, A, alpha, M, w, tamed):
+        """PowerCost.value: w log(1 + M |e/A|^alpha) (or w |e/A|^alpha)."""
+        p = (abs(e) / A) ** alpha
+        if tamed:
+            return w * math.log1p(M * p)
+        return w * p
+
+    @_jit
+    def _rollout_vdp(F, P, DQ, DV, start, ws, fixed, dt, m, k, L0, b, a2, sigma, k12, L12):
+        """HorizonProblem.rollout: the N points P (N, D) for forces F (D K, j-major) of an order-2 chain.
+
+        Also stores the model's partials at every constraint, DQ (K, D, D) = dr/dq and DV (K, D) = dr/dq'
+        (the adjoint needs them at the same states). ``start`` > 0 keeps P[:start + 2], DQ[:start], DV[:start]
+        as they are (the points before constraint ``start`` do not depend on F[.., start:]).
+        """
+        _, _, qi, vi, Fi, r, dq, dv = ws
+        N, D = P.shape
+        K = N - 2
+        idt, dt2 = 1.0 / dt, dt * dt
+        if start == 0:
+            for j in range(D):
+                P[0, j] = fixed[0, j]
+                P[1, j] = fixed[1, j]
+        for i in range(start, K):
+            for j in range(D):
+                qi[j] = P[i, j]
+                vi[j] = (P[i + 1, j] - P[i, j]) * idt
+                Fi[j] = F[j * K + i]
+            _vdp_eval(qi, vi, Fi, m, k, L0, b, a2, sigma, k12, L12, r, dq, dv)
+            DQ[i, :, :] = dq
+            DV[i, :] = dv
+            for j in range(D):
+                P[i + 2, j] = 2.0 * P[i + 1, j] - P[i, j] + dt2 * r[j]
+
+    @_jit
+    def _multipliers_vdp(P, lam, DQ, DV, Lq, Lv, qN, dt, cost, tamed):
+        """HorizonProblem.multipliers at the points P (N, D) with the partials DQ, DV of the rollout:
+        lambda (D K, j-major) into lam (the chain's dr/dz does not depend on F)."""
+        N, D = P.shape
+        K = N - 2
+        idt, idt2, dt2 = 1.0 / dt, 1.0 / (dt * dt), dt * dt
+        for i in range(K - 1, -1, -1):
+            for kk in range(D):
+                e = qN[i + 2, kk] - P[i + 2, kk]
+                if i < K - 1:
+                    acc = _cost_d(e, cost[0], cost[1], cost[7], 1.0, tamed)
+                else:
+                    acc = _cost_d(e, cost[2], cost[3], cost[7], 1.0, tamed)
+                if i + 1 < K:  # constraint i+1 touches point i+2 with stencil offset 1
+                    acc -= -2.0 * lam[kk * K + i + 1] * idt2 - Lv[i + 1, kk] * idt
+                if i + 2 < K:  # constraint i+2, offset 0
+                    acc -= lam[kk * K + i + 2] * idt2 - Lq[i + 2, kk] + Lv[i + 2, kk] * idt
+                lam[kk * K + i] = acc * dt2
+            for kk in range(D):
+                s = 0.0
+                for j in range(D):
+                    s += lam[j * K + i] * DQ[i, j, kk]
+                Lq[i, kk] = s
+                Lv[i, kk] = lam[kk * K + i] * DV[i, kk]
+
+    @_jit
+    def _feasible_vdp(F, x, polish, start, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed):
+        """HorizonProblem.feasible_point for an order-2 chain, into x (F is not modified); ``start`` as in
+        _rollout_vdp (the workspace sw must then hold the rollout of an F equal to this one before it)."""
+        P, DQ, DV, Lq, Lv, g = sw
+        N, D = P.shape
+        K = N - 2
+        DK = D * K
+        _rollout_vdp(F, P, DQ, DV, start, ws, fixed, dt, m, k, L0, b, a2, sigma, k12, L12)
+        for j in range(D):
+            for i in range(K):
+                x[j * K + i] = P[i + 2, j]
+        x[DK:2 * DK] = F
+        lam = x[2 * DK:]
+        _multipliers_vdp(P, lam, DQ, DV, Lq, Lv, qN, dt, cost, tamed)
+        if polish:  # one Newton step on c = 0 in F: dr/dF = diag(1/m), so F += m c (lambda does not change)
+            _grad_row(x, g, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed)
+            for j in range(D):
+                for i in range(K):
+                    x[DK + j * K + i] += m[j] * g[2 * DK + j * K + i]
+
+    @_jit
+    def _reduced_cost_vdp(F, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed):
+        """HorizonProblem.reduced_cost: C + T + P at (rollout(F), F)."""
+        P, DQ, DV = sw[0], sw[1], sw[2]
+        N, D = P.shape
+        K = N - 2
+        _rollout_vdp(F, P, DQ, DV, 0, ws, fixed, dt, m, k, L0, b, a2, sigma, k12, L12)
+        total = 0.0
+        for j in range(D):
+            for i in range(K):
+                e = qN[i + 2, j] - P[i + 2, j]
+                if i < K - 1:
+                    total += _cost_v(e, cost[0], cost[1], cost[7], 1.0, tamed)
+                else:
+                    total += _cost_v(e, cost[2], cost[3], cost[7], 1.0, tamed)
+                total += _cost_v(F[j * K + i], cost[4], cost[5], cost[7], cost[6], tamed)
+        return total
+
+    @_jit
+    def _cholesky(A, L):
+        """Lower Cholesky factor of A into L; False if A is not (numerically) positive definite."""
+        n = A.shape[0]
+        L[:, :] = 0.0
+        for j in range(n):
+            s = A[j, j]
+            for kk in range(j):
+                s -= L[j, kk] * L[j, kk]
+            if not s > 0.0:
+                return False
+            L[j, j] = math.sqrt(s)
+            for i in range(j + 1, n):
+                t = A[i, j]
+                for kk in range(j):
+                    t -= L[i, kk] * L[j, kk]
+                L[i, j] = t / L[j, j]
+        return True
+
+    @_jit
+    def _cho_solve(L, rhs, out):
+        n = L.shape[0]
+        for i in range(n):
+            s = rhs[i]
+            for kk in range(i):
+                s -= L[i, kk] * out[kk]
+            out[i] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = out[i]
+            for kk in range(i + 1, n):
+                s -= L[kk, i] * out[kk]
+            out[i] = s / L[i, i]
+
+    @_jit
+    def _shoot_vdp(F0, iterations, tol, hstep, shift0, c1, backtrack, min_step, flat_slope,
+                   fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed):
+        """HorizonOptimizer._solve_shooting for an order-2 chain: status 0 done, 1 non-finite,
+        2 iteration limit, 3 line search failed."""
+        N, D = qN.shape
+        K = N - 2
+        DK = D * K
+        nx = 3 * DK
+        ws = _workspace(N, D)
+        sw = (np.empty((N, D)), np.empty((K, D, D)), np.empty((K, D)), np.zeros((K, D)), np.zeros((K, D)),
+              np.empty(nx))
+        Pb, DQb, DVb = np.empty((N, D)), np.empty((K, D, D)), np.empty((K, D))
+        F = F0.copy()
+        x = np.empty(nx)
+        xu = np.empty(nx)
+        g = np.empty(nx)
+        g0 = np.empty(DK)
+        H = np.empty((DK, DK))
+        Hs = np.empty((DK, DK))
+        L = np.empty((DK, DK))
+        d = np.empty(DK)
+        Fp = np.empty(DK)
+        evals = 0
+        done = 0
+        gn = 0.0
+        status = 2
+        while True:
+            _feasible_vdp(F, x, True, 0, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed)
+            F[:] = x[DK:2 * DK]
+            _grad_row(x, g, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed)
+            evals += 2
+            gn = _norm(g)
+            if not np.isfinite(gn):
+                status = 1
+                break
+            if gn <= tol:
+                status = 0
+                break
+            if done == iterations:
+                status = 2
+                break
+            # forward-difference Hessian of the reduced gradient (F block of grad Psi at unpolished points);
+            # a column perturbs F(j, i): the rollout restarts at constraint i from the base point's workspace
+            _feasible_vdp(F, xu, False, 0, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed)
+            for j in range(D):
+                for i in range(K):
+                    g0[j * K + i] = _force_grad(F[j * K + i], xu[2 * DK + j * K + i], m[j], cost, tamed)
+            Pb[:, :] = sw[0]
+            DQb[:, :, :] = sw[1]
+            DVb[:, :] = sw[2]
+            for c in range(DK):
+                Fp[:] = F
+                h = (F[c] + hstep * max(1.0, abs(F[c]))) - F[c]
+                Fp[c] = F[c] + h
+                i0 = c % K
+                sw[0][:i0 + 2, :] = Pb[:i0 + 2, :]
+                sw[1][:i0, :, :] = DQb[:i0, :, :]
+                sw[2][:i0, :] = DVb[:i0, :]
+                _feasible_vdp(Fp, xu, False, i0, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost,
+                              tamed)
+                for j in range(D):
+                    for i in range(K):
+                        r = j * K + i
+                        H[r, c] = (_force_grad(Fp[r], xu[2 * DK + r], m[j], cost, tamed) - g0[r]) / h
+            evals += DK + 1
+            scale = 0.0
+            for r in range(DK):
+                for c in range(r):
+                    v = 0.5 * (H[r, c] + H[c, r])
+                    H[r, c] = v
+                    H[c, r] = v
+                scale = max(scale, abs(H[r, r]))
+            scale = max(scale, 2.2250738585072014e-308)
+            tau = 0.0
+            while True:
+                Hs[:, :] = H
+                for r in range(DK):
+                    Hs[r, r] += tau
+                if _cholesky(Hs, L):
+                    break
+                tau = max(10.0 * tau, shift0 * scale)
+            for r in range(DK):
+                Fp[r] = -g[DK + r]
+            _cho_solve(L, Fp, d)
+            slope = 0.0
+            for r in range(DK):
+                slope += g[DK + r] * d[r]
+            if not slope < 0.0:
+                status = 3
+                break
+            phi0 = _reduced_cost_vdp(F, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed)
+            a = 1.0
+            accepted = -slope <= flat_slope * (1.0 + abs(phi0))  # below the cost's round-off: full step
+            if accepted:
+                for r in range(DK):
+                    Fp[r] = F[r] + d[r]
+            while not accepted and a >= min_step:
+                for r in range(DK):
+                    Fp[r] = F[r] + a * d[r]
+                if (_reduced_cost_vdp(Fp, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed)
+                        <= phi0 + c1 * a * slope):
+                    accepted = True
+                    break
+                a *= backtrack
+            if not accepted:
+                status = 3
+                break
+            F[:] = Fp
+            done += 1
+        return x, g, gn, done, status, evals
+
+
+def make_shooting_kernel(problem, settings, constants):
+    """A compiled shooting solve for ``problem``, or None (then the numpy loop runs).
+
+    ``constants`` = :data:`fpirhc.optimizer.SHOOTING_CONSTANTS`. Returns
+    ``F0 (D K,) -> (x, grad, |grad|, Newton steps, status, gradient evaluations)``.
+    """
+    kernel = problem._grad_kernel
+    if kernel is None:
+        return None
+    args = kernel.args
+
+    def solve(F0):
+        return _shoot_vdp(np.ascontiguousarray(F0, dtype=float), settings.iterations, settings.tol,
+                          settings.hessian_step, *constants, *args)
+
+    return solve
+
+
+def make_feasible_kernel(problem):
+    """Compiled ``(F (D K,), polish) -> x`` (HorizonProblem.feasible_point for one F) and
+    ``F -> reduced cost``, or None: exposed for tests against the numpy reference."""
+    kernel = problem._grad_kernel
+    if kernel is None:
+        return None
+    args = kernel.args
+    fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed = args
+    N, D = qN.shape
+    K = N - 2
+
+    def work():
+        return (_workspace(N, D), (np.empty((N, D)), np.empty((K, D, D)), np.empty((K, D)), np.zeros((K, D)),
+                                   np.zeros((K, D)), np.empty(3 * D * K)))
+
+    def feasible(F, polish=True):
+        ws, sw = work()
+        x = np.empty(3 * D * K)
+        _feasible_vdp(np.ascontiguousarray(F, dtype=float).ravel(), x, polish, 0, sw, ws, *args)
+        return x
+
+    def reduced_cost(F):
+        ws, sw = work()
+        return _reduced_cost_vdp(np.ascontiguousarray(F, dtype=float).ravel(), sw, ws, fixed, qN, dt, m, k, L0, b,
+                                 a2, sigma, k12, L12, cost, tamed)
+
+    return feasible, reduced_cost
 
 
 def make_solver_kernel(problem, settings, deformation):

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._kernels import make_solver_kernel
+from ._kernels import make_shooting_kernel, make_solver_kernel
 from .deformation import Deformation
 from .horizon import HorizonProblem
 from .jacobian import JACOBIAN_MODES, forward_difference, jtj_eigenvalues
@@ -51,6 +51,11 @@ MIN_STEP = 1e-12
 """Smallest step length tried before the line search gives up (status ``not_converged``)."""
 HESSIAN_SHIFT0 = 1e-10
 """First multiple of max |diag H| added to the shooting Hessian when it is not positive definite (then x10)."""
+FLAT_SLOPE = 1e-12
+"""When the predicted decrease |grad . d| is below FLAT_SLOPE (1 + |cost|), the reduced cost cannot resolve it
+(round-off, near the optimum): the full Newton step is taken without a line search."""
+SHOOTING_CONSTANTS = (HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
+"""The shooting rule's constants in the order the compiled kernel takes them."""
 
 
 class HorizonStatus(str, enum.Enum):
@@ -211,6 +216,18 @@ class HorizonOptimizer:
         start = problem.initial_guess() if x0 is None else np.asarray(x0, float)
         gnorm0 = _norm(problem.grad(start))
         F = problem.split(start)[1].copy()
+        kernel = make_shooting_kernel(problem, s, SHOOTING_CONSTANTS) if self.compiled else None
+        if kernel is not None:
+            x, g, gnorm, done, code, evals = kernel(F.ravel())
+            status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
+                      HorizonStatus.NOT_CONVERGED)[code]
+            message = ("", f"non-finite gradient at Newton step {done}",
+                       f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps",
+                       f"line search failed at Newton step {done}")[code]
+            J, ne = self._final_jacobian(problem, x)
+            out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J, 1 + evals + ne)
+            out.message = message
+            return out
         eye = np.eye(m)
         status, evals, done = HorizonStatus.NOT_CONVERGED, 1, 0
         message = f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps"
@@ -321,6 +338,8 @@ def _line_search(problem, F, d, slope):
     if not slope < 0:
         return None
     phi0 = float(problem.reduced_cost(F))
+    if -slope <= FLAT_SLOPE * (1.0 + abs(phi0)):
+        return 1.0
     a = 1.0
     while a >= MIN_STEP:
         if float(problem.reduced_cost(F + a * d)) <= phi0 + ARMIJO_C1 * a * slope:

@@ -137,7 +137,8 @@ def test_rollout_is_the_euler_integration_and_is_batched(name):
             z, _ = euler_step(plant, z, FB[b][:, i] if i < hp.K else np.zeros(plant.dof), hp.dt)
             qs.append(z[0].copy())
         np.testing.assert_allclose(QB[b], np.array(qs)[plant.order:].T, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(QB[b], hp.rollout(FB[b]))
+        # a single state goes through the compiled response where there is one: equal to round-off
+        np.testing.assert_allclose(QB[b], hp.rollout(FB[b]), rtol=1e-14, atol=1e-14)
 
 
 @pytest.mark.parametrize("N", [6, 10])

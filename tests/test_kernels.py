@@ -72,3 +72,49 @@ def test_fused_solver_equals_python_loop(rule, jacobian, N):
     assert a.grad_after == pytest.approx(b.grad_after, rel=1e-5)
     np.testing.assert_allclose(a.x, b.x, rtol=1e-6, atol=1e-8 * np.abs(b.x).max())
     np.testing.assert_allclose(a.eigenvalues, b.eigenvalues, rtol=1e-5, atol=1e-6 * b.eigenvalues.max())
+
+
+@pytest.mark.parametrize("p", [0.0, 1.0, 5.0, 8.0, 0.44, 1.2, 7.5])
+def test_pow_equals_power(p):
+    u = np.array([0.0, 1e-3, 0.37, 1.0, 2.5, 1e3])
+    got = np.array([_kernels._pow(v, p) for v in u])
+    np.testing.assert_allclose(got, u ** p, rtol=1e-14, atol=0)
+
+
+@pytest.mark.parametrize("cost", COSTS)
+@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("N", [4, 6, 20])
+def test_feasible_point_and_reduced_cost_kernels_equal_reference(plant, cost, N):
+    p = PLANTS[plant]
+    rng = np.random.default_rng(N + 1)
+    args = (p, rng.normal(size=(2, p.dof)), rng.normal(size=(N, p.dof)), 1e-2, COSTS[cost])
+    hp, ref = HorizonProblem(*args), HorizonProblem(*args, backend="numpy")
+    feasible, reduced_cost = _kernels.make_feasible_kernel(hp)
+    F = rng.normal(size=(p.dof, hp.K))
+    for polish in (False, True):
+        want = ref.feasible_point(F, polish=polish)
+        got = feasible(F, polish)
+        (qg, Fg, lg), (qw, Fw, lw) = hp.split(got), ref.split(want)
+        for g, w in ((qg, qw), (lg, lw)):
+            np.testing.assert_allclose(g, w, rtol=1e-10, atol=1e-12 * np.abs(w).max())
+        # polishing adds m c, c the residual's round-off (~ eps |S| |q|): F agrees to that level
+        atol = 10 * np.finfo(float).eps * np.abs(hp.S).max() * max(1.0, np.abs(qw).max()) * max(p.params.m)
+        np.testing.assert_allclose(Fg, Fw, rtol=0, atol=atol if polish else 0.0)
+    assert reduced_cost(F) == pytest.approx(float(ref.reduced_cost(F)), rel=1e-12)
+
+
+@pytest.mark.parametrize("N", [6, 20])
+def test_shooting_kernel_equals_numpy_loop(N):
+    exact, model = CoupledVanDerPol(TABLE1_EXACT), CoupledVanDerPol(approximate_params(TABLE1_EXACT))
+    _, Z, _ = free_motion(exact, T=1.0)
+    z0 = Z[700].copy()
+    z0[0] += [1.0, -0.5]
+    hp = HorizonProblem(model, z0, Z[700:700 + N, 0], 1e-3, COSTS["fig9"])
+    s = OptimizerSettings(rule="shooting", iterations=30, tol=1e-10)
+    fast, slow = HorizonOptimizer(s).solve(hp), HorizonOptimizer(s, compiled=False).solve(hp)
+    assert fast.success and slow.success
+    # the same iteration to round-off: the line-search and Hessian-shift decisions agree
+    assert abs(fast.iterations - slow.iterations) <= 1
+    assert fast.cost == pytest.approx(slow.cost, rel=1e-12)
+    np.testing.assert_allclose(hp.split(fast.x)[1], hp.split(slow.x)[1], rtol=0, atol=1e-6)
+    assert fast.grad_after <= 1e-10 and fast.grad_evals > 0
