@@ -43,7 +43,7 @@ from . import _ipopt
 from .closed_loop import build, simulate_config
 from .horizon import HorizonProblem
 from .jacobian import forward_difference
-from .optimizer import ITERATIVE_RULES as STEP_RULES, OptimizerSettings, solve_horizon
+from .optimizer import ITERATIVE_RULES, OptimizerSettings, solve_horizon
 from .plant import free_motion
 from .scenarios import scenario_config
 
@@ -51,7 +51,14 @@ __all__ = ["run", "main", "machine_info", "capture_problems", "to_markdown", "to
 
 PAPER_ITERATIONS = 21
 PAPER_JACOBIAN_EVERY = 10
+STEP_RULES = ITERATIVE_RULES + ("shooting",)
+"""The rules timed per horizon: the paper's FPI rules at 21 steps and fpirhc's shooting Newton to its tol."""
 MATCH_RULES = ("lm", "newton")
+"""FPI rules climbed up the step ladder for the matched comparison (shooting is run to IPOPT's |grad Psi|)."""
+SHOOTING_MAX_ITER = 100
+"""Newton-step cap of the shooting rule in the benchmark (it stops at its tolerance, typically after 8-16)."""
+SHOOTING_TOL = OptimizerSettings().tol
+"""The shooting rule's default tolerance on |grad Psi| (the per-horizon table)."""
 SWEEP_PARAM = "optimizer.A"
 SWEEP_VALUES = (0.5e-3, 1e-3, 1.5e-3, 2e-3, 2.5e-3, 3e-3)
 """The 6-job sweep: fig9 (N = 6) with six deformation gains. Jobs of equal cost (the gain does not change
@@ -225,8 +232,13 @@ def capture_problems(N: int, count: int, T: float, scenario: str = "fig9"):
 # ---------------------------------------------------------------------------------------------------------
 # 2. fpirhc on one horizon
 # ---------------------------------------------------------------------------------------------------------
-def _solve(problem, rule: str, iterations: int, jacobian_every: int = PAPER_JACOBIAN_EVERY):
-    settings = OptimizerSettings(rule=rule, iterations=iterations, jacobian_every=jacobian_every)
+def _solve(problem, rule: str, iterations: int, jacobian_every: int = PAPER_JACOBIAN_EVERY, tol: float | None = None):
+    """One horizon solve as the closed loop does it, minus the J^T J eigenvalue record (not part of solving;
+    IPOPT's timed call does not include it either)."""
+    if rule == "shooting":
+        iterations = SHOOTING_MAX_ITER
+    settings = OptimizerSettings(rule=rule, iterations=iterations, jacobian_every=jacobian_every,
+                                 record_eigenvalues=False, tol=SHOOTING_TOL if tol is None else tol)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return solve_horizon(problem, settings)
@@ -275,12 +287,14 @@ def bench_fpirhc(N, problems, repeats):
 # 3./4. IPOPT and the matched comparison
 # ---------------------------------------------------------------------------------------------------------
 def _match_fpirhc(problem, target, ladder, repeats):
-    """Smallest step count of ``lm``/``newton`` (J every 10) with |grad Psi| <= target, else the best reached.
+    """fpirhc at |grad Psi| <= target: ``(best, best FPI rule)``.
 
-    Climbs ``ladder`` per rule, stopping when the target is met or |grad Psi| stops improving (< 10 % per rung).
-    Among the rules that meet the target the faster wins; if none does, the one with the smallest |grad Psi|.
+    ``lm``/``newton`` (J every 10) climb ``ladder``, stopping when the target is met or |grad Psi| stops
+    improving (< 10 % per rung); ``shooting`` runs with ``tol = target``. Among the candidates that meet the
+    target the fastest wins; if none does, the one with the smallest |grad Psi|. The second value is the same
+    choice among the FPI rules alone (so the table can show that they do not get there).
     """
-    best = None
+    cands = []
     for rule in MATCH_RULES:
         cand = None
         for it in ladder:
@@ -298,18 +312,27 @@ def _match_fpirhc(problem, target, ladder, repeats):
                 break
             if cand["iterations"] != it:  # stalled
                 break
-        if cand is None:
-            continue
-        cand["matched"] = bool(cand["grad"] <= target)
-        cand["time"] = _time_call(lambda: _solve(problem, cand["rule"], cand["iterations"]), repeats,
-                                  min_time=0.05, max_number=50)
-        if best is None:
-            best = cand
-        elif cand["matched"] and (not best["matched"] or cand["time"] < best["time"]):
-            best = cand
-        elif not best["matched"] and not cand["matched"] and cand["grad"] < best["grad"]:
-            best = cand
-    return best
+        if cand is not None:
+            c = cand
+            c["time"] = _time_call(lambda: _solve(problem, c["rule"], c["iterations"]), repeats,
+                                   min_time=0.05, max_number=50)
+            cands.append(c)
+    sol = _solve(problem, "shooting", SHOOTING_MAX_ITER, tol=target)
+    if np.isfinite(sol.grad_after):
+        cands.append(dict(rule="shooting", iterations=sol.iterations, grad=sol.grad_after, status=sol.status.value,
+                          time=_time_call(lambda: _solve(problem, "shooting", SHOOTING_MAX_ITER, tol=target),
+                                          repeats, min_time=0.05, max_number=200)))
+    for c in cands:
+        c["matched"] = bool(c["grad"] <= target)
+    return _pick(cands), _pick([c for c in cands if c["rule"] in MATCH_RULES])
+
+
+def _pick(cands):
+    """The fastest candidate that matched, else the one with the smallest |grad Psi| (None if there is none)."""
+    hit = [c for c in cands if c["matched"]]
+    if hit:
+        return min(hit, key=lambda c: c["time"])
+    return min(cands, key=lambda c: c["grad"]) if cands else None
 
 
 class _IpoptCache:
@@ -353,7 +376,7 @@ def bench_ipopt(N, problems, fp, repeats, ladder, tol, max_scan):
         sol = solver.solve(hp)
         ga = solver.grad_at_solution(hp, sol)
         t = _time_call(lambda: solver.solve(hp), repeats, min_time=0.05, max_number=200)
-        m = _match_fpirhc(hp, ga["grad"], ladder, repeats)
+        m, m_fpi = _match_fpirhc(hp, ga["grad"], ladder, repeats)
         lm21 = fp["rules"]["lm"]["grads_after"][len(rows)]
         lvl = (_ipopt_to_level(cache, hp, lm21, max_scan, repeats) if lm21 is not None and np.isfinite(lm21)
                else dict(max_iter=None, grad=None, time=None))
@@ -362,7 +385,7 @@ def bench_ipopt(N, problems, fp, repeats, ladder, tol, max_scan):
                          grad_minus=ga["grad_minus"], status=sol["status"], success=sol["success"],
                          iterations=sol["iterations"], ipopt_internal_time=sol["ipopt_time"],
                          residual_norm=float(np.linalg.norm(hp.residuals(ga["x"]))), cost=float(hp.cost(ga["x"])),
-                         match=m, lm21_grad=lm21, lm21_time=lm21_t, ipopt_to_lm21=lvl))
+                         match=m, fpi_match=m_fpi, lm21_grad=lm21, lm21_time=lm21_t, ipopt_to_lm21=lvl))
     # the literal warm start (multipliers lambda = 0 via warm_start_init_point=yes), for the record: not used
     # for the ratio because IPOPT often fails from it (Restoration_Failed), while its default multiplier
     # initialisation from the same primal point converges
@@ -384,6 +407,8 @@ def bench_ipopt(N, problems, fp, repeats, ladder, tol, max_scan):
         fpirhc_matched_rules=[r["match"]["rule"] if r["match"] else None for r in rows],
         fpirhc_matched_iterations=[r["match"]["iterations"] if r["match"] else None for r in rows],
         matched=all(bool(r["match"] and r["match"]["matched"]) for r in rows),
+        fpi_matched=all(bool(r["fpi_match"] and r["fpi_match"]["matched"]) for r in rows),
+        fpi_best_grad=_med([r["fpi_match"]["grad"] for r in rows if r["fpi_match"]]),
         ratio=(ipopt_time / matched_time) if (ipopt_time and matched_time) else None,
         ipopt_time_to_lm21_level=lvl_time, lm21_time=lm21_time,
         ratio_at_lm21_level=(lvl_time / lm21_time) if (lvl_time and lm21_time) else None,
@@ -632,23 +657,27 @@ def _rows(out):
     """Tables as (title, header, rows)."""
     tables = []
     Ns = list(out["horizon"])
+    # the rules every N has (a JSON from an older fpirhc may lack 'shooting')
+    rules = [r for r in STEP_RULES if all(r in out["horizon"][N]["rules"] for N in Ns)]
     hdr = ["N", "nx", "|grad| start", "grad eval", "J full", "J coloured (evals)"] + \
-          [f"{r} 21 steps" for r in STEP_RULES] + [f"{r} |grad|" for r in STEP_RULES]
+          [_rule_label(r) for r in rules] + [f"{r} |grad|" for r in rules]
     rows = []
     for N in Ns:
         h = out["horizon"][N]
         rows.append([N, h["nx"], _f(h["grad_before"]), _f(h["grad_time"], " us", 1e6),
                      _f(h["jacobian_full_time"], " us", 1e6),
                      _f(h["jacobian_coloured_time"], " us", 1e6) + f" ({h['jacobian_coloured_evals']})"]
-                    + [_f(h["rules"][r]["time"], " ms", 1e3) for r in STEP_RULES]
-                    + [_f(h["rules"][r]["grad_after"]) for r in STEP_RULES])
-    tables.append(("fpirhc per horizon (medians; paper settings: 21 steps, J every 10)", hdr, rows))
+                    + [_f(h["rules"][r]["time"], " ms", 1e3) for r in rules]
+                    + [_f(h["rules"][r]["grad_after"]) for r in rules])
+    tables.append(("fpirhc per horizon (medians; FPI rules at the paper's settings: 21 steps, J every 10; "
+                   "shooting to its tol)", hdr, rows))
     ip = out["ipopt"]
     if ip.get("skipped"):
         tables.append(("CasADi/IPOPT", ["status"], [[f"skipped: {ip.get('reason')}"]]))
     else:
         hdr = ["N", "build", "IPOPT solve", "IPOPT iters", "|grad| at IPOPT", "fpirhc matched", "rule x steps",
-               "fpirhc |grad|", "matched", "ipopt_ratio", "IPOPT to lm-21 level", "lm 21 steps", "ratio at lm-21"]
+               "fpirhc |grad|", "matched", "ipopt_ratio", "best FPI rule |grad|", "IPOPT to lm-21 level",
+               "lm 21 steps", "ratio at lm-21"]
         rows = []
         for N in Ns:
             r = ip[N]
@@ -656,6 +685,7 @@ def _rows(out):
             rows.append([N, _f(r["build_time"], " ms", 1e3), _f(r["time"], " ms", 1e3), _f(r["iterations"]),
                          _f(r["grad"]), _f(r["fpirhc_matched_time"], " ms", 1e3), ",".join(rs) or "-",
                          _f(r["fpirhc_matched_grad"]), "yes" if r["matched"] else "no", _f(r["ratio"]),
+                         _f(r.get("fpi_best_grad")) + (" (matched)" if r.get("fpi_matched") else ""),
                          _f(r["ipopt_time_to_lm21_level"], " ms", 1e3), _f(r["lm21_time"], " ms", 1e3),
                          _f(r["ratio_at_lm21_level"])])
         tables.append(("CasADi/IPOPT on the same problems (medians)", hdr, rows))
@@ -686,6 +716,10 @@ def _rows(out):
     tables.append(("targets (issue 5)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))
     return tables
+
+
+def _rule_label(rule):
+    return f"shooting to {SHOOTING_TOL:g}" if rule == "shooting" else f"{rule} {PAPER_ITERATIONS} steps"
 
 
 def _machine_line(out):
