@@ -18,7 +18,7 @@ import os
 import numpy as np
 
 __all__ = ["HAVE_NUMBA", "enabled", "make_grad_kernel", "make_response_kernel", "make_solver_kernel",
-           "make_shooting_kernel", "make_feasible_kernel"]
+           "make_shooting_kernel", "make_feasible_kernel", "make_free_motion_kernel", "HorizonKernels"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     import numba
@@ -339,22 +339,63 @@ if HAVE_NUMBA:
                     x[DK + j * K + i] += m[j] * g[2 * DK + j * K + i]
 
     @_jit
-    def _reduced_cost_vdp(F, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed):
-        """HorizonProblem.reduced_cost: C + T + P at (rollout(F), F)."""
-        P, DQ, DV = sw[0], sw[1], sw[2]
-        N, D = P.shape
+    def _cost_row(x, qN, cost, tamed):
+        """HorizonProblem.cost (C + T + P) of one x of an order-2 chain."""
+        N, D = qN.shape
         K = N - 2
-        _rollout_vdp(F, P, DQ, DV, 0, ws, fixed, dt, m, k, L0, b, a2, sigma, k12, L12)
+        DK = D * K
         total = 0.0
         for j in range(D):
             for i in range(K):
-                e = qN[i + 2, j] - P[i + 2, j]
+                e = qN[i + 2, j] - x[j * K + i]
                 if i < K - 1:
                     total += _cost_v(e, cost[0], cost[1], cost[7], 1.0, tamed)
                 else:
                     total += _cost_v(e, cost[2], cost[3], cost[7], 1.0, tamed)
-                total += _cost_v(F[j * K + i], cost[4], cost[5], cost[7], cost[6], tamed)
+                total += _cost_v(x[DK + j * K + i], cost[4], cost[5], cost[7], cost[6], tamed)
         return total
+
+    @_jit
+    def _reduced_cost_vdp(F, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed):
+        """HorizonProblem.reduced_cost: C + T + P at (rollout(F), F) (sw[5] holds that x, lambda = 0)."""
+        P, DQ, DV, x = sw[0], sw[1], sw[2], sw[5]
+        N, D = P.shape
+        K = N - 2
+        DK = D * K
+        _rollout_vdp(F, P, DQ, DV, 0, ws, fixed, dt, m, k, L0, b, a2, sigma, k12, L12)
+        for j in range(D):
+            for i in range(K):
+                x[j * K + i] = P[i + 2, j]
+        x[DK:2 * DK] = F
+        return _cost_row(x, qN, cost, tamed)
+
+    @_jit
+    def _points_vdp(F, fixed, dt, m, k, L0, b, a2, sigma, k12, L12):
+        """HorizonProblem.estimate: the N points (N, D) of the rollout under F (D K, j-major)."""
+        N, D = fixed.shape[0] + F.size // fixed.shape[1], fixed.shape[1]
+        K = N - 2
+        ws = _workspace(N, D)
+        P = np.empty((N, D))
+        _rollout_vdp(F, P, np.empty((K, D, D)), np.empty((K, D)), 0, ws, fixed, dt, m, k, L0, b, a2, sigma, k12,
+                     L12)
+        return P
+
+    @_jit
+    def _free_motion_vdp(z0, steps, dt, m, k, L0, b, a2, sigma, k12, L12, Z, R):
+        """plant.free_motion for a chain: explicit Euler with F = 0, states into Z (steps+1, 2, D), responses R."""
+        D = z0.shape[1]
+        F0 = np.zeros(D)
+        dq = np.empty((D, D))
+        dv = np.empty(D)
+        r = np.empty(D)
+        Z[0, :, :] = z0
+        for s in range(steps + 1):
+            _vdp_eval(Z[s, 0], Z[s, 1], F0, m, k, L0, b, a2, sigma, k12, L12, r, dq, dv)
+            R[s, :] = r
+            if s < steps:
+                for j in range(D):
+                    Z[s + 1, 0, j] = Z[s, 0, j] + dt * Z[s, 1, j]
+                    Z[s + 1, 1, j] = Z[s, 1, j] + dt * r[j]
 
     @_jit
     def _cholesky(A, L):
@@ -604,39 +645,76 @@ def _cost_args(c):
     return np.array([c.C.A, c.C.alpha, c.T.A, c.T.alpha, c.P.A, c.P.alpha, c.P.weight, c.C.M], float), bool(c.C.tamed)
 
 
-def _supported(plant) -> bool:
+@functools.lru_cache(maxsize=None)
+def _is_chain(cls) -> bool:
     from .plant import VanDerPolChain
 
-    return enabled() and type(plant) is VanDerPolChain
+    return cls is VanDerPolChain
+
+
+def _supported(plant) -> bool:
+    return enabled() and _is_chain(type(plant))
+
+
+class HorizonKernels:
+    """The compiled functions of one HorizonProblem (order-2 chain, kernel-expressible costs).
+
+    Calling the object is ``grad(x)`` (the contract of HorizonProblem.grad); ``cost(x)`` and
+    ``points_from_forces(F)`` are HorizonProblem.cost for one x and HorizonProblem.estimate; ``args`` are the
+    problem's arguments in the order every kernel of this module takes them.
+    """
+
+    __slots__ = ("args", "nx", "qN", "cost_vec", "tamed")
+
+    def __init__(self, problem, cost, tamed):
+        self.qN = np.ascontiguousarray(problem.nominal)
+        self.cost_vec, self.tamed = cost, tamed
+        self.args = (np.ascontiguousarray(problem.fixed), self.qN, problem.dt, *_vdp_args(problem.plant), cost, tamed)
+        self.nx = problem.nx
+
+    def __call__(self, x):
+        x = np.asarray(x, dtype=float)
+        nx = self.nx
+        if x.ndim == 1:
+            G = np.empty(nx)
+            _grad_vdp(np.ascontiguousarray(x).reshape(1, nx), *self.args, G.reshape(1, nx))
+            return G
+        X = np.ascontiguousarray(x.reshape(-1, nx))
+        G = np.empty_like(X)
+        _grad_vdp(X, *self.args, G)
+        return G.reshape(x.shape)
+
+    def cost(self, x):
+        return _cost_row(np.ascontiguousarray(x, dtype=float), self.qN, self.cost_vec, self.tamed)
+
+    def points_from_forces(self, F):
+        fixed, _, dt, m, k, L0, b, a2, sigma, k12, L12 = self.args[:11]
+        return _points_vdp(np.ascontiguousarray(F, dtype=float).ravel(), fixed, dt, m, k, L0, b, a2, sigma, k12, L12)
 
 
 def make_grad_kernel(problem):
-    """A compiled ``grad(x)`` for ``problem`` (same contract as HorizonProblem.grad), or None."""
+    """The :class:`HorizonKernels` of ``problem`` (callable as grad), or None if it has none."""
     if not _supported(problem.plant):
         return None
     ca = _cost_args(problem.costs)
     if ca is None:
         return None
-    cost, tamed = ca
-    args = _vdp_args(problem.plant)
-    fixed = np.ascontiguousarray(problem.fixed)
-    qN = np.ascontiguousarray(problem.nominal)
-    dt = problem.dt
-    nx = problem.nx
+    return HorizonKernels(problem, *ca)
 
-    def grad(x):
-        x = np.asarray(x, dtype=float)
-        if x.ndim == 1:
-            G = np.empty(nx)
-            _grad_vdp(np.ascontiguousarray(x).reshape(1, nx), fixed, qN, dt, *args, cost, tamed, G.reshape(1, nx))
-            return G
-        X = np.ascontiguousarray(x.reshape(-1, nx))
-        G = np.empty_like(X)
-        _grad_vdp(X, fixed, qN, dt, *args, cost, tamed, G)
-        return G.reshape(x.shape)
 
-    grad.args = (fixed, qN, dt, *args, cost, tamed)
-    return grad
+def make_free_motion_kernel(plant):
+    """Compiled ``(z0 (2, D), steps, dt) -> (Z, R)`` of :func:`fpirhc.plant.free_motion` for a chain, or None."""
+    if not _supported(plant):
+        return None
+    args = _vdp_args(plant)
+
+    def free_motion(z0, steps, dt):
+        D = plant.dof
+        Z, R = np.empty((steps + 1, 2, D)), np.empty((steps + 1, D))
+        _free_motion_vdp(np.ascontiguousarray(z0, dtype=float), steps, dt, *args, Z, R)
+        return Z, R
+
+    return free_motion
 
 
 def make_response_kernel(plant):

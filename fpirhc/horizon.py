@@ -224,6 +224,12 @@ class HorizonProblem:
 
     def cost(self, x):
         """C + T + P (Psi without the Lagrange term)."""
+        if self._grad_kernel is not None and np.ndim(x) == 1:
+            return self._grad_kernel.cost(x)
+        return self.cost_reference(x)
+
+    def cost_reference(self, x):
+        """:meth:`cost` by the numpy formulas (batched; the reference of the compiled one)."""
         q, F, _ = self.split(x)
         e = self.nominal[self.n:].T - q
         c = self.costs
@@ -273,6 +279,8 @@ class HorizonProblem:
 
         Returns the N points (N, D); they satisfy ``residuals == 0`` with these forces.
         """
+        if self._grad_kernel is not None:
+            return self._grad_kernel.points_from_forces(F)
         F = np.asarray(F, float).reshape(self.D, self.K).T
         return self._points_from_forces(F)
 

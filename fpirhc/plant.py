@@ -267,6 +267,12 @@ def free_motion(plant: Plant, T: float, dt: float = 1e-3, z0=None) -> tuple[np.n
         raise ValueError(f"free_motion needs dt > 0 and T > 0, got dt={dt}, T={T}")
     S = int(round(T / dt))
     z = np.zeros((plant.order, plant.dof)) if z0 is None else np.array(z0, float)
+    from ._kernels import make_free_motion_kernel  # late: _kernels refers back to this module
+
+    kernel = make_free_motion_kernel(plant)
+    if kernel is not None:
+        Z, R = kernel(z, S, dt)
+        return np.arange(S + 1) * dt, Z, R
     Z = np.empty((S + 1,) + z.shape)
     R = np.empty((S + 1, plant.dof))
     F0 = np.zeros(plant.dof)

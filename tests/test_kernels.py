@@ -118,3 +118,34 @@ def test_shooting_kernel_equals_numpy_loop(N):
     assert fast.cost == pytest.approx(slow.cost, rel=1e-12)
     np.testing.assert_allclose(hp.split(fast.x)[1], hp.split(slow.x)[1], rtol=0, atol=1e-6)
     assert fast.grad_after <= 1e-10 and fast.grad_evals > 0
+
+
+@pytest.mark.parametrize("cost", COSTS)
+@pytest.mark.parametrize("plant", PLANTS)
+def test_cost_and_estimate_kernels_equal_reference(plant, cost):
+    p = PLANTS[plant]
+    rng = np.random.default_rng(7)
+    args = (p, rng.normal(size=(2, p.dof)), rng.normal(size=(9, p.dof)), 1e-2, COSTS[cost])
+    hp, ref = HorizonProblem(*args), HorizonProblem(*args, backend="numpy")
+    x = hp.initial_guess() + 0.3 * rng.normal(size=hp.nx)
+    assert hp.cost(x) == pytest.approx(float(ref.cost_reference(x)), rel=1e-13)
+    F = rng.normal(size=(p.dof, hp.K))
+    np.testing.assert_allclose(hp.estimate(F), ref.estimate(F), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_free_motion_kernel_equals_euler_steps(plant):
+    p = PLANTS[plant]
+
+    def euler_step(p, z, F, dt):  # explicit Euler with the numpy response (a batch of one state)
+        r = p.response(z[None], F[None])[0]
+        return np.stack([z[0] + dt * z[1], z[1] + dt * r]), r
+
+    z0 = np.random.default_rng(3).normal(size=(2, p.dof))
+    t, Z, R = free_motion(p, T=0.5, dt=1e-3, z0=z0)
+    z = z0.copy()
+    for s in range(len(t) - 1):
+        np.testing.assert_allclose(Z[s], z, rtol=1e-12, atol=1e-12)
+        z, r = euler_step(p, z, np.zeros(p.dof), 1e-3)
+        np.testing.assert_allclose(R[s], r, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Z[-1], z, rtol=1e-12, atol=1e-12)
