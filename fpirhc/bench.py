@@ -50,6 +50,8 @@ from .scenarios import scenario_config
 __all__ = ["run", "main", "machine_info", "capture_problems", "to_markdown", "to_text"]
 
 PAPER_ITERATIONS = 21
+PAPER_T = 6.0
+"""Simulated time of the paper's presets [s]."""
 PAPER_JACOBIAN_EVERY = 10
 STEP_RULES = ITERATIVE_RULES + ("shooting",)
 """The rules timed per horizon: the paper's FPI rules at 21 steps and fpirhc's shooting Newton to its tol."""
@@ -72,13 +74,13 @@ TARGETS = {
     "ipopt_ratio_N6": "per-horizon solve at matched |grad Psi| at least 10x faster than IPOPT for N = 6",
     "ipopt_ratio_N40": "still faster than IPOPT at N = 40",
     "growth": "gradient and Jacobian cost growth N = 6 -> 40 no worse than quadratic",
-    "sweep_speedup": "6-job sweep speed-up at least 1.7x from 1 to 2 jobs",
+    "sweep_speedup": "6-job sweep speed-up at least 1.7x from 1 to 2 jobs (calibrated jobs; paper-length row in the sweep table)",
 }
 
 QUICK = dict(horizons=(6, 10), repeats=1, problems=1, capture_T=0.1, closed_loop_T=0.1, match_ladder=(21, 42),
              sweep_job_seconds=0.2, ipopt_max_scan=30)
 FULL = dict(horizons=(6, 10, 20, 40), repeats=5, problems=3, capture_T=0.3, closed_loop_T=6.0,
-            match_ladder=(21, 42, 84, 168, 336), sweep_job_seconds=1.5, ipopt_max_scan=200)
+            match_ladder=(21, 42, 84, 168, 336), sweep_job_seconds=4.0, ipopt_max_scan=200)
 
 
 def _log(msg: str) -> None:
@@ -463,7 +465,9 @@ def _sweep_joblib(T, n_jobs, fresh=True):
     return time.perf_counter() - t0, jobs
 
 
-def _sweep_cli(T, n_jobs):
+def _sweep_cli(T, n_jobs, rerun=False):
+    """Wall of ``python -m fpirhc.sweep`` over the 6 jobs in a fresh store; with ``rerun`` the same command
+    is run again on that store (every job cached), whose wall is the runner's fixed cost (``rerun_wall``)."""
     with tempfile.TemporaryDirectory(prefix="fpirhc-bench-") as tmp:
         cmd = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", f"T={T}",
                f"{SWEEP_PARAM}=" + ",".join(repr(v) for v in SWEEP_VALUES),
@@ -478,6 +482,11 @@ def _sweep_cli(T, n_jobs):
         cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
         if out.returncode != 0:
             raise RuntimeError(f"fpirhc.sweep exited {out.returncode}: {out.stderr.strip()[-500:]}")
+        rerun_wall = None
+        if rerun:
+            t1 = time.perf_counter()
+            subprocess.run(cmd, capture_output=True, text=True, cwd=tmp, timeout=1800, check=True)
+            rerun_wall = time.perf_counter() - t1
         n_ok = None
         try:
             from .store import read_runs
@@ -486,18 +495,19 @@ def _sweep_cli(T, n_jobs):
         except Exception:  # noqa: BLE001 - the count is informational
             pass
     # cpu: the sweep process and every descendant it waited for (Hydra, loky workers), start-up included
-    return wall, dict(command=" ".join(cmd[1:]), runs=n_ok, cpu=cpu, cpu_per_wall=cpu / wall)
+    return wall, dict(command=" ".join(cmd[1:]), runs=n_ok, cpu=cpu, cpu_per_wall=cpu / wall, rerun_wall=rerun_wall)
 
 
-def bench_sweep(job_seconds, repeats, prefer_cli=True):
-    """6-job sweep with n_jobs = 1 and 2; T calibrated so one job takes about ``job_seconds``."""
+def bench_sweep(job_seconds, repeats, prefer_cli=True, T=None):
+    """6-job sweep with n_jobs = 1 and 2; T calibrated so one job takes about ``job_seconds`` (or given)."""
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         t_cal = 0.1
         t0 = time.perf_counter()
         simulate_config(scenario_config("fig9", T=t_cal))
         per_s = (time.perf_counter() - t0) / t_cal
-    T = float(min(SWEEP_MAX_T, max(0.05, round(job_seconds / per_s, 2))))
+    if T is None:
+        T = float(min(SWEEP_MAX_T, max(0.05, round(job_seconds / per_s, 2))))
     method, note = "joblib", ""
     if prefer_cli == "joblib":
         prefer_cli = False
@@ -515,12 +525,15 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
         note = "joblib.Parallel over fpirhc.simulate (chosen: --quick or --sweep-joblib)"
     walls = {1: [], 2: []}
     warm = []
+    fixed = {}
     details, cpw = {}, {}
     for n_jobs in (1, 2):
         for r in range(max(1, repeats)):
             _log(f"sweep n_jobs={n_jobs} repeat {r + 1}/{repeats} ({method}, T={T})")
             if method == "fpirhc.sweep":
-                w, det = _sweep_cli(T, n_jobs)
+                w, det = _sweep_cli(T, n_jobs, rerun=(r == 0))
+                if det.get("rerun_wall") is not None:
+                    fixed[n_jobs] = det["rerun_wall"]
             else:
                 w, jobs = _sweep_joblib(T, n_jobs, fresh=True)
                 det = dict(job_walls=[j["wall"] for j in jobs], job_cpu=[j["cpu"] for j in jobs],
@@ -537,6 +550,7 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True):
     res = dict(method=method, note=note, jobs=len(SWEEP_VALUES), param=SWEEP_PARAM, values=list(SWEEP_VALUES),
                T=T, wall_1=w1, wall_2=w2, walls_1=walls[1], walls_2=walls[2], speedup=w1 / w2,
                cpu_per_wall_1=_med(cpw.get(1, [])), cpu_per_wall_2=_med(cpw.get(2, [])),
+               job_seconds=per_s * T, fixed_1=fixed.get(1), fixed_2=fixed.get(2),
                details={str(k): v for k, v in details.items()})
     if warm:  # joblib only: wall with the workers already started (not what a new sweep costs)
         res.update(wall_2_warm=median(warm), walls_2_warm=warm, speedup_warm=w1 / median(warm))
@@ -611,7 +625,11 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
                          prefer_cli=sweep_cli if sweep_cli is not None else not quick)
         out["sweep"] = sw
         out["sweep_speedup"] = sw["speedup"]
-        if sw["method"] == "fpirhc.sweep":  # the same jobs without the runner: parallel compute alone
+        if sw["method"] == "fpirhc.sweep":
+            # the paper preset's own length (T = 6 s, well under a second per job): start-up dominates
+            _log("sweep: paper-length jobs (T = 6 s)")
+            out["sweep_paper_length"] = bench_sweep(None, 1, prefer_cli=True, T=PAPER_T)
+            # the same jobs without the runner: parallel compute alone
             out["sweep_joblib"] = bench_sweep(p["sweep_job_seconds"], min(3, p["repeats"]), prefer_cli="joblib")
     else:
         out["sweep"] = dict(skipped=True, reason="disabled (--no-sweep)")
@@ -703,15 +721,18 @@ def _rows(out):
         tables.append(("sweep", ["status"], [[f"skipped: {sw.get('reason')}"]]))
     else:
         rows = []
-        for s in (sw, out.get("sweep_joblib")):
+        for s in (sw, out.get("sweep_paper_length"), out.get("sweep_joblib")):
             if s:
-                rows.append([s["method"], s["jobs"], _f(s["T"], " s"), _f(s["wall_1"], " s"), _f(s["wall_2"], " s"),
+                rows.append([s["method"], s["jobs"], _f(s["T"], " s") + f" ({_f(s.get('job_seconds'), ' s')})",
+                             _f(s["wall_1"], " s"), _f(s["wall_2"], " s"),
                              _f(s["speedup"], fmt="{:.2f}x"), _f(s.get("wall_2_warm"), " s"),
                              _f(s.get("speedup_warm"), fmt="{:.2f}x"),
-                             f"{_f(s.get('cpu_per_wall_1'), fmt='{:.2f}')} / {_f(s.get('cpu_per_wall_2'), fmt='{:.2f}')}"])
+                             f"{_f(s.get('cpu_per_wall_1'), fmt='{:.2f}')} / {_f(s.get('cpu_per_wall_2'), fmt='{:.2f}')}",
+                             f"{_f(s.get('fixed_1'), ' s')} / {_f(s.get('fixed_2'), ' s')}"])
         tables.append((f"sweep scaling (fig9 jobs, {sw['param']} varied; first row is the measured target)",
-                       ["via", "jobs", "T per job", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
-                        "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)"], rows))
+                       ["via", "jobs", "T per job (compute s)", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
+                        "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)",
+                        "fixed cost: cached rerun (1 / 2 jobs)"], rows))
     vr = out["verdicts"]
     tables.append(("targets (issue 5)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))

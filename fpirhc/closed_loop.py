@@ -153,16 +153,19 @@ class ClosedLoop:
                     F_opt=np.asarray(F_opt, float).ravel().copy(), lambda_opt=np.asarray(lam, float).ravel().copy(),
                     eigenvalues=(sol.eigenvalues.copy() if sol is not None and sol.eigenvalues is not None
                                  else np.zeros(0))))
+                # what the horizon fixes for its K steps, recorded in bulk (rows past a divergence are cut below)
+                rows = slice(k0, k0 + K)
+                rec["r_est"][rows], rec["q_track"][rows] = diffs[:, n], track[:K]
+                rec["q_opt"][rows], rec["q_est"][rows] = q_opt[:K], q_est[:K]
+                rec["F_opt"][rows], rec["lam"][rows] = F_opt.T, lam.T
+                r_rec, rdes_rec, rdef_rec, F_rec = rec["r"], rec["r_des"], rec["r_def"], rec["F"]
                 for s in range(K):
                     k = k0 + s
                     F, r_des, r_def = tracker.control(k * dt, diffs[s], z)
                     z_next, r = euler_step(self.exact, z, F, dt)
                     tracker.observe(r)
                     Zrec[k] = z
-                    rec["r"][k], rec["r_des"][k], rec["r_def"][k], rec["F"][k] = r, r_des, r_def, F
-                    rec["r_est"][k], rec["q_track"][k] = diffs[s, n], track[s]
-                    rec["q_opt"][k], rec["q_est"][k] = q_opt[s], q_est[s]
-                    rec["F_opt"][k], rec["lam"][k] = F_opt[:, s], lam[:, s]
+                    r_rec[k], rdes_rec[k], rdef_rec[k], F_rec[k] = r, r_des, r_def, F
                     z = z_next
                     # False for nan too: a non-finite state or force fails the test
                     if not (np.abs(z[:2]).max() <= self.bound and math.isfinite(F.sum())):
