@@ -43,17 +43,30 @@ PAPER_SCENARIOS = ("free_decoupled", "free_coupled", "fig4", "fig4_untamed", "fi
                    "fig7", "fig9")
 """The scenarios of the ``paper`` sweep, in the paper's order."""
 
-RULES = ("transpose", "newton", "lm") + (("ipopt",) if _ipopt.available() else ())
-"""Step rules of the step-rule table; ``ipopt`` (the converged reference) when casadi is installed."""
+RULES = ("transpose", "newton", "lm", "shooting") + (("ipopt",) if _ipopt.available() else ())
+"""Step rules of the step-rule table: the FPI rules, fpirhc's converging shooting Newton, and ``ipopt`` (the
+converged reference) when casadi is installed."""
+
+SHOOTING_ITERATIONS = 50
+"""Newton-step cap of the shooting runs (the presets' 1 or 21 FPI steps are not a shooting budget)."""
+
+
+def rule_overrides(rule: str) -> dict:
+    """The overrides of a step-rule run: the rule, and for shooting its iteration cap."""
+    if rule == "transpose":  # the presets' own rule
+        return {}
+    return {"optimizer.rule": rule, **({"optimizer.iterations": SHOOTING_ITERATIONS} if rule == "shooting" else {})}
+
 
 SWEEPS = (
     ("sweep=paper",),
     ("scenario=fig9", "tracking.t_switch=0"),
     ("scenario=fig4,fig9", "+horizon=10,20"),
-    ("scenario=fig5,fig9", "optimizer.rule=" + ",".join(RULES[1:])),
+    ("scenario=fig5,fig9", "optimizer.rule=" + ",".join(r for r in RULES[1:] if r != "shooting")),
+    ("scenario=fig5,fig9", "optimizer.rule=shooting", f"optimizer.iterations={SHOOTING_ITERATIONS}"),
 )
 """Sweep CLI argument sets: the paper sweep, the extra runs the claims need (analysis.EXTRA_RUNS), and the
-other two step rules on fig5 / fig9 (:data:`RULE_RUNS`: are the tiny optimised forces the transpose rule's?)."""
+other step rules on fig5 / fig9 (:data:`RULE_RUNS`: are the tiny optimised forces the FPI rules'? shooting and ipopt solve each horizon)."""
 
 RULE_RUNS = tuple((s, r) for s in ("fig5", "fig9") for r in RULES)
 """(scenario, optimizer.rule) pairs of the step-rule table in results.md."""
@@ -230,7 +243,7 @@ def _extra_rows(runs, T) -> pd.DataFrame:
 def _rule_rows(frames: A.Frames, runs, T) -> pd.DataFrame:
     rows = []
     for s, rule in RULE_RUNS:
-        row = A.select_run(runs, s, T, **({"optimizer.rule": rule} if rule != "transpose" else {}))
+        row = A.select_run(runs, s, T, **rule_overrides(rule))
         r = {"scenario": s, "optimizer.rule": rule}
         for c in ("run_id", "status", "rms_error", "grad_ratio_median"):
             r[c] = _rounded(row[c]) if row is not None and c in row.index else None
@@ -398,7 +411,7 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
         selected = {s: A.select_run(runs, s, Tsel) for s in PAPER_SCENARIOS}
         ids = {str(r["run_id"]) for r in selected.values() if r is not None}
         for s, rule in RULE_RUNS:
-            r = A.select_run(runs, s, Tsel, **({"optimizer.rule": rule} if rule != "transpose" else {}))
+            r = A.select_run(runs, s, Tsel, **rule_overrides(rule))
             if r is not None:
                 ids.add(str(r["run_id"]))
         ids = sorted(ids)
