@@ -502,7 +502,8 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True, T=None):
     """6-job sweep with n_jobs = 1 and 2; T calibrated so one job takes about ``job_seconds`` (or given)."""
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        t_cal = 0.1
+        t_cal = 0.1 if job_seconds is not None and job_seconds < 1.0 else 1.0  # --quick: tiny jobs
+        simulate_config(scenario_config("fig9", T=0.02))  # warm: kernels loaded, caches filled
         t0 = time.perf_counter()
         simulate_config(scenario_config("fig9", T=t_cal))
         per_s = (time.perf_counter() - t0) / t_cal
@@ -550,7 +551,11 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True, T=None):
     res = dict(method=method, note=note, jobs=len(SWEEP_VALUES), param=SWEEP_PARAM, values=list(SWEEP_VALUES),
                T=T, wall_1=w1, wall_2=w2, walls_1=walls[1], walls_2=walls[2], speedup=w1 / w2,
                cpu_per_wall_1=_med(cpw.get(1, [])), cpu_per_wall_2=_med(cpw.get(2, [])),
-               job_seconds=per_s * T, fixed_1=fixed.get(1), fixed_2=fixed.get(2),
+               job_seconds_estimate=per_s * T, fixed_1=fixed.get(1), fixed_2=fixed.get(2),
+               # measured compute per job: (sweep wall - its cached-rerun wall) / jobs for the CLI, the
+               # jobs' own median wall for joblib (both at n_jobs = 1)
+               job_seconds=((w1 - fixed[1]) / len(SWEEP_VALUES) if fixed.get(1) is not None else
+                            (median(details[1]["job_walls"]) if "job_walls" in details.get(1, {}) else None)),
                details={str(k): v for k, v in details.items()})
     if warm:  # joblib only: wall with the workers already started (not what a new sweep costs)
         res.update(wall_2_warm=median(warm), walls_2_warm=warm, speedup_warm=w1 / median(warm))
@@ -630,7 +635,7 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
             _log("sweep: paper-length jobs (T = 6 s)")
             out["sweep_paper_length"] = bench_sweep(None, 1, prefer_cli=True, T=PAPER_T)
             # the same jobs without the runner: parallel compute alone
-            out["sweep_joblib"] = bench_sweep(p["sweep_job_seconds"], min(3, p["repeats"]), prefer_cli="joblib")
+            out["sweep_joblib"] = bench_sweep(None, min(3, p["repeats"]), prefer_cli="joblib", T=sw["T"])
     else:
         out["sweep"] = dict(skipped=True, reason="disabled (--no-sweep)")
         out["sweep_speedup"] = None
