@@ -62,6 +62,10 @@ def test_quick_run_horizon_numbers(quick):
                 assert _pos(r["time"]) and _pos(r["grad_after"]), (N, rule)
         # lm at the paper's settings lowers |grad Psi| on these problems (a sanity check of the problems)
         assert h["rules"]["lm"]["grad_after"] < h["grad_before"]
+        # the shooting rule converges: every problem done at |grad Psi| <= its default tol
+        sh = h["rules"]["shooting"]
+        assert sh["statuses"] == ["done"] * len(h["problems"])
+        assert all(g <= bench.SHOOTING_TOL for g in sh["grads_after"])
 
 
 @pytest.mark.slow
@@ -97,6 +101,10 @@ def test_quick_run_ipopt_part(quick):
         assert e["grad"] < 1e-3 * data["horizon"][N]["grad_before"]
         for p in e["problems"]:
             assert p["residual_norm"] < 1e-6
+            # the matched candidate is at or below IPOPT's |grad Psi| when it says matched
+            m = p["match"]
+            assert m["matched"] == (m["grad"] <= p["grad"])
+            assert p["fpi_match"] is None or p["fpi_match"]["rule"] in bench.MATCH_RULES
 
 
 @pytest.mark.slow
