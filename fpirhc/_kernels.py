@@ -504,6 +504,9 @@ if HAVE_NUMBA:
                     H[c, r] = v
                 scale = max(scale, abs(H[r, r]))
             scale = max(scale, 2.2250738585072014e-308)
+            if not np.all(np.isfinite(H)):  # a perturbed rollout overflowed: no Newton step to take
+                status = 1
+                break
             tau = 0.0
             while True:
                 Hs[:, :] = H

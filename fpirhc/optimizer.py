@@ -221,7 +221,7 @@ class HorizonOptimizer:
             x, g, gnorm, done, code, evals = kernel(F.ravel())
             status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
                       HorizonStatus.NOT_CONVERGED)[code]
-            message = ("", f"non-finite gradient at Newton step {done}",
+            message = ("", f"non-finite gradient or Hessian at Newton step {done}",
                        f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps",
                        f"line search failed at Newton step {done}")[code]
             J, ne = self._final_jacobian(problem, x)
@@ -253,6 +253,9 @@ class HorizonOptimizer:
             evals += m + 1
             H = ((GF[1:] - GF[0]) / h[:, None]).T
             H = 0.5 * (H + H.T)
+            if not np.all(np.isfinite(H)):
+                status, message = HorizonStatus.NONFINITE, f"non-finite Hessian at Newton step {done}"
+                break
             d = _newton_direction(H, problem.split(g)[1].ravel(), eye)
             a = _line_search(problem, F, d.reshape(D, K), float(problem.split(g)[1].ravel() @ d))
             if a is None:
