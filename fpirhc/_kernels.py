@@ -18,7 +18,8 @@ import os
 import numpy as np
 
 __all__ = ["HAVE_NUMBA", "enabled", "make_grad_kernel", "make_response_kernel", "make_solver_kernel",
-           "make_shooting_kernel", "make_feasible_kernel", "make_free_motion_kernel", "HorizonKernels"]
+           "make_shooting_kernel", "make_feasible_kernel", "make_free_motion_kernel", "make_tracking_kernel",
+           "HorizonKernels"]
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     import numba
@@ -591,6 +592,110 @@ def make_feasible_kernel(problem):
                                  a2, sigma, k12, L12, cost, tamed)
 
     return feasible, reduced_cost
+
+
+if HAVE_NUMBA:
+
+    @_jit
+    def _track_vdp(z, diffs, k0, dt, e_int, r_def, r_prev, has_prev, pd, pid, t_switch, int_from_start, adaptive,
+                   A, Dd, sign, x_star, eps, bound, mm, mk, mL0, mb, ma2, msig, mk12, mL12,
+                   xm, xk, xL0, xb, xa2, xsig, xk12, xL12, Zrec, Rrec, Rdes, Rdef, Frec):
+        """The K control steps of one horizon (ClosedLoop.run's inner loop with AdaptiveTracker.control,
+        its linear deformation, VanDerPolChain.force of the model and euler_step of the exact plant).
+
+        z (2, D) is advanced in place; e_int, r_def, r_prev are the tracker's state, updated in place.
+        Returns (steps made, has_prev, diverged).
+        """
+        K, _, D = diffs.shape
+        F0 = np.zeros(D)
+        f0 = np.empty(D)
+        r = np.empty(D)
+        rd = np.empty(D)
+        F = np.empty(D)
+        e0 = np.empty(D)
+        e1 = np.empty(D)
+        dq = np.empty((D, D))
+        dv = np.empty(D)
+        for s in range(K):
+            t = (k0 + s) * dt
+            use_pid = t >= t_switch - 1e-12
+            for j in range(D):
+                e0[j] = diffs[s, 0, j] - z[0, j]
+                e1[j] = diffs[s, 1, j] - z[1, j]
+                if use_pid:
+                    rd[j] = diffs[s, 2, j] + pid[0] * e_int[j] + (pid[1] * e0[j] + pid[2] * e1[j])
+                else:
+                    rd[j] = diffs[s, 2, j] + (pd[0] * e0[j] + pd[1] * e1[j])
+            if use_pid or int_from_start:
+                for j in range(D):
+                    e_int[j] = e_int[j] + dt * e0[j]
+            if adaptive and has_prev:
+                nh = 0.0
+                for j in range(D):
+                    nh += (r_prev[j] - rd[j]) ** 2
+                nh = math.sqrt(nh)
+                c = sign * ((((x_star + A * nh) / 2.0 + Dd) - x_star) / (nh + eps))  # linear map x / 2 + D
+                for j in range(D):
+                    r_def[j] = r_def[j] + c * (r_prev[j] - rd[j])
+            else:
+                r_def[:] = rd
+            # the model solved for F: F = m (r_def - f(z, 0)) (dr/dF = diag(1 / m))
+            _vdp_eval(z[0], z[1], F0, mm, mk, mL0, mb, ma2, msig, mk12, mL12, f0, dq, dv)
+            for j in range(D):
+                F[j] = mm[j] * (r_def[j] - f0[j])
+            _vdp_eval(z[0], z[1], F, xm, xk, xL0, xb, xa2, xsig, xk12, xL12, r, dq, dv)
+            Zrec[s, :, :] = z
+            Rrec[s, :] = r
+            Rdes[s, :] = rd
+            Rdef[s, :] = r_def
+            Frec[s, :] = F
+            r_prev[:] = r
+            has_prev = True
+            big = 0.0
+            fsum = 0.0
+            for j in range(D):
+                z[0, j] = z[0, j] + dt * z[1, j]
+                z[1, j] = z[1, j] + dt * r[j]
+                big = max(big, abs(z[0, j]), abs(z[1, j]))
+                fsum += F[j]
+            if not (big <= bound and np.isfinite(fsum)):
+                return s + 1, has_prev, True
+        return K, has_prev, False
+
+
+def make_tracking_kernel(tracker, exact, bound):
+    """Compiled K-step inner loop of the closed loop for a chain tracked by ``tracker``, or None.
+
+    Returns ``(z, diffs, k0, Zrec, Rrec, Rdes, Rdef, Frec) -> (z_next, steps, diverged)``; the tracker's
+    state (integrated error, last deformed and realised response) is read from and written back to it.
+    """
+    model = tracker.model
+    d = tracker.deformation
+    if not (_supported(model) and _supported(exact)) or d.kind != "linear" or model.order != 2:
+        return None
+    s = tracker.settings
+    from .kinematics import pd_gains, pid_gains
+
+    pd, pid = np.ascontiguousarray(pd_gains(2, s.Lambda)), np.ascontiguousarray(pid_gains(2, s.Lambda))
+    margs, xargs = _vdp_args(model), _vdp_args(exact)
+    consts = (s.t_switch, s.integral_from == "start", bool(s.adaptive), d.A, d.D, d.sign, d.x_star, d.eps,
+              float(bound))
+    D = model.dof
+
+    def run(z, diffs, k0, Zrec, Rrec, Rdes, Rdef, Frec):
+        z = np.array(z, dtype=float)
+        e_int = np.array(tracker.e_int, dtype=float)
+        has_prev = tracker.r_prev is not None
+        r_prev = np.array(tracker.r_prev, dtype=float) if has_prev else np.zeros(D)
+        r_def = np.array(tracker.r_def, dtype=float) if tracker.r_def is not None else np.zeros(D)
+        steps, has_prev, diverged = _track_vdp(z, np.ascontiguousarray(diffs, dtype=float), k0, tracker.dt, e_int,
+                                               r_def, r_prev, has_prev, pd, pid, *consts, *margs, *xargs,
+                                               Zrec, Rrec, Rdes, Rdef, Frec)
+        tracker.e_int, tracker.r_def = e_int, r_def
+        tracker.r_prev = r_prev if has_prev else None
+        return z, steps, diverged
+
+    return run
 
 
 def make_solver_kernel(problem, settings, deformation):

@@ -19,6 +19,7 @@ import pandas as pd
 
 from .config import SimulationConfig, validate
 from .costs import HorizonCosts
+from ._kernels import make_tracking_kernel
 from .horizon import HorizonProblem
 from .optimizer import HorizonOptimizer, OptimizerSettings
 from .plant import VanDerPolChain, VanDerPolParams, approximate_params, euler_step, free_motion
@@ -93,10 +94,12 @@ class ClosedLoop:
     horizon : int, grid points N per horizon.
     dt : float, time step.
     bound : float, |q| or |q'| beyond this stops the run as ``diverged``.
+    compiled : bool, run the K control steps of a horizon with the compiled kernel where one exists (a
+        van der Pol chain; :func:`fpirhc._kernels.make_tracking_kernel`); False: the Python loop (reference).
     """
 
     def __init__(self, exact, model, costs: HorizonCosts, optimizer: OptimizerSettings, tracking: TrackingSettings,
-                 horizon: int = 6, dt: float = 1e-3, bound: float = 1e3):
+                 horizon: int = 6, dt: float = 1e-3, bound: float = 1e3, compiled: bool = True):
         if exact.order != model.order or exact.dof != model.dof:
             raise ValueError("exact plant and model must have the same order and DoF")
         if horizon < model.order + 2:
@@ -105,6 +108,7 @@ class ClosedLoop:
         self.optimizer = HorizonOptimizer(optimizer)
         self.tracking = tracking
         self.N, self.dt, self.bound = int(horizon), float(dt), float(bound)
+        self.compiled = compiled
 
     def run(self, T: float, nominal: np.ndarray, z0=None, progress: Optional[ProgressFn] = None,
             config=None) -> Result:
@@ -123,6 +127,7 @@ class ClosedLoop:
         Zrec = np.full((S, n, D), np.nan)
         hrows = []
         tracker = AdaptiveTracker(self.model, dt, self.tracking)
+        steps_kernel = make_tracking_kernel(tracker, self.exact, self.bound) if self.compiled else None
         target = self.tracking.target
         status, message, k = Status.OK, "", 0
         nan_DK = np.full((D, K), np.nan)
@@ -159,6 +164,17 @@ class ClosedLoop:
                 rec["q_opt"][rows], rec["q_est"][rows] = q_opt[:K], q_est[:K]
                 rec["F_opt"][rows], rec["lam"][rows] = F_opt.T, lam.T
                 r_rec, rdes_rec, rdef_rec, F_rec = rec["r"], rec["r_des"], rec["r_def"], rec["F"]
+                if steps_kernel is not None:  # the same K steps, compiled
+                    z, done, diverged = steps_kernel(z, diffs, k0, Zrec[rows], r_rec[rows], rdes_rec[rows],
+                                                     rdef_rec[rows], F_rec[rows])
+                    k = k0 + done - 1
+                    if diverged:
+                        status = Status.DIVERGED
+                        message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h})"
+                        break
+                    if progress is not None:
+                        progress(h + 1, n_h)
+                    continue
                 for s in range(K):
                     k = k0 + s
                     F, r_des, r_def = tracker.control(k * dt, diffs[s], z)

@@ -149,3 +149,37 @@ def test_free_motion_kernel_equals_euler_steps(plant):
         z, r = euler_step(p, z, np.zeros(p.dof), 1e-3)
         np.testing.assert_allclose(R[s], r, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(Z[-1], z, rtol=1e-12, atol=1e-12)
+
+
+def _closed_loop(scenario, compiled, **overrides):
+    from fpirhc.closed_loop import ClosedLoop, build
+    from fpirhc.scenarios import scenario_config
+
+    cfg = scenario_config(scenario, **overrides)
+    c = build(cfg)
+    loop = ClosedLoop(c.exact, c.model, c.costs, c.optimizer, c.tracking, cfg.horizon, cfg.dt, compiled=compiled)
+    _, Z, _ = free_motion(c.exact, cfg.T + (cfg.horizon + 1) * cfg.dt, cfg.dt)
+    return loop.run(cfg.T, Z)
+
+
+@pytest.mark.parametrize("scenario, overrides", [
+    ("fig9", {}), ("fig5", {}), ("fig5_nonadaptive", {}), ("fig4", {}),
+    ("fig9", {"tracking.t_switch": 0.0}), ("fig9", {"tracking.integral_from": "start", "tracking.sign": 1.0}),
+    ("fig9", {"optimizer.rule": "newton"}),  # diverges in the first horizon: same step, same message
+    ("fig9", {"tracking.integral_from": "start"}),
+])
+def test_compiled_tracking_steps_equal_the_python_loop(scenario, overrides):
+    fast = _closed_loop(scenario, True, T=1.2, **overrides)
+    slow = _closed_loop(scenario, False, T=1.2, **overrides)
+    assert (fast.status, fast.message) == (slow.status, slow.message)
+    # undamped newton overflows on fig9; the deformation sign as printed (+1) diverges (DESIGN.md 3)
+    bad = overrides.get("optimizer.rule") == "newton" or overrides.get("tracking.sign") == 1.0
+    assert fast.status.value == ("diverged" if bad else "ok")
+    assert len(fast.steps) == len(slow.steps) > 0
+    for col in slow.steps.columns:
+        a, b = fast.steps[col].to_numpy(), slow.steps[col].to_numpy()
+        if a.dtype.kind == "f":
+            scale = max(1.0, float(np.nanmax(np.abs(b)))) if np.isfinite(b).any() else 1.0
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * scale, err_msg=col)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=col)
