@@ -66,7 +66,8 @@ SWEEPS = (
     ("scenario=fig5,fig9", "optimizer.rule=shooting", f"optimizer.iterations={SHOOTING_ITERATIONS}"),
 )
 """Sweep CLI argument sets: the paper sweep, the extra runs the claims need (analysis.EXTRA_RUNS), and the
-other step rules on fig5 / fig9 (:data:`RULE_RUNS`: are the tiny optimised forces the FPI rules'? shooting and ipopt solve each horizon)."""
+other step rules on fig5 / fig9 (:data:`RULE_RUNS`: are the tiny optimised forces the FPI rules'? shooting
+and ipopt solve each horizon to convergence)."""
 
 RULE_RUNS = tuple((s, r) for s in ("fig5", "fig9") for r in RULES)
 """(scenario, optimizer.rule) pairs of the step-rule table in results.md."""
