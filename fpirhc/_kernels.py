@@ -319,6 +319,23 @@ if HAVE_NUMBA:
                 Lv[i, kk] = lam[kk * K + i] * DV[i, kk]
 
     @_jit
+    def _shooting_workspace(N, D):
+        """(P, DQ, DV, Lq, Lv, g): rollout points and partials, adjoint sums, a gradient row."""
+        K = N - 2
+        return (np.empty((N, D)), np.empty((K, D, D)), np.empty((K, D)), np.zeros((K, D)), np.zeros((K, D)),
+                np.empty(3 * D * K))
+
+    @_jit
+    def _pack_qF(P, F, x):
+        """The q and F blocks of x from the points P (N, D) and the forces F (D K, j-major)."""
+        N, D = P.shape
+        K = N - 2
+        for j in range(D):
+            for i in range(K):
+                x[j * K + i] = P[i + 2, j]
+        x[D * K:2 * D * K] = F
+
+    @_jit
     def _feasible_vdp(F, x, polish, start, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed):
         """HorizonProblem.feasible_point for an order-2 chain, into x (F is not modified); ``start`` as in
         _rollout_vdp (the workspace sw must then hold the rollout of an F equal to this one before it)."""
@@ -327,10 +344,7 @@ if HAVE_NUMBA:
         K = N - 2
         DK = D * K
         _rollout_vdp(F, P, DQ, DV, start, ws, fixed, dt, m, k, L0, b, a2, sigma, k12, L12)
-        for j in range(D):
-            for i in range(K):
-                x[j * K + i] = P[i + 2, j]
-        x[DK:2 * DK] = F
+        _pack_qF(P, F, x)
         lam = x[2 * DK:]
         _multipliers_vdp(P, lam, DQ, DV, Lq, Lv, qN, dt, cost, tamed)
         if polish:  # one Newton step on c = 0 in F: dr/dF = diag(1/m), so F += m c (lambda does not change)
@@ -360,14 +374,8 @@ if HAVE_NUMBA:
     def _reduced_cost_vdp(F, sw, ws, fixed, qN, dt, m, k, L0, b, a2, sigma, k12, L12, cost, tamed):
         """HorizonProblem.reduced_cost: C + T + P at (rollout(F), F) (sw[5] holds that x, lambda = 0)."""
         P, DQ, DV, x = sw[0], sw[1], sw[2], sw[5]
-        N, D = P.shape
-        K = N - 2
-        DK = D * K
         _rollout_vdp(F, P, DQ, DV, 0, ws, fixed, dt, m, k, L0, b, a2, sigma, k12, L12)
-        for j in range(D):
-            for i in range(K):
-                x[j * K + i] = P[i + 2, j]
-        x[DK:2 * DK] = F
+        _pack_qF(P, F, x)
         return _cost_row(x, qN, cost, tamed)
 
     @_jit
@@ -441,8 +449,7 @@ if HAVE_NUMBA:
         DK = D * K
         nx = 3 * DK
         ws = _workspace(N, D)
-        sw = (np.empty((N, D)), np.empty((K, D, D)), np.empty((K, D)), np.zeros((K, D)), np.zeros((K, D)),
-              np.empty(nx))
+        sw = _shooting_workspace(N, D)
         Pb, DQb, DVb = np.empty((N, D)), np.empty((K, D, D)), np.empty((K, D))
         F = F0.copy()
         x = np.empty(nx)
@@ -577,8 +584,7 @@ def make_feasible_kernel(problem):
     K = N - 2
 
     def work():
-        return (_workspace(N, D), (np.empty((N, D)), np.empty((K, D, D)), np.empty((K, D)), np.zeros((K, D)),
-                                   np.zeros((K, D)), np.empty(3 * D * K)))
+        return _workspace(N, D), _shooting_workspace(N, D)
 
     def feasible(F, polish=True):
         ws, sw = work()

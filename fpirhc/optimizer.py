@@ -256,8 +256,9 @@ class HorizonOptimizer:
             if not np.all(np.isfinite(H)):
                 status, message = HorizonStatus.NONFINITE, f"non-finite Hessian at Newton step {done}"
                 break
-            d = _newton_direction(H, problem.split(g)[1].ravel(), eye)
-            a = _line_search(problem, F, d.reshape(D, K), float(problem.split(g)[1].ravel() @ d))
+            gF = problem.split(g)[1].ravel()  # the reduced gradient
+            d = _newton_direction(H, gF, eye)
+            a = _line_search(problem, F, d.reshape(D, K), float(gF @ d))
             if a is None:
                 message = f"line search failed at Newton step {done}"
                 break
