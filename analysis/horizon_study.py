@@ -28,7 +28,7 @@ import pandas as pd
 
 from fpirhc import __version__
 from fpirhc import analysis as A
-from fpirhc.result import tracking_delay
+from fpirhc.method.result import tracking_delay
 from fpirhc.store import Store, resolve_store
 
 WINDOW_S = 1.0

@@ -1,8 +1,8 @@
 # Primary config of `python -m fpirhc.sweep` (MULTIRUN by default: no -m needed).
 #
-# Schema: fpirhc_schema (fpirhc/_hydra.py), generated from fpirhc.config.SimulationConfig: every key
+# Schema: fpirhc_schema (fpirhc/_hydra.py), generated from fpirhc.runs.config.SimulationConfig: every key
 # of the simulation config, nullable, default null = "the scenario preset's value". A job runs
-# fpirhc.scenarios.scenario_config(scenario, **<the non-null keys>), so only what you set overrides
+# fpirhc.runs.scenarios.scenario_config(scenario, **<the non-null keys>), so only what you set overrides
 # the preset. `horizon` is deliberately absent: set it with +horizon=N (or ++horizon=N, or horizon=N).
 #
 #   python -m fpirhc.sweep +horizon=6,10,20

@@ -14,9 +14,9 @@ import pandas as pd
 import pytest
 
 import fpirhc
-from fpirhc import analysis as A
-from fpirhc.config import flatten
-from fpirhc.scenarios import SCENARIOS, scenario_config
+from fpirhc.results import analysis as A
+from fpirhc.runs.config import flatten
+from fpirhc.runs.scenarios import SCENARIOS, scenario_config
 
 
 # ------------------------------------------------------------------ helpers
@@ -283,7 +283,7 @@ def test_gradient_panel_is_log_when_spanning_decades(short_results):
 @pytest.fixture(scope="module")
 def small_store(tmp_path_factory):
     """A store written through fpirhc.store's writer: three short fig9 runs and a free run."""
-    store_mod = pytest.importorskip("fpirhc.store")
+    store_mod = pytest.importorskip("fpirhc.runs.store")
     path = tmp_path_factory.mktemp("store")
     st = store_mod.Store(path)
     made = {}

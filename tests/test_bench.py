@@ -10,8 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-from fpirhc import _ipopt, bench
-from fpirhc.horizon import HorizonProblem
+from fpirhc.method import _ipopt
+
+from fpirhc.bench import harness as bench
+from fpirhc.method.horizon import HorizonProblem
 
 
 def _pos(v):

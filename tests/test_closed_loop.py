@@ -3,13 +3,13 @@ import numpy as np
 import pytest
 
 import fpirhc
-from fpirhc.closed_loop import ClosedLoop
-from fpirhc.costs import HorizonCosts
-from fpirhc.optimizer import OptimizerSettings
-from fpirhc.plant import ThirdOrderOscillator, VanDerPolChain, VanDerPolParams, approximate_params, free_motion
-from fpirhc.result import Status, tracking_delay
-from fpirhc.scenarios import SCENARIOS
-from fpirhc.tracking import TrackingSettings
+from fpirhc.method.closed_loop import ClosedLoop
+from fpirhc.method.costs import HorizonCosts
+from fpirhc.method.optimizer import OptimizerSettings
+from fpirhc.method.plant import ThirdOrderOscillator, VanDerPolChain, VanDerPolParams, approximate_params, free_motion
+from fpirhc.method.result import Status, tracking_delay
+from fpirhc.runs.scenarios import SCENARIOS
+from fpirhc.method.tracking import TrackingSettings
 
 
 def test_horizons_chain_by_K_steps():

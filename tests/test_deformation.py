@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from fpirhc.deformation import Deformation, fixed_point, linear_map, tanh_map
+from fpirhc.method.deformation import Deformation, fixed_point, linear_map, tanh_map
 
 
 @pytest.mark.parametrize("kind,D", [("tanh", 0.3), ("linear", 0.3), ("tanh", 0.1), ("linear", 0.7)])

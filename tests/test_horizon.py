@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from fpirhc.costs import HorizonCosts, PowerCost
-from fpirhc.horizon import HorizonProblem, difference_stencils
-from fpirhc.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPolChain, VanDerPolParams,
+from fpirhc.method.costs import HorizonCosts, PowerCost
+from fpirhc.method.horizon import HorizonProblem, difference_stencils
+from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPolChain, VanDerPolParams,
                           approximate_params, euler_step)
 
 COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)

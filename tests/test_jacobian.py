@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from fpirhc.costs import HorizonCosts
-from fpirhc.horizon import HorizonProblem
-from fpirhc.jacobian import coloring, forward_difference, jtj_eigenvalues
-from fpirhc.plant import TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, approximate_params, free_motion
+from fpirhc.method.costs import HorizonCosts
+from fpirhc.method.horizon import HorizonProblem
+from fpirhc.method.jacobian import coloring, forward_difference, jtj_eigenvalues
+from fpirhc.method.plant import TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, approximate_params, free_motion
 
 COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)
 

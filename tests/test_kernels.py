@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from fpirhc import _kernels
-from fpirhc.costs import HorizonCosts
-from fpirhc.horizon import HorizonProblem
-from fpirhc.optimizer import ITERATIVE_RULES, HorizonOptimizer, OptimizerSettings
-from fpirhc.plant import (TABLE1_EXACT, CoupledVanDerPol, VanDerPol, VanDerPolChain, VanDerPolParams,
+from fpirhc.method import _kernels
+from fpirhc.method.costs import HorizonCosts
+from fpirhc.method.horizon import HorizonProblem
+from fpirhc.method.optimizer import ITERATIVE_RULES, HorizonOptimizer, OptimizerSettings
+from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, VanDerPol, VanDerPolChain, VanDerPolParams,
                           approximate_params, free_motion)
 
 pytestmark = pytest.mark.skipif(not _kernels.enabled(), reason="numba not installed or FPIRHC_NUMBA=0")
@@ -152,8 +152,9 @@ def test_free_motion_kernel_equals_euler_steps(plant):
 
 
 def _closed_loop(scenario, compiled, **overrides):
-    from fpirhc.closed_loop import ClosedLoop, build
-    from fpirhc.scenarios import scenario_config
+    from fpirhc.method.closed_loop import ClosedLoop
+    from fpirhc.runs.simulate import build
+    from fpirhc.runs.scenarios import scenario_config
 
     cfg = scenario_config(scenario, **overrides)
     c = build(cfg)

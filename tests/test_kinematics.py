@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from fpirhc.kinematics import desired_response, pd_gains, pid_gains
+from fpirhc.method.kinematics import desired_response, pd_gains, pid_gains
 
 
 def test_n2_gains_match_paper():

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from fpirhc.costs import HorizonCosts
-from fpirhc.horizon import HorizonProblem
-from fpirhc.optimizer import STEP_RULES, HorizonStatus, OptimizerSettings, solve_horizon
-from fpirhc.plant import TABLE1_EXACT, CoupledVanDerPol, approximate_params, free_motion
+from fpirhc.method.costs import HorizonCosts
+from fpirhc.method.horizon import HorizonProblem
+from fpirhc.method.optimizer import STEP_RULES, HorizonStatus, OptimizerSettings, solve_horizon
+from fpirhc.method.plant import TABLE1_EXACT, CoupledVanDerPol, approximate_params, free_motion
 from dataclasses import replace
 
 COSTS4 = HorizonCosts.from_params(1e-2, 6, 1e-2, 6, 1.0, 6, 0.0, 0.1)
@@ -147,7 +147,7 @@ def test_shooting_matches_the_ipopt_optimum():
 
 
 def test_shooting_on_the_third_order_plant():
-    from fpirhc.plant import ThirdOrderOscillator
+    from fpirhc.method.plant import ThirdOrderOscillator
 
     costs = HorizonCosts.from_params(1e-1, 6, 2e-1, 8, 1.0, 6, 1e1, 0.1)
     plant = ThirdOrderOscillator()
@@ -174,7 +174,7 @@ def test_bad_shooting_settings():
 
 @pytest.mark.parametrize("compiled", [True, False])
 def test_shooting_from_an_overflowing_start_reports_nonfinite(compiled):
-    from fpirhc.optimizer import HorizonOptimizer
+    from fpirhc.method.optimizer import HorizonOptimizer
 
     hp = fig9_problem()
     x0 = hp.initial_guess()

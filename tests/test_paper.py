@@ -13,9 +13,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from fpirhc import analysis as A
-from fpirhc import paper as P
-from fpirhc.store import Store
+from fpirhc.results import analysis as A
+from fpirhc.results import paper as P
+from fpirhc.runs.store import Store
 
 pytestmark = pytest.mark.slow
 

@@ -4,7 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fpirhc.plant import (TABLE1_EXACT, TABLE1_FACTORS, CoupledVanDerPol, ThirdOrderOscillator, VanDerPol,
+from fpirhc.method.plant import (TABLE1_EXACT, TABLE1_FACTORS, CoupledVanDerPol, ThirdOrderOscillator, VanDerPol,
                           VanDerPolChain, VanDerPolParams, approximate_params, euler_step, free_motion)
 
 

@@ -14,9 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 
 import fpirhc
-from fpirhc import store as st
-from fpirhc.config import apply_overrides, flatten
-from fpirhc.scenarios import SCENARIOS, scenario_config
+from fpirhc.runs import store as st
+from fpirhc.runs.config import apply_overrides, flatten
+from fpirhc.runs.scenarios import SCENARIOS, scenario_config
 
 CONTRACT_RUN_COLUMNS = ["run_id", "status", "error", "traceback", "started", "finished", "pid", "host", "version",
                         "git_commit"]
@@ -51,7 +51,7 @@ def test_run_id_is_a_hash_of_the_resolved_config_only():
     ref = hashlib.sha256(json.dumps(flatten(a), sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
     assert st.run_id(a) == ref
     # stable across processes (no hash randomisation, no time or path)
-    code = "import fpirhc.store as s, fpirhc.scenarios as c; print(s.run_id(c.scenario_config('fig9', horizon=10, **{'optimizer.iterations': 5})))"
+    code = "import fpirhc.runs.store as s, fpirhc.runs.scenarios as c; print(s.run_id(c.scenario_config('fig9', horizon=10, **{'optimizer.iterations': 5})))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "PYTHONHASHSEED": "123"})
     assert out.stdout.strip() == st.run_id(a)
@@ -150,7 +150,7 @@ def test_write_is_atomic_under_kill(tmp_path, results):
     a, _ = results
     rid = st.run_id(a.config)
     code = f"""
-import fpirhc, fpirhc.store as st
+import fpirhc, fpirhc.runs.store as st
 r = fpirhc.simulate("fig9", T=0.03, **{{"optimizer.iterations": 1}})
 s = st.Store({str(tmp_path)!r})
 with s.lock({rid!r}):
@@ -225,7 +225,7 @@ def test_failed_row_and_is_complete(tmp_path, results):
 
 def test_result_from_other_simulation_code_is_not_complete(tmp_path):
     import fpirhc
-    from fpirhc.store import Store, code_fingerprint, result_row, run_id
+    from fpirhc.runs.store import Store, code_fingerprint, result_row, run_id
 
     cfg = fpirhc.scenario_config("fig9", T=0.01)
     res = fpirhc.simulate_config(cfg)

@@ -14,11 +14,12 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from fpirhc import _hydra
-from fpirhc import store as st
-from fpirhc.config import SimulationConfig, apply_overrides, flatten, register_configs
-from fpirhc.scenarios import SCENARIOS
-from fpirhc.sweep import SweepError, prepare
+from fpirhc.runs import hydra as _hydra
+from fpirhc.runs import store as st
+from fpirhc.runs.config import SimulationConfig, apply_overrides, flatten
+from fpirhc.runs.hydra import register_configs
+from fpirhc.runs.scenarios import SCENARIOS
+from fpirhc.runs.sweep import SweepError, prepare
 
 REPO = Path(__file__).resolve().parent.parent
 # short jobs: fig9 preset, one internal step, a fraction of a second of simulated time
@@ -359,7 +360,7 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
                     str(wheel)], check=True, capture_output=True, timeout=300)
     work = tmp_path / "elsewhere"
     work.mkdir()
-    where = subprocess.run([str(py), "-c", "import fpirhc, fpirhc._hydra as h; print(fpirhc.__file__); "
+    where = subprocess.run([str(py), "-c", "import fpirhc, fpirhc.runs.hydra as h; print(fpirhc.__file__); "
                             "print(h.conf_dir()); print(h.sweeps_dir())"], cwd=work, capture_output=True,
                            text=True, check=True, env=ENV).stdout.split()
     assert all(w.startswith(str(venv)) for w in where), where
@@ -370,14 +371,14 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     p = subprocess.run([str(py), "-m", "fpirhc.sweep", "sweep=nope"], cwd=work, capture_output=True, text=True,
                        env=ENV)
     assert p.returncode == 2 and "cost_shape, horizon_iterations, paper" in p.stderr
-    p = subprocess.run([str(py), "-c", "from fpirhc.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
+    p = subprocess.run([str(py), "-c", "from fpirhc.runs.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
                        cwd=work, capture_output=True, text=True, env=ENV, check=True)
     assert p.stdout.strip() == str(len(SCENARIOS))
 
 
 def test_main_in_process_with_the_serial_launcher(tmp_path, monkeypatch, capsys):
     """main() is callable from Python: exit codes, cached reruns, argv and env restored."""
-    from fpirhc.sweep import main
+    from fpirhc.runs.sweep import main
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("FPIRHC_NUMBA", "0")
     argv = list(sys.argv)

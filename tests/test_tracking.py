@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 import fpirhc
-from fpirhc.plant import TABLE1_EXACT, CoupledVanDerPol, approximate_params
-from fpirhc.tracking import AdaptiveTracker, TrackingSettings
+from fpirhc.method.plant import TABLE1_EXACT, CoupledVanDerPol, approximate_params
+from fpirhc.method.tracking import AdaptiveTracker, TrackingSettings
 
 
 def test_exact_model_non_adaptive_realises_the_desired_response():

@@ -1,3 +1,3 @@
-# tracking=preset (the default): every tracking.* value is the scenario preset's (fpirhc.scenarios.SCENARIOS).
+# tracking=preset (the default): every tracking.* value is the scenario preset's (fpirhc.runs.scenarios.SCENARIOS).
 # Override single keys on the command line, e.g. tracking.adaptive=false
-# The keys and their types are the fields of fpirhc.config.TrackingConfig.
+# The keys and their types are the fields of fpirhc.runs.config.TrackingConfig.

@@ -122,7 +122,7 @@ class Result:
         ``delay_q{j}`` [s] (cross-correlation), ``max_abs_F{j}``; ``grad_before_median``,
         ``grad_after_median``, ``grad_ratio_median``, ``eig_min``, ``eig_max``,
         ``eig_span_decades``, ``max_abs_F``, ``wall_time`` [s], ``status``, counters.
-    config : the resolved configuration (a :class:`~fpirhc.config.SimulationConfig`) or None.
+    config : the resolved configuration (a :class:`~fpirhc.runs.config.SimulationConfig`) or None.
     """
 
     steps: pd.DataFrame

@@ -3,12 +3,12 @@
 Measures, in one process and one run, medians over repeats:
 
 1. horizon problems captured from a real fig9 closed loop for N = 6, 10, 20, 40 (the plant state and the
-   nominal window of a few horizons, recreated as :class:`~fpirhc.horizon.HorizonProblem`; the recreated
+   nominal window of a few horizons, recreated as :class:`~fpirhc.method.horizon.HorizonProblem`; the recreated
    |grad Psi| at the initial guess is checked against the one the run recorded);
 2. fpirhc's per-horizon solve time for each step rule at the paper's settings (21 steps, J every 10), the
    |grad Psi| reached, the time per gradient evaluation and per Jacobian (``full`` and ``coloured``), and the
    growth exponent of each from N = 6 to N = 40 (``t ~ N^p``);
-3. CasADi + IPOPT solving the same NLP (:mod:`fpirhc._ipopt`), built once per N (build time reported
+3. CasADi + IPOPT solving the same NLP (:mod:`fpirhc.method._ipopt`), built once per N (build time reported
    separately), its solve time and fpirhc's |grad Psi| at IPOPT's solution;
 4. ``ipopt_ratio`` per N: IPOPT time / fpirhc time at comparable |grad Psi| (``lm`` or ``newton`` run with
    more and more steps until its |grad Psi| <= IPOPT's, or the best it reaches, flagged ``matched: false``);
@@ -38,14 +38,14 @@ from statistics import median
 
 import numpy as np
 
-from . import __version__
-from . import _ipopt
-from .closed_loop import build, simulate_config
-from .horizon import HorizonProblem
-from .jacobian import forward_difference
-from .optimizer import ITERATIVE_RULES, OptimizerSettings, solve_horizon
-from .plant import free_motion
-from .scenarios import scenario_config
+from .. import __version__
+from ..method import _ipopt
+from ..runs.simulate import build, simulate_config
+from ..method.horizon import HorizonProblem
+from ..method.jacobian import forward_difference
+from ..method.optimizer import ITERATIVE_RULES, OptimizerSettings, solve_horizon
+from ..method.plant import free_motion
+from ..runs.scenarios import scenario_config
 
 __all__ = ["run", "main", "machine_info", "capture_problems", "to_markdown", "to_text"]
 
@@ -118,7 +118,7 @@ def _git_commit() -> str | None:
 def core_fingerprint() -> str:
     """Hash of the package's .py sources: if it changes during a run, workers and the harness measured
     different code (the core is edited in place in an editable install)."""
-    from .store import source_fingerprint
+    from ..runs.store import source_fingerprint
 
     return source_fingerprint()
 
@@ -489,7 +489,7 @@ def _sweep_cli(T, n_jobs, rerun=False):
             rerun_wall = time.perf_counter() - t1
         n_ok = None
         try:
-            from .store import read_runs
+            from ..runs.store import read_runs
             runs = read_runs(os.path.join(tmp, "store"))
             n_ok = int(len(runs))
         except Exception:  # noqa: BLE001 - the count is informational

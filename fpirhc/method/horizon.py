@@ -72,7 +72,7 @@ class HorizonProblem:
     costs : HorizonCosts
         C, T and P.
     backend : {'auto', 'numpy'}
-        'auto' evaluates :meth:`grad` with the compiled kernel of :mod:`fpirhc._kernels` where one
+        'auto' evaluates :meth:`grad` with the compiled kernel of :mod:`fpirhc.method._kernels` where one
         exists for this plant (numba installed); 'numpy' always uses the reference implementation.
     """
 

@@ -11,9 +11,10 @@
 from __future__ import annotations
 
 from .config import (ConfigError, CostConfig, OptimizerConfig, PlantConfig, SimulationConfig, TrackingConfig,
-                     apply_overrides, validate)
+                     apply_overrides)
+from .config import validate as _validate_values
 
-__all__ = ["SCENARIOS", "DEFAULT_SCENARIO", "PAPER_FIGURES", "scenario_config"]
+__all__ = ["SCENARIOS", "DEFAULT_SCENARIO", "PAPER_FIGURES", "scenario_config", "validate"]
 
 _FIG4_COST = dict(A_c=1e-2, alpha_c=6.0, A_t=1e-2, alpha_t=6.0, A_f=1.0, alpha_f=6.0, B_u=0.0, M=0.1)
 
@@ -59,7 +60,14 @@ PAPER_FIGURES = {
 
 
 def scenario_config(scenario: str = DEFAULT_SCENARIO, **overrides) -> SimulationConfig:
-    """The preset ``scenario`` with overrides applied and validated (see :func:`fpirhc.config.apply_overrides`)."""
+    """The preset ``scenario`` with overrides applied and validated (see :func:`fpirhc.runs.config.apply_overrides`)."""
     if scenario not in SCENARIOS:
         raise ConfigError(f"scenario={scenario!r} unknown; allowed: {', '.join(SCENARIOS)}")
     return validate(apply_overrides(SCENARIOS[scenario], overrides))
+
+
+def validate(config: SimulationConfig) -> SimulationConfig:
+    """:func:`fpirhc.runs.config.validate` plus the scenario name (a preset, or ``custom``)."""
+    if not (config.scenario in SCENARIOS or config.scenario == "custom"):
+        raise ConfigError(f"scenario={config.scenario!r} unknown; allowed: {', '.join(SCENARIOS)}")
+    return _validate_values(config)

@@ -5,7 +5,7 @@ mirror the ``conf/`` folders. :func:`validate` checks a config and raises :class
 one-line message naming the key and what is allowed; :func:`apply_overrides` applies
 ``{"optimizer.iterations": 5}``-style overrides and rejects unknown keys.
 
-This module does not import Hydra: :func:`register_configs` does that lazily.
+This module knows nothing of Hydra: :mod:`fpirhc.runs.hydra` registers these classes as its schema.
 """
 from __future__ import annotations
 
@@ -14,12 +14,12 @@ import difflib
 from dataclasses import dataclass, field
 from typing import List
 
-from .optimizer import OptimizerSettings
-from .tracking import TrackingSettings
+from ..method.optimizer import OptimizerSettings
+from ..method.tracking import TrackingSettings
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig",
            "SimulationConfig", "PLANTS", "CONTROLLERS", "validate", "apply_overrides", "to_dict",
-           "from_dict", "flatten", "register_configs"]
+           "from_dict", "flatten"]
 
 PLANTS = ("coupled_vdp", "vdp_chain", "vdp")
 """'coupled_vdp': the paper's 2-DoF plant; 'vdp_chain': len(m) oscillators in a chain; 'vdp': one oscillator."""
@@ -93,10 +93,10 @@ class CostConfig:
 
 
 OptimizerConfig = OptimizerSettings
-"""The ``optimizer`` group: :class:`fpirhc.optimizer.OptimizerSettings` itself (one definition, validated on construction)."""
+"""The ``optimizer`` group: :class:`fpirhc.method.optimizer.OptimizerSettings` itself (one definition, validated on construction)."""
 
 TrackingConfig = TrackingSettings
-"""The ``tracking`` group: :class:`fpirhc.tracking.TrackingSettings` itself (one definition, validated on construction)."""
+"""The ``tracking`` group: :class:`fpirhc.method.tracking.TrackingSettings` itself (one definition, validated on construction)."""
 
 
 @dataclass
@@ -235,12 +235,11 @@ def _check(cond: bool, msg: str):
 
 
 def validate(config: SimulationConfig) -> SimulationConfig:
-    """Check every value; raise :class:`ConfigError` with a one-line message, else return ``config``."""
-    from .scenarios import SCENARIOS  # late: scenarios imports this module
+    """Check every value; raise :class:`ConfigError` with a one-line message, else return ``config``.
 
+    The scenario name is checked by :func:`fpirhc.runs.scenarios.validate`, which knows the presets.
+    """
     c, p = config, config.plant
-    _check(c.scenario in SCENARIOS or c.scenario == "custom",
-           f"scenario={c.scenario!r} unknown; allowed: {', '.join(SCENARIOS)}")
     _check(c.controller in CONTROLLERS, f"controller={c.controller!r} unknown; allowed: {', '.join(CONTROLLERS)}")
     _check(p.name in PLANTS, f"plant.name={p.name!r} unknown; allowed: {', '.join(PLANTS)}")
     dof = 1 if p.name == "vdp" else len(p.m)
@@ -265,22 +264,7 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
     # optimizer and tracking values are checked when their settings objects are constructed
     if c.optimizer.rule == "ipopt":
-        from . import _ipopt
+        from ..method import _ipopt
 
         _check(_ipopt.available(), "optimizer.rule=ipopt needs casadi: pip install 'fpirhc[bench]'")
     return config
-
-
-def register_configs() -> None:
-    """Register the structured configs with Hydra's ConfigStore (schema for ``conf/``)."""
-    from hydra.core.config_store import ConfigStore
-
-    cs = ConfigStore.instance()
-    cs.store(name="simulation_schema", node=SimulationConfig)
-    for g, cls in _GROUPS.items():
-        # under schema/, not in the conf/ groups: `plant=...` must only offer the YAML options
-        cs.store(group="schema", name=g, node=cls)
-    # the sweep's primary schema (conf/config.yaml): the same fields, nullable, without `horizon`
-    from ._hydra import register_schema
-
-    register_schema()

@@ -1,6 +1,6 @@
 """Optional compiled kernels (numba) for the hot path of the paper's plant.
 
-The numpy code in :mod:`fpirhc.horizon` and :mod:`fpirhc.plant` is the reference implementation and
+The numpy code in :mod:`fpirhc.method.horizon` and :mod:`fpirhc.method.plant` is the reference implementation and
 the fallback; the kernels here are a loop-level transcription of the same formulas for the case the
 paper runs thousands of times: a chain of van der Pol oscillators (order 2, any D) with the
 log-tamed costs. ``tests/test_kernels.py`` checks them against the numpy reference to round-off.
@@ -557,7 +557,7 @@ if HAVE_NUMBA:
 def make_shooting_kernel(problem, settings, constants):
     """A compiled shooting solve for ``problem``, or None (then the numpy loop runs).
 
-    ``constants`` = :data:`fpirhc.optimizer.SHOOTING_CONSTANTS`. Returns
+    ``constants`` = :data:`fpirhc.method.optimizer.SHOOTING_CONSTANTS`. Returns
     ``F0 (D K,) -> (x, grad, |grad|, Newton steps, status, gradient evaluations)``.
     """
     kernel = problem._grad_kernel
@@ -817,7 +817,7 @@ def make_grad_kernel(problem):
 
 
 def make_free_motion_kernel(plant):
-    """Compiled ``(z0 (2, D), steps, dt) -> (Z, R)`` of :func:`fpirhc.plant.free_motion` for a chain, or None."""
+    """Compiled ``(z0 (2, D), steps, dt) -> (Z, R)`` of :func:`fpirhc.method.plant.free_motion` for a chain, or None."""
     if not _supported(plant):
         return None
     args = _vdp_args(plant)

@@ -1,10 +1,10 @@
 """Hydra glue for :mod:`fpirhc.sweep`: where the YAML lives, the structured schema, job configs.
 
 The schema (``fpirhc_schema`` in Hydra's ConfigStore) is generated from
-:class:`fpirhc.config.SimulationConfig`, so it cannot drift from it: every field, with the same type, but
+:class:`fpirhc.runs.config.SimulationConfig`, so it cannot drift from it: every field, with the same type, but
 ``Optional`` with default ``null``, meaning "the scenario preset's value". Only what the user (or a
 ``conf/<group>/<option>.yaml`` the user selected) sets is not null, and :func:`job_config` applies
-exactly those keys on top of ``fpirhc.scenarios.scenario_config(scenario)``. ``horizon`` is left out of
+exactly those keys on top of ``fpirhc.runs.scenarios.scenario_config(scenario)``. ``horizon`` is left out of
 the schema on purpose (``+horizon=N`` must be able to add it); the runner keys ``store``, ``force``,
 ``progress`` and the test-only ``fail_at_horizon`` are added.
 """
@@ -18,8 +18,9 @@ from typing import Optional
 
 from . import config as _config
 from .config import SimulationConfig
+from .scenarios import scenario_config
 
-__all__ = ["conf_dir", "sweeps_dir", "register_schema", "RUNNER_KEYS", "ADD_KEYS", "job_config",
+__all__ = ["conf_dir", "sweeps_dir", "register_configs", "register_schema", "RUNNER_KEYS", "ADD_KEYS", "job_config",
            "runner_options", "SCHEMA_NAME"]
 
 SCHEMA_NAME = "fpirhc_schema"
@@ -28,7 +29,7 @@ RUNNER_KEYS = ("store", "force", "progress", "fail_at_horizon")
 ADD_KEYS = ("horizon",)
 """SimulationConfig keys absent from the primary config (set with ``+key=`` / ``++key=``)."""
 
-_PKG = Path(__file__).resolve().parent
+_PKG = Path(__file__).resolve().parent.parent  # the fpirhc package folder
 
 
 def _data_dir(name: str) -> Path:
@@ -120,8 +121,6 @@ def user_overrides(cfg) -> tuple[str, dict]:
 
 def job_config(cfg) -> SimulationConfig:
     """The validated :class:`SimulationConfig` of a composed job config: preset + the keys set."""
-    from .scenarios import scenario_config
-
     scenario, overrides = user_overrides(cfg)
     return scenario_config(scenario, **overrides)
 
@@ -130,3 +129,16 @@ def runner_options(cfg) -> dict:
     """The runner keys of a composed config (store, force, progress, fail_at_horizon)."""
     d = _plain(cfg)
     return {k: d.get(k) for k in RUNNER_KEYS}
+
+
+def register_configs() -> None:
+    """Register the structured configs with Hydra's ConfigStore (schema for ``conf/``)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="simulation_schema", node=SimulationConfig)
+    for g, cls in _config._GROUPS.items():
+        # under schema/, not in the conf/ groups: `plant=...` must only offer the YAML options
+        cs.store(group="schema", name=g, node=cls)
+    # the sweep's primary schema (conf/config.yaml): the same fields, nullable, without `horizon`
+    register_schema()

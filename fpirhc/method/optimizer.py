@@ -15,7 +15,7 @@
   iterate is feasible). It starts from the paper's F = 0 (so q = the model's free motion, not the
   nominal) and stops when |grad Psi| <= ``tol`` or after ``iterations`` Newton steps.
 - ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
-  (:mod:`fpirhc._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
+  (:mod:`fpirhc.method._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
 
 J is a forward difference of the analytic gradient, re-estimated every ``jacobian_every`` steps
 (paper: 10), starting at step 0. A step that produces a non-finite gradient is not taken: the solver
@@ -153,11 +153,11 @@ class HorizonSolution:
 
 
 class HorizonOptimizer:
-    """Solves :class:`~fpirhc.horizon.HorizonProblem` instances with one step rule."""
+    """Solves :class:`~fpirhc.method.horizon.HorizonProblem` instances with one step rule."""
 
     def __init__(self, settings: OptimizerSettings = OptimizerSettings(), compiled: bool = True):
         self.settings = settings
-        self.compiled = compiled  # use the fused loop of fpirhc._kernels where the problem has one
+        self.compiled = compiled  # use the fused loop of fpirhc.method._kernels where the problem has one
         self.deformation = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
 
     def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:

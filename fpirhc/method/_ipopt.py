@@ -1,4 +1,4 @@
-"""The horizon NLP of :class:`fpirhc.horizon.HorizonProblem` written for CasADi + IPOPT (benchmark reference).
+"""The horizon NLP of :class:`fpirhc.method.horizon.HorizonProblem` written for CasADi + IPOPT (benchmark reference).
 
 This is what a user who would not use fpirhc would do (do-mpc style): state the same optimisation problem
 symbolically and hand it to IPOPT. Variables, constraints and objective are the ones of the horizon:
@@ -54,7 +54,7 @@ def _cost_expr(cost: PowerCost, e):
 
 
 def _vdp_response(params, q, v, F):
-    """q'' of the van der Pol chain (fpirhc.plant.VanDerPolChain.response) on CasADi scalars (lists over j)."""
+    """q'' of the van der Pol chain (fpirhc.method.plant.VanDerPolChain.response) on CasADi scalars (lists over j)."""
     D = len(params.m)
     force = []
     for j in range(D):
@@ -75,9 +75,9 @@ class IpoptHorizon:
 
     Parameters
     ----------
-    model : fpirhc.plant.VanDerPolChain
+    model : fpirhc.method.plant.VanDerPolChain
         The constraint model (``problem.plant``).
-    costs : fpirhc.costs.HorizonCosts
+    costs : fpirhc.method.costs.HorizonCosts
     N : int, grid points.
     dt : float
     tol : float, IPOPT ``tol``.

@@ -1,11 +1,9 @@
-"""The receding-horizon loop (DESIGN.md section 5) and ``simulate``, the library's entry point.
+"""The receding-horizon loop (DESIGN.md section 5): horizons solved, their trajectories tracked, a Result.
 
 Horizon h starts at the plant's state at t_h. After optimising it, the plant (the exact model, explicit
 Euler) runs K = N - n steps under the tracking controller, which tracks points 1..K+n of the horizon's
 trajectory, so the last n points of one horizon are the first n of the next and t advances K dt.
-
-Data flow: :class:`~fpirhc.config.SimulationConfig` -> :func:`build` (plants, costs, settings, nominal)
--> :class:`ClosedLoop` -> :class:`~fpirhc.result.Result`.
+:func:`fpirhc.runs.simulate.build` makes the objects this module needs from a configuration.
 """
 from __future__ import annotations
 
@@ -17,54 +15,17 @@ from typing import Callable, Optional
 import numpy as np
 import pandas as pd
 
-from .config import SimulationConfig, validate
 from .costs import HorizonCosts
 from ._kernels import make_tracking_kernel
 from .horizon import HorizonProblem
 from .optimizer import HorizonOptimizer, OptimizerSettings
-from .plant import VanDerPolChain, VanDerPolParams, approximate_params, euler_step, free_motion
+from .plant import euler_step, free_motion
 from .result import Result, Status
-from .scenarios import DEFAULT_SCENARIO, scenario_config
 from .tracking import AdaptiveTracker, TrackingSettings
 
-__all__ = ["ClosedLoop", "Components", "build", "simulate_config", "simulate", "free_run"]
+__all__ = ["ClosedLoop", "free_run"]
 
 ProgressFn = Callable[[int, int], None]
-
-
-@dataclass
-class Components:
-    """Everything a run needs, built from a config."""
-
-    exact: object
-    model: object
-    costs: HorizonCosts
-    optimizer: OptimizerSettings
-    tracking: TrackingSettings
-    config: SimulationConfig
-
-
-def _plants(cfg: SimulationConfig):
-    p = cfg.plant
-    dof = 1 if p.name == "vdp" else len(p.m)
-    exact = VanDerPolParams(m=tuple(p.m[:dof]), k=tuple(p.k[:dof]), L0=tuple(p.L0[:dof]), b=tuple(p.b[:dof]),
-                            a=tuple(p.a[:dof]), sigma=p.sigma, k12=p.k12 if dof > 1 else 0.0, L12=p.L12)
-    if p.model_error:
-        factors = dict(m=p.factor_m[:dof], k=p.factor_k[:dof], L0=p.factor_L0[:dof], b=p.factor_b[:dof],
-                       a=p.factor_a[:dof], sigma=p.factor_sigma, k12=p.factor_k12, L12=p.factor_L12)
-        approx = approximate_params(exact, factors)
-    else:
-        approx = exact
-    return VanDerPolChain(exact), VanDerPolChain(approx)
-
-
-def build(cfg: SimulationConfig) -> Components:
-    """Validate ``cfg`` and build the plants, costs and settings."""
-    validate(cfg)
-    exact, model = _plants(cfg)
-    c = cfg.cost
-    costs = HorizonCosts.from_params(c.A_c, c.alpha_c, c.A_t, c.alpha_t, c.A_f, c.alpha_f, c.B_u, c.M, c.tamed)
-    return Components(exact, model, costs, cfg.optimizer, cfg.tracking, cfg)
 
 
 def _step_table(t, horizon, Z, per_dof: dict) -> pd.DataFrame:
@@ -95,7 +56,7 @@ class ClosedLoop:
     dt : float, time step.
     bound : float, |q| or |q'| beyond this stops the run as ``diverged``.
     compiled : bool, run the K control steps of a horizon with the compiled kernel where one exists (a
-        van der Pol chain; :func:`fpirhc._kernels.make_tracking_kernel`); False: the Python loop (reference).
+        van der Pol chain; :func:`fpirhc.method._kernels.make_tracking_kernel`); False: the Python loop (reference).
     """
 
     def __init__(self, exact, model, costs: HorizonCosts, optimizer: OptimizerSettings, tracking: TrackingSettings,
@@ -210,40 +171,3 @@ def free_run(exact, T: float, dt: float, z0=None, config=None) -> Result:
     steps = _step_table(t, np.zeros(t.size, int), Z, {"qN": Z[:, 0], "r": R, "F": np.zeros_like(R)})
     return Result(steps, pd.DataFrame(columns=_HORIZON_COLUMNS), Status.OK, "",
                   time.perf_counter() - t_wall, exact.dof, dt, config)
-
-
-def simulate_config(cfg: SimulationConfig, progress: Optional[ProgressFn] = None) -> Result:
-    """Run one validated configuration."""
-    c = build(cfg)
-    D = c.exact.dof
-    n = c.exact.order
-    if cfg.controller == "none":
-        return free_run(c.exact, cfg.T, cfg.dt, config=cfg)
-    # nominal: free motion of the exact model from rest, long enough for the last horizon
-    _, Znom, _ = free_motion(c.exact, cfg.T + (cfg.horizon + 1) * cfg.dt, cfg.dt)
-    z0 = Znom[0].copy()
-    z0[0] += np.asarray(cfg.q0_offset[:D], float)
-    if n > 1:
-        z0[1] += np.asarray(cfg.qd0_offset[:D], float)
-    loop = ClosedLoop(c.exact, c.model, c.costs, c.optimizer, c.tracking, cfg.horizon, cfg.dt, cfg.bound)
-    return loop.run(cfg.T, Znom, z0, progress=progress, config=cfg)
-
-
-def simulate(scenario: str = DEFAULT_SCENARIO, progress: Optional[ProgressFn] = None, **overrides) -> Result:
-    """Run a paper scenario with overrides, e.g. ``simulate("fig9", horizon=10, T=1.0, **{"optimizer.rule": "lm"})``.
-
-    Parameters
-    ----------
-    scenario : str
-        A key of :data:`fpirhc.scenarios.SCENARIOS` (default ``fig9``).
-    progress : callable(done, total), optional
-        Called after every horizon.
-    **overrides
-        Top-level keys (``horizon``, ``T``, ``dt``, ...), dotted group keys, or group dicts
-        (``optimizer={"iterations": 5}``).
-
-    Returns
-    -------
-    Result
-    """
-    return simulate_config(scenario_config(scenario, **overrides), progress=progress)

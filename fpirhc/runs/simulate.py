@@ -1,0 +1,95 @@
+"""From a configuration to a result: ``build`` the method's objects, run them, return the Result.
+
+Data flow: :class:`~fpirhc.runs.config.SimulationConfig` -> :func:`build` (plants, costs, settings) ->
+:class:`~fpirhc.method.closed_loop.ClosedLoop` (or :func:`~fpirhc.method.closed_loop.free_run`) ->
+:class:`~fpirhc.method.result.Result`. :func:`simulate` is the library's entry point (``fpirhc.simulate``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from ..method.closed_loop import ClosedLoop, ProgressFn, free_run
+from ..method.costs import HorizonCosts
+from ..method.optimizer import OptimizerSettings
+from ..method.plant import VanDerPolChain, VanDerPolParams, approximate_params, free_motion
+from ..method.result import Result
+from ..method.tracking import TrackingSettings
+from .config import SimulationConfig
+from .scenarios import DEFAULT_SCENARIO, scenario_config, validate
+
+__all__ = ["Components", "build", "simulate_config", "simulate"]
+
+
+@dataclass
+class Components:
+    """Everything a run needs, built from a config."""
+
+    exact: object
+    model: object
+    costs: HorizonCosts
+    optimizer: OptimizerSettings
+    tracking: TrackingSettings
+    config: SimulationConfig
+
+
+def _plants(cfg: SimulationConfig):
+    p = cfg.plant
+    dof = 1 if p.name == "vdp" else len(p.m)
+    exact = VanDerPolParams(m=tuple(p.m[:dof]), k=tuple(p.k[:dof]), L0=tuple(p.L0[:dof]), b=tuple(p.b[:dof]),
+                            a=tuple(p.a[:dof]), sigma=p.sigma, k12=p.k12 if dof > 1 else 0.0, L12=p.L12)
+    if p.model_error:
+        factors = dict(m=p.factor_m[:dof], k=p.factor_k[:dof], L0=p.factor_L0[:dof], b=p.factor_b[:dof],
+                       a=p.factor_a[:dof], sigma=p.factor_sigma, k12=p.factor_k12, L12=p.factor_L12)
+        approx = approximate_params(exact, factors)
+    else:
+        approx = exact
+    return VanDerPolChain(exact), VanDerPolChain(approx)
+
+
+def build(cfg: SimulationConfig) -> Components:
+    """Validate ``cfg`` and build the plants, costs and settings."""
+    validate(cfg)
+    exact, model = _plants(cfg)
+    c = cfg.cost
+    costs = HorizonCosts.from_params(c.A_c, c.alpha_c, c.A_t, c.alpha_t, c.A_f, c.alpha_f, c.B_u, c.M, c.tamed)
+    return Components(exact, model, costs, cfg.optimizer, cfg.tracking, cfg)
+
+
+def simulate_config(cfg: SimulationConfig, progress: Optional[ProgressFn] = None) -> Result:
+    """Run one validated configuration."""
+    c = build(cfg)
+    D = c.exact.dof
+    n = c.exact.order
+    if cfg.controller == "none":
+        return free_run(c.exact, cfg.T, cfg.dt, config=cfg)
+    # nominal: free motion of the exact model from rest, long enough for the last horizon
+    _, Znom, _ = free_motion(c.exact, cfg.T + (cfg.horizon + 1) * cfg.dt, cfg.dt)
+    z0 = Znom[0].copy()
+    z0[0] += np.asarray(cfg.q0_offset[:D], float)
+    if n > 1:
+        z0[1] += np.asarray(cfg.qd0_offset[:D], float)
+    loop = ClosedLoop(c.exact, c.model, c.costs, c.optimizer, c.tracking, cfg.horizon, cfg.dt, cfg.bound)
+    return loop.run(cfg.T, Znom, z0, progress=progress, config=cfg)
+
+
+def simulate(scenario: str = DEFAULT_SCENARIO, progress: Optional[ProgressFn] = None, **overrides) -> Result:
+    """Run a paper scenario with overrides, e.g. ``simulate("fig9", horizon=10, T=1.0, **{"optimizer.rule": "lm"})``.
+
+    Parameters
+    ----------
+    scenario : str
+        A key of :data:`fpirhc.runs.scenarios.SCENARIOS` (default ``fig9``).
+    progress : callable(done, total), optional
+        Called after every horizon.
+    **overrides
+        Top-level keys (``horizon``, ``T``, ``dt``, ...), dotted group keys, or group dicts
+        (``optimizer={"iterations": 5}``).
+
+    Returns
+    -------
+    Result
+    """
+    return simulate_config(scenario_config(scenario, **overrides), progress=progress)

@@ -1,0 +1,474 @@
+"""Parquet result store: one folder, three datasets, one file per run and dataset.
+
+Layout (``store`` defaults to ``./results``; see :func:`resolve_store`)::
+
+    store/
+      runs/<run_id>.parquet       one row: config, status, error, traceback, summary, provenance
+      steps/<run_id>.parquet      Result.steps + run_id
+      horizons/<run_id>.parquet   Result.horizons + run_id (F_opt, lambda_opt, eigenvalues: list<double>)
+      locks/<run_id>.lock         held while a job computes that run (JSON: pid, host, time)
+
+Rules that make it safe for parallel jobs and killed jobs:
+
+* The run id is a stable hash of the resolved :class:`~fpirhc.runs.config.SimulationConfig`
+  (:func:`run_id`): the same configuration always lands in the same three files, and a different
+  one never does.
+* A job takes the run's lock before writing (:meth:`Store.lock`), so two jobs never write the same file.
+* Every file is written under a temporary hidden name (``.<name>.<pid>.tmp``) in the same folder and
+  :func:`os.replace`-d into place. The ``runs`` file is written last: it is the commit marker. A run
+  without a ``runs`` file does not exist for the readers; a killed writer leaves at most a hidden
+  ``.tmp`` file, which readers never open and the next writer of that run deletes.
+* Readers open file by file and skip (with a warning naming it) any file they cannot read.
+
+Reading: ``Store(path).runs(status="ok", horizon=[6, 10], where={"optimizer.iterations": 21})`` and
+``.steps(...)`` / ``.horizons(...)`` with the same filters (they select runs by their ``runs`` columns);
+module functions :func:`read_runs`, :func:`read_steps`, :func:`read_horizons` do the same for a path.
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import datetime as _dt
+import difflib
+import hashlib
+import json
+import os
+import socket
+import subprocess
+import time
+import warnings
+from pathlib import Path
+from typing import Iterable, Optional
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+__all__ = ["DATASETS", "STORE_ENV", "resolve_store", "run_id", "Store", "read_runs", "read_steps",
+           "read_horizons", "git_commit", "LockHeld"]
+
+DATASETS = ("runs", "steps", "horizons")
+STORE_ENV = "FPIRHC_STORE"
+WRITE_DELAY_ENV = "FPIRHC_TEST_WRITE_DELAY"
+"""Test-only: seconds to pause in the middle of writing each steps/horizons file (to kill a job mid-write)."""
+
+_RUN_FIRST = ["run_id", "status", "error"]
+_RUN_LAST = ["started", "finished", "pid", "host", "version", "git_commit", "code", "overrides", "traceback"]
+
+
+def resolve_store(path=None) -> Path:
+    """The store folder: ``path``, else env ``FPIRHC_STORE``, else ``./results`` (absolute, not created)."""
+    if path is None or str(path) == "":
+        path = os.environ.get(STORE_ENV) or "results"
+    return Path(path).expanduser().absolute()
+
+
+def run_id(config) -> str:
+    """Stable 16-hex-digit id of a :class:`~fpirhc.runs.config.SimulationConfig` (or of its flat dict).
+
+    SHA-256 of the sorted JSON of :func:`fpirhc.runs.config.flatten`: independent of paths, times and the
+    order keys were given in; ``horizon=6`` and ``horizon=6.0`` give the same id (typed config).
+    """
+    from .config import flatten
+
+    flat = config if isinstance(config, dict) else flatten(config)
+    text = json.dumps(flat, sort_keys=True, separators=(",", ":"), default=_json_default)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, (np.ndarray, tuple)):
+        return list(v)
+    raise TypeError(f"not JSON serialisable: {v!r}")
+
+
+_GIT: dict = {}
+
+
+SIMULATION_MODULES = ("method/*.py", "runs/config.py", "runs/scenarios.py", "runs/simulate.py")
+"""The sources whose code decides a run's numbers (globs under the package; the store, sweep and analysis code
+does not)."""
+
+
+def source_fingerprint(patterns=None) -> str:
+    """Hash of the package's sources matching ``patterns`` (globs under the package; None = every .py file)."""
+    pkg = Path(__file__).resolve().parent.parent
+    patterns = ("**/*.py",) if patterns is None else patterns
+    files = sorted({f for pat in patterns for f in pkg.glob(pat) if "__pycache__" not in f.parts})
+    h = hashlib.sha256()
+    for f in files:
+        h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """Hash of the simulation modules' source: a stored result computed by other code is not reused.
+
+    The run id stays the hash of the config (so the same run keeps its files); the fingerprint is stored
+    in the runs row (column ``code``) and :meth:`Store.is_complete` compares it.
+    """
+    return source_fingerprint(SIMULATION_MODULES)
+
+
+def git_commit() -> Optional[str]:
+    """``git rev-parse HEAD`` of the source checkout fpirhc runs from (``-dirty`` if modified), else None.
+
+    Env ``FPIRHC_GIT_COMMIT`` wins (the sweep driver sets it once for all its jobs).
+    """
+    env = os.environ.get("FPIRHC_GIT_COMMIT")
+    if env is not None:
+        return env or None
+    if "commit" not in _GIT:
+        src = Path(__file__).resolve().parent.parent
+        commit = None
+        if not (src / ".git").exists():  # an installed wheel: no checkout to ask
+            _GIT["commit"] = None
+            return None
+        try:
+            out = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                 timeout=10)
+            if out.returncode == 0:
+                commit = out.stdout.strip()
+                dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+                                       capture_output=True, text=True, timeout=10)
+                if dirty.returncode == 0 and dirty.stdout.strip():
+                    commit += "-dirty"
+        except (OSError, subprocess.SubprocessError):
+            commit = None
+        _GIT["commit"] = commit
+    return _GIT["commit"]
+
+
+class LockHeld(RuntimeError):
+    """Another live job holds the lock of this run."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _now() -> pd.Timestamp:
+    return pd.Timestamp(_dt.datetime.now(_dt.timezone.utc))
+
+
+class Store:
+    """A result store folder (see the module docstring for the layout and the rules)."""
+
+    def __init__(self, path=None):
+        self.path = resolve_store(path)
+
+    def __repr__(self):
+        return f"Store({str(self.path)!r})"
+
+    # ---------------------------------------------------------------- paths
+    def file(self, dataset: str, rid: str) -> Path:
+        if dataset not in DATASETS:
+            raise ValueError(f"dataset={dataset!r} unknown; allowed: {', '.join(DATASETS)}")
+        return self.path / dataset / f"{rid}.parquet"
+
+    def _lockfile(self, rid: str) -> Path:
+        return self.path / "locks" / f"{rid}.lock"
+
+    def files(self, dataset: str) -> list[Path]:
+        """The committed-looking files of a dataset (final names only; hidden temp files excluded)."""
+        d = self.path / dataset
+        if not d.is_dir():
+            return []
+        return sorted(p for p in d.iterdir() if p.suffix == ".parquet" and not p.name.startswith("."))
+
+    # ---------------------------------------------------------------- writing
+    @contextlib.contextmanager
+    def lock(self, rid: str, force: bool = False):
+        """Hold the lock of run ``rid`` (raises :class:`LockHeld` if a live job holds it).
+
+        A lock left by a dead process on this host is taken over; one from another host is honoured
+        unless ``force`` (delete ``locks/<run_id>.lock`` by hand if that job is known dead).
+        """
+        path = self._lockfile(rid)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "time": time.time()}
+        for _ in range(3):
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                try:
+                    held = json.loads(path.read_text() or "{}")
+                except (OSError, ValueError):
+                    held = {}
+                same_host = held.get("host") == me["host"]
+                stale = (same_host and not _pid_alive(int(held.get("pid", -1)))) or held == {} or \
+                    (force and not same_host)
+                if not stale:
+                    raise LockHeld(f"run {rid} is being computed by pid {held.get('pid')} on {held.get('host')} "
+                                   f"(lock {path})")
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
+                continue
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+            break
+        else:
+            raise LockHeld(f"could not take the lock {path}")
+        try:
+            yield path
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+
+    def _clean_temps(self, rid: str):
+        for ds in DATASETS:
+            d = self.path / ds
+            if d.is_dir():
+                for p in d.glob(f".{rid}.parquet.*.tmp"):
+                    with contextlib.suppress(OSError):
+                        p.unlink()
+
+    def _write_table(self, table: pa.Table, dest: Path, delay: float = 0.0):
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.parent / f".{dest.name}.{os.getpid()}.tmp"
+        try:
+            if delay > 0 and table.num_rows > 1:
+                # test-only path: a half-written file (no footer) sits under its temp name for `delay` s
+                with open(tmp, "wb") as f:
+                    with pq.ParquetWriter(f, table.schema) as w:
+                        half = table.num_rows // 2
+                        w.write_table(table.slice(0, half))
+                        f.flush()
+                        os.fsync(f.fileno())
+                        time.sleep(delay)
+                        w.write_table(table.slice(half))
+            else:
+                pq.write_table(table, tmp)
+            with open(tmp, "rb") as f:
+                os.fsync(f.fileno())
+            os.replace(tmp, dest)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise
+
+    def uncommit(self, rid: str):
+        """Remove the ``runs`` row of ``rid`` (first step of recomputing it: readers stop seeing the run)."""
+        with contextlib.suppress(FileNotFoundError):
+            self.file("runs", rid).unlink()
+
+    def write(self, rid: str, row: dict, steps: Optional[pd.DataFrame] = None,
+              horizons: Optional[pd.DataFrame] = None):
+        """Write one run: steps and horizons first, the runs row last (the commit marker).
+
+        Call it while holding :meth:`lock`. ``row`` is the runs row (``run_id`` is set here).
+        """
+        self._clean_temps(rid)
+        self.uncommit(rid)
+        delay = float(os.environ.get(WRITE_DELAY_ENV, "0") or 0)
+        for ds, df in (("steps", steps), ("horizons", horizons)):
+            if df is None:
+                with contextlib.suppress(FileNotFoundError):
+                    self.file(ds, rid).unlink()
+                continue
+            self._write_table(_table(df, rid), self.file(ds, rid), delay)
+        self._write_table(_row_table({**row, "run_id": rid}), self.file("runs", rid))
+
+    # ---------------------------------------------------------------- reading
+    def _read(self, path: Path) -> Optional[pd.DataFrame]:
+        try:
+            return pq.read_table(path).to_pandas()
+        except Exception as e:  # noqa: BLE001 - any unreadable file is skipped, named
+            warnings.warn(f"fpirhc.store: skipping unreadable file {path}: {type(e).__name__}: {e}", stacklevel=3)
+            return None
+
+    def run_row(self, rid: str) -> Optional[dict]:
+        """The runs row of ``rid`` as a dict, or None if the run is not committed (or unreadable)."""
+        p = self.file("runs", rid)
+        if not p.exists():
+            return None
+        df = self._read(p)
+        if df is None or not len(df):
+            return None
+        return df.iloc[0].to_dict()
+
+    def is_complete(self, rid: str, code: Optional[str] = None) -> bool:
+        """True if ``rid`` has a committed ``ok`` runs row and readable steps and horizons files.
+
+        With ``code`` (a :func:`code_fingerprint`), the row must also have been computed by that code.
+        """
+        row = self.run_row(rid)
+        if row is None or row.get("status") != "ok":
+            return False
+        if code is not None and row.get("code") != code:
+            return False
+        for ds in ("steps", "horizons"):
+            p = self.file(ds, rid)
+            try:
+                pq.read_metadata(p)
+            except Exception:  # noqa: BLE001
+                return False
+        return True
+
+    def runs(self, where: Optional[dict] = None, **filters) -> pd.DataFrame:
+        """All committed runs, one row each, filtered by column values.
+
+        ``filters``: ``column=value`` or ``column=[values]`` (one of); ``where``: the same for dotted
+        column names, e.g. ``{"optimizer.iterations": 21, "cost.alpha_c": [6, 8]}``. List-valued config
+        columns (``plant.m``, ``q0_offset``, ...) hold tuples.
+        """
+        frames = [df for df in (self._read(p) for p in self.files("runs")) if df is not None and len(df)]
+        if not frames:
+            out = pd.DataFrame({c: pd.Series(dtype="object") for c in ["run_id", "status", "error"]})
+        else:
+            out = pd.concat(frames, ignore_index=True, sort=False)
+            for c in out.columns:
+                if out[c].dtype == object and out[c].map(lambda v: isinstance(v, np.ndarray)).any():
+                    out[c] = out[c].map(lambda v: tuple(float(x) for x in v) if isinstance(v, np.ndarray) else v)
+            order = [c for c in _RUN_FIRST if c in out] + \
+                    [c for c in out.columns if c not in _RUN_FIRST and c not in _RUN_LAST] + \
+                    [c for c in _RUN_LAST if c in out]
+            out = out[order]
+        out = _filter(out, {**(where or {}), **filters})
+        return out.sort_values(["run_id"], kind="stable").reset_index(drop=True)
+
+    def _dataset(self, dataset: str, run_ids, where, filters) -> pd.DataFrame:
+        if run_ids is None:
+            run_ids = self.runs(where=where, **filters)["run_id"].tolist()
+        elif where or filters:
+            keep = set(self.runs(where=where, **filters)["run_id"])
+            run_ids = [r for r in _as_list(run_ids) if r in keep]
+        else:
+            run_ids = _as_list(run_ids)
+        frames = []
+        for rid in run_ids:
+            p = self.file(dataset, rid)
+            if not p.exists():
+                row = self.run_row(rid)
+                if row is not None and row.get("status") != "failed":  # a failed run has no tables
+                    warnings.warn(f"fpirhc.store: run {rid} has no {dataset} file ({p})", stacklevel=3)
+                continue
+            df = self._read(p)
+            if df is not None:
+                frames.append(df)
+        if not frames:
+            return pd.DataFrame({"run_id": pd.Series(dtype="str")})
+        frames = [f for f in frames if len(f)] or frames[:1]
+        out = pd.concat(frames, ignore_index=True, sort=False)
+        return out[["run_id"] + [c for c in out.columns if c != "run_id"]]
+
+    def steps(self, run_ids=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:
+        """Per-step tables of the selected committed runs (``run_ids`` and/or runs-column filters)."""
+        return self._dataset("steps", run_ids, where, filters)
+
+    def horizons(self, run_ids=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:
+        """Per-horizon tables (list cells ``F_opt``, ``lambda_opt``, ``eigenvalues`` come back as ndarrays)."""
+        return self._dataset("horizons", run_ids, where, filters)
+
+
+def _as_list(v) -> list:
+    if isinstance(v, str):
+        return [v]
+    return list(v)
+
+
+def _filter(df: pd.DataFrame, filters: dict) -> pd.DataFrame:
+    for key, value in filters.items():
+        if key not in df.columns:
+            if not len(df):
+                return df
+            near = difflib.get_close_matches(key, [str(c) for c in df.columns], n=1)
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise KeyError(f"no runs column {key!r}{hint}; dotted names go in where={{...}}")
+        col = df[key]
+        if isinstance(value, (list, set, frozenset, np.ndarray)) and not isinstance(value, str):
+            values = list(value)
+            mask = col.isin(values)
+        elif isinstance(value, tuple):
+            mask = col.map(lambda v, t=tuple(float(x) for x in value): v == t)
+        else:
+            mask = col == value
+        df = df[mask.fillna(False).astype(bool)]
+    return df
+
+
+def _table(df: pd.DataFrame, rid: str) -> pa.Table:
+    """A Result table as Arrow with a leading run_id column; object columns of arrays become list<double>."""
+    df = df.drop(columns=["run_id"], errors="ignore")
+    df.insert(0, "run_id", pd.Series([rid] * len(df), index=df.index, dtype="str"))
+    fields, arrays = [], []
+    for c in df.columns:
+        s = df[c]
+        if s.dtype == object:
+            non_null = [v for v in s if v is not None and not (isinstance(v, float) and np.isnan(v))]
+            if non_null and all(isinstance(v, (np.ndarray, list, tuple)) for v in non_null):
+                arr = pa.array([None if v is None else np.asarray(v, float) for v in s], type=pa.list_(pa.float64()))
+                arrays.append(arr)
+                fields.append(pa.field(str(c), arr.type))
+                continue
+            if not len(s):
+                typ = pa.list_(pa.float64()) if c in ("F_opt", "lambda_opt", "eigenvalues") else \
+                    (pa.string() if c in ("opt_status", "run_id") else pa.float64())
+                arrays.append(pa.array([], type=typ))
+                fields.append(pa.field(str(c), typ))
+                continue
+        arr = pa.Array.from_pandas(s)
+        arrays.append(arr)
+        fields.append(pa.field(str(c), arr.type))
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
+
+
+def _row_table(row: dict) -> pa.Table:
+    cols = {}
+    for k, v in row.items():
+        if isinstance(v, (list, tuple, np.ndarray)):
+            cols[k] = pa.array([np.asarray(v, float)], type=pa.list_(pa.float64()))
+        elif isinstance(v, (pd.Timestamp, _dt.datetime)):
+            cols[k] = pa.array([pd.Timestamp(v).to_pydatetime()], type=pa.timestamp("us", tz="UTC"))
+        elif isinstance(v, bool) or isinstance(v, np.bool_):
+            cols[k] = pa.array([bool(v)], type=pa.bool_())
+        elif isinstance(v, (int, np.integer)):
+            cols[k] = pa.array([int(v)], type=pa.int64())
+        elif isinstance(v, (float, np.floating)):
+            cols[k] = pa.array([float(v)], type=pa.float64())
+        elif v is None:
+            cols[k] = pa.array([None], type=pa.string())
+        else:
+            cols[k] = pa.array([str(v)], type=pa.string())
+    return pa.table(cols)
+
+
+def read_runs(store=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:
+    """:meth:`Store.runs` of ``store`` (default :func:`resolve_store`)."""
+    return Store(store).runs(where=where, **filters)
+
+
+def read_steps(store=None, run_ids=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:
+    """:meth:`Store.steps` of ``store``."""
+    return Store(store).steps(run_ids=run_ids, where=where, **filters)
+
+
+def read_horizons(store=None, run_ids=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:
+    """:meth:`Store.horizons` of ``store``."""
+    return Store(store).horizons(run_ids=run_ids, where=where, **filters)
+
+
+def result_row(config, result=None, *, status: str, error: str = "", traceback: str = "",
+               started=None, finished=None, overrides: Iterable[str] = ()) -> dict:
+    """The runs row for a job: config (flattened), status, error, summary (without status/message), provenance."""
+    from .. import __version__
+    from .config import flatten
+
+    row: dict = {"status": str(status), "error": error or "", **flatten(config)}
+    if result is not None:
+        row.update({k: v for k, v in result.summary.items() if k not in ("status", "message")})
+    row.update({"started": started or _now(), "finished": finished or _now(), "pid": os.getpid(),
+                "host": socket.gethostname(), "version": __version__, "git_commit": git_commit(),
+                "code": code_fingerprint(),
+                "overrides": " ".join(overrides), "traceback": traceback or ""})
+    return row
