@@ -4,7 +4,7 @@ import pytest
 
 from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
-from fpirhc.method.jacobian import coloring, forward_difference, jtj_eigenvalues
+from fpirhc.method.jacobian import coloring, jtj_eigenvalues
 from fpirhc.method.plant import TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, approximate_params, free_motion
 
 COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)
@@ -24,7 +24,7 @@ def test_forward_difference_matches_central_difference(N):
     hp = fig9_problem(N)
     rng = np.random.default_rng(N)
     x = hp.initial_guess() + rng.normal(scale=[1e-3] * (2 * hp.D * hp.K) + [1e-2] * (hp.D * hp.K), size=hp.nx)
-    J, evals = forward_difference(hp.grad, x, dx=1e-10, mode="full")
+    J, evals = hp.jacobian(x, dx=1e-10, mode="full")
     assert evals == hp.nx
     h = 1e-6
     E = np.eye(hp.nx) * h
@@ -41,8 +41,8 @@ def test_coloured_equals_full(N, third_order):
     else:
         hp = fig9_problem(N)
     x = hp.initial_guess() + 1e-3
-    Jf, nf = forward_difference(hp.grad, x, mode="full")
-    Jc, nc = forward_difference(hp.grad, x, mode="coloured", structure=(hp.D, hp.K, hp.n))
+    Jf, nf = hp.jacobian(x, mode="full")
+    Jc, nc = hp.jacobian(x, mode="coloured")
     assert nc == 3 * hp.D * min(hp.K, 2 * hp.n + 1)
     assert np.abs(Jc - Jf).max() <= 1e-9 * np.abs(Jf).max()
     _, pattern = coloring(hp.D, hp.K, hp.n)
@@ -52,13 +52,13 @@ def test_coloured_equals_full(N, third_order):
 def test_auto_picks_fewer_evaluations():
     hp6, hp40 = fig9_problem(6), fig9_problem(40)
     for hp in (hp6, hp40):
-        _, n = forward_difference(hp.grad, hp.initial_guess(), mode="auto", structure=(hp.D, hp.K, hp.n))
+        _, n = hp.jacobian(hp.initial_guess(), mode="auto")
         assert n == min(hp.nx, 3 * hp.D * min(hp.K, 5))
 
 
 def test_jacobian_is_nearly_symmetric_and_jtj_spans_decades():
     hp = fig9_problem(6)
-    J, _ = forward_difference(hp.grad, hp.initial_guess() + 1e-4)
+    J, _ = hp.jacobian(hp.initial_guess() + 1e-4, mode="full")
     assert np.abs(J - J.T).max() < 1e-5 * np.abs(J).max()  # a Hessian, up to FD error
     ev = jtj_eigenvalues(J)
     assert ev.shape == (24,) and np.all(np.diff(ev) >= 0)
@@ -69,4 +69,4 @@ def test_jacobian_is_nearly_symmetric_and_jtj_spans_decades():
 def test_unknown_mode():
     hp = fig9_problem(6)
     with pytest.raises(ValueError, match="allowed: full, coloured, auto"):
-        forward_difference(hp.grad, hp.initial_guess(), mode="sparse")
+        hp.jacobian(hp.initial_guess(), mode="sparse")

@@ -172,15 +172,13 @@ def test_bad_shooting_settings():
         OptimizerSettings(hessian_step=0.0)
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_shooting_from_an_overflowing_start_reports_nonfinite(compiled):
+def test_shooting_from_an_overflowing_start_reports_nonfinite():
     from fpirhc.method.optimizer import HorizonOptimizer
 
     hp = fig9_problem()
     x0 = hp.initial_guess()
     x0[hp.D * hp.K:2 * hp.D * hp.K] = 1e300  # forces whose rollout overflows
     with np.errstate(all="ignore"):
-        sol = HorizonOptimizer(OptimizerSettings(rule="shooting", record_eigenvalues=False),
-                               compiled=compiled).solve(hp, x0)
+        sol = HorizonOptimizer(OptimizerSettings(rule="shooting", record_eigenvalues=False)).solve(hp, x0)
     assert sol.status is HorizonStatus.NONFINITE and not sol.success
     assert "non-finite" in sol.message and sol.iterations == 0

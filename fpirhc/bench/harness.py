@@ -42,7 +42,6 @@ from .. import __version__
 from ..method import _ipopt
 from ..runs.simulate import build, simulate_config
 from ..method.horizon import HorizonProblem
-from ..method.jacobian import forward_difference
 from ..method.optimizer import ITERATIVE_RULES, OptimizerSettings, solve_horizon
 from ..method.plant import free_motion
 from ..runs.scenarios import scenario_config
@@ -263,11 +262,9 @@ def bench_fpirhc(N, problems, repeats):
     for hp in problems:
         x = hp.initial_guess()
         tg.append(_time_call(lambda: hp.grad(x), repeats))
-        tjf.append(_time_call(lambda: forward_difference(hp.grad, x, 1e-10, mode="full",
-                                                          structure=(D, K, n)), repeats))
-        tjc.append(_time_call(lambda: forward_difference(hp.grad, x, 1e-10, mode="coloured",
-                                                          structure=(D, K, n)), repeats))
-        ncol = forward_difference(hp.grad, x, 1e-10, mode="coloured", structure=(D, K, n))[1]
+        tjf.append(_time_call(lambda: hp.jacobian(x, 1e-10, mode="full"), repeats))
+        tjc.append(_time_call(lambda: hp.jacobian(x, 1e-10, mode="coloured"), repeats))
+        ncol = hp.jacobian(x, 1e-10, mode="coloured")[1]
     out.update(grad_time=_med(tg), jacobian_full_time=_med(tjf), jacobian_coloured_time=_med(tjc),
                jacobian_full_evals=problems[0].nx, jacobian_coloured_evals=ncol)
     for rule in STEP_RULES:

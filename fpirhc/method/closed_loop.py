@@ -7,7 +7,6 @@ trajectory, so the last n points of one horizon are the first n of the next and 
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Callable, Optional
@@ -16,10 +15,10 @@ import numpy as np
 import pandas as pd
 
 from .costs import HorizonCosts
-from ._kernels import make_tracking_kernel
+from ._compile import as_c
 from .horizon import HorizonProblem
 from .optimizer import HorizonOptimizer, OptimizerSettings
-from .plant import euler_step, free_motion
+from .plant import free_motion
 from .result import Result, Status
 from .tracking import AdaptiveTracker, TrackingSettings
 
@@ -55,12 +54,10 @@ class ClosedLoop:
     horizon : int, grid points N per horizon.
     dt : float, time step.
     bound : float, |q| or |q'| beyond this stops the run as ``diverged``.
-    compiled : bool, run the K control steps of a horizon with the compiled kernel where one exists (a
-        van der Pol chain; :func:`fpirhc.method._kernels.make_tracking_kernel`); False: the Python loop (reference).
     """
 
     def __init__(self, exact, model, costs: HorizonCosts, optimizer: OptimizerSettings, tracking: TrackingSettings,
-                 horizon: int = 6, dt: float = 1e-3, bound: float = 1e3, compiled: bool = True):
+                 horizon: int = 6, dt: float = 1e-3, bound: float = 1e3):
         if exact.order != model.order or exact.dof != model.dof:
             raise ValueError("exact plant and model must have the same order and DoF")
         if horizon < model.order + 2:
@@ -69,7 +66,6 @@ class ClosedLoop:
         self.optimizer = HorizonOptimizer(optimizer)
         self.tracking = tracking
         self.N, self.dt, self.bound = int(horizon), float(dt), float(bound)
-        self.compiled = compiled
 
     def run(self, T: float, nominal: np.ndarray, z0=None, progress: Optional[ProgressFn] = None,
             config=None) -> Result:
@@ -81,14 +77,13 @@ class ClosedLoop:
         if nominal.shape[0] < n_h * K + N:
             raise ValueError(f"nominal has {nominal.shape[0]} points; needs {n_h * K + N}")
         qN = nominal[:, 0, :]
-        z = np.array(nominal[0] if z0 is None else z0, float)
+        z = as_c(np.array(nominal[0] if z0 is None else z0, float))  # advanced in place by the tracker
         S = n_h * K
         rec = {k: np.full((S, D), np.nan) for k in
                ("r", "r_des", "r_def", "r_est", "q_track", "q_opt", "q_est", "F", "F_opt", "lam")}
         Zrec = np.full((S, n, D), np.nan)
         hrows = []
         tracker = AdaptiveTracker(self.model, dt, self.tracking)
-        steps_kernel = make_tracking_kernel(tracker, self.exact, self.bound) if self.compiled else None
         target = self.tracking.target
         status, message, k = Status.OK, "", 0
         nan_DK = np.full((D, K), np.nan)
@@ -125,31 +120,12 @@ class ClosedLoop:
                 rec["q_opt"][rows], rec["q_est"][rows] = q_opt[:K], q_est[:K]
                 rec["F_opt"][rows], rec["lam"][rows] = F_opt.T, lam.T
                 r_rec, rdes_rec, rdef_rec, F_rec = rec["r"], rec["r_des"], rec["r_def"], rec["F"]
-                if steps_kernel is not None:  # the same K steps, compiled
-                    z, done, diverged = steps_kernel(z, diffs, k0, Zrec[rows], r_rec[rows], rdes_rec[rows],
-                                                     rdef_rec[rows], F_rec[rows])
-                    k = k0 + done - 1
-                    if diverged:
-                        status = Status.DIVERGED
-                        message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h})"
-                        break
-                    if progress is not None:
-                        progress(h + 1, n_h)
-                    continue
-                for s in range(K):
-                    k = k0 + s
-                    F, r_des, r_def = tracker.control(k * dt, diffs[s], z)
-                    z_next, r = euler_step(self.exact, z, F, dt)
-                    tracker.observe(r)
-                    Zrec[k] = z
-                    r_rec[k], rdes_rec[k], rdef_rec[k], F_rec[k] = r, r_des, r_def, F
-                    z = z_next
-                    # False for nan too: a non-finite state or force fails the test
-                    if not (np.abs(z[:2]).max() <= self.bound and math.isfinite(F.sum())):
-                        status = Status.DIVERGED
-                        message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h})"
-                        break
-                if status is not Status.OK:
+                done, diverged = tracker.run(self.exact, z, diffs, k0, self.bound, Zrec[rows], r_rec[rows],
+                                             rdes_rec[rows], rdef_rec[rows], F_rec[rows])
+                k = k0 + done - 1
+                if diverged:
+                    status = Status.DIVERGED
+                    message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h})"
                     break
                 if progress is not None:
                     progress(h + 1, n_h)

@@ -6,11 +6,41 @@ cost T at the last point and the force penalty P = B_u phi(F).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-__all__ = ["PowerCost", "HorizonCosts"]
+from ._compile import as_c, ipow, jit
+
+__all__ = ["PowerCost", "HorizonCosts", "cost_value", "cost_derivative"]
+
+
+@jit
+def cost_value(e, row):
+    """``w log(1 + M |e/A|^alpha)`` (or ``w |e/A|^alpha`` untamed) with ``row = [A, alpha, M, w, tamed]``."""
+    u = ipow(abs(e) / row[0], row[1])
+    if row[4] != 0.0:
+        return row[3] * math.log1p(row[2] * u)
+    return row[3] * u
+
+
+@jit
+def cost_derivative(e, row):
+    """d/de of :func:`cost_value`."""
+    u = abs(e) / row[0]
+    um1 = ipow(u, row[1] - 1.0)
+    d = row[1] * um1 * np.sign(e) / row[0]
+    if row[4] != 0.0:
+        d = d * row[2] / (1.0 + row[2] * um1 * u)
+    return row[3] * d
+
+
+@jit
+def _apply(fn_value, E, row, out):
+    for i in range(E.size):
+        out[i] = cost_value(E[i], row) if fn_value else cost_derivative(E[i], row)
 
 
 @dataclass(frozen=True)
@@ -36,17 +66,24 @@ class PowerCost:
         if self.tamed and not self.M > 0:
             raise ValueError(f"taming parameter M must be > 0, got {self.M}")
 
+    @cached_property
+    def row(self) -> np.ndarray:
+        """``[A, alpha, M, weight, tamed]``: the form the compiled cost functions take."""
+        return as_c([self.A, self.alpha, self.M, self.weight, float(self.tamed)])
+
+    def _map(self, e, value: bool):
+        e = np.asarray(e, float)
+        out = np.empty(e.size)
+        _apply(value, as_c(e.ravel()), self.row, out)
+        return out.reshape(e.shape) if e.ndim else float(out[0])
+
     def value(self, e):
-        p = np.abs(np.asarray(e) / self.A) ** self.alpha
-        return self.weight * (np.log1p(self.M * p) if self.tamed else p)
+        """The cost at e (any shape)."""
+        return self._map(e, True)
 
     def derivative(self, e):
-        e = np.asarray(e)
-        u = np.abs(e) / self.A
-        d = self.alpha * u ** (self.alpha - 1.0) * np.sign(e) / self.A
-        if self.tamed:
-            d = d * self.M / (1.0 + self.M * u ** self.alpha)
-        return self.weight * d
+        """Its derivative at e."""
+        return self._map(e, False)
 
 
 @dataclass(frozen=True)
@@ -56,6 +93,11 @@ class HorizonCosts:
     C: PowerCost
     T: PowerCost
     P: PowerCost
+
+    @cached_property
+    def matrix(self) -> np.ndarray:
+        """Rows C, T, P of :attr:`PowerCost.row`: the costs as the compiled horizon kernels take them."""
+        return as_c(np.stack([self.C.row, self.T.row, self.P.row]))
 
     @classmethod
     def from_params(cls, A_c, alpha_c, A_t, alpha_t, A_f, alpha_f, B_u, M, tamed=True) -> "HorizonCosts":

@@ -21,7 +21,10 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["EPS", "fixed_point", "tanh_map", "linear_map", "SCALAR_MAPS", "Deformation"]
+from ._compile import jit
+
+__all__ = ["EPS", "fixed_point", "tanh_map", "linear_map", "SCALAR_MAPS", "KIND_CODES", "Deformation",
+           "scalar_map", "step_scale"]
 
 EPS = 1e-10
 """Keeps h / (|h| + eps) finite at h = 0 (paper: 1e-10)."""
@@ -38,14 +41,32 @@ def fixed_point(F: Callable[[float], float], x0: float = 0.0, tol: float = 1e-15
     raise RuntimeError(f"fixed-point iteration did not converge in {maxiter} steps (last {x!r})")
 
 
+KIND_CODES = {"tanh": 0, "linear": 1}
+"""The scalar functions by name, as the compiled code numbers them."""
+
+
+@jit
+def scalar_map(kind, D, x):
+    """The contractive scalar function: kind 0 ``atanh(tanh(x + D) / 2)``, kind 1 ``x / 2 + D``."""
+    if kind == 0:
+        return math.atanh(math.tanh(x + D) / 2.0)
+    return x / 2.0 + D
+
+
+@jit
+def step_scale(kind, A, D, x_star, eps, nh):
+    """``[F(x* + A |h|) - x*] / (|h| + eps)`` for ``|h| = nh``: the deformation moves u by this times h."""
+    return (scalar_map(kind, D, x_star + A * nh) - x_star) / (nh + eps)
+
+
 def tanh_map(D: float = 0.3) -> Callable:
     """F(x) = atanh(tanh(x + D) / 2): contractive (0 < F' <= 1/2), |F| < atanh(1/2)."""
-    return lambda x: math.atanh(math.tanh(x + D) / 2.0)
+    return lambda x: scalar_map(0, D, x)
 
 
 def linear_map(D: float = 0.3) -> Callable:
     """F(x) = x / 2 + D: linear, fixed point 2 D."""
-    return lambda x: x / 2.0 + D
+    return lambda x: scalar_map(1, D, x)
 
 
 SCALAR_MAPS = {"tanh": tanh_map, "linear": linear_map}
@@ -67,11 +88,14 @@ class Deformation:
     """-1: fpirhc's convergent form; +1: the sign as printed in the paper."""
     x_star: float = field(init=False)
     """Fixed point of the scalar function, computed."""
+    code: int = field(init=False)
+    """The scalar function's number in the compiled code (:data:`KIND_CODES`)."""
 
     def __post_init__(self):
         if self.kind not in SCALAR_MAPS:
             raise ValueError(f"unknown deformation function {self.kind!r}; allowed: {', '.join(SCALAR_MAPS)}")
         self.F = SCALAR_MAPS[self.kind](self.D)
+        self.code = KIND_CODES[self.kind]
         self.x_star = fixed_point(self.F)
 
     def correction(self, h) -> np.ndarray:
@@ -79,7 +103,7 @@ class Deformation:
         h = np.asarray(h, float)
         hr = h.ravel()
         nh = math.sqrt(float(hr @ hr))
-        return ((self.F(self.x_star + self.A * nh) - self.x_star) / (nh + self.eps)) * h
+        return step_scale(self.code, self.A, self.D, self.x_star, self.eps, nh) * h
 
     def step(self, u, h):
         """The next deformed value given the current one ``u`` and response error ``h``."""

@@ -17,8 +17,10 @@ so c = 0 exactly when q is the explicit-Euler trajectory of the model ``f`` unde
 
     Psi = sum_{points n+1..N-1} C(e) + T(e(N)) + sum_i P(F(i)) + sum_j sum_i lambda_j(i) c_j(i)
 
-Every method takes ``x`` of shape ``(nx,)`` or a batch ``(..., nx)``; there is no Python loop over
-variables (only over the n+1 stencil offsets).
+The math is in :mod:`fpirhc.method._horizon_kernels`, written once for any plant and compiled; this class
+holds the data of one horizon and the layout. ``grad``, ``cost``, ``residuals`` and ``psi`` take ``x`` of
+shape ``(nx,)`` or a batch ``(..., nx)``; ``rollout``, ``multipliers`` and ``feasible_point`` take forces
+``(D, K)`` or a batch ``(..., D, K)``.
 """
 from __future__ import annotations
 
@@ -27,14 +29,28 @@ from math import comb
 
 import numpy as np
 
-from ._kernels import make_grad_kernel
+from . import _horizon_kernels as hk
+from ._compile import Kernel, as_c
 from .costs import HorizonCosts
+from .jacobian import coloured_columns
 from .plant import Plant
 
 __all__ = ["HorizonProblem", "difference_stencils", "MIN_HORIZON_MARGIN"]
 
 MIN_HORIZON_MARGIN = 2
 """N must be at least order + 2, i.e. N >= 4 for a second-order plant (K >= 2 active points)."""
+
+_workspace = Kernel(hk.workspace)
+_grad_into = Kernel(hk.grad_into)
+_grad_batch = Kernel(hk.grad_batch)
+_cost_of = Kernel(hk.cost_of)
+_cost_batch = Kernel(hk.cost_batch)
+_jacobian_into = Kernel(hk.jacobian_into)
+_rollout_into = Kernel(hk.rollout_into)
+_multipliers_at = Kernel(hk.multipliers_at)
+_feasible_into = Kernel(hk.feasible_into)
+_reduced_cost = Kernel(hk.reduced_cost)
+_differences_into = Kernel(hk.differences_into)
 
 
 @lru_cache(maxsize=64)
@@ -52,8 +68,14 @@ def difference_stencils(n: int, dt: float) -> np.ndarray:
     for m in range(n + 1):
         for s in range(m + 1):
             S[m, s] = (-1) ** (m - s) * comb(m, s) / dt ** m
-    S.flags.writeable = False  # cached: shared
-    return S
+    return S  # cached and shared: callers do not modify it
+
+
+def _rows(a, width):
+    """``a`` as C-contiguous rows of ``width`` and a function restoring the leading shape."""
+    a = np.asarray(a, float)
+    lead = a.shape[:-1] if a.ndim > 1 else ()
+    return as_c(a.reshape(-1, width)), lead
 
 
 class HorizonProblem:
@@ -71,18 +93,15 @@ class HorizonProblem:
         Grid spacing.
     costs : HorizonCosts
         C, T and P.
-    backend : {'auto', 'numpy'}
-        'auto' evaluates :meth:`grad` with the compiled kernel of :mod:`fpirhc.method._kernels` where one
-        exists for this plant (numba installed); 'numpy' always uses the reference implementation.
     """
 
-    def __init__(self, plant: Plant, z0, nominal, dt: float, costs: HorizonCosts, backend: str = "auto"):
+    def __init__(self, plant: Plant, z0, nominal, dt: float, costs: HorizonCosts):
         self.plant = plant
         self.costs = costs
         self.dt = float(dt)
         self.n = n = plant.order
         self.D = D = plant.dof
-        self.nominal = np.asarray(nominal, float)
+        self.nominal = as_c(nominal)
         self.N = N = self.nominal.shape[0]
         if N < n + MIN_HORIZON_MARGIN:
             raise ValueError(f"horizon N={N} too short: needs N >= {n + MIN_HORIZON_MARGIN} for order {n}")
@@ -93,15 +112,19 @@ class HorizonProblem:
         self.K = K = N - n
         self.nx = 3 * D * K
         self.S = difference_stencils(n, self.dt)
-        z0 = np.asarray(z0, float).reshape(n, D)
-        self.z0 = z0
+        self.z0 = as_c(z0).reshape(n, D)
         # fixed points from the state: P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain)
-        self.fixed = _fixed_matrix(n, self.dt) @ z0
-        self._window = np.arange(K)[:, None] + np.arange(n + 1)[None, :]  # (K, n+1) point index i+s
-        if backend not in ("auto", "numpy"):
-            raise ValueError(f"backend={backend!r} unknown; allowed: auto, numpy")
-        self._grad_kernel = make_grad_kernel(self) if backend == "auto" else None
-        self.backend = "numba" if self._grad_kernel is not None else "numpy"
+        self.fixed = as_c(_fixed_matrix(n, self.dt) @ self.z0)
+        self.H = (plant.function, plant.p, self.fixed, self.nominal, self.S, costs.matrix)
+        """The horizon as the compiled kernels take it."""
+        self._ws = None
+
+    @property
+    def ws(self):
+        """The kernels' workspace for this horizon (made on first use)."""
+        if self._ws is None:
+            self._ws = _workspace(self.N, self.D, self.n)
+        return self._ws
 
     # ---- layout -------------------------------------------------------------------------------
     def split(self, x):
@@ -131,168 +154,113 @@ class HorizonProblem:
         """Paper's start: q(n+1..N) = nominal, F = 0, lambda = 0."""
         return np.concatenate([self.nominal[self.n:].T.ravel(), np.zeros(2 * self.D * self.K)])
 
-    # ---- the constraints solved for q (single shooting) -----------------------------------------
-    def rollout(self, F):
-        """The points q(n+1..N), shape (..., D, K), on which every constraint holds for the forces F (..., D, K).
-
-        ``c(i) = 0`` is linear in the newest point ``q(i+n)`` (coefficient ``S[n, n] = 1 / dt^n``), so the
-        trajectory is found point by point: the explicit-Euler integration of the model under F from
-        the horizon's state (``rollout(0)`` is the model's free motion; :meth:`estimate` is the same with
-        the fixed points included).
-        """
-        P = self._points_from_forces(np.swapaxes(np.asarray(F, float), -1, -2))
-        return np.swapaxes(P[..., self.n:, :], -1, -2)
-
-    def multipliers(self, q, F):
-        """The lambda (..., D, K) that makes the q block of grad Psi zero at (q, F): the adjoint equations.
-
-        The q block of grad Psi is linear in lambda and, at point p, involves lambda(p-n..p) with the
-        coefficient of lambda(p-n) equal to ``S[n, n] I``; so lambda follows by back-substitution from
-        the last point. At ``q = rollout(F)`` the F block of grad Psi is then the gradient of the reduced
-        cost ``F -> cost(rollout(F), F)``.
-        """
-        q = np.asarray(q, float)
-        F = np.asarray(F, float)
-        n, K, S = self.n, self.K, self.S
-        x = self.join(q, F, np.zeros_like(q))
-        z, _ = self._stencil_state(self.points(x))
-        dr_dz, _ = self.plant.partials(z, np.swapaxes(F, -1, -2))  # (..., K, D, n, D)
-        e = self.nominal[n:].T - q
-        dC = np.empty(e.shape)  # d cost / d e at the optimised points (..., D, K)
-        dC[..., :-1] = self.costs.C.derivative(e[..., :-1])
-        dC[..., -1] = self.costs.T.derivative(e[..., -1])
-        dC = np.swapaxes(dC, -1, -2)  # (..., K, D)
-        lam = np.zeros(dC.shape)
-        Lz = np.zeros(dC.shape[:-1] + (n, self.D))  # sum_j lambda_j(i) dr_j/dz_mk(i): (..., K, n, D)
-        for i in range(K - 1, -1, -1):
-            p = i + n  # grid point whose q-gradient fixes lambda(i)
-            acc = dC[..., i, :].copy()
-            for s in range(n):  # constraints ii = p - s > i touch point p with stencil offset s
-                ii = p - s
-                if ii < K:
-                    acc -= lam[..., ii, :] * S[n, s] - np.einsum("...mk,m->...k", Lz[..., ii, :, :], S[:n, s])
-            lam[..., i, :] = acc / S[n, n]
-            Lz[..., i, :, :] = np.einsum("...j,...jmk->...mk", lam[..., i, :], dr_dz[..., i, :, :, :])
-        return np.swapaxes(lam, -1, -2)
-
-    def feasible_point(self, F, polish: bool = True):
-        """x on the constraint manifold for the forces F (D, K): ``q = rollout(F)``, lambda from the adjoint.
-
-        The residuals of ``rollout(F)`` carry its round-off, O(eps |q| / dt^n) (about 1e-9 for dt = 1e-3).
-        ``polish`` removes it as seen by :meth:`grad`: one Newton step on ``c = 0`` in F alone,
-        ``F <- F + (dr/dF)^-1 c`` with ``c`` the lambda block of :meth:`grad` (the model is affine in F, so
-        one step is exact), then lambda again.
-        """
-        F = np.asarray(F, float)
-        q = self.rollout(F)
-        x = self.join(q, F, self.multipliers(q, F))
-        if polish:
-            c = np.swapaxes(self.split(self.grad(x))[2], -1, -2)  # (..., K, D)
-            z, _ = self._stencil_state(self.points(x))
-            _, B = self.plant.partials(z, np.swapaxes(F, -1, -2))
-            F = F + np.swapaxes(np.linalg.solve(B, c[..., None])[..., 0], -1, -2)
-            x = self.join(q, F, self.multipliers(q, F))
-        return x
-
-    def reduced_cost(self, F):
-        """``cost(rollout(F), F)``: C + T + P with the constraints eliminated."""
-        F = np.asarray(F, float)
-        q = self.rollout(F)
-        return self.cost(self.join(q, F, np.zeros_like(q)))
-
-    # ---- model on the grid --------------------------------------------------------------------
-    def differences(self, P):
-        """Forward differences ``Delta^m q(i) / dt^m``, m = 0..n, at i = 1..K: shape (..., K, n+1, D).
-
-        ``[..., :n, :]`` is the state z(i) the constraints feed to the model, ``[..., n, :]`` the
-        n-th difference the model's response must equal.
-        """
-        W = P[..., self._window, :]  # (..., K, n+1, D)
-        return np.einsum("ms,...ksd->...kmd", self.S, W)
-
-    def _stencil_state(self, P):
-        """(z (..., K, n, D), Delta^n q / dt^n (..., K, D)) from points P (..., N, D)."""
-        d = self.differences(P)
-        return d[..., :self.n, :], d[..., self.n, :]
-
-    def residuals(self, x):
-        """Constraint residuals c, shape (..., D, K) (zero on the Euler trajectory of the model)."""
-        _, F, _ = self.split(x)
-        z, dn = self._stencil_state(self.points(x))
-        c = dn - self.plant.response(z, np.swapaxes(F, -1, -2))
-        return np.swapaxes(c, -1, -2)
+    # ---- Psi and its gradient -----------------------------------------------------------------
+    def grad(self, x):
+        """Analytic grad Psi, shape (..., nx), in the layout of :meth:`split`."""
+        X, lead = _rows(x, self.nx)
+        G = np.empty_like(X)
+        if X.shape[0] == 1:
+            _grad_into(self.H, self.ws, X[0], G[0])
+        else:
+            _grad_batch(self.H, X, G)
+        return G.reshape(lead + (self.nx,))
 
     def cost(self, x):
         """C + T + P (Psi without the Lagrange term)."""
-        if self._grad_kernel is not None and np.ndim(x) == 1:
-            return self._grad_kernel.cost(x)
-        return self.cost_reference(x)
+        X, lead = _rows(x, self.nx)
+        if not lead:
+            return _cost_of(self.H, self.ws, X[0])
+        out = np.empty(X.shape[0])
+        _cost_batch(self.H, X, out)
+        return out.reshape(lead)
 
-    def cost_reference(self, x):
-        """:meth:`cost` by the numpy formulas (batched; the reference of the compiled one)."""
-        q, F, _ = self.split(x)
-        e = self.nominal[self.n:].T - q
-        c = self.costs
-        return (c.C.value(e[..., :-1]).sum((-1, -2)) + c.T.value(e[..., -1]).sum(-1)
-                + c.P.value(F).sum((-1, -2)))
+    def residuals(self, x):
+        """Constraint residuals c, shape (..., D, K): the lambda block of grad Psi (zero on the model's Euler
+        trajectory)."""
+        return self.split(self.grad(x))[2]
 
     def psi(self, x):
         """The auxiliary function Psi."""
-        _, _, lam = self.split(x)
-        return self.cost(x) + (lam * self.residuals(x)).sum((-1, -2))
+        return self.cost(x) + (self.split(x)[2] * self.residuals(x)).sum((-1, -2))
 
-    def grad(self, x):
-        """Analytic grad Psi, shape (..., nx), in the layout of :meth:`split`."""
-        if self._grad_kernel is not None:
-            return self._grad_kernel(x)
-        return self.grad_reference(x)
+    def jacobian(self, x, dx: float = 1e-10, mode: str = "auto", g=None):
+        """Forward-difference Jacobian of grad Psi at x: (J (nx, nx), gradient evaluations).
 
-    def grad_reference(self, x):
-        """grad Psi by the vectorised numpy formulas (the reference the compiled kernel is tested against)."""
-        x = np.asarray(x, float)
-        q, F, lam = self.split(x)
-        n, K = self.n, self.K
-        P = self.points(x)
-        z, dn = self._stencil_state(P)
-        Ft = np.swapaxes(F, -1, -2)  # (..., K, D)
-        lt = np.swapaxes(lam, -1, -2)  # (..., K, D)
-        r = self.plant.response(z, Ft)
-        dr_dz, dr_dF = self.plant.partials(z, Ft)  # (..., K, D, n, D), (..., K, D, D)
-        # d/dP_k(i+s) of sum_j lam_j(i) c_j(i) = lam_k(i) S[n,s] - sum_{j,m} lam_j(i) dr_j/dz_mk S[m,s]
-        Lz = np.einsum("...ij,...ijmk->...imk", lt, dr_dz)
-        w = lt[..., :, None, :] * self.S[n][:, None] - np.einsum("...imk,ms->...isk", Lz, self.S[:n])
-        gP = np.zeros(P.shape)
-        for s in range(n + 1):
-            gP[..., s:s + K, :] += w[..., :, s, :]
-        gq = np.swapaxes(gP[..., n:, :], -1, -2)  # (..., D, K)
-        e = self.nominal[n:].T - q
-        c = self.costs
-        gq[..., :-1] -= c.C.derivative(e[..., :-1])
-        gq[..., -1] -= c.T.derivative(e[..., -1])
-        gF = c.P.derivative(F) - np.swapaxes(np.einsum("...ij,...ijk->...ik", lt, dr_dF), -1, -2)
-        glam = np.swapaxes(dn - r, -1, -2)
-        return self.join(gq, gF, glam)
+        ``mode``: 'full' (one column at a time, as the paper), 'coloured' (banded groups) or 'auto' (fewer
+        evaluations); see :mod:`fpirhc.method.jacobian`. ``g``: grad Psi at x if already known.
+        """
+        x = as_c(x)
+        g0 = self.grad(x) if g is None else as_c(g)
+        colour, pattern, ncol = coloured_columns(self.D, self.K, self.n, mode)
+        J = np.empty((self.nx, self.nx))
+        _jacobian_into(self.H, self.ws, x, g0, float(dx), colour, pattern, ncol, J)
+        return J, ncol
 
-    # ---- trajectories from forces -------------------------------------------------------------
+    # ---- the constraints solved for q (single shooting) -----------------------------------------
+    def _forces(self, F):
+        return _rows(np.asarray(F, float).reshape(np.shape(F)[:-2] + (self.D * self.K,)), self.D * self.K)
+
+    def rollout(self, F):
+        """The points q(n+1..N), shape (..., D, K), on which every constraint holds for the forces F (..., D, K).
+
+        ``c(i) = 0`` is linear in the newest point ``q(i+n)``, so the trajectory is found point by point:
+        the explicit-Euler integration of the model under F from the horizon's state (``rollout(0)`` is
+        the model's free motion; :meth:`estimate` is the same with the fixed points included).
+        """
+        FF, lead = self._forces(F)
+        out = np.empty((FF.shape[0], self.D, self.K))
+        for b in range(FF.shape[0]):
+            _rollout_into(self.H, self.ws, FF[b], 0)
+            out[b] = self.ws[0][self.n:].T
+        return out.reshape(lead + (self.D, self.K))
+
+    def multipliers(self, q, F):
+        """The lambda (D, K) that makes the q block of grad Psi zero at (q, F): the adjoint equations.
+
+        The q block of grad Psi is linear in lambda and, at point p, involves lambda(p-n..p) with the
+        coefficient of lambda(p-n) equal to ``S[n, n] I``; so lambda follows by back-substitution from the
+        last point. At ``q = rollout(F)`` the F block of grad Psi is then the gradient of the reduced cost
+        ``F -> cost(rollout(F), F)``.
+        """
+        x = as_c(self.join(q, F, np.zeros((self.D, self.K))))
+        lam = np.empty(self.D * self.K)
+        _multipliers_at(self.H, self.ws, x, lam)
+        return lam.reshape(self.D, self.K)
+
+    def feasible_point(self, F, polish: bool = True):
+        """x on the constraint manifold for the forces F (..., D, K): ``q = rollout(F)``, lambda from the adjoint.
+
+        The residuals of ``rollout(F)`` carry its round-off, O(eps |q| / dt^n) (about 1e-9 for dt = 1e-3).
+        ``polish`` removes it as seen by :meth:`grad`: one Newton step on ``c = 0`` in F alone,
+        ``F <- F + (dr/dF)^-1 c`` (the model is affine in F, so one step is exact), then lambda again.
+        """
+        FF, lead = self._forces(F)
+        X = np.empty((FF.shape[0], self.nx))
+        for b in range(FF.shape[0]):
+            _feasible_into(self.H, self.ws, FF[b], X[b], bool(polish), 0)
+        return X.reshape(lead + (self.nx,))
+
+    def reduced_cost(self, F):
+        """``cost(rollout(F), F)``: C + T + P with the constraints eliminated."""
+        FF, lead = self._forces(F)
+        out = np.array([_reduced_cost(self.H, self.ws, FF[b]) for b in range(FF.shape[0])])
+        return out.reshape(lead) if lead else float(out[0])
+
+    # ---- trajectories -------------------------------------------------------------------------
+    def differences(self, P):
+        """Forward differences ``Delta^m q(i) / dt^m``, m = 0..n, at i = 1..K of the points P (N, D): (K, n+1, D).
+
+        ``[:, :n, :]`` is the state z(i) the constraints feed to the model, ``[:, n, :]`` the n-th difference
+        the model's response must equal.
+        """
+        out = np.empty((self.K, self.n + 1, self.D))
+        _differences_into(as_c(P), self.S, out)
+        return out
+
     def estimate(self, F):
         """qRealEst: the model integrated by Euler under forces F (D, K) from the fixed points.
 
         Returns the N points (N, D); they satisfy ``residuals == 0`` with these forces.
         """
-        if self._grad_kernel is not None:
-            return self._grad_kernel.points_from_forces(F)
-        F = np.asarray(F, float).reshape(self.D, self.K).T
-        return self._points_from_forces(F)
-
-    def _points_from_forces(self, F):
-        """Solve c(i) = 0 for q(i+n) point by point (the Euler recursion of the stencil); F (..., K, D)."""
-        n, S = self.n, self.S
-        P = np.empty(F.shape[:-2] + (self.N, self.D))
-        P[..., :n, :] = self.fixed
-        for i in range(self.K):
-            W = P[..., i:i + n, :]  # points i..i+n-1 known
-            z = S[:n, :n] @ W
-            r = self.plant.response(z, F[..., i, :])
-            # S[n, n] q(i+n) + sum_{s<n} S[n, s] q(i+s) = r
-            P[..., i + n, :] = (r - S[n, :n] @ W) / S[n, n]
-        return P
+        _rollout_into(self.H, self.ws, as_c(np.asarray(F, float).ravel()), 0)
+        return self.ws[0].copy()

@@ -8,7 +8,9 @@ the same entries:
   +-n of p, n the plant order), so variables whose time indices differ by a multiple of 2n+1 are
   perturbed together. The number of gradient evaluations, 3 D min(K, 2n+1), does not grow with N.
 
-The step actually taken is ``(x + dx) - x`` as represented in floating point, not ``dx`` itself.
+The step actually taken is ``(x + dx) - x`` as represented in floating point, not ``dx`` itself. The
+differences themselves are computed by the compiled kernel behind :meth:`fpirhc.method.horizon.HorizonProblem.jacobian`;
+this module says which variables are perturbed together.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["JACOBIAN_MODES", "forward_difference", "coloring", "jtj_eigenvalues"]
+__all__ = ["JACOBIAN_MODES", "coloring", "coloured_columns", "jtj_eigenvalues"]
 
 JACOBIAN_MODES = ("full", "coloured", "auto")
 
@@ -38,51 +40,21 @@ def coloring(D: int, K: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     return colour, pattern
 
 
-def forward_difference(grad, x, dx: float = 1e-10, mode: str = "full", structure=None):
-    """Forward-difference Jacobian of ``grad`` at ``x``.
+@lru_cache(maxsize=64)
+def coloured_columns(D: int, K: int, n: int, mode: str = "auto") -> tuple[np.ndarray, np.ndarray, int]:
+    """(colour, pattern, number of groups) of the perturbations for ``mode``, as the compiled Jacobian takes them.
 
-    Parameters
-    ----------
-    grad : callable
-        Vectorised gradient, (..., nx) -> (..., nx).
-    x : array (nx,)
-    dx : float
-        Nominal step (paper: 1e-10).
-    mode : {'full', 'coloured', 'auto'}
-        ``auto`` picks whichever needs fewer gradient evaluations.
-    structure : (D, K, n), optional
-        Needed for ``coloured``/``auto``.
-
-    The base gradient ``grad(x)`` is evaluated in the same batched call as the perturbed ones, so that
-    every row goes through the same floating-point path (a separately computed ``grad(x)`` can differ in
-    the last bits, which /dx turns into O(1) noise).
-
-    Returns
-    -------
-    J : array (nx, nx), ``J[r, m] = d grad_r / d x_m``
-    evaluations : int, gradient evaluations used (rows of the batch)
+    ``full``: one group per variable (colour = identity, every entry computed); ``coloured``: the groups of
+    :func:`coloring`; ``auto``: whichever needs fewer gradient evaluations.
     """
-    x = np.asarray(x, float)
-    nx = x.size
     if mode not in JACOBIAN_MODES:
         raise ValueError(f"unknown jacobian mode {mode!r}; allowed: {', '.join(JACOBIAN_MODES)}")
-    h = (x + dx) - x
-    if mode != "full":
-        if structure is None:
-            raise ValueError("coloured Jacobian needs structure=(D, K, n)")
-        colour, pattern = coloring(*structure)
-        ncol = int(colour.max()) + 1
-        if mode == "auto" and ncol >= nx:
-            mode = "full"
-    if mode == "full":
-        X = np.concatenate([x[None], x + np.diag(h)])
-        G = grad(X)
-        return ((G[1:] - G[0]) / h[:, None]).T, nx
-    X = np.broadcast_to(x, (ncol + 1, nx)).copy()
-    X[1 + colour, np.arange(nx)] = x + h
-    G = grad(X)
-    J = np.where(pattern, ((G[1 + colour] - G[0]) / h[:, None]).T, 0.0)
-    return J, ncol
+    nx = 3 * D * K
+    colour, pattern = coloring(D, K, n)
+    ncol = int(colour.max()) + 1
+    if mode == "full" or (mode == "auto" and ncol >= nx):
+        return np.arange(nx), np.ones((nx, nx), dtype=np.bool_), nx
+    return np.array(colour, dtype=np.int64), np.array(pattern, dtype=np.bool_), ncol  # writable: one kernel type
 
 
 def jtj_eigenvalues(J) -> np.ndarray:

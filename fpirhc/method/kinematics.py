@@ -17,7 +17,9 @@ from math import comb
 
 import numpy as np
 
-__all__ = ["pd_gains", "pid_gains", "desired_response", "INTEGRAL_FROM"]
+from ._compile import as_c, jit
+
+__all__ = ["pd_gains", "pid_gains", "desired_response", "desired_into", "INTEGRAL_FROM"]
 
 INTEGRAL_FROM = ("switch", "start")
 """When the PID integral starts: at the PD->PID switch or at the start of control."""
@@ -39,6 +41,22 @@ def pid_gains(n: int, Lam: float) -> np.ndarray:
     return g
 
 
+@jit
+def desired_into(track, z, pd, pid, use_pid, e_int, out):
+    """q^(n)_des (D,) into ``out`` from the tracked ``[q, ..., q^(n)]`` (n+1, D) and the state z (n, D).
+
+    PD-type: ``track[n] + sum_m pd[m] e^(m)``; PID-type: ``track[n] + pid[0] e_int + sum_m pid[m+1] e^(m)``,
+    with ``e^(m) = track[m] - z[m]``.
+    """
+    n, D = z.shape
+    for j in range(D):
+        acc = 0.0
+        for m in range(n):
+            e = track[m, j] - z[m, j]
+            acc += (pid[m + 1] if use_pid else pd[m]) * e
+        out[j] = track[n, j] + (pid[0] * e_int[j] + acc if use_pid else acc)
+
+
 def desired_response(track_n, errors, Lam: float, pid: bool, e_int=None) -> np.ndarray:
     """q^(n)_des for one time step.
 
@@ -50,9 +68,10 @@ def desired_response(track_n, errors, Lam: float, pid: bool, e_int=None) -> np.n
     pid : bool, PID-type (eq. 1) if True, else PD-type (eq. 2).
     e_int : (D,) integrated error, needed when ``pid``.
     """
-    errors = np.asarray(errors, float)
-    n = errors.shape[0]
-    if pid:
-        g = pid_gains(n, Lam)
-        return track_n + g[0] * e_int + g[1:] @ errors
-    return track_n + pd_gains(n, Lam) @ errors
+    errors = as_c(errors)
+    n, D = errors.shape
+    track = np.vstack([errors, np.reshape(track_n, (1, D))])  # z = 0: the errors are track[:n] - 0
+    out = np.empty(D)
+    desired_into(as_c(track), np.zeros((n, D)), as_c(pd_gains(n, Lam)), as_c(pid_gains(n, Lam)), bool(pid),
+                 as_c(np.zeros(D) if e_int is None else e_int), out)
+    return out

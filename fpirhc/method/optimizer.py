@@ -20,6 +20,9 @@
 J is a forward difference of the analytic gradient, re-estimated every ``jacobian_every`` steps
 (paper: 10), starting at step 0. A step that produces a non-finite gradient is not taken: the solver
 stops with status ``nonfinite`` and returns the last finite iterate.
+
+The loops themselves are in :mod:`fpirhc.method._solver_kernels`, written once for every plant and compiled;
+this module holds the settings, the statuses, the result record and the dispatch.
 """
 from __future__ import annotations
 
@@ -29,12 +32,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._kernels import make_shooting_kernel, make_solver_kernel
+from . import _solver_kernels as sk
+from ._compile import Kernel, as_c
 from .deformation import Deformation
 from .horizon import HorizonProblem
-from .jacobian import JACOBIAN_MODES, forward_difference, jtj_eigenvalues
+from .jacobian import JACOBIAN_MODES, coloured_columns, jtj_eigenvalues
 
 __all__ = ["STEP_RULES", "ITERATIVE_RULES", "CONVERGING_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
+
+_solve_rules = Kernel(sk.solve_rules)
+_solve_shooting = Kernel(sk.solve_shooting)
 
 ITERATIVE_RULES = ("transpose", "newton", "lm")
 """The rules that iterate with the finite-difference Jacobian (fpirhc's own solvers)."""
@@ -155,9 +162,8 @@ class HorizonSolution:
 class HorizonOptimizer:
     """Solves :class:`~fpirhc.method.horizon.HorizonProblem` instances with one step rule."""
 
-    def __init__(self, settings: OptimizerSettings = OptimizerSettings(), compiled: bool = True):
+    def __init__(self, settings: OptimizerSettings = OptimizerSettings()):
         self.settings = settings
-        self.compiled = compiled  # use the fused loop of fpirhc.method._kernels where the problem has one
         self.deformation = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
 
     def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:
@@ -171,12 +177,18 @@ class HorizonOptimizer:
                 return self._solve_ipopt(problem)
             if self.settings.rule == "shooting":
                 return self._solve_shooting(problem, x0)
-            kernel = make_solver_kernel(problem, self.settings, self.deformation) if self.compiled else None
-            if kernel is None:
-                return self._solve(problem, x0)
-            x, g, gnorm0, gnorm, done, status, J, evals = kernel(problem.initial_guess() if x0 is None else x0)
-            return self._solution(problem, x, g, gnorm0, gnorm, done,
-                                  HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J, evals)
+            return self._solve_rule(problem, x0)
+
+    def _solve_rule(self, problem: HorizonProblem, x0) -> HorizonSolution:
+        s, d = self.settings, self.deformation
+        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
+        x0 = as_c(problem.initial_guess() if x0 is None else x0)
+        x, g, gnorm0, gnorm, done, status, J, have_J, evals = _solve_rules(
+            problem.H, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every), float(s.dx),
+            (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps)), float(s.lm_mu),
+            colour, pattern, int(ncol))
+        return self._solution(problem, x, g, gnorm0, gnorm, done,
+                              HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals)
 
     def _solve_ipopt(self, problem: HorizonProblem) -> HorizonSolution:
         """The horizon solved to convergence by IPOPT (one solver per model, costs, N and dt, reused)."""
@@ -194,78 +206,34 @@ class HorizonOptimizer:
         D, K = problem.D, problem.K
         x = problem.join(sol["w"][:D * K].reshape(D, K), sol["w"][D * K:].reshape(D, K), sol["lam_g"].reshape(D, K))
         g = problem.grad(x)
-        J, ne = self._final_jacobian(problem, x)
+        J, ne = self._final_jacobian(problem, x, g)
         status = HorizonStatus.DONE if sol["success"] else HorizonStatus.SOLVER_FAILED
         out = self._solution(problem, x, g, _norm(g0), _norm(g), sol["iterations"], status, J, 2 + ne)
         if not sol["success"]:
             out.message = f"IPOPT: {sol['status']}"
         return out
 
-    def _final_jacobian(self, problem, x):
+    def _final_jacobian(self, problem, x, g):
         """(J at x, evaluations) for the eigenvalue record of the converging rules, or (None, 0)."""
         if not self.settings.record_eigenvalues:
             return None, 0
-        return forward_difference(problem.grad, x, self.settings.dx, mode=self.settings.jacobian,
-                                  structure=(problem.D, problem.K, problem.n))
+        return problem.jacobian(x, self.settings.dx, mode=self.settings.jacobian, g=g)
 
     def _solve_shooting(self, problem: HorizonProblem, x0) -> HorizonSolution:
-        """Damped Newton on the reduced cost in F (numpy reference; see the module docstring)."""
+        """Damped Newton on the reduced cost in F (see the module docstring)."""
         s = self.settings
-        D, K = problem.D, problem.K
-        m = D * K
         start = problem.initial_guess() if x0 is None else np.asarray(x0, float)
         gnorm0 = _norm(problem.grad(start))
-        F = problem.split(start)[1].copy()
-        kernel = make_shooting_kernel(problem, s, SHOOTING_CONSTANTS) if self.compiled else None
-        if kernel is not None:
-            x, g, gnorm, done, code, evals = kernel(F.ravel())
-            status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
-                      HorizonStatus.NOT_CONVERGED)[code]
-            message = ("", f"non-finite gradient or Hessian at Newton step {done}",
-                       f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps",
-                       f"line search failed at Newton step {done}")[code]
-            J, ne = self._final_jacobian(problem, x)
-            out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J, 1 + evals + ne)
-            out.message = message
-            return out
-        eye = np.eye(m)
-        status, evals, done = HorizonStatus.NOT_CONVERGED, 1, 0
-        message = f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps"
-        while True:
-            x = problem.feasible_point(F)  # polished: F moves by round-off
-            F = problem.split(x)[1]
-            g = problem.grad(x)
-            evals += 2
-            gnorm = _norm(g)
-            if not math.isfinite(gnorm):
-                status, message = HorizonStatus.NONFINITE, f"non-finite gradient at Newton step {done}"
-                break
-            if gnorm <= s.tol:
-                status, message = HorizonStatus.DONE, ""
-                break
-            if done == s.iterations:
-                break
-            # forward-difference Hessian of the reduced gradient, base row in the same batch
-            f = F.ravel()
-            h = (f + s.hessian_step * np.maximum(1.0, np.abs(f))) - f
-            FB = np.concatenate([f[None], f + np.diag(h)]).reshape(m + 1, D, K)
-            GF = problem.split(problem.grad(problem.feasible_point(FB, polish=False)))[1].reshape(m + 1, m)
-            evals += m + 1
-            H = ((GF[1:] - GF[0]) / h[:, None]).T
-            H = 0.5 * (H + H.T)
-            if not np.all(np.isfinite(H)):
-                status, message = HorizonStatus.NONFINITE, f"non-finite Hessian at Newton step {done}"
-                break
-            gF = problem.split(g)[1].ravel()  # the reduced gradient
-            d = _newton_direction(H, gF, eye)
-            a = _line_search(problem, F, d.reshape(D, K), float(gF @ d))
-            if a is None:
-                message = f"line search failed at Newton step {done}"
-                break
-            F = F + a * d.reshape(D, K)
-            done += 1
-        J, ne = self._final_jacobian(problem, x)
-        out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J, evals + ne)
+        F = as_c(problem.split(start)[1].ravel())
+        x, g, gnorm, done, code, evals = _solve_shooting(problem.H, F, int(s.iterations), float(s.tol),
+                                                         float(s.hessian_step), *SHOOTING_CONSTANTS)
+        status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
+                  HorizonStatus.NOT_CONVERGED)[code]
+        message = ("", f"non-finite gradient or Hessian at Newton step {done}",
+                   f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps",
+                   f"line search failed at Newton step {done}")[code]
+        J, ne = self._final_jacobian(problem, x, g)
+        out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J, 1 + evals + ne)
         out.message = message
         return out
 
@@ -278,83 +246,10 @@ class HorizonOptimizer:
             cost=float(problem.cost(x)), status=status, jacobian=J, eigenvalues=eig, grad_evals=evals,
             message=message)
 
-    def _solve(self, problem: HorizonProblem, x0) -> HorizonSolution:
-        s = self.settings
-        x = problem.initial_guess() if x0 is None else np.array(x0, float)
-        g = problem.grad(x)
-        gnorm0 = gnorm = _norm(g)
-        evals = 1
-        J = None
-        r_def = np.zeros_like(x)
-        mu = None
-        status, done = HorizonStatus.DONE, 0
-        structure = (problem.D, problem.K, problem.n)
-        eye = np.eye(x.size) if s.rule == "lm" else None
-        for it in range(s.iterations):
-            if it % s.jacobian_every == 0:
-                J, ne = forward_difference(problem.grad, x, s.dx, mode=s.jacobian, structure=structure)
-                evals += ne
-                if s.rule == "lm":
-                    JtJ = J.T @ J
-                    if mu is None:
-                        mu = s.lm_mu * max(float(np.max(np.diag(JtJ))), 1.0)
-            if s.rule == "transpose":
-                x_new = self.deformation.step(x, J.T @ g)
-            elif s.rule == "newton":
-                r_def = self.deformation.step(r_def, g)
-                x_new = x + np.linalg.lstsq(J, r_def - g, rcond=None)[0]
-            else:  # lm
-                step = np.linalg.solve(JtJ + mu * eye, J.T @ g)
-                x_new = x - step
-            g_new = problem.grad(x_new)
-            evals += 1
-            done = it + 1
-            gnorm_new = _norm(g_new)  # non-finite iff some entry is inf or nan
-            if not math.isfinite(gnorm_new):
-                status = HorizonStatus.NONFINITE
-                break
-            if s.rule == "lm":
-                if gnorm_new < gnorm:
-                    mu /= 3.0
-                else:
-                    mu *= 4.0
-                    continue
-            x, g, gnorm = x_new, g_new, gnorm_new
-        return self._solution(problem, x, g, gnorm0, gnorm, done, status, J, evals)
-
-
-def _newton_direction(H, g, eye):
-    """-(H + tau I)^-1 g with the smallest tau in {0, HESSIAN_SHIFT0 s, 10x, ...} making H + tau I positive definite."""
-    tau = 0.0
-    scale = max(float(np.max(np.abs(np.diag(H)))), np.finfo(float).tiny)
-    while True:
-        try:
-            L = np.linalg.cholesky(H + tau * eye)
-            break
-        except np.linalg.LinAlgError:
-            tau = max(10.0 * tau, HESSIAN_SHIFT0 * scale)
-    y = np.linalg.solve(L, -g)
-    return np.linalg.solve(L.T, y)
-
-
-def _line_search(problem, F, d, slope):
-    """Armijo backtracking on the reduced cost along d from F; the step length, or None if none is accepted."""
-    if not slope < 0:
-        return None
-    phi0 = float(problem.reduced_cost(F))
-    if -slope <= FLAT_SLOPE * (1.0 + abs(phi0)):
-        return 1.0
-    a = 1.0
-    while a >= MIN_STEP:
-        if float(problem.reduced_cost(F + a * d)) <= phi0 + ARMIJO_C1 * a * slope:
-            return a
-        a *= BACKTRACK
-    return None
-
 
 def _norm(v) -> float:
     """Euclidean norm of a flat array (inf or nan when any entry is)."""
-    v = v.ravel()
+    v = np.ravel(v)
     return math.sqrt(float(v @ v))
 
 

@@ -1,75 +1,198 @@
 """Plants: the controlled system and its approximate model (paper Sec. 2, eq. 9, Table 1).
 
-A plant of ``dof`` degrees of freedom and order ``order`` (n) has the state
-``z = [q, q', ..., q^(n-1)]`` stored as an array of shape ``(..., n, D)`` and a
-response ``r = q^(n) = f(z, F)`` of shape ``(..., D)``. Every method is
-vectorised over the leading axes, so a horizon of K points or a batch of
-perturbed horizons (the Jacobian) is evaluated in one call.
+A plant of ``dof`` degrees of freedom and order ``order`` (n) has the state ``z = [q, q', ..., q^(n-1)]``
+(an array of shape ``(n, D)``) and a response ``r = q^(n) = f(z, F)``. Each plant class supplies its
+dynamics once, as a compiled *plant function* (:data:`fpirhc.method._compile.PLANT_SIGNATURE`) that
+writes ``r``, ``dr/dz`` (D, n, D) and ``dr/dF`` (D, D), plus its parameter vector ``p``. Every loop of
+the method (horizon, step rules, tracking, free motion) is written once, generic over the plant, and
+receives ``(plant.function, plant.p)``: a new plant is a new plant function and a class that packs its
+parameters, nothing else.
 
-The solver uses only the :class:`Plant` protocol: ``response``, ``partials``
-(used once, by the analytic gradient of Psi), ``force`` (the approximate model
-solved for F, used by the tracking controller) and ``step`` (explicit Euler).
-Plants must be control-affine, ``r = a(z) + B(z) F``, which is what ``force``
-relies on.
+Plants must be control-affine, ``r = a(z) + B(z) F``: that is what :meth:`Plant.force` relies on.
+The methods ``response``, ``partials`` and ``force`` evaluate the plant function from Python,
+vectorised over leading axes.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Protocol
 
 import numpy as np
 
-__all__ = [
-    "Plant",
-    "VanDerPolParams",
-    "VanDerPolChain",
-    "CoupledVanDerPol",
-    "VanDerPol",
-    "ThirdOrderOscillator",
-    "TABLE1_EXACT",
-    "TABLE1_FACTORS",
-    "approximate_params",
-    "euler_step",
-    "free_motion",
-]
+from ._compile import Kernel, as_c, ipow, jit, plant_function, solve_small
+
+__all__ = ["Plant", "VanDerPolParams", "VanDerPolChain", "CoupledVanDerPol", "VanDerPol", "ThirdOrderOscillator",
+           "TABLE1_EXACT", "TABLE1_FACTORS", "approximate_params", "euler_step", "free_motion"]
 
 
-class Plant(Protocol):
-    """What the horizon, tracking and closed loop need from a plant."""
+# ---- plant functions: the dynamics, written once ---------------------------------------------------------
+@plant_function
+def vdp_chain_function(z, F, p, r, dz, dF):
+    """A chain of D van der Pol oscillators (paper eq. 9), order 2; ``p = [m, k, L0, b, a^2, sigma, k12, L12]``
+    (the first five of length D).
+
+    ``m_j q_j'' = -k_j y_j - b_j (y_j^2 - a_j^2) q_j' + k12 g_j - k12 g_{j-1} + F_j`` with ``y_j = q_j - L0_j``,
+    ``g_j = |d|^sigma sign(d)``, ``d = q_{j+1} - q_j - L12`` (neighbours exert reaction forces on each other).
+    """
+    D = z.shape[1]
+    sigma, k12, L12 = p[5 * D], p[5 * D + 1], p[5 * D + 2]
+    for j in range(D):
+        y = z[0, j] - p[2 * D + j]
+        bj, a2 = p[3 * D + j], p[4 * D + j]
+        r[j] = -p[D + j] * y - bj * (y * y - a2) * z[1, j] + F[j]
+        for m in range(2):
+            for k in range(D):
+                dz[j, m, k] = 0.0
+        for k in range(D):
+            dF[j, k] = 0.0
+        dz[j, 0, j] = -p[D + j] - 2.0 * bj * y * z[1, j]
+        dz[j, 1, j] = -bj * (y * y - a2)
+    if k12 != 0.0:
+        for j in range(D - 1):
+            d = z[0, j + 1] - z[0, j] - L12
+            ad = abs(d)
+            adm1 = ipow(ad, sigma - 1.0)
+            g = adm1 * ad * np.sign(d)
+            kd = k12 * sigma * adm1
+            r[j] += k12 * g
+            r[j + 1] -= k12 * g
+            dz[j, 0, j] -= kd
+            dz[j, 0, j + 1] += kd
+            dz[j + 1, 0, j] += kd
+            dz[j + 1, 0, j + 1] -= kd
+    for j in range(D):
+        im = 1.0 / p[j]
+        r[j] = r[j] * im
+        for m in range(2):
+            for k in range(D):
+                dz[j, m, k] = dz[j, m, k] * im
+        dF[j, j] = im
+
+
+@plant_function
+def third_order_function(z, F, p, r, dz, dF):
+    """m q''' = -k q - b (q^2 - a^2) q' - c q'' + F (one DoF, order 3); p = [m, k, b, a, c]."""
+    m, k, b, a, c = p[0], p[1], p[2], p[3], p[4]
+    q, v = z[0, 0], z[1, 0]
+    r[0] = (-k * q - b * (q * q - a * a) * v - c * z[2, 0] + F[0]) / m
+    dz[0, 0, 0] = (-k - 2.0 * b * q * v) / m
+    dz[0, 1, 0] = -b * (q * q - a * a) / m
+    dz[0, 2, 0] = -c / m
+    dF[0, 0] = 1.0 / m
+
+
+# ---- generic evaluation, written once for every plant ------------------------------------------------------
+@jit
+def evaluate(f, p, Z, FF, R, DZ, DF):
+    """The plant function at each of the B states Z (B, n, D) and forces FF (B, D), into R, DZ, DF."""
+    n, D = Z.shape[1], Z.shape[2]
+    z = np.empty((n, D))
+    F = np.empty(D)
+    r = np.empty(D)
+    dz = np.empty((D, n, D))
+    dF = np.empty((D, D))
+    for b in range(Z.shape[0]):
+        z[:, :] = Z[b]
+        F[:] = FF[b]
+        f(z, F, p, r, dz, dF)
+        R[b] = r
+        DZ[b] = dz
+        DF[b] = dF
+
+
+@jit
+def force_workspace(n, D):
+    """Scratch arrays of :func:`force_into`."""
+    return np.empty(D), np.empty((D, n, D)), np.empty((D, D)), np.zeros(D), np.empty(D)
+
+
+@jit
+def force_into(f, p, z, r_target, F, ws):
+    """F (D,) with f(z, F) = r_target for a control-affine plant: B(z) F = r_target - a(z), both at F = 0."""
+    r, dz, dF, F0, rhs = ws
+    F0[:] = 0.0
+    f(z, F0, p, r, dz, dF)
+    for j in range(rhs.size):
+        rhs[j] = r_target[j] - r[j]
+    solve_small(dF, rhs, F)
+
+
+@jit
+def euler_into(z, r, dt):
+    """One explicit Euler step of the chain of integrators, in place: z_m += dt z_{m+1}, z_{n-1} += dt r."""
+    n, D = z.shape
+    for m in range(n - 1):
+        for j in range(D):
+            z[m, j] = z[m, j] + dt * z[m + 1, j]
+    for j in range(D):
+        z[n - 1, j] = z[n - 1, j] + dt * r[j]
+
+
+@jit
+def free_motion_into(f, p, z0, steps, dt, Z, R):
+    """Free motion (F = 0) by explicit Euler from z0: states Z (steps+1, n, D), responses R (steps+1, D)."""
+    n, D = z0.shape
+    z = z0.copy()
+    F0 = np.zeros(D)
+    r = np.empty(D)
+    dz = np.empty((D, n, D))
+    dF = np.empty((D, D))
+    for s in range(steps + 1):
+        Z[s] = z
+        f(z, F0, p, r, dz, dF)
+        R[s] = r
+        if s < steps:
+            euler_into(z, r, dt)
+
+
+_evaluate, _force, _force_ws = Kernel(evaluate), Kernel(force_into), Kernel(force_workspace)
+_free_motion = Kernel(free_motion_into)
+
+
+class Plant:
+    """What the method needs from a plant: ``function`` and ``p`` (see the module docstring), ``dof``, ``order``.
+
+    The methods evaluate the plant function from Python, vectorised over leading axes.
+    """
 
     dof: int
     order: int
+    function = None
+    """The compiled plant function (each subclass sets it)."""
+    p: np.ndarray
+    """The parameter vector the plant function reads."""
 
-    def response(self, z: np.ndarray, F: np.ndarray) -> np.ndarray:
-        """q^(n) for state ``z`` (..., n, D) and force ``F`` (..., D)."""
+    def _eval(self, z, F):
+        z = as_c(z)
+        lead = z.shape[:-2]
+        Z = as_c(z.reshape((-1, self.order, self.dof)))
+        FF = as_c(np.broadcast_to(np.asarray(F, float), lead + (self.dof,)).reshape((-1, self.dof)))
+        B, D, n = Z.shape[0], self.dof, self.order
+        R, DZ, DF = np.empty((B, D)), np.empty((B, D, n, D)), np.empty((B, D, D))
+        _evaluate(self.function, self.p, Z, FF, R, DZ, DF)
+        return R.reshape(lead + (D,)), DZ.reshape(lead + (D, n, D)), DF.reshape(lead + (D, D))
 
-    def partials(self, z: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def response(self, z, F) -> np.ndarray:
+        """q^(n) for states ``z`` (..., n, D) and forces ``F`` (..., D)."""
+        return self._eval(z, F)[0]
+
+    def partials(self, z, F) -> tuple[np.ndarray, np.ndarray]:
         """(dr/dz of shape (..., D, n, D), dr/dF of shape (..., D, D))."""
+        _, DZ, DF = self._eval(z, F)
+        return DZ, DF
 
-    def force(self, z: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The force F giving response ``r`` in state ``z``."""
+    def force(self, z, r) -> np.ndarray:
+        """The force F (D,) giving response ``r`` (D,) in one state ``z`` (n, D)."""
+        F = np.empty(self.dof)
+        _force(self.function, self.p, as_c(z), as_c(r), F, _force_ws(self.order, self.dof))
+        return F
 
 
-def euler_step(plant: Plant, z: np.ndarray, F: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """One explicit Euler step of the chain of integrators; returns (z_next, response).
-
-    ``z_next[m] = z[m] + dt * z[m+1]`` for m < n-1 and ``z_next[n-1] = z[n-1] + dt * f(z, F)``.
-    """
+def euler_step(plant: Plant, z, F, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """One explicit Euler step of one state z (n, D) under F (D,); returns (z_next, response)."""
     r = plant.response(z, F)
-    z_next = np.empty_like(z)
-    z_next[..., :-1, :] = z[..., :-1, :] + dt * z[..., 1:, :]
-    z_next[..., -1, :] = z[..., -1, :] + dt * r
+    z_next = as_c(z).copy()
+    euler_into(z_next, r, float(dt))
     return z_next, r
-
-
-class _ControlAffine:
-    """Mixin: ``force`` for a control-affine plant from ``response`` and ``partials``."""
-
-    def force(self, z, r):
-        F0 = np.zeros(np.shape(r))
-        a = self.response(z, F0)
-        _, B = self.partials(z, F0)
-        return np.linalg.solve(B, (np.asarray(r) - a)[..., None])[..., 0]
 
 
 @dataclass(frozen=True)
@@ -135,81 +258,24 @@ def approximate_params(exact: VanDerPolParams, factors: dict | None = None) -> V
     return replace(exact, **changes)
 
 
-class VanDerPolChain(_ControlAffine):
+class VanDerPolChain(Plant):
     """D van der Pol oscillators in a chain with nearest-neighbour power-law coupling (order 2).
 
     D = 2 is the paper's plant (eq. 9); D = 1 is the single oscillator of the earlier papers.
     """
 
     order = 2
+    function = staticmethod(vdp_chain_function)
 
     def __init__(self, params: VanDerPolParams = TABLE1_EXACT):
         self.params = params
         self.dof = params.dof
-        self._m = np.asarray(params.m, float)
-        self._k = np.asarray(params.k, float)
-        self._L0 = np.asarray(params.L0, float)
-        self._b = np.asarray(params.b, float)
-        self._a2 = np.asarray(params.a, float) ** 2
-        from ._kernels import make_response_kernel  # late: _kernels refers back to this class
-
-        self._response_one = make_response_kernel(self)
+        k12 = params.k12 if params.dof > 1 else 0.0
+        self.p = as_c(np.concatenate([params.m, params.k, params.L0, params.b, np.square(params.a),
+                                      [params.sigma, k12, params.L12]]))
 
     def __repr__(self):
         return f"{type(self).__name__}({self.params})"
-
-    def _coupling(self, q):
-        """(g, dg/dd) for each of the D-1 links, d = q_{j+1} - q_j - L12."""
-        p = self.params
-        d = q[..., 1:] - q[..., :-1] - p.L12
-        ad = np.abs(d)
-        g = ad ** p.sigma * np.sign(d)
-        dg = p.sigma * ad ** (p.sigma - 1.0)
-        return g, dg
-
-    def response(self, z, F):
-        z = np.asarray(z, float)
-        if z.ndim == 2 and self._response_one is not None:  # one state: the compiled kernel
-            return self._response_one(z, F)
-        q, v = z[..., 0, :], z[..., 1, :]
-        y = q - self._L0
-        force = -self._k * y - self._b * (y * y - self._a2) * v + F
-        if self.dof > 1 and self.params.k12 != 0.0:
-            g, _ = self._coupling(q)
-            c = self.params.k12 * g
-            force = force.copy()
-            force[..., :-1] += c
-            force[..., 1:] -= c
-        return force / self._m
-
-    def partials(self, z, F):
-        z = np.asarray(z, float)
-        q, v = z[..., 0, :], z[..., 1, :]
-        D = self.dof
-        shape = q.shape[:-1]
-        y = q - self._L0
-        eye = np.eye(D)
-        dr_dz = np.zeros(shape + (D, 2, D))
-        dq = np.zeros(shape + (D, D))
-        idx = np.arange(D)
-        dq[..., idx, idx] = -self._k - 2.0 * self._b * y * v
-        if D > 1 and self.params.k12 != 0.0:
-            _, dg = self._coupling(q)
-            kd = self.params.k12 * dg  # (..., D-1)
-            j = np.arange(D - 1)
-            # link j acts +k12 g on j and -k12 g on j+1; dg/dq_j = -g', dg/dq_{j+1} = +g'
-            dq[..., j, j] -= kd
-            dq[..., j, j + 1] += kd
-            dq[..., j + 1, j] += kd
-            dq[..., j + 1, j + 1] -= kd
-        dr_dz[..., :, 0, :] = dq / self._m[:, None]
-        dr_dz[..., idx, 1, idx] = -self._b * (y * y - self._a2) / self._m
-        dr_dF = np.broadcast_to(eye / self._m[:, None], shape + (D, D))
-        return dr_dz, dr_dF
-
-    def force(self, z, r):
-        """F = m (r - f(z, 0)): exact here because dr/dF = diag(1/m) does not depend on the state."""
-        return self._m * (np.asarray(r, float) - self.response(z, np.zeros(np.shape(r))))
 
 
 def CoupledVanDerPol(params: VanDerPolParams = TABLE1_EXACT) -> VanDerPolChain:
@@ -224,34 +290,23 @@ def VanDerPol(m=1.0, k=10.0, L0=-5.0, b=1.2, a=0.4) -> VanDerPolChain:
     return VanDerPolChain(VanDerPolParams(m=(m,), k=(k,), L0=(L0,), b=(b,), a=(a,), k12=0.0))
 
 
-class ThirdOrderOscillator(_ControlAffine):
+class ThirdOrderOscillator(Plant):
     """A one-DoF third-order plant, ``m q''' = -k q - b (q^2 - a^2) q' - c q'' + F``.
 
-    Not in the paper: it exists to show (and test) that the horizon, the gradient and the
-    kinematic block work for order n = 3 without touching the solver.
+    Not in the paper: it shows (and the tests check) that the horizon, the gradient, the solvers and the
+    kinematic block work for order n = 3 through the same compiled code.
     """
 
     order = 3
     dof = 1
+    function = staticmethod(third_order_function)
 
     def __init__(self, m=1.0, k=2.0, b=0.5, a=0.5, c=3.0):
         self.m, self.k, self.b, self.a, self.c = float(m), float(k), float(b), float(a), float(c)
+        self.p = as_c([self.m, self.k, self.b, self.a, self.c])
 
-    def response(self, z, F):
-        z = np.asarray(z, float)
-        q, v, acc = z[..., 0, :], z[..., 1, :], z[..., 2, :]
-        return (-self.k * q - self.b * (q * q - self.a ** 2) * v - self.c * acc + F) / self.m
-
-    def partials(self, z, F):
-        z = np.asarray(z, float)
-        q, v = z[..., 0, :], z[..., 1, :]
-        shape = q.shape[:-1]
-        dr_dz = np.empty(shape + (1, 3, 1))
-        dr_dz[..., 0, 0, 0] = (-self.k - 2.0 * self.b * q[..., 0] * v[..., 0]) / self.m
-        dr_dz[..., 0, 1, 0] = -self.b * (q[..., 0] ** 2 - self.a ** 2) / self.m
-        dr_dz[..., 0, 2, 0] = -self.c / self.m
-        dr_dF = np.full(shape + (1, 1), 1.0 / self.m)
-        return dr_dz, dr_dF
+    def __repr__(self):
+        return f"{type(self).__name__}(m={self.m}, k={self.k}, b={self.b}, a={self.a}, c={self.c})"
 
 
 def free_motion(plant: Plant, T: float, dt: float = 1e-3, z0=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -263,21 +318,10 @@ def free_motion(plant: Plant, T: float, dt: float = 1e-3, z0=None) -> tuple[np.n
     Z : (S+1, n, D) states
     R : (S+1, D) responses q^(n) (the last one evaluated at the final state)
     """
-    if dt <= 0 or T <= 0:
-        raise ValueError(f"free_motion needs dt > 0 and T > 0, got dt={dt}, T={T}")
+    if not (dt > 0 and T > 0 and np.isfinite(T) and np.isfinite(dt)):
+        raise ValueError(f"free_motion needs finite dt > 0 and T > 0, got dt={dt}, T={T}")
     S = int(round(T / dt))
-    z = np.zeros((plant.order, plant.dof)) if z0 is None else np.array(z0, float)
-    from ._kernels import make_free_motion_kernel  # late: _kernels refers back to this module
-
-    kernel = make_free_motion_kernel(plant)
-    if kernel is not None:
-        Z, R = kernel(z, S, dt)
-        return np.arange(S + 1) * dt, Z, R
-    Z = np.empty((S + 1,) + z.shape)
-    R = np.empty((S + 1, plant.dof))
-    F0 = np.zeros(plant.dof)
-    Z[0] = z
-    for s in range(S):
-        Z[s + 1], R[s] = euler_step(plant, Z[s], F0, dt)
-    R[S] = plant.response(Z[S], F0)
+    z = np.zeros((plant.order, plant.dof)) if z0 is None else as_c(z0).reshape(plant.order, plant.dof)
+    Z, R = np.empty((S + 1, plant.order, plant.dof)), np.empty((S + 1, plant.dof))
+    _free_motion(plant.function, plant.p, as_c(z), S, float(dt), Z, R)
     return np.arange(S + 1) * dt, Z, R

@@ -1,0 +1,189 @@
+"""How the method's loops are compiled: numba, or plain Python for debugging (``FPIRHC_NUMBA=0``).
+
+Every loop of the method is written once, as a function decorated with :func:`jit`, generic over the plant.
+A plant supplies its dynamics and their partials as one function of the fixed signature
+:data:`PLANT_SIGNATURE`, decorated with :func:`plant_function`::
+
+    f(z (n, D), F (D,), p (P,), r (D,), dz (D, n, D), dF (D, D)) -> None
+
+which writes the response ``r = q^(n)``, ``dz[j, m, k] = dr_j / d z_mk`` and ``dF[j, k] = dr_j / d F_k`` for
+the state ``z = [q, q', ..., q^(n-1)]``, the force F and the plant's parameter vector ``p``. Compiled, it is a
+numba ``cfunc``: a first-class function whose type depends only on the signature, so each generic kernel is
+compiled once for every plant and cached on disk (``cache=True``: once per machine, not per process).
+
+With ``FPIRHC_NUMBA=0`` (read at import) the decorators return the Python functions unchanged: the same
+code runs interpreted (slow; for stepping through with a debugger), not a second implementation.
+"""
+from __future__ import annotations
+
+import math
+import os
+import warnings
+
+import numpy as np
+
+__all__ = ["ENABLED", "jit", "plant_function", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "cholesky",
+           "cho_solve", "solve_small", "as_c"]
+
+ENABLED = os.environ.get("FPIRHC_NUMBA", "1") != "0"
+"""True: the kernels are compiled by numba; False (``FPIRHC_NUMBA=0``): they run as plain Python."""
+
+if ENABLED:
+    import numba
+    from numba import types as _t
+
+    # plants are passed to the kernels as first-class functions, which numba labels experimental
+    warnings.filterwarnings("ignore", category=numba.NumbaExperimentalFeatureWarning)
+    warnings.filterwarnings("ignore", message="First-class function type feature is experimental")
+    _a1, _a2, _a3 = _t.float64[::1], _t.float64[:, ::1], _t.float64[:, :, ::1]
+    PLANT_SIGNATURE = _t.void(_a2, _a1, _a1, _a1, _a3, _a2)
+    jit = numba.njit(cache=True, nogil=True)
+
+    def plant_function(fn):
+        """Compile ``fn`` as a plant function of :data:`PLANT_SIGNATURE` (a cached numba cfunc)."""
+        return numba.cfunc(PLANT_SIGNATURE, cache=True, nopython=True)(fn)
+else:  # pragma: no cover - the debugging mode
+    PLANT_SIGNATURE = None
+
+    def jit(fn):
+        return fn
+
+    def plant_function(fn):
+        return fn
+
+
+class Kernel:
+    """A compiled function as the method calls it from Python: through its compiled entry point.
+
+    numba's dispatcher types every argument on every call, which for a tuple holding a first-class plant
+    function and arrays costs ~70 us, more than a horizon's gradient. The method's call sites always pass
+    the same argument types (C-contiguous float64 arrays of a fixed rank, Python ints, floats and bools,
+    tuples of those and the plant function, whose type depends only on its signature), so after the first
+    call, which compiles or loads the one overload, later calls go straight to it (~5 us). A call site that
+    passed other types would be a bug; the shortcut is only taken when the first call left the dispatcher
+    with exactly one overload.
+    """
+
+    __slots__ = ("fn", "_entry")
+
+    def __init__(self, fn):
+        self.fn = fn
+        self._entry = None
+
+    def __repr__(self):
+        return f"Kernel({getattr(self.fn, '__name__', self.fn)!r})"
+
+    def __call__(self, *args):
+        entry = self._entry
+        if entry is not None:
+            return entry(*args)
+        out = self.fn(*args)
+        overloads = getattr(self.fn, "overloads", None)
+        if overloads is not None and len(overloads) == 1:
+            self._entry = next(iter(overloads.values())).entry_point
+        return out
+
+
+@jit
+def ipow(u, p):
+    """u ** p for u >= 0, by repeated squaring when p is a whole number up to 64 (the paper's exponents are)."""
+    if p == math.floor(p) and 0.0 <= p <= 64.0:
+        n = int(p)
+        out = 1.0
+        base = u
+        while n > 0:
+            if n & 1:
+                out *= base
+            base *= base
+            n >>= 1
+        return out
+    return u ** p
+
+
+@jit
+def norm(v):
+    """Euclidean norm of a 1-d array (inf or nan when an entry is)."""
+    s = 0.0
+    for i in range(v.size):
+        s += v[i] * v[i]
+    return math.sqrt(s)
+
+
+@jit
+def cholesky(A, L):
+    """Lower Cholesky factor of A into L; False if A is not (numerically) positive definite."""
+    n = A.shape[0]
+    L[:, :] = 0.0
+    for j in range(n):
+        s = A[j, j]
+        for kk in range(j):
+            s -= L[j, kk] * L[j, kk]
+        if not s > 0.0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for kk in range(j):
+                t -= L[i, kk] * L[j, kk]
+            L[i, j] = t / L[j, j]
+    return True
+
+
+@jit
+def cho_solve(L, rhs, out):
+    """Solve L L^T out = rhs with the factor of :func:`cholesky`."""
+    n = L.shape[0]
+    for i in range(n):
+        s = rhs[i]
+        for kk in range(i):
+            s -= L[i, kk] * out[kk]
+        out[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for kk in range(i + 1, n):
+            s -= L[kk, i] * out[kk]
+        out[i] = s / L[i, i]
+
+
+@jit
+def solve_small(B, rhs, out):
+    """Solve B out = rhs for a small square B (Gaussian elimination, partial pivoting; B and rhs kept).
+
+    A diagonal B (every plant of the paper: dr/dF = diag(1/m)) is solved exactly as rhs / diag.
+    """
+    n = B.shape[0]
+    diagonal = True
+    for i in range(n):
+        for j in range(n):
+            if i != j and B[i, j] != 0.0:
+                diagonal = False
+    if diagonal:
+        for i in range(n):
+            out[i] = rhs[i] / B[i, i]
+        return
+    A = B.copy()
+    b = rhs.copy()
+    for c in range(n):
+        piv = c
+        for i in range(c + 1, n):
+            if abs(A[i, c]) > abs(A[piv, c]):
+                piv = i
+        if piv != c:
+            for j in range(n):
+                A[c, j], A[piv, j] = A[piv, j], A[c, j]
+            b[c], b[piv] = b[piv], b[c]
+        for i in range(c + 1, n):
+            f = A[i, c] / A[c, c]
+            for j in range(c, n):
+                A[i, j] -= f * A[c, j]
+            b[i] -= f * b[c]
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= A[i, j] * out[j]
+        out[i] = s / A[i, i]
+
+
+def as_c(a) -> np.ndarray:
+    """A C-contiguous float64 copy-if-needed of ``a`` (what the kernels' signatures take)."""
+    return np.ascontiguousarray(a, dtype=np.float64)

@@ -1,0 +1,316 @@
+"""The horizon's math, written once for any plant of order n and D degrees of freedom, compiled.
+
+Every kernel takes the horizon as a tuple ``H = (f, p, fixed, qN, S, cm)``: the plant function and its
+parameters (:mod:`fpirhc.method.plant`), the n fixed points (n, D), the nominal at the N grid points (N, D),
+the forward-difference stencils S (n+1, n+1) and the cost matrix cm (rows C, T, P of
+:attr:`fpirhc.method.costs.PowerCost.row`); and a workspace ``ws`` from :func:`workspace`. Vectors are in
+the paper's layout (:mod:`fpirhc.method.horizon`): ``x = [q (D K), F (D K), lambda (D K)]``, j-major.
+
+Constraint i (0-based, i < K) reads the points i..i+n: ``z_m(i) = sum_s S[m, s] P(i+s)`` (m < n) and
+``c(i) = sum_s S[n, s] P(i+s) - f(z(i), F(i))``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ._compile import jit, solve_small
+from .costs import cost_derivative, cost_value
+
+__all__ = ["workspace", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into",
+           "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "jacobian_into"]
+
+
+@jit
+def workspace(N, D, n):
+    """(P, gP, z, F, r, dz, dF, DZ, DF, Lz, g, c, dlt): points, their gradient, one evaluation's scratch,
+    the partials along a rollout, the adjoint sums, a gradient row and two D-vectors."""
+    K = N - n
+    return (np.empty((N, D)), np.empty((N, D)), np.empty((n, D)), np.empty(D), np.empty(D), np.empty((D, n, D)),
+            np.empty((D, D)), np.empty((K, D, n, D)), np.empty((K, D, D)), np.zeros((K, n, D)),
+            np.empty(3 * D * K), np.empty(D), np.empty(D))
+
+
+@jit
+def _state_at(P, S, i, z):
+    """z_m(i) = sum_{s <= m} S[m, s] P(i+s), m < n."""
+    n, D = z.shape
+    for m in range(n):
+        for j in range(D):
+            acc = 0.0
+            for s in range(m + 1):
+                acc += S[m, s] * P[i + s, j]
+            z[m, j] = acc
+
+
+@jit
+def _load_points(H, x, P):
+    fixed, qN = H[2], H[3]
+    n, D = fixed.shape
+    K = qN.shape[0] - n
+    for j in range(D):
+        for i in range(n):
+            P[i, j] = fixed[i, j]
+        for i in range(K):
+            P[n + i, j] = x[j * K + i]
+
+
+@jit
+def grad_into(H, ws, x, g):
+    """grad Psi at x into g: the q block, the F block ``P'(F) - lambda^T dr/dF`` and the lambda block c."""
+    f, p, fixed, qN, S, cm = H
+    P, gP, z, Fi, r, dz, dF = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6]
+    n, D = fixed.shape
+    N = qN.shape[0]
+    K = N - n
+    DK = D * K
+    _load_points(H, x, P)
+    gP[:, :] = 0.0
+    for i in range(K):
+        _state_at(P, S, i, z)
+        for j in range(D):
+            Fi[j] = x[DK + j * K + i]
+        f(z, Fi, p, r, dz, dF)
+        for j in range(D):
+            dn = 0.0
+            for s in range(n + 1):
+                dn += S[n, s] * P[i + s, j]
+            g[2 * DK + j * K + i] = dn - r[j]
+            acc = cost_derivative(Fi[j], cm[2])
+            for l in range(D):
+                acc -= x[2 * DK + l * K + i] * dF[l, j]
+            g[DK + j * K + i] = acc
+        # d/dP_k(i+s) of sum_j lam_j c_j(i) = lam_k S[n, s] - sum_{j, m} lam_j dr_j/dz_mk S[m, s]
+        for k in range(D):
+            lam_k = x[2 * DK + k * K + i]
+            for s in range(n + 1):
+                w = lam_k * S[n, s]
+                for m in range(s, n):
+                    Lm = 0.0
+                    for j in range(D):
+                        Lm += x[2 * DK + j * K + i] * dz[j, m, k]
+                    w -= Lm * S[m, s]
+                gP[i + s, k] += w
+    for j in range(D):
+        for i in range(K):
+            e = qN[n + i, j] - P[n + i, j]
+            g[j * K + i] = gP[n + i, j] - cost_derivative(e, cm[0] if i < K - 1 else cm[1])
+
+
+@jit
+def grad_batch(H, X, G):
+    """grad Psi of each row of X (B, nx) into G."""
+    fixed, qN = H[2], H[3]
+    ws = workspace(qN.shape[0], fixed.shape[1], fixed.shape[0])
+    for b in range(X.shape[0]):
+        grad_into(H, ws, X[b], G[b])
+
+
+@jit
+def _cost_qF(cm, qN, n, q_of, F):
+    """C + T + P for the optimised points ``q_of`` (N, D; rows n.. used) and forces F (D K)."""
+    N, D = qN.shape
+    K = N - n
+    total = 0.0
+    for j in range(D):
+        for i in range(K):
+            total += cost_value(qN[n + i, j] - q_of[n + i, j], cm[0] if i < K - 1 else cm[1])
+            total += cost_value(F[j * K + i], cm[2])
+    return total
+
+
+@jit
+def cost_of(H, ws, x):
+    """C + T + P at x (Psi without the Lagrange term)."""
+    fixed, qN, cm = H[2], H[3], H[5]
+    P = ws[0]
+    _load_points(H, x, P)
+    D, n = fixed.shape[1], fixed.shape[0]
+    K = qN.shape[0] - n
+    return _cost_qF(cm, qN, n, P, x[D * K:2 * D * K])
+
+
+@jit
+def cost_batch(H, X, out):
+    fixed, qN = H[2], H[3]
+    ws = workspace(qN.shape[0], fixed.shape[1], fixed.shape[0])
+    for b in range(X.shape[0]):
+        out[b] = cost_of(H, ws, X[b])
+
+
+@jit
+def differences_into(P, S, out):
+    """Forward differences ``Delta^m q(i) / dt^m`` (m = 0..n) of the points P (N, D) at i < K: out (K, n+1, D)."""
+    K, n1, D = out.shape
+    for i in range(K):
+        for m in range(n1):
+            for j in range(D):
+                acc = 0.0
+                for s in range(m + 1):
+                    acc += S[m, s] * P[i + s, j]
+                out[i, m, j] = acc
+
+
+@jit
+def rollout_into(H, ws, F, start):
+    """The points P (ws[0]) on which every constraint holds for the forces F (D K): the model's Euler recursion.
+
+    c(i) = 0 is linear in the newest point P(i+n) (coefficient S[n, n]); the partials at every constraint are
+    kept in ws (DZ, DF) for the adjoint. ``start`` > 0 keeps P[:start + n], DZ[:start], DF[:start] as they are
+    (the points before constraint ``start`` do not depend on F[.., start:]).
+    """
+    f, p, fixed, qN, S = H[0], H[1], H[2], H[3], H[4]
+    P, z, Fi, r, dz, dF, DZ, DF = ws[0], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8]
+    n, D = fixed.shape
+    K = qN.shape[0] - n
+    if start == 0:
+        P[:n, :] = fixed
+    for i in range(start, K):
+        _state_at(P, S, i, z)
+        for j in range(D):
+            Fi[j] = F[j * K + i]
+        f(z, Fi, p, r, dz, dF)
+        DZ[i] = dz
+        DF[i] = dF
+        for j in range(D):
+            acc = r[j]
+            for s in range(n):
+                acc -= S[n, s] * P[i + s, j]
+            P[i + n, j] = acc / S[n, n]
+
+
+@jit
+def multipliers_into(H, ws, lam):
+    """The lambda (D K) that zeroes the q block of grad Psi at the points ws[0] with the partials ws[7]: the
+    adjoint equations, by back-substitution from the last point (lambda(i) enters point i+n with S[n, n])."""
+    fixed, qN, S, cm = H[2], H[3], H[4], H[5]
+    P, DZ, Lz = ws[0], ws[7], ws[9]
+    n, D = fixed.shape
+    K = qN.shape[0] - n
+    for i in range(K - 1, -1, -1):
+        pt = i + n
+        for k in range(D):
+            acc = cost_derivative(qN[pt, k] - P[pt, k], cm[0] if i < K - 1 else cm[1])
+            for s in range(n):  # constraints ii = pt - s > i touch point pt with stencil offset s
+                ii = pt - s
+                if ii < K:
+                    acc -= lam[k * K + ii] * S[n, s]
+                    for m in range(s, n):
+                        acc += Lz[ii, m, k] * S[m, s]
+            lam[k * K + i] = acc / S[n, n]
+        for m in range(n):
+            for k in range(D):
+                acc = 0.0
+                for j in range(D):
+                    acc += lam[j * K + i] * DZ[i, j, m, k]
+                Lz[i, m, k] = acc
+
+
+@jit
+def _pack(H, P, F, x):
+    fixed, qN = H[2], H[3]
+    n, D = fixed.shape
+    K = qN.shape[0] - n
+    for j in range(D):
+        for i in range(K):
+            x[j * K + i] = P[n + i, j]
+    x[D * K:2 * D * K] = F
+
+
+@jit
+def _repartials(H, ws, x):
+    """The partials DZ, DF at the points ws[0] and the forces of x (after the forces moved)."""
+    f, p, fixed, qN, S = H[0], H[1], H[2], H[3], H[4]
+    P, z, Fi, r, dz, dF, DZ, DF = ws[0], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8]
+    n, D = fixed.shape
+    K = qN.shape[0] - n
+    for i in range(K):
+        _state_at(P, S, i, z)
+        for j in range(D):
+            Fi[j] = x[D * K + j * K + i]
+        f(z, Fi, p, r, dz, dF)
+        DZ[i] = dz
+        DF[i] = dF
+
+
+@jit
+def multipliers_at(H, ws, x, lam):
+    """The adjoint lambda (D K) at the points and forces of x (its lambda block is not read)."""
+    _load_points(H, x, ws[0])
+    _repartials(H, ws, x)
+    multipliers_into(H, ws, lam)
+
+
+@jit
+def feasible_into(H, ws, F, x, polish, start):
+    """x on the constraint manifold for F (D K): q = rollout(F), lambda from the adjoint (F is not modified).
+
+    ``polish`` removes the rollout's round-off in c as grad Psi sees it: one Newton step on c = 0 in F alone,
+    ``F(i) += (dr/dF)^-1 c(i)`` (exact for a control-affine model), then the adjoint again at the new F.
+    ``start`` as in :func:`rollout_into` (ws must then hold the rollout of forces equal to F before it).
+    """
+    fixed, qN = H[2], H[3]
+    n, D = fixed.shape
+    K = qN.shape[0] - n
+    DK = D * K
+    rollout_into(H, ws, F, start)
+    _pack(H, ws[0], F, x)
+    multipliers_into(H, ws, x[2 * DK:])
+    if polish:
+        g, c, dlt, DF = ws[10], ws[11], ws[12], ws[8]
+        grad_into(H, ws, x, g)
+        for i in range(K):
+            for j in range(D):
+                c[j] = g[2 * DK + j * K + i]
+            solve_small(DF[i], c, dlt)
+            for j in range(D):
+                x[DK + j * K + i] += dlt[j]
+        _repartials(H, ws, x)
+        multipliers_into(H, ws, x[2 * DK:])
+
+
+@jit
+def reduced_cost(H, ws, F):
+    """``cost(rollout(F), F)``: C + T + P with the constraints eliminated."""
+    fixed, qN, cm = H[2], H[3], H[5]
+    rollout_into(H, ws, F, 0)
+    return _cost_qF(cm, qN, fixed.shape[0], ws[0], F)
+
+
+@jit
+def force_grad_into(H, ws, F, lam, out):
+    """The F block of grad Psi, ``P'(F) - lambda^T dr/dF``, with the partials ws[8] of the last rollout."""
+    fixed, qN, cm = H[2], H[3], H[5]
+    DF = ws[8]
+    n, D = fixed.shape
+    K = qN.shape[0] - n
+    for j in range(D):
+        for i in range(K):
+            acc = cost_derivative(F[j * K + i], cm[2])
+            for l in range(D):
+                acc -= lam[l * K + i] * DF[i, l, j]
+            out[j * K + i] = acc
+
+
+@jit
+def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
+    """Forward-difference Jacobian of grad Psi at x (grad g0 there) into J; ncol perturbation groups.
+
+    Full (ncol = nx, colour the identity) or coloured (variables of one colour perturbed together, entries
+    outside ``pattern`` zero). The step is ``(x + dx) - x`` as represented.
+    """
+    nx = x.size
+    xp = np.empty(nx)
+    gp = np.empty(nx)
+    J[:, :] = 0.0
+    for c in range(ncol):
+        xp[:] = x
+        for mm in range(nx):
+            if colour[mm] == c:
+                xp[mm] = x[mm] + dx
+        grad_into(H, ws, xp, gp)
+        for mm in range(nx):
+            if colour[mm] == c:
+                h = (x[mm] + dx) - x[mm]
+                for rr in range(nx):
+                    if pattern[rr, mm]:
+                        J[rr, mm] = (gp[rr] - g0[rr]) / h
