@@ -1,4 +1,4 @@
-"""The receding-horizon loop (DESIGN.md section 5): horizons solved, their trajectories tracked, a Result.
+"""The receding-horizon loop (docs/DESIGN.md, section 1): horizons solved, their trajectories tracked, a Result.
 
 Horizon h starts at the plant's state at t_h. After optimising it, the plant (the exact model, explicit
 Euler) runs K = N - n steps under the tracking controller, which tracks points 1..K+n of the horizon's

@@ -8,7 +8,7 @@ point ``x* = F(x*)``::
 Sign convention. The paper prints ``+`` in front of the correction with positive A. Linearised around
 the solution, a response of positive slope f' gives ``u - u* -> (1 + A F'(x*) f') (u - u*)``, which
 diverges for any positive A. fpirhc keeps the paper's positive A values and puts the minus in the
-formula (DESIGN.md section 3); ``sign=+1`` restores the printed form for experiments.
+formula (docs/DESIGN.md, section 2); ``sign=+1`` restores the printed form for experiments.
 
 Two scalar functions are used: ``atanh(tanh(x + D) / 2)`` for the horizon optimisation
 (A = 1e-3, D = 0.3) and the linear ``x / 2 + D`` for adaptive tracking (A = 1, D = 0.3).

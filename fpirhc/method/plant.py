@@ -209,7 +209,7 @@ class VanDerPolParams:
     k: tuple[float, ...] = (10.0, 15.0)
     """Spring constants [N/m]."""
     L0: tuple[float, ...] = (-5.0, 3.0)
-    """Zero-force positions [m]. L10 = -5: the minus sign was lost in the text extraction (DESIGN.md 1)."""
+    """Zero-force positions [m]. L10 = -5: the minus sign was lost in the text extraction (docs/DESIGN.md, section 2)."""
     b: tuple[float, ...] = (1.2, 1.3)
     """Viscous damping / excitation coefficients [N s/m]."""
     a: tuple[float, ...] = (0.4, 0.5)
@@ -219,7 +219,7 @@ class VanDerPolParams:
     k12: float = 16.0
     """Nonlinear coupling stiffness [N m^-sigma]; 0 decouples the oscillators."""
     L12: float = 8.0
-    """Relaxed coupling length [m]; not in Table 1, L20 - L10 = 8 by default (DESIGN.md 1)."""
+    """Relaxed coupling length [m]; not in Table 1, L20 - L10 = 8 by default (docs/DESIGN.md, section 2)."""
 
     def __post_init__(self):
         n = len(self.m)

@@ -1,4 +1,4 @@
-"""The paper's scenarios (DESIGN.md section 6) as named presets of :class:`SimulationConfig`.
+"""The paper's scenarios (docs/DESIGN.md; REPRODUCTION.md) as named presets of :class:`SimulationConfig`.
 
 | scenario | k12 | models | costs | iterations | track | adaptive |
 |---|---|---|---|---|---|---|
