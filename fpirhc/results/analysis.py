@@ -268,7 +268,7 @@ def run_config(row: Mapping) -> SimulationConfig:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# the paper's claims (docs/DESIGN.md; REPRODUCTION.md), from the runs table only
+# the paper's claims (DESIGN.md section 6), from the runs table only
 # ---------------------------------------------------------------------------------------------------------
 
 DELAY_MIN_S = 0.005
