@@ -43,7 +43,7 @@ class PlantConfig:
     k: List[float] = field(default_factory=lambda: [10.0, 15.0])
     """Spring constants [N/m]."""
     L0: List[float] = field(default_factory=lambda: [-5.0, 3.0])
-    """Zero-force positions [m] (L10 = -5, see docs/DESIGN.md, section 2)."""
+    """Zero-force positions [m] (L10 = -5, see DESIGN.md 1)."""
     b: List[float] = field(default_factory=lambda: [1.2, 1.3])
     """Damping / excitation coefficients [N s/m]."""
     a: List[float] = field(default_factory=lambda: [0.4, 0.5])
