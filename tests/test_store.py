@@ -46,9 +46,14 @@ def test_run_id_is_a_hash_of_the_resolved_config_only():
     assert len(st.run_id(a)) == 16 and int(st.run_id(a), 16) >= 0
     assert st.run_id(a) != st.run_id(apply_overrides(a, {"cost.alpha_c": 6}))
     assert st.run_id(SCENARIOS["fig9"]) == st.run_id(scenario_config("fig9", horizon=6))  # default horizon
-    # independent reference: sha256 of the sorted JSON of the flat config
+    # independent reference: sha256 of the sorted JSON of the flat config, without the keys added later that
+    # hold the value of the earlier behaviour (LATER_KEYS)
     import hashlib
-    ref = hashlib.sha256(json.dumps(flatten(a), sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+    from fpirhc.runs.config import LATER_KEYS
+    flat = {k: v for k, v in flatten(a).items() if not (k in LATER_KEYS and v == LATER_KEYS[k])}
+    assert set(flatten(a)) - set(flat) == set(LATER_KEYS)
+    ref = hashlib.sha256(json.dumps(flat, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
     assert st.run_id(a) == ref
     # stable across processes (no hash randomisation, no time or path)
     code = "import fpirhc.runs.store as s, fpirhc.runs.scenarios as c; print(s.run_id(c.scenario_config('fig9', horizon=10, **{'optimizer.iterations': 5})))"

@@ -18,7 +18,7 @@ from .costs import HorizonCosts
 from ._compile import as_c
 from .horizon import HorizonProblem
 from .optimizer import HorizonOptimizer, OptimizerSettings
-from .plant import free_motion
+from .plant import free_motion, open_loop
 from .result import Result, Status
 from .tracking import AdaptiveTracker, TrackingSettings
 
@@ -52,12 +52,19 @@ class ClosedLoop:
     optimizer : OptimizerSettings
     tracking : TrackingSettings
     horizon : int, grid points N per horizon.
-    dt : float, time step.
+    dt : float, time step of the plant, the tracker and the nominal.
     bound : float, |q| or |q'| beyond this stops the run as ``diverged``.
+    horizon_dt : float, spacing of the horizon's grid, a whole multiple r of dt (None or 0: dt, the paper's).
+    replan_every : int, plant steps between horizons (None or 0: the horizon's span K r, the paper's pattern).
+
+    On a coarse grid (r > 1) the constraints, costs and nominal live on the horizon's grid; the trajectory
+    tracked at plant steps is the model's rollout at dt under the horizon's forces, each held for r plant
+    steps (zero-order hold), and ``tracking.mode=direct`` applies those held forces to the plant.
     """
 
     def __init__(self, exact, model, costs: HorizonCosts, optimizer: OptimizerSettings, tracking: TrackingSettings,
-                 horizon: int = 6, dt: float = 1e-3, bound: float = 1e3):
+                 horizon: int = 6, dt: float = 1e-3, bound: float = 1e3, horizon_dt: Optional[float] = None,
+                 replan_every: Optional[int] = None):
         if exact.order != model.order or exact.dof != model.dof:
             raise ValueError("exact plant and model must have the same order and DoF")
         if horizon < model.order + 2:
@@ -66,45 +73,64 @@ class ClosedLoop:
         self.optimizer = HorizonOptimizer(optimizer)
         self.tracking = tracking
         self.N, self.dt, self.bound = int(horizon), float(dt), float(bound)
+        ratio = 1.0 if not horizon_dt else float(horizon_dt) / self.dt
+        self.ratio = int(round(ratio))
+        if self.ratio < 1 or abs(ratio - self.ratio) > 1e-9 * ratio:
+            raise ValueError(f"horizon_dt={horizon_dt} is not a whole multiple of dt={dt}")
+        self.span = (self.N - model.order) * self.ratio
+        """Plant steps one horizon covers: K horizon steps of r plant steps."""
+        self.replan_every = int(replan_every) if replan_every else self.span
+        if not 1 <= self.replan_every <= self.span:
+            raise ValueError(f"replan_every={replan_every} outside 1..{self.span} (the horizon's span in plant steps)")
+        if self.ratio > 1 and tracking.target == "optimized":
+            raise ValueError("tracking.target=optimized needs horizon_dt = dt: qOpt lives on the horizon's grid")
+        if tracking.mode == "direct" and tracking.target == "nominal":
+            raise ValueError("tracking.mode=direct applies the optimised forces: needs an optimised target")
+
+    def nominal_steps(self, T: float) -> int:
+        """How many nominal states :meth:`run` needs for ``T`` seconds."""
+        n_h = int(round(T / self.dt)) // self.replan_every
+        return (n_h - 1) * self.replan_every + max((self.N - 1) * self.ratio + 1, self.span + self.model.order) + 1
 
     def run(self, T: float, nominal: np.ndarray, z0=None, progress: Optional[ProgressFn] = None,
             config=None) -> Result:
-        """Simulate ``T`` seconds tracking ``nominal`` (states (S, n, D), S >= T/dt + N)."""
+        """Simulate ``T`` seconds tracking ``nominal`` (states (S, n, D) at dt, S >= :meth:`nominal_steps`)."""
         t_wall = time.perf_counter()
-        n, D, N, dt = self.model.order, self.model.dof, self.N, self.dt
-        K = N - n
-        n_h = int(round(T / dt)) // K
-        if nominal.shape[0] < n_h * K + N:
-            raise ValueError(f"nominal has {nominal.shape[0]} points; needs {n_h * K + N}")
-        qN = nominal[:, 0, :]
+        n, D, N, dt, r = self.model.order, self.model.dof, self.N, self.dt, self.ratio
+        K, step = N - n, self.replan_every
+        n_h = int(round(T / dt)) // step
+        if nominal.shape[0] < self.nominal_steps(T):
+            raise ValueError(f"nominal has {nominal.shape[0]} points; needs {self.nominal_steps(T)}")
+        qN = as_c(nominal[:, 0, :])
         z = as_c(np.array(nominal[0] if z0 is None else z0, float))  # advanced in place by the tracker
-        S = n_h * K
+        S = n_h * step
         rec = {k: np.full((S, D), np.nan) for k in
                ("r", "r_des", "r_def", "r_est", "q_track", "q_opt", "q_est", "F", "F_opt", "lam")}
         Zrec = np.full((S, n, D), np.nan)
         hrows = []
         tracker = AdaptiveTracker(self.model, dt, self.tracking)
-        target = self.tracking.target
+        target, direct = self.tracking.target, self.tracking.mode == "direct"
+        held = np.arange(step) // r  # the horizon step each plant step of a horizon falls in
         status, message, k = Status.OK, "", 0
         nan_DK = np.full((D, K), np.nan)
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             for h in range(n_h):
-                k0 = h * K
-                hp = HorizonProblem(self.model, z, qN[k0:k0 + N], dt, self.costs)
+                k0 = h * step
+                hp = HorizonProblem(self.model, z, qN[k0:k0 + (N - 1) * r + 1:r], dt * r, self.costs)
+                # the same start on the plant's grid: where the trajectory tracked at plant steps lives
+                fine = hp if r == 1 else HorizonProblem(self.model, z, qN[k0:k0 + self.span + n], dt, self.costs)
+                sol = None
                 if target == "nominal":
-                    x = hp.initial_guess()
-                    sol = None
-                    track = qN[k0:k0 + N]
+                    track = qN[k0:k0 + self.span + n]
                     F_opt = lam = nan_DK
+                    q_opt = q_est = np.full((N, D), np.nan)
                 else:
                     sol = self.optimizer.solve(hp)
-                    x = sol.x
-                    _, F_opt, lam = hp.split(x)
-                    q_opt, q_est = hp.points(x), hp.estimate(F_opt)
+                    _, F_opt, lam = hp.split(sol.x)
+                    q_opt = hp.points(sol.x)
+                    q_est = fine.estimate(np.repeat(F_opt, r, axis=1))  # zero-order hold at dt
                     track = q_opt if target == "optimized" else q_est
-                if sol is None:
-                    q_opt = q_est = np.full((N, D), np.nan)
-                diffs = hp.differences(track)  # (K, n+1, D)
+                diffs = fine.differences(track)[:step]  # (step, n+1, D) at dt
                 hrows.append(dict(
                     horizon=h, t=k0 * dt,
                     grad_before=sol.grad_before if sol else np.nan, grad_after=sol.grad_after if sol else np.nan,
@@ -114,14 +140,19 @@ class ClosedLoop:
                     F_opt=np.asarray(F_opt, float).ravel().copy(), lambda_opt=np.asarray(lam, float).ravel().copy(),
                     eigenvalues=(sol.eigenvalues.copy() if sol is not None and sol.eigenvalues is not None
                                  else np.zeros(0))))
-                # what the horizon fixes for its K steps, recorded in bulk (rows past a divergence are cut below)
-                rows = slice(k0, k0 + K)
-                rec["r_est"][rows], rec["q_track"][rows] = diffs[:, n], track[:K]
-                rec["q_opt"][rows], rec["q_est"][rows] = q_opt[:K], q_est[:K]
-                rec["F_opt"][rows], rec["lam"][rows] = F_opt.T, lam.T
-                r_rec, rdes_rec, rdef_rec, F_rec = rec["r"], rec["r_des"], rec["r_def"], rec["F"]
-                done, diverged = tracker.run(self.exact, z, diffs, k0, self.bound, Zrec[rows], r_rec[rows],
-                                             rdes_rec[rows], rdef_rec[rows], F_rec[rows])
+                # what the horizon fixes for its steps, recorded in bulk (rows past a divergence are cut below)
+                rows = slice(k0, k0 + step)
+                rec["r_est"][rows], rec["q_track"][rows], rec["q_est"][rows] = diffs[:, n], track[:step], q_est[:step]
+                on_grid = held * r == np.arange(step)  # plant steps that are points of the horizon's grid
+                rec["q_opt"][rows][on_grid] = q_opt[held[on_grid]]
+                rec["F_opt"][rows], rec["lam"][rows] = F_opt.T[held], lam.T[held]
+                if direct:  # classical RHC: the optimal forces, held for r plant steps, go to the plant
+                    done, diverged = open_loop(self.exact.function, self.exact.p, z, as_c(F_opt.T[held]), dt,
+                                               self.bound, Zrec[rows], rec["r"][rows], rec["F"][rows])
+                else:
+                    done, diverged = tracker.run(self.exact, z, as_c(diffs), k0, self.bound, Zrec[rows],
+                                                 rec["r"][rows], rec["r_des"][rows], rec["r_def"][rows],
+                                                 rec["F"][rows])
                 k = k0 + done - 1
                 if diverged:
                     status = Status.DIVERGED
@@ -130,7 +161,7 @@ class ClosedLoop:
                 if progress is not None:
                     progress(h + 1, n_h)
         n_rec = (k + 1) if S else 0
-        steps = _step_table(np.arange(n_rec) * dt, np.arange(n_rec) // K, Zrec[:n_rec],
+        steps = _step_table(np.arange(n_rec) * dt, np.arange(n_rec) // step, Zrec[:n_rec],
                             {"qN": qN[:n_rec], **{key: arr[:n_rec] for key, arr in rec.items()}})
         return Result(steps, pd.DataFrame(hrows, columns=_HORIZON_COLUMNS), status, message,
                       time.perf_counter() - t_wall, D, dt, config)

@@ -21,7 +21,7 @@ import numpy as np
 from ._compile import Kernel, as_c, ipow, jit, plant_function, solve_small
 
 __all__ = ["Plant", "VanDerPolParams", "VanDerPolChain", "CoupledVanDerPol", "VanDerPol", "ThirdOrderOscillator",
-           "TABLE1_EXACT", "TABLE1_FACTORS", "approximate_params", "euler_step", "free_motion"]
+           "TABLE1_EXACT", "TABLE1_FACTORS", "approximate_params", "euler_step", "free_motion", "open_loop"]
 
 
 # ---- plant functions: the dynamics, written once ---------------------------------------------------------
@@ -128,6 +128,40 @@ def euler_into(z, r, dt):
 
 
 @jit
+def out_of_bound(z, F, bound):
+    """True when |q| or |q'| exceeds ``bound`` or the force is not finite (nan included): a diverged run."""
+    n, D = z.shape
+    big = 0.0
+    fsum = 0.0
+    for j in range(D):
+        for m in range(min(2, n)):
+            big = max(big, abs(z[m, j]))
+        fsum += F[j]
+    return not (big <= bound and np.isfinite(fsum))
+
+
+@jit
+def open_loop_into(f, p, z, Fseq, dt, bound, Zrec, Rrec, Frec):
+    """The plant under the given forces Fseq (S, D), from z (advanced in place), recording state, response
+    and force per step. Returns (steps made, diverged) like the tracker's loop."""
+    n, D = z.shape
+    r = np.empty(D)
+    F = np.empty(D)
+    dz = np.empty((D, n, D))
+    dF = np.empty((D, D))
+    for s in range(Fseq.shape[0]):
+        F[:] = Fseq[s]
+        f(z, F, p, r, dz, dF)
+        Zrec[s] = z
+        Rrec[s] = r
+        Frec[s] = F
+        euler_into(z, r, dt)
+        if out_of_bound(z, F, bound):
+            return s + 1, True
+    return Fseq.shape[0], False
+
+
+@jit
 def free_motion_into(f, p, z0, steps, dt, Z, R):
     """Free motion (F = 0) by explicit Euler from z0: states Z (steps+1, n, D), responses R (steps+1, D)."""
     n, D = z0.shape
@@ -146,6 +180,8 @@ def free_motion_into(f, p, z0, steps, dt, Z, R):
 
 _evaluate, _force, _force_ws = Kernel(evaluate), Kernel(force_into), Kernel(force_workspace)
 _free_motion = Kernel(free_motion_into)
+open_loop = Kernel(open_loop_into)
+"""Compiled :func:`open_loop_into` as the closed loop calls it (direct mode)."""
 
 
 class Plant:

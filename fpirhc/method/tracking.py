@@ -14,9 +14,13 @@ import numpy as np
 from ._compile import Kernel, as_c, jit, norm
 from .deformation import Deformation, step_scale
 from .kinematics import INTEGRAL_FROM, desired_into, pd_gains, pid_gains
-from .plant import Plant, euler_into, force_into, force_workspace
+from .plant import Plant, euler_into, force_into, force_workspace, out_of_bound
 
-__all__ = ["TRACK_TARGETS", "TrackingSettings", "AdaptiveTracker", "control_into", "track_steps"]
+__all__ = ["TRACK_MODES", "TRACK_TARGETS", "TrackingSettings", "AdaptiveTracker", "control_into", "track_steps"]
+
+TRACK_MODES = ("track", "direct")
+"""How the plant gets its force: 'track' (the paper: the tracking controller follows the horizon's trajectory)
+or 'direct' (classical receding horizon control: the horizon's optimal forces F_opt are applied as they are)."""
 
 TRACK_TARGETS = ("estimated", "optimized", "nominal")
 """What the controller tracks in each horizon: qRealEst (paper Figs. 5, 9), qOpt (Fig. 4), or qN."""
@@ -42,10 +46,16 @@ class TrackingSettings:
     """Time of the PD -> PID switch [s]; 0 = PID from the start. The paper says only 'later'."""
     integral_from: str = "switch"
     """PID integral starts at the 'switch' or at the 'start' of control."""
+    mode: str = "track"
+    """'track': the tracking controller follows the horizon's trajectory (the paper's adaptive scheme); 'direct':
+    the horizon's optimal forces are applied to the plant with no tracking controller (classical RHC, the scheme
+    the paper's adaptive tracking replaces; on a coarse horizon grid each force is held for horizon_dt)."""
 
     def __post_init__(self):
         if self.target not in TRACK_TARGETS:
             raise ValueError(f"tracking.target={self.target!r} unknown; allowed: {', '.join(TRACK_TARGETS)}")
+        if self.mode not in TRACK_MODES:
+            raise ValueError(f"tracking.mode={self.mode!r} unknown; allowed: {', '.join(TRACK_MODES)}")
         if self.integral_from not in INTEGRAL_FROM:
             raise ValueError(f"tracking.integral_from={self.integral_from!r} unknown; allowed: {', '.join(INTEGRAL_FROM)}")
         if not self.Lambda > 0:
@@ -110,13 +120,7 @@ def track_steps(mf, mp, xf, xp, tc, pd, pid, z, diffs, k0, state, bound, Zrec, R
         r_prev[:] = r
         flags[0] = 1.0
         euler_into(z, r, dt)
-        big = 0.0
-        fsum = 0.0
-        for j in range(D):
-            for m in range(min(2, n)):
-                big = max(big, abs(z[m, j]))
-            fsum += F[j]
-        if not (big <= bound and np.isfinite(fsum)):
+        if out_of_bound(z, F, bound):
             return s + 1, True
     return K, False
 

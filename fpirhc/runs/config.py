@@ -18,7 +18,7 @@ from ..method.optimizer import OptimizerSettings
 from ..method.tracking import TrackingSettings
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig",
-           "SimulationConfig", "PLANTS", "CONTROLLERS", "validate", "apply_overrides", "to_dict",
+           "SimulationConfig", "PLANTS", "CONTROLLERS", "LATER_KEYS", "validate", "apply_overrides", "to_dict",
            "from_dict", "flatten"]
 
 PLANTS = ("coupled_vdp", "vdp_chain", "vdp")
@@ -26,6 +26,11 @@ PLANTS = ("coupled_vdp", "vdp_chain", "vdp")
 
 CONTROLLERS = ("rhc", "none")
 """'rhc': the FPI-based adaptive RHC; 'none': free motion (paper Figs. 2-3)."""
+
+
+LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track"}
+"""Keys added to the schema after results were stored, with the value that gives the earlier behaviour: a
+run id leaves such a key out while it has that value, so the results stored before keep their ids."""
 
 
 class ConfigError(ValueError):
@@ -109,6 +114,12 @@ class SimulationConfig:
     """rhc | none (free motion)."""
     horizon: int = 6
     """Grid points per horizon N (>= order + 2, i.e. >= 4)."""
+    horizon_dt: float = 0.0
+    """Spacing of the horizon's grid [s]: a whole multiple of dt; 0 = dt (the paper's grid: the horizon spans
+    (N - 1) dt = 5 ms at N = 6). The plant and the tracker keep running at dt."""
+    replan_every: int = 0
+    """Plant steps between two horizons; 0 = the horizon's span K horizon_dt / dt (the paper's pattern: the
+    last points of a horizon are the first of the next). At least 1, at most the span."""
     dt: float = 1e-3
     """Time step [s] of the grid, the plant and the nominal."""
     T: float = 6.0
@@ -262,9 +273,27 @@ def validate(config: SimulationConfig) -> SimulationConfig:
         _check(getattr(k, key) >= 1, f"cost.{key}={getattr(k, key)!r} must be >= 1")
     _check(k.B_u >= 0, f"cost.B_u={k.B_u!r} must be >= 0")
     _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
+    _check_grid(c)
     # optimizer and tracking values are checked when their settings objects are constructed
     if c.optimizer.rule == "ipopt":
         from ..method import _ipopt
 
         _check(_ipopt.available(), "optimizer.rule=ipopt needs casadi: pip install 'fpirhc[bench]'")
     return config
+
+
+def _check_grid(c: SimulationConfig) -> None:
+    """horizon_dt a whole multiple of dt, replan_every within the horizon's span, the modes that need them."""
+    _check(c.horizon_dt >= 0 and c.horizon_dt < float("inf"), f"horizon_dt={c.horizon_dt!r} must be >= 0 (0 = dt)")
+    ratio = c.horizon_dt / c.dt if c.horizon_dt else 1.0
+    _check(round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
+           f"horizon_dt={c.horizon_dt!r} must be a whole multiple of dt={c.dt!r} (or 0 = dt)")
+    span = (c.horizon - 2) * int(round(ratio))  # K horizon steps of r plant steps (every plant here: order 2)
+    _check(0 <= c.replan_every <= span,
+           f"replan_every={c.replan_every!r} outside 1..{span} (the horizon's span in plant steps; 0 = the span)")
+    _check(c.T >= (c.replan_every or span) * c.dt,
+           f"T={c.T} shorter than one replanning interval ({c.replan_every or span} x dt={c.dt})")
+    _check(round(ratio) == 1 or c.tracking.target != "optimized",
+           "tracking.target=optimized needs horizon_dt = dt (qOpt lives on the horizon's grid); use estimated")
+    _check(c.tracking.mode != "direct" or c.tracking.target != "nominal",
+           "tracking.mode=direct applies the optimised forces; it needs tracking.target=estimated or optimized")

@@ -65,13 +65,14 @@ def simulate_config(cfg: SimulationConfig, progress: Optional[ProgressFn] = None
     n = c.exact.order
     if cfg.controller == "none":
         return free_run(c.exact, cfg.T, cfg.dt, config=cfg)
+    loop = ClosedLoop(c.exact, c.model, c.costs, c.optimizer, c.tracking, cfg.horizon, cfg.dt, cfg.bound,
+                      horizon_dt=cfg.horizon_dt, replan_every=cfg.replan_every)
     # nominal: free motion of the exact model from rest, long enough for the last horizon
-    _, Znom, _ = free_motion(c.exact, cfg.T + (cfg.horizon + 1) * cfg.dt, cfg.dt)
+    _, Znom, _ = free_motion(c.exact, (loop.nominal_steps(cfg.T) + 1) * cfg.dt, cfg.dt)
     z0 = Znom[0].copy()
     z0[0] += np.asarray(cfg.q0_offset[:D], float)
     if n > 1:
         z0[1] += np.asarray(cfg.qd0_offset[:D], float)
-    loop = ClosedLoop(c.exact, c.model, c.costs, c.optimizer, c.tracking, cfg.horizon, cfg.dt, cfg.bound)
     return loop.run(cfg.T, Znom, z0, progress=progress, config=cfg)
 
 

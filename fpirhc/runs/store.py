@@ -68,11 +68,13 @@ def run_id(config) -> str:
     """Stable 16-hex-digit id of a :class:`~fpirhc.runs.config.SimulationConfig` (or of its flat dict).
 
     SHA-256 of the sorted JSON of :func:`fpirhc.runs.config.flatten`: independent of paths, times and the
-    order keys were given in; ``horizon=6`` and ``horizon=6.0`` give the same id (typed config).
+    order keys were given in; ``horizon=6`` and ``horizon=6.0`` give the same id (typed config). A key of
+    :data:`fpirhc.runs.config.LATER_KEYS` is left out while it holds the value that gives the earlier behaviour.
     """
-    from .config import flatten
+    from .config import LATER_KEYS, flatten
 
     flat = config if isinstance(config, dict) else flatten(config)
+    flat = {k: v for k, v in flat.items() if not (k in LATER_KEYS and v == LATER_KEYS[k])}
     text = json.dumps(flat, sort_keys=True, separators=(",", ":"), default=_json_default)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
