@@ -1,0 +1,157 @@
+"""Every numeric config key is checked finite (and in its range) before anything runs: in ``fpirhc.simulate`` /
+``scenario_config`` / ``validate`` (ConfigError, one line naming the key) and in ``python -m fpirhc.sweep``
+(exit 2, one line on stderr, the store untouched).
+
+The keys are walked from the schema itself (``flatten(SimulationConfig())``), so a key added later is covered
+without new test code."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+import fpirhc
+from fpirhc.runs import config as C
+from fpirhc.runs.config import ConfigError, SimulationConfig, flatten
+from fpirhc.runs.scenarios import scenario_config
+
+BAD = (math.nan, math.inf, -math.inf)
+
+
+def _numeric_keys() -> dict:
+    """{dotted key: default value} of every int, float or list-of-float key, read off the defaults."""
+    out = {}
+    for k, v in flatten(SimulationConfig()).items():
+        if isinstance(v, bool) or isinstance(v, str):
+            continue
+        if isinstance(v, (int, float)) or (isinstance(v, list) and all(isinstance(x, (int, float)) for x in v)):
+            out[k] = v
+    return out
+
+
+KEYS = _numeric_keys()
+
+
+def _bad_values(key):
+    """The bad values to try for ``key``: the scalar itself, or a list with one entry replaced."""
+    default = KEYS[key]
+    if isinstance(default, list):
+        vals = []
+        for b in BAD:
+            vals.append([b] + list(default[1:]))
+            vals.append(list(default[:-1]) + [b])
+        return vals
+    return list(BAD)
+
+
+CASES = [(k, v) for k in KEYS for v in _bad_values(k)]
+
+
+def _ids(case):
+    k, v = case
+    return f"{k}={v}"
+
+
+def test_the_walk_covers_the_schema():
+    assert len(KEYS) >= 40  # SimulationConfig, plant, cost, optimizer, tracking
+    for k in ("horizon", "T", "dt", "bound", "q0_offset", "plant.m", "plant.k12", "cost.M", "cost.A_c",
+              "optimizer.iterations", "optimizer.dx", "optimizer.lm_mu", "tracking.Lambda", "tracking.t_switch"):
+        assert k in KEYS, k
+    assert set(C.numeric_keys()) == set(KEYS)  # the checker walks the same keys
+
+
+@pytest.mark.parametrize("case", CASES, ids=[_ids(c) for c in CASES])
+def test_non_finite_value_rejected_by_scenario_config(case):
+    key, value = case
+    with pytest.raises(ConfigError) as e:
+        scenario_config("fig9", **{key: value})
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(key), msg
+    assert "finite" in msg or "integer" in msg, msg
+
+
+@pytest.mark.parametrize("key", list(KEYS))
+def test_non_finite_value_rejected_by_simulate(key):
+    for value in _bad_values(key):
+        extra = {} if key == "T" else {"T": 0.01}
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            fpirhc.simulate("fig9", **{**extra, key: value})
+
+
+@pytest.mark.parametrize("key", list(KEYS))
+def test_non_finite_value_in_a_built_config_rejected_by_validate(key):
+    """A config built directly (not through apply_overrides) is checked by validate / simulate_config."""
+    group, _, name = key.rpartition(".")
+    for value in _bad_values(key):
+        cfg = SimulationConfig()
+        try:
+            if group:
+                sub = dataclasses.replace(getattr(cfg, group), **{name: value})
+                cfg = dataclasses.replace(cfg, **{group: sub})
+            else:
+                cfg = dataclasses.replace(cfg, **{name: value})
+        except ValueError:  # the settings class itself refused it (its own range check): also before launch
+            continue
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            C.validate(cfg)
+        with pytest.raises(ConfigError):
+            fpirhc.simulate_config(cfg)
+
+
+@pytest.mark.parametrize("key, value", [("cost.M", math.inf), ("T", math.inf), ("tracking.Lambda", math.inf),
+                                        ("cost.A_c", math.inf), ("plant.k12", math.nan), ("optimizer.D", -math.inf)])
+def test_the_reported_cases_fail_before_running(key, value):
+    """Issue 13: these ran (or failed at run time, or were recorded as diverged / ok)."""
+    with pytest.raises(ConfigError, match=r"must be a finite number"):
+        fpirhc.simulate("fig9", **{key: value})
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("plant.sigma", 0.5, "plant.sigma"), ("plant.factor_sigma", 0.5, "plant.factor_sigma"),
+    ("plant.factor_m", [-0.5, 1.2], "plant.factor_m"), ("optimizer.lm_mu", -1.0, "optimizer.lm_mu"),
+])
+def test_ranges_the_method_would_reject_at_run_time(key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        scenario_config("fig9", **{key: value})
+
+
+def test_ranges_leave_valid_values_alone():
+    assert scenario_config("fig9", **{"plant.sigma": 0.5, "plant.k12": 0.0}).plant.sigma == 0.5  # uncoupled
+    assert scenario_config("fig9", **{"plant.factor_m": [-0.5, 1.2], "plant.model_error": False}).plant.model_error is False
+    assert scenario_config("fig9", **{"optimizer.lm_mu": 0.0}).optimizer.lm_mu == 0.0
+
+
+# ------------------------------------------------------------------ the sweep: exit 2, one line, store untouched
+
+SWEEP_SAMPLE = [("cost.M", "inf"), ("T", "inf"), ("tracking.Lambda", "inf"), ("cost.A_c", "inf"), ("dt", "-inf"),
+                ("optimizer.dx", "nan"), ("horizon", "inf"), ("plant.m", "[1.0,inf]"), ("q0_offset", "[nan,0]")]
+
+
+@pytest.mark.parametrize("key, value", SWEEP_SAMPLE)
+def test_sweep_rejects_non_finite_values(tmp_path, capsys, key, value):
+    from fpirhc.runs import sweep
+
+    store = tmp_path / "store"
+    arg = f"+{key}={value}" if key == "horizon" else f"{key}={value}"
+    code = sweep.main([arg, f"store={store}"])
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0], err
+    assert "job(s)" not in out  # no job was announced, none started
+    assert not store.exists()
+
+
+@pytest.mark.slow
+def test_sweep_cli_rejects_inf_in_a_subprocess(tmp_path):
+    store = tmp_path / "store"
+    proc = subprocess.run([sys.executable, "-m", "fpirhc.sweep", "cost.M=inf", f"store={store}"],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"},
+                          cwd=tmp_path)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and "cost.M=inf" in proc.stderr, proc.stderr
+    assert not store.exists() and not (tmp_path / "multirun").exists()
