@@ -3,7 +3,9 @@
 ``SimulationConfig`` is the whole run; its groups ``plant``, ``cost``, ``optimizer`` and ``tracking``
 mirror the ``conf/`` folders. :func:`validate` checks a config and raises :class:`ConfigError` with a
 one-line message naming the key and what is allowed; :func:`apply_overrides` applies
-``{"optimizer.iterations": 5}``-style overrides and rejects unknown keys.
+``{"optimizer.iterations": 5}``-style overrides and rejects unknown keys. Every numeric key (int, float or
+list of floats; :func:`numeric_keys`) must be finite: both functions reject nan, inf and -inf by the field's
+type, before the settings classes are constructed, so a key added later is checked without new code.
 
 This module knows nothing of Hydra: :mod:`fpirhc.runs.hydra` registers these classes as its schema.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from dataclasses import dataclass, field
 from typing import List
 
@@ -19,7 +22,7 @@ from ..method.tracking import TrackingSettings
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig",
            "SimulationConfig", "PLANTS", "CONTROLLERS", "validate", "apply_overrides", "to_dict",
-           "from_dict", "flatten"]
+           "from_dict", "flatten", "numeric_keys"]
 
 PLANTS = ("coupled_vdp", "vdp_chain", "vdp")
 """'coupled_vdp': the paper's 2-DoF plant; 'vdp_chain': len(m) oscillators in a chain; 'vdp': one oscillator."""
@@ -139,9 +142,42 @@ def _unknown(key: str, allowed) -> ConfigError:
     return ConfigError(f"unknown config key {key!r}{hint}; allowed: {', '.join(allowed)}")
 
 
+def _kind(f: dataclasses.Field) -> str:
+    """The declared type of field ``f`` as a name: bool, int, float, str, List[float], ..."""
+    return f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+
+
+_NUMERIC_KINDS = ("int", "float", "List[float]")
+
+
+def numeric_keys() -> dict:
+    """Every numeric key of :class:`SimulationConfig` and its groups (dotted name -> int, float or List[float])."""
+    out = {k: _kind(f) for k, f in _fields(SimulationConfig).items()
+           if k not in _GROUPS and _kind(f) in _NUMERIC_KINDS}
+    for g, cls in _GROUPS.items():
+        out.update({f"{g}.{k}": _kind(f) for k, f in _fields(cls).items() if _kind(f) in _NUMERIC_KINDS})
+    return out
+
+
+def _check_finite(key: str, value, kind: str) -> None:
+    """Raise :class:`ConfigError` if a numeric value (or an entry of a numeric list) is nan or +-inf."""
+    if kind.startswith("List"):
+        try:
+            items = list(value)
+        except TypeError:
+            return  # not a list: the type check reports it
+        for i, v in enumerate(items):
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isfinite(v):
+                raise ConfigError(f"{key}={items!r} must hold finite numbers (entry {i} is {v!r})")
+    elif kind in ("int", "float"):
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and not math.isfinite(value):
+            raise ConfigError(f"{key}={value!r} must be a finite number")
+
+
 def _coerce(key: str, value, f: dataclasses.Field):
-    """Check and convert one value to the declared type of field ``f``."""
-    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    """Check and convert one value to the declared type of field ``f`` (numbers must be finite)."""
+    t = _kind(f)
+    _check_finite(key, value, t)
     if t == "bool":
         if isinstance(value, bool):
             return value
@@ -199,6 +235,13 @@ def apply_overrides(config: SimulationConfig, overrides: dict) -> SimulationConf
             if key not in top or key in _GROUPS:
                 raise _unknown(key, [k for k in top if k not in _GROUPS] + [f"{g}.<key>" for g in _GROUPS])
             values[key] = _coerce(key, v, top[key])
+    # every numeric value, also those the overrides did not touch, is finite before any class is built
+    for k, f in top.items():
+        if k not in _GROUPS:
+            _check_finite(k, values[k], _kind(f))
+    for g, cls in _GROUPS.items():
+        for k, f in _fields(cls).items():
+            _check_finite(f"{g}.{k}", groups[g][k], _kind(f))
     built = {}
     for g, cls in _GROUPS.items():
         try:
@@ -240,6 +283,9 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     The scenario name is checked by :func:`fpirhc.runs.scenarios.validate`, which knows the presets.
     """
     c, p = config, config.plant
+    for key, kind in numeric_keys().items():  # nan / inf / -inf anywhere, whatever its range below
+        g, _, name = key.rpartition(".")
+        _check_finite(key, getattr(getattr(c, g) if g else c, name), kind)
     _check(c.controller in CONTROLLERS, f"controller={c.controller!r} unknown; allowed: {', '.join(CONTROLLERS)}")
     _check(p.name in PLANTS, f"plant.name={p.name!r} unknown; allowed: {', '.join(PLANTS)}")
     dof = 1 if p.name == "vdp" else len(p.m)
@@ -252,6 +298,15 @@ def validate(config: SimulationConfig) -> SimulationConfig:
         v = getattr(p, name)
         _check(len(v) >= dof, f"plant.{name} has {len(v)} entries; allowed: {dof} (one per oscillator)")
     _check(all(m > 0 for m in p.m[:dof]), f"plant.m={p.m} must be positive")
+    coupled = dof > 1 and p.k12 != 0
+    _check(not coupled or p.sigma >= 1,
+           f"plant.sigma={p.sigma!r} must be >= 1 (the coupling's derivative) when k12 != 0")
+    if p.model_error:  # the approximate model: exact times the factors, checked like the exact one
+        _check(all(f > 0 for f in p.factor_m[:dof]),
+               f"plant.factor_m={p.factor_m} must be positive (the approximate masses)")
+        _check(not (coupled and p.factor_k12 != 0) or p.sigma * p.factor_sigma >= 1,
+               f"plant.factor_sigma={p.factor_sigma!r} gives an approximate sigma {p.sigma * p.factor_sigma:g} < 1 "
+               f"(must be >= 1 when k12 != 0)")
     _check(p.name != "coupled_vdp" or len(p.m) == 2, f"plant.m has {len(p.m)} entries; coupled_vdp needs 2 (use vdp_chain)")
     for key in ("q0_offset", "qd0_offset"):
         _check(len(getattr(c, key)) >= dof, f"{key} has {len(getattr(c, key))} entries; allowed: {dof}")
@@ -262,6 +317,7 @@ def validate(config: SimulationConfig) -> SimulationConfig:
         _check(getattr(k, key) >= 1, f"cost.{key}={getattr(k, key)!r} must be >= 1")
     _check(k.B_u >= 0, f"cost.B_u={k.B_u!r} must be >= 0")
     _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
+    _check(c.optimizer.lm_mu >= 0, f"optimizer.lm_mu={c.optimizer.lm_mu!r} must be >= 0")
     # optimizer and tracking values are checked when their settings objects are constructed
     if c.optimizer.rule == "ipopt":
         from ..method import _ipopt
