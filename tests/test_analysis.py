@@ -108,7 +108,9 @@ def test_summary_table_groups_and_means():
         rows.append(preset_row("fig9", f"r{i}", status=st, rms_error=err, horizon=h,
                                **{"optimizer.iterations": it, "optimizer.rule": rule}))
     runs = pd.DataFrame(rows)
-    t = A.summary_table(runs, by=["horizon", "optimizer.iterations", "optimizer.rule"], metrics=["rms_error"])
+    # diverged runs are left out of the metrics unless asked for (issue 13): asked for here
+    t = A.summary_table(runs, by=["horizon", "optimizer.iterations", "optimizer.rule"], metrics=["rms_error"],
+                        include=("ok", "diverged"))
     assert list(t.columns[:3]) == ["horizon", "optimizer.iterations", "optimizer.rule"]
     assert len(t) == 3
     g = t.set_index(["horizon", "optimizer.iterations", "optimizer.rule"])
@@ -117,7 +119,9 @@ def test_summary_table_groups_and_means():
     assert g.loc[(6, 5, "lm"), "rms_error"] == pytest.approx(0.5)
     assert g.loc[(10, 21, "transpose"), "n_diverged"] == 1 and g.loc[(10, 21, "transpose"), "n_failed"] == 1
     assert g.loc[(10, 21, "transpose"), "rms_error"] == pytest.approx(7.0)  # the failed run has no metric
-    t_max = A.summary_table(runs, by=["horizon"], metrics=["rms_error"], agg="max")
+    # runs of different iterations / rules are split unless pooled explicitly (issue 13): pooled here
+    t_max = A.summary_table(runs, by=["horizon"], metrics=["rms_error"], agg="max",
+                            pool=("optimizer.iterations", "optimizer.rule"))
     assert t_max.set_index("horizon").loc[6, "rms_error"] == pytest.approx(3.0)
     with pytest.raises(KeyError, match="optimizer.iteration"):
         A.summary_table(runs, by=["optimizer.iteration"])
@@ -320,12 +324,13 @@ def test_summary_cli_prints_grouped_table(small_store):
     path, made = small_store
     env = {**os.environ, "MPLBACKEND": "Agg"}
     out = subprocess.run([sys.executable, "-m", "fpirhc.analysis", "summary", "--store", str(path),
-                          "--by", "horizon,optimizer.iterations", "--metrics", "rms_error", "--format", "csv"],
+                          "--by", "horizon,optimizer.iterations", "--metrics", "rms_error", "--format", "csv",
+                          "--pool", "all"],  # fig9 and free_coupled share a group: averaged only when asked
                          capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0, out.stderr
     t = pd.read_csv(__import__("io").StringIO(out.stdout))
     assert list(t.columns) == ["horizon", "optimizer.iterations", "n_runs", "n_ok", "n_diverged", "n_failed",
-                               "rms_error"]
+                               "n_unreadable", "rms_error"]
     expect = {}
     for res in made.values():
         c = res.config

@@ -5,9 +5,10 @@ the same); the code lives in one module per topic:
 
 - :mod:`fpirhc.results.load`: :class:`Frames`, :func:`load` (a store -> frames), :func:`from_results`
   (``Result`` objects -> the same frames, no store needed), :func:`tidy_steps` (per-DoF columns -> long
-  format), :func:`select_run` (the run of a scenario preset), :func:`run_config`;
-- :mod:`fpirhc.results.summary`: :func:`summary_table` (grouped metrics), :func:`format_markdown` and the
-  ``summary`` command (:func:`main`);
+  format), :func:`select_run` (the run of a scenario preset), :func:`run_config`, :func:`check_files`
+  (marks the runs whose stored files cannot be read);
+- :mod:`fpirhc.results.summary`: :func:`summary_table` (grouped metrics; unlike runs are never averaged
+  together), :func:`format_markdown` and the ``summary`` command (:func:`main`);
 - :mod:`fpirhc.results.claims`: :func:`evaluate_claims` (the paper's qualitative claims from the runs
   table), :func:`claims_markdown` and their thresholds;
 - :mod:`fpirhc.results.figures`: one ``plot_fig*`` helper per paper figure (2-10) and :func:`plot_figure`,
@@ -31,8 +32,10 @@ from .claims import (ADAPTIVE_GAIN_MIN, CLAIM_SCENARIOS, CONTRADICTED, DELAY_MIN
                      TAMING_REL_TOL, _num, claims_markdown, evaluate_claims)
 from .figures import (FIGURES, PAPER_EIGENVALUES, _eig_matrix, _footer, _plt, plot_fig2, plot_fig3, plot_fig4,
                       plot_fig5, plot_fig6, plot_fig7, plot_fig8, plot_fig9, plot_fig10, plot_figure)
-from .load import Frames, config_columns, from_results, load, run_config, runs_row, select_run, tidy_steps
-from .summary import DEFAULT_METRICS, _fmt, format_markdown, main, summary_table
+from .load import (UNREADABLE, Frames, check_files, config_columns, from_results, load, run_config, runs_row,
+                   select_run, tidy_steps)
+from .summary import (COUNT_COLUMNS, DEFAULT_METRICS, MixedRunsError, _fmt, differing_keys, format_markdown, main,
+                      summary_table)
 
 __all__ = ["Frames", "load", "from_results", "runs_row", "tidy_steps", "config_columns", "summary_table",
            "format_markdown", "select_run", "run_config", "evaluate_claims", "claims_markdown",
@@ -40,7 +43,8 @@ __all__ = ["Frames", "load", "from_results", "runs_row", "tidy_steps", "config_c
            "plot_fig2", "plot_fig3", "plot_fig4", "plot_fig5", "plot_fig6", "plot_fig7", "plot_fig8",
            "plot_fig9", "plot_fig10", "main", "DELAY_MIN_S", "HORIZON_DELAY_REL", "HORIZON_RMS_REL", "EXTRA_RUNS",
            "SUPPORTED", "CONTRADICTED", "NOT_MEASURABLE", "TAMING_REL_TOL", "ADAPTIVE_GAIN_MIN",
-           "GRAD_RATIO_MAX", "EIG_SPAN_MIN_DECADES", "PAPER_EIGENVALUES"]
+           "GRAD_RATIO_MAX", "EIG_SPAN_MIN_DECADES", "PAPER_EIGENVALUES", "check_files", "UNREADABLE",
+           "differing_keys", "MixedRunsError", "COUNT_COLUMNS"]
 
 _PRIVATE = (_eig_matrix, _fmt, _footer, _num, _plt)
 """Helpers the paper tables and older callers reach through this module (kept importable from here)."""

@@ -25,7 +25,11 @@ from .. import __version__
 from ..runs.config import SimulationConfig, apply_overrides, flatten
 from ..runs.scenarios import SCENARIOS
 
-__all__ = ["Frames", "load", "from_results", "runs_row", "tidy_steps", "config_columns", "select_run", "run_config"]
+__all__ = ["Frames", "load", "from_results", "runs_row", "tidy_steps", "config_columns", "select_run", "run_config",
+           "check_files", "UNREADABLE"]
+
+UNREADABLE = "unreadable"
+"""The status :func:`check_files` gives a committed run whose steps or horizons file cannot be read."""
 
 _SUMMARY_DROP = ("status", "message")
 
@@ -72,6 +76,37 @@ def load(store=None, steps: bool = True, horizons: bool = True, where: Optional[
     s = st.steps(run_ids=ids) if steps and ids else None
     h = st.horizons(run_ids=ids) if horizons and ids else None
     return Frames(runs, s, h)
+
+
+def check_files(runs: pd.DataFrame, store=None, datasets=("steps", "horizons")) -> pd.DataFrame:
+    """A copy of ``runs`` in which every run whose stored tables cannot be read has status ``unreadable``.
+
+    Each steps and horizons file of a run that is not ``failed`` (failed runs have no tables) is read in full
+    (a damaged page fails even when the footer is intact); a missing or unreadable file sets ``status`` to
+    :data:`UNREADABLE` and ``error`` to one line saying which file and why. Nothing is written.
+    """
+    import pyarrow.parquet as pq
+
+    from ..runs import store as _store
+
+    st = _store.Store(_store.resolve_store(store))
+    out = runs.copy()
+    if not len(out) or "run_id" not in out.columns:
+        return out
+    status = out["status"].astype(str) if "status" in out.columns else pd.Series("ok", index=out.index)
+    for i, rid, s in zip(out.index, out["run_id"], status):
+        if s == "failed":
+            continue
+        for ds in datasets:
+            path = st.file(ds, str(rid))
+            try:
+                pq.read_table(path)
+            except Exception as e:  # noqa: BLE001 - any reason counts: missing, truncated, damaged
+                reason = "missing" if not path.exists() else f"{type(e).__name__}: {e}"
+                out.loc[i, "status"] = UNREADABLE
+                out.loc[i, "error"] = f"{ds} file {path.name} {' '.join(reason.split())}"
+                break
+    return out
 
 
 def runs_row(result, run_id: str) -> dict:

@@ -4,6 +4,12 @@ CLI::
 
     python -m fpirhc.analysis summary [--store PATH] [--by horizon,optimizer.iterations]
                                       [--metrics rms_error,delay_q1] [--where scenario=fig9]
+                                      [--include diverged] [--pool KEY,...|all] [--strict] [--no-check]
+
+Runs that differ in a config key outside ``--by`` are not averaged together: the key is added to the
+grouping (or ``--strict`` refuses). Only ok runs enter the metrics unless ``--include`` names more statuses.
+Each run's files are read first (``check_files``): a run whose steps or horizons cannot be read is counted
+as ``n_unreadable``, never as ok.
 """
 from __future__ import annotations
 
@@ -15,46 +21,102 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 import pandas as pd
 
-__all__ = ["DEFAULT_METRICS", "summary_table", "format_markdown", "main"]
+from .load import UNREADABLE, check_files, config_columns
+
+__all__ = ["DEFAULT_METRICS", "COUNT_COLUMNS", "summary_table", "differing_keys", "MixedRunsError", "format_markdown",
+           "main"]
 
 DEFAULT_METRICS = ("rms_error", "rms_error_q1", "rms_error_q2", "delay_q1", "delay_q2", "grad_ratio_median",
                    "max_abs_F")
 """Metrics :func:`summary_table` reports when none are named."""
 
+COUNT_COLUMNS = ("n_runs", "n_ok", "n_diverged", "n_failed", "n_unreadable")
+"""The counts of every summary row: all runs of the group, then by status."""
+
 _DESCRIPTION = "Analysis of fpirhc runs: tidy loaders, grouped summaries, the paper's claims, and plotting helpers."
 
 
+class MixedRunsError(ValueError):
+    """Runs that differ in a config key would be averaged together (``summary_table(..., split=False)``)."""
+
+    def __init__(self, keys: Sequence[str], by: Sequence[str]):
+        self.keys = list(keys)
+        super().__init__(f"runs that differ in {', '.join(self.keys)} would be averaged in one row of "
+                         f"{','.join(by) or 'the table'}; group by them too, or pool them explicitly")
+
+
+def _groupable(col: pd.Series) -> pd.Series:
+    """List cells (plant.m, q0_offset) as strings, so that they can be grouped on and compared."""
+    if col.map(lambda v: isinstance(v, (list, tuple, np.ndarray))).any():
+        return col.map(lambda v: str(list(np.asarray(v).tolist())) if v is not None else None)
+    return col
+
+
+def differing_keys(runs: pd.DataFrame, by: Sequence[str] = (), pool: Sequence[str] = ()) -> list[str]:
+    """The config columns (``fpirhc.runs.config.flatten`` order) whose value differs among the runs of one
+    group of ``by`` (among all runs when ``by`` is empty), other than ``by`` and ``pool`` themselves."""
+    by = [b for b in by if b]
+    df = pd.DataFrame({c: _groupable(runs[c]) for c in [*by, *config_columns(runs)] if c in runs.columns})
+    out = []
+    for c in config_columns(runs):
+        if c in by or c in pool or c in out:
+            continue
+        if by:
+            n = df.groupby(by, dropna=False, sort=False)[c].nunique(dropna=False)
+            varies = bool((n > 1).any())
+        else:
+            varies = df[c].nunique(dropna=False) > 1
+        if varies:
+            out.append(c)
+    return out
+
+
 def summary_table(runs: pd.DataFrame, by: Sequence[str] = ("scenario", "horizon"),
-                  metrics: Optional[Sequence[str]] = None, agg: str = "mean") -> pd.DataFrame:
+                  metrics: Optional[Sequence[str]] = None, agg: str = "mean", include: Sequence[str] = ("ok",),
+                  pool: Sequence[str] | str = (), split: bool = True) -> pd.DataFrame:
     """Metrics of ``runs`` grouped by config columns, e.g. RMS error by horizon x iterations x step rule.
 
-    Returns one row per group with the columns ``by``, ``n_runs``, ``n_ok``, ``n_diverged``, ``n_failed`` and
-    ``agg`` (mean, median, min, max) of each metric over the group's runs (failed runs carry no metrics).
-    Unknown column names raise ``KeyError`` naming the allowed ones.
+    Returns one row per group with the columns ``by``, then the config keys the table was also grouped by
+    (below), ``n_runs``, ``n_ok``, ``n_diverged``, ``n_failed``, ``n_unreadable`` and ``agg`` (mean, median,
+    min, max) of each metric over the group's runs whose status is in ``include`` (default: ok only; diverged,
+    failed and unreadable runs are counted but their metrics left out unless ``include`` names them).
+
+    Unlike runs are never averaged silently: every config key that differs among the runs of one group of
+    ``by`` is added to the grouping (``split=True``; the added keys are in ``table.attrs["split_by"]``), or
+    ``split=False`` raises :class:`MixedRunsError` naming them. ``pool`` names the keys that may be averaged
+    over (``"all"``: every key, the grouping is exactly ``by``). Unknown column names raise ``KeyError``
+    naming the allowed ones. Mark runs with unreadable files first with :func:`fpirhc.results.load.check_files`.
     """
     by = [b for b in by if b]
     if metrics:
         metrics = list(metrics)
     else:  # the defaults that this table has
         metrics = [m for m in DEFAULT_METRICS if m in runs.columns]
+    pool = config_columns(runs) if isinstance(pool, str) and pool == "all" else list(pool)
     missing = [c for c in [*by, *metrics] if c not in runs.columns]
     if missing:
         raise KeyError(f"unknown column(s) {missing}; allowed: {', '.join(map(str, runs.columns))}")
+    extra = differing_keys(runs, by, pool)
+    if extra and not split:
+        raise MixedRunsError(extra, by)
+    keys = [*by, *extra]
     df = runs.copy()
-    for b in by:  # list cells (plant.m, q0_offset) cannot be grouped on directly
-        if df[b].map(lambda v: isinstance(v, (list, tuple, np.ndarray))).any():
-            df[b] = df[b].map(lambda v: str(list(np.asarray(v).tolist())) if v is not None else None)
+    for b in keys:  # list cells (plant.m, q0_offset) cannot be grouped on directly
+        df[b] = _groupable(df[b])
     status = df["status"].astype(str) if "status" in df else pd.Series("ok", index=df.index)
     df = df.assign(n_runs=1, n_ok=(status == "ok").astype(int), n_diverged=(status == "diverged").astype(int),
-                   n_failed=(status == "failed").astype(int))
+                   n_failed=(status == "failed").astype(int), n_unreadable=(status == UNREADABLE).astype(int))
+    averaged = status.isin(list(include))
     for m in metrics:
-        df[m] = pd.to_numeric(df[m], errors="coerce")
-    spec = {c: "sum" for c in ("n_runs", "n_ok", "n_diverged", "n_failed")}
+        df[m] = pd.to_numeric(df[m], errors="coerce").where(averaged)
+    spec = {c: "sum" for c in COUNT_COLUMNS}
     spec.update({m: agg for m in metrics})
-    if by:
-        out = df.groupby(by, dropna=False, sort=True)[list(spec)].agg(spec).reset_index()
+    if keys:
+        out = df.groupby(keys, dropna=False, sort=True)[list(spec)].agg(spec).reset_index()
     else:
         out = df[list(spec)].agg(spec).to_frame().T
+    out.attrs["split_by"] = extra
+    out.attrs["include"] = list(include)
     return out
 
 
@@ -108,13 +170,27 @@ def _parse_where(items: Iterable[str]) -> dict:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m fpirhc.analysis", description=_DESCRIPTION)
     sub = p.add_subparsers(dest="cmd", required=True)
-    s = sub.add_parser("summary", help="print metrics grouped by config columns")
+    s = sub.add_parser("summary", help="print metrics grouped by config columns",
+                       description="Metrics grouped by config columns. Runs that differ in any other config key "
+                                   "get rows of their own (the keys are added to --by; --pool averages over them, "
+                                   "--strict refuses instead); only ok runs enter the metrics unless --include "
+                                   "names more statuses; runs whose files cannot be read are counted as "
+                                   "n_unreadable.")
     s.add_argument("--store", default=None, help="store path (default $FPIRHC_STORE or ./results)")
     s.add_argument("--by", default="scenario,horizon", help="comma-separated columns (default scenario,horizon)")
     s.add_argument("--metrics", default=None, help=f"comma-separated metrics (default {','.join(DEFAULT_METRICS)})")
     s.add_argument("--agg", default="mean", choices=("mean", "median", "min", "max"))
     s.add_argument("--where", action="append", default=[], help="filter key=value[,value] (repeatable)")
     s.add_argument("--format", default="text", choices=("text", "markdown", "csv"))
+    s.add_argument("--include", default="", metavar="STATUS,...",
+                   help="statuses whose metrics are averaged besides ok: diverged, failed, unreadable")
+    s.add_argument("--pool", default="", metavar="KEY,...|all",
+                   help="config keys to average over instead of splitting rows on them ('all': group by --by only)")
+    s.add_argument("--strict", action="store_true",
+                   help="exit 2 naming the keys when runs that differ would share a row, instead of splitting")
+    s.add_argument("--no-check", action="store_true",
+                   help="do not read every run's steps and horizons files (faster; unreadable runs then count as "
+                        "their recorded status)")
     a = p.parse_args(argv)
     from ..runs import store as _store
 
@@ -125,21 +201,42 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 1
     by = [b.strip() for b in a.by.split(",") if b.strip()]
     metrics = [m.strip() for m in a.metrics.split(",")] if a.metrics else None
+    include = ["ok"] + [x.strip() for x in a.include.split(",") if x.strip()]
+    bad = [x for x in include if x not in ("ok", "diverged", "failed", UNREADABLE)]
+    if bad:
+        print(f"error: --include {','.join(bad)} unknown; allowed: diverged, failed, {UNREADABLE}", file=sys.stderr)
+        return 2
+    pool = "all" if a.pool.strip() == "all" else [k.strip() for k in a.pool.split(",") if k.strip()]
+    unknown = [k for k in (pool if pool != "all" else []) if k not in runs.columns]
+    if unknown:
+        print(f"error: --pool {','.join(unknown)}: no such config column; allowed: "
+              f"{', '.join(config_columns(runs))}", file=sys.stderr)
+        return 2
+    if not a.no_check:
+        runs = check_files(runs, path)
     try:
-        table = summary_table(runs, by=by, metrics=metrics, agg=a.agg)
-    except KeyError as e:
+        table = summary_table(runs, by=by, metrics=metrics, agg=a.agg, include=include, pool=pool,
+                              split=not a.strict)
+    except (KeyError, MixedRunsError) as e:
         print(f"error: {e.args[0]}", file=sys.stderr)
         return 2
+    status = runs["status"].astype(str)
+    for r in runs[status == UNREADABLE].itertuples(index=False):
+        print(f"note: run {r.run_id} is unreadable ({r.error}); recompute it (its sweep with force=true)",
+              file=sys.stderr)
+    if table.attrs.get("split_by"):
+        print(f"note: also grouped by {', '.join(table.attrs['split_by'])}: they differ among runs of the same "
+              f"{','.join(by) or 'table'} (--pool KEY,... or --pool all averages over them)", file=sys.stderr)
+    left_out = int((~status.isin(include)).sum())
+    if left_out:
+        print(f"note: {left_out} diverged/failed/unreadable run(s) counted but not in the metrics "
+              f"(--include diverged,... to average them too)", file=sys.stderr)
     if a.format == "markdown":
         print(format_markdown(table), end="")
     elif a.format == "csv":
         print(table.to_csv(index=False), end="")
     else:
         with pd.option_context("display.max_columns", None, "display.width", 200):
-            print(f"store: {path}  ({len(runs)} runs; {a.agg} per group)")
+            print(f"store: {path}  ({len(runs)} runs; {a.agg} per group over {'/'.join(include)} runs)")
             print(table.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
