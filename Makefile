@@ -24,10 +24,11 @@ summary: $(STAMP)
 	$(BIN)/python -m fpirhc.analysis summary --by scenario,horizon
 
 # the paper's figures and tables into analysis/paper_snapshot/ (committed), and the generated part of
-# REPRODUCTION.md; `python -m fpirhc.paper` alone writes to paper_out/
+# REPRODUCTION.md, from the store ./results that the horizon study reads; `python -m fpirhc.paper` alone writes to
+# paper_out/ and keeps its runs in paper_out/store/
 paper: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py --out analysis/paper_snapshot/horizon_study
-	$(BIN)/python -m fpirhc.paper --out analysis/paper_snapshot --reproduction REPRODUCTION.md
+	$(BIN)/python -m fpirhc.paper --store results --out analysis/paper_snapshot --reproduction REPRODUCTION.md
 
 study: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py

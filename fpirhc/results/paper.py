@@ -4,6 +4,10 @@
 
     python -m fpirhc.paper [--store PATH] [--out DIR] [--T SECONDS] [--no-run] [--reproduction FILE]
 
+The runs go to ``--store`` if given, else to a store of the paper's own inside the output folder
+(``DIR/store``, :data:`STORE_SUBDIR`): the paper's runs are never mixed into the user's ``./results`` or
+``$FPIRHC_STORE`` unless that store is named with ``--store``.
+
 1. runs, through the sweep CLI in a subprocess (cached runs are reused), the ``paper`` sweep and the extra
    runs the claims need (:data:`SWEEPS`: fig9 with PID from the start, fig4 and fig9 at horizons 10 and 20);
 2. reads the store and writes to DIR (default ``paper_out/``):
@@ -39,7 +43,8 @@ from .summary import format_markdown
 
 __all__ = ["SWEEPS", "PAPER_SCENARIOS", "run_sweeps", "write_outputs", "table1_markdown", "results_table",
            "step_numbers", "comparison_table", "PAPER_REPORTS", "update_reproduction", "main", "RULES", "RULE_RUNS",
-           "SHOOTING_ITERATIONS", "rule_overrides", "RESULT_COLUMNS", "STEP_COLUMNS", "BEGIN", "END"]
+           "SHOOTING_ITERATIONS", "rule_overrides", "RESULT_COLUMNS", "STEP_COLUMNS", "BEGIN", "END", "STORE_SUBDIR",
+           "default_store"]
 
 PAPER_SCENARIOS = ("free_decoupled", "free_coupled", "fig4", "fig4_untamed", "fig5_nonadaptive", "fig5",
                    "fig7", "fig9")
@@ -57,6 +62,14 @@ other step rules on fig5 / fig9 (:data:`RULE_RUNS`: are the tiny optimised force
 and ipopt solve each horizon to convergence)."""
 
 BEGIN, END = "<!-- BEGIN GENERATED -->", "<!-- END GENERATED -->"
+
+STORE_SUBDIR = "store"
+"""The store's folder inside ``--out`` when no ``--store`` is given."""
+
+
+def default_store(out) -> Path:
+    """The paper's own store: ``<out>/store`` (absolute)."""
+    return Path(out).expanduser().absolute() / STORE_SUBDIR
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -100,10 +113,12 @@ def _placeholder(name: str, missing: list[str]):
 def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
     """Read ``store`` (a path, or :class:`fpirhc.analysis.Frames`) and write the figures and tables to ``out``.
 
-    Returns ``{name: path}``.
+    ``store`` None reads the paper's own store, :func:`default_store` (``<out>/store``). Returns ``{name: path}``.
     ``T`` None selects each preset's own simulated time (6 s control runs, 8 s free runs).
     """
     out = Path(out)
+    if store is None:
+        store = default_store(out)
     out.mkdir(parents=True, exist_ok=True)
     plt = _plt()
     Tsel = "preset" if T is None else float(T)
@@ -182,7 +197,9 @@ def _demote(md: str) -> str:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m fpirhc.paper", description=__doc__.split("\n")[0])
-    p.add_argument("--store", default=None, help="store path (default $FPIRHC_STORE or ./results)")
+    p.add_argument("--store", default=None,
+                   help=f"store path (default: OUT/{STORE_SUBDIR}, a store of the paper's own inside --out; "
+                        "$FPIRHC_STORE is not used)")
     p.add_argument("--out", default="paper_out", help="output folder (default paper_out/)")
     p.add_argument("--T", type=float, default=None, help="simulated time [s] for every run (default: the presets')")
     p.add_argument("--no-run", action="store_true", help="do not run the sweeps; only read the store")
@@ -193,7 +210,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     a = p.parse_args(argv)
     from ..runs.store import resolve_store
 
-    store = resolve_store(a.store)
+    store = resolve_store(a.store) if a.store else default_store(a.out)
+    print(f"store: {store}")
     if not a.no_run:
         try:
             run_sweeps(store, a.T, a.sweep_arg)
