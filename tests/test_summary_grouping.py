@@ -166,3 +166,15 @@ def test_summary_cli_splits_unlike_runs_and_shows_unreadable(mixed_store):
     bad = subprocess.run([sys.executable, "-m", "fpirhc.analysis", "summary", "--store", str(path), "--include",
                           "nonsense"], capture_output=True, text=True, env=ENV, timeout=300)
     assert bad.returncode == 2 and "nonsense" in bad.stderr
+
+
+def test_summary_cli_bad_where_is_one_line_exit_2(mixed_store):
+    path, _ = mixed_store
+    for where in ("nope=1", "scenario"):
+        res = subprocess.run([sys.executable, "-m", "fpirhc.analysis", "summary", "--store", str(path), "--where",
+                              where], capture_output=True, text=True, env=ENV, timeout=300)
+        assert res.returncode == 2, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "--where" in res.stderr, res.stderr
+    none = subprocess.run([sys.executable, "-m", "fpirhc.analysis", "summary", "--store", str(path), "--where",
+                           "scenario=fig5"], capture_output=True, text=True, env=ENV, timeout=300)
+    assert none.returncode == 1 and "match --where scenario=fig5" in none.stderr

@@ -152,7 +152,7 @@ def _parse_where(items: Iterable[str]) -> dict:
     out = {}
     for it in items or ():
         if "=" not in it:
-            raise SystemExit(f"--where expects key=value, got {it!r}")
+            raise ValueError(f"expects key=value, got {it!r}")
         k, v = it.split("=", 1)
         vals = []
         for x in v.split(","):
@@ -195,9 +195,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from ..runs import store as _store
 
     path = _store.resolve_store(a.store)
-    runs = _store.Store(path).runs(where=_parse_where(a.where) or None)
+    try:
+        where = _parse_where(a.where)
+        runs = _store.Store(path).runs(where=where or None)
+    except (KeyError, ValueError) as e:  # a malformed --where or a column no run has: bad input, one line
+        print(f"error: --where: {e.args[0] if isinstance(e, KeyError) else e}", file=sys.stderr)
+        return 2
     if runs is None or not len(runs):
-        print(f"no runs in store {path}", file=sys.stderr)
+        print(f"no runs in store {path}" + (f" match --where {' '.join(a.where)}" if a.where else ""), file=sys.stderr)
         return 1
     by = [b.strip() for b in a.by.split(",") if b.strip()]
     metrics = [m.strip() for m in a.metrics.split(",")] if a.metrics else None
