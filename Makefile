@@ -15,10 +15,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# the main job: fig9 at horizons 6, 10, 20 into ./results (cached runs are reused), then the summary table
+# the main job: fig9 at horizons 6, 10, 20 with the paper's iteration and the converged optimum (six jobs)
+# into ./results (cached runs are reused), then the summary table
 sweep: $(STAMP)
-	$(BIN)/python -m fpirhc.sweep +horizon=6,10,20
-	$(BIN)/python -m fpirhc.analysis summary --by scenario,horizon
+	$(BIN)/python -m fpirhc.sweep +horizon=6,10,20 optimizer=transpose,shooting
+	$(BIN)/python -m fpirhc.analysis summary --by scenario,horizon,optimizer.rule --where scenario=fig9
 
 summary: $(STAMP)
 	$(BIN)/python -m fpirhc.analysis summary --by scenario,horizon

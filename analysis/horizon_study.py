@@ -11,6 +11,12 @@ It writes to DIR (default ``paper_out/horizon_study``): ``horizon_study.png`` (R
 the horizon length; the error q1 - qN1 over time per horizon), ``horizon_study.csv`` and
 ``horizon_study.md`` (one row per scenario x horizon).
 
+The second part gives the horizon leverage (``sweeps/horizon_leverage.yaml``, 256 runs of 3 s, skipped with
+``--no-leverage``): the horizon's time span (N - 1) horizon_dt from 5 ms to 975 ms, the paper's iteration and
+the converged optimum, adaptive tracking and classical RHC, from the nominal's start and 0.5 m off it.
+``horizon_leverage.png`` plots rms error and delay against the span, one line per rule and scenario;
+``horizon_leverage.csv`` / ``.md`` hold the numbers.
+
 The delay is measured two ways: over the whole run (``delay_q*`` of the runs table, cross-correlation of q
 against qN) and per 1 s window (the same estimator on each window of the stored steps), which shows whether
 a delay *accumulates*. ``rms_q_minus_qtrack`` separates how well the plant follows the trajectory it was
@@ -29,6 +35,7 @@ import pandas as pd
 from fpirhc import __version__
 from fpirhc import analysis as A
 from fpirhc.method.result import tracking_delay
+from fpirhc.results.leverage import leverage_table
 from fpirhc.store import Store, resolve_store
 
 WINDOW_S = 1.0
@@ -155,6 +162,73 @@ def plot(table, series, scenarios, path):
     plt.close(fig)
 
 
+def run_leverage(store):
+    cmd = [sys.executable, "-m", "fpirhc.sweep", "sweep=horizon_leverage", f"store={store}"]
+    print("$ " + " ".join(cmd[1:]))
+    if subprocess.run(cmd).returncode == 2:
+        raise SystemExit("the sweep rejected its arguments")
+
+
+def plot_leverage(table: pd.DataFrame, path):
+    """rms error and delay against the horizon's span: a column per (start, controller), a line per rule and
+    scenario (markers: the grid spacing)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [(st, m) for st in table["start"].unique() for m in table["mode"].unique()]
+    fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 7), squeeze=False, sharex=True)
+    colours = {("transpose", "fig9"): "tab:blue", ("shooting", "fig9"): "tab:red",
+               ("transpose", "fig5"): "tab:cyan", ("shooting", "fig5"): "tab:orange"}
+    markers = {0.001: "o", 0.005: "s", 0.01: "^", 0.025: "D"}
+    for c, (start, mode) in enumerate(panels):
+        g = table[(table["start"] == start) & (table["mode"] == mode)]
+        for (rule, scen), gg in g.groupby(["rule", "scenario"], sort=False):
+            gg = gg.sort_values("span")
+            ok = gg["status"] == "ok"
+            for r, key in enumerate(("rms_error", "delay")):
+                ax = axes[r, c]
+                ax.plot(gg["span"], gg[key].where(ok), "-", color=colours.get((rule, scen), "k"), lw=1,
+                        label=f"{scen} {rule}")
+                for hdt, m in markers.items():
+                    sel = ok & np.isclose(gg["horizon_dt"], hdt)
+                    ax.plot(gg.loc[sel, "span"], gg.loc[sel, key], m, color=colours.get((rule, scen), "k"), ms=4)
+                bad = ~ok & (gg["status"] != "missing")
+                if bad.any():
+                    ax.plot(gg.loc[bad, "span"], np.zeros(int(bad.sum())), "x", color="k", ms=6)
+        for r, (key, unit) in enumerate((("rms_error", "rms error q - qN [m]"), ("delay", "mean |delay| [s]"))):
+            ax = axes[r, c]
+            ax.set_xscale("log")
+            ax.set_ylabel(unit)
+            ax.grid(alpha=0.3, which="both")
+            if r == 0:
+                ax.set_title(f"{'adaptive tracking' if mode == 'track' else 'classical RHC (F_opt applied)'}, "
+                             f"start {start}", fontsize=9)
+            else:
+                ax.set_xlabel("horizon span (N - 1) horizon_dt [s]")
+    axes[0, 0].legend(fontsize=7, title="o 1 ms  s 5 ms  ^ 10 ms  D 25 ms; x diverged", title_fontsize=6)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.text(0.01, 0.005, f"fpirhc {__version__}  |  {table['run_id'].notna().sum()} runs of "
+             "sweeps/horizon_leverage.yaml (ids in horizon_leverage.csv)", fontsize=6, color="0.35")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def leverage_markdown(table: pd.DataFrame) -> str:
+    """Pivot tables: rms error and delay per (start, controller, rule) against the span, per scenario."""
+    out = []
+    for scen, g in table.groupby("scenario", sort=False):
+        for key, title in (("rms_error", "rms error against the nominal [m]"), ("delay", "mean |delay| [s]")):
+            val = g.assign(v=np.where(g["status"] == "ok", g[key].map(lambda v: f"{v:.3g}"),
+                                      g["status"].str.replace("missing", "-")))
+            pv = val.pivot_table(index=["start", "mode", "rule"], columns="span", values="v", aggfunc="first",
+                                 sort=False)
+            pv.columns = [f"{1e3 * s:g} ms" for s in pv.columns]
+            out += [f"### {scen}: {title} against the horizon span\n", A.format_markdown(pv.reset_index()), ""]
+    return "\n".join(out)
+
+
 def _shown(path: Path) -> str:
     """The store path relative to the working directory when inside it (so the table does not name the machine)."""
     try:
@@ -171,6 +245,7 @@ def main(argv=None):
     p.add_argument("--scenarios", default="fig4,fig9")
     p.add_argument("--horizons", default="6,10,20")
     p.add_argument("--no-run", action="store_true", help="only read the store")
+    p.add_argument("--no-leverage", action="store_true", help="skip the horizon-leverage study")
     a = p.parse_args(argv)
     store = resolve_store(a.store)
     scenarios = [s for s in a.scenarios.split(",") if s]
@@ -199,6 +274,23 @@ def main(argv=None):
         A.format_markdown(table), "\n## Answer\n", *lines, ""]))
     print("\n".join(lines))
     print(f"wrote {out}/horizon_study.png, .csv, .md")
+    if not a.no_leverage:
+        lev = leverage_table(Store(store).runs())
+        if (lev["status"] == "missing").any() and not a.no_run:
+            print(f"missing {(lev['status'] == 'missing').sum()} leverage runs; running sweep=horizon_leverage")
+            run_leverage(store)
+            lev = leverage_table(Store(store).runs())
+        lev.to_csv(out / "horizon_leverage.csv", index=False, lineterminator="\n")
+        plot_leverage(lev, out / "horizon_leverage.png")
+        claims = A.evaluate_claims(Store(store).runs())
+        mine = claims[claims["claim"].str.contains("horizon span|beats applying|reduces the delay, with")]
+        (out / "horizon_leverage.md").write_text("\n".join([
+            "# Does the horizon have leverage?\n",
+            f"Store `{_shown(store)}`, `sweeps/horizon_leverage.yaml` (T = 3 s). The horizon spans (N - 1) horizon_dt; "
+            "`track` is the paper's adaptive tracking of qRealEst, `direct` classical RHC (the optimal forces, held "
+            "for horizon_dt, applied to the plant). Cells: the value, or the run's status when it did not end ok.\n",
+            leverage_markdown(lev), "## Claims\n", A.claims_markdown(mine, title="The leverage claims"), ""]))
+        print(f"wrote {out}/horizon_leverage.png, .csv, .md")
     return 0
 
 

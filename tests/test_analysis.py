@@ -169,10 +169,48 @@ def test_run_config_round_trip():
 
 # ------------------------------------------------------------------ claims
 
+LEVERAGE_CLAIMS = ("fig9: a longer horizon reduces the delay, with the paper's iteration (transpose, 21 steps)",
+                   "fig9: a longer horizon reduces the delay, with the converged optimum (shooting)",
+                   "adaptive tracking of the optimised trajectory beats applying the optimised forces")
+
+
 def test_claims_all_supported_on_a_supporting_table():
     v = verdicts(A.evaluate_claims(paper_runs()))
-    assert len(v) == 13
-    assert set(v.values()) == {A.SUPPORTED}, v
+    assert len(v) == 13 + len(LEVERAGE_CLAIMS)
+    # the leverage study's runs are not in this table: its claims say so, the paper's are all supported
+    assert {v[c] for c in LEVERAGE_CLAIMS} == {A.NOT_MEASURABLE}
+    assert {x for c, x in v.items() if c not in LEVERAGE_CLAIMS} == {A.SUPPORTED}, v
+
+
+def leverage_runs(track_rms=0.5, direct_rms=1.0, long_delay=0.05, diverged=()):
+    """A runs table of the leverage study: 5 ms / 975 ms horizons from the nominal's start (delay 0.3 s at
+    5 ms), and every (scenario, N, horizon_dt) cell of shooting from the offset start in both modes."""
+    rows = []
+    for rule in ("transpose", "shooting"):
+        rows.append(preset_row("fig9", f"s-{rule}", T=3.0, **{"optimizer.rule": rule}, delay_q1=0.3, delay_q2=0.3,
+                               rms_error=1.3))
+        rows.append(preset_row("fig9", f"l-{rule}", T=3.0, horizon=40, horizon_dt=0.025, delay_q1=long_delay,
+                               delay_q2=long_delay, rms_error=0.9, **{"optimizer.rule": rule}))
+    for s in ("fig9", "fig5"):
+        for hdt in (0.0, 0.005, 0.01, 0.025):
+            for N in (6, 10, 20, 40):
+                for mode, rms in (("track", track_rms), ("direct", direct_rms)):
+                    rid = f"{s}-{N}-{hdt}-{mode}"
+                    rows.append(preset_row(s, rid, T=3.0, horizon=N, horizon_dt=hdt, q0_offset=[0.5, -0.5],
+                                           status="diverged" if rid in diverged else "ok", rms_error=rms,
+                                           **{"optimizer.rule": "shooting", "tracking.mode": mode}))
+    return pd.DataFrame(rows)
+
+
+def test_leverage_claims_follow_the_numbers():
+    v = verdicts(A.evaluate_claims(leverage_runs()))
+    assert [v[c] for c in LEVERAGE_CLAIMS] == [A.SUPPORTED] * 3
+    v = verdicts(A.evaluate_claims(leverage_runs(track_rms=1.0, direct_rms=0.5, long_delay=0.29)))
+    assert [v[c] for c in LEVERAGE_CLAIMS] == [A.CONTRADICTED] * 3
+    # a diverged direct run loses to an adaptive one that is not: 32 cells, 17 of them won by diverging
+    div = {f"fig9-{N}-{h}-direct" for N in (6, 10, 20, 40) for h in (0.0, 0.005, 0.01, 0.025)} | {"fig5-6-0.0-direct"}
+    v = verdicts(A.evaluate_claims(leverage_runs(track_rms=1.0, direct_rms=0.5, diverged=div)))
+    assert v[LEVERAGE_CLAIMS[2]] == A.SUPPORTED
 
 
 def test_claims_follow_the_numbers():

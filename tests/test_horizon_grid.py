@@ -21,7 +21,8 @@ def _run(**kw):
 
 def test_default_grid_is_the_plant_grid_and_keeps_run_ids():
     a, _ = _run()
-    b, _ = _run(horizon_dt=1e-3, replan_every=4)  # the same reading, spelled out
+    b, _ = _run(horizon_dt=1e-3, replan_every=4)  # the same reading, spelled out: the same config and id
+    assert run_id(scenario_config("fig9", horizon_dt=1e-3, replan_every=4)) == run_id(scenario_config("fig9"))
     for col in a.steps.columns:
         np.testing.assert_array_equal(a.steps[col].to_numpy(), b.steps[col].to_numpy(), err_msg=col)
     # run ids of configs that do not set the new keys are those stored before the keys existed

@@ -145,7 +145,7 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["scenario=fig99"], "scenario='fig99' unknown; allowed: free_decoupled"),
     (["plant=foo"], "plant='foo' unknown; allowed: coupled_vdp"),
     (["plant.name=foo"], "plant.name='foo' unknown; allowed: coupled_vdp, vdp_chain, vdp"),
-    (["sweep=nope"], "sweep='nope' unknown; allowed: cost_shape, horizon_iterations, paper"),
+    (["sweep=nope"], "sweep='nope' unknown; allowed: cost_shape, horizon_iterations, horizon_leverage, paper"),
     (["force=maybe"], "force='maybe' must be true or false"),
     (["hydra/launcher=bogus"], "hydra/launcher='bogus' unknown; allowed: basic, joblib, parallel, serial"),
     (["hydra/launcher=serial,parallel"], "sweeping over Hydra's own configuration is not supported"),
@@ -370,7 +370,7 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     assert sorted(st.read_runs(work / "results").horizon) == [6, 10]
     p = subprocess.run([str(py), "-m", "fpirhc.sweep", "sweep=nope"], cwd=work, capture_output=True, text=True,
                        env=ENV)
-    assert p.returncode == 2 and "cost_shape, horizon_iterations, paper" in p.stderr
+    assert p.returncode == 2 and "cost_shape, horizon_iterations, horizon_leverage, paper" in p.stderr
     p = subprocess.run([str(py), "-c", "from fpirhc.runs.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
                        cwd=work, capture_output=True, text=True, env=ENV, check=True)
     assert p.stdout.strip() == str(len(SCENARIOS))

@@ -11,6 +11,7 @@ from typing import Optional
 import numpy as np
 import pandas as pd
 
+from .leverage import leverage_claims
 from .load import select_run
 from .summary import _fmt, format_markdown
 
@@ -206,6 +207,9 @@ def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFra
             "rms error [m] against the nominal at N = 6 vs the longest stored N (10, 20)",
             "; ".join([f"N=6: {_fmt(e6)} m"] + [f"N={n}: {_fmt(e)} m" for n, e in es]),
             f"< {HORIZON_RMS_REL} x N=6", verdict, [base] + [r for _, r in longer])
+
+    # 8. the horizon-leverage study (sweeps/horizon_leverage.yaml): longer spans, converged optimum, classical RHC
+    leverage_claims(runs, add, (SUPPORTED, CONTRADICTED, NOT_MEASURABLE))
     return pd.DataFrame(rows)
 
 

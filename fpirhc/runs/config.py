@@ -259,7 +259,7 @@ def apply_overrides(config: SimulationConfig, overrides: dict) -> SimulationConf
             built[g] = cls(**groups[g])
         except ValueError as e:  # the settings classes check their values on construction
             raise ConfigError(str(e)) from None
-    return SimulationConfig(**values, **built)
+    return _canonical(SimulationConfig(**values, **built))
 
 
 def to_dict(config: SimulationConfig) -> dict:
@@ -353,3 +353,14 @@ def _check_grid(c: SimulationConfig) -> None:
            "tracking.target=optimized needs horizon_dt = dt (qOpt lives on the horizon's grid); use estimated")
     _check(c.tracking.mode != "direct" or c.tracking.target != "nominal",
            "tracking.mode=direct applies the optimised forces; it needs tracking.target=estimated or optimized")
+
+
+def _canonical(c: SimulationConfig) -> SimulationConfig:
+    """The same reading spelled one way, so that it has one run id: ``horizon_dt = dt`` is 0 (the default) and a
+    ``replan_every`` equal to the horizon's span is 0."""
+    if c.horizon_dt > 0 and c.dt > 0 and abs(c.horizon_dt / c.dt - 1.0) <= 1e-9:
+        c.horizon_dt = 0.0
+    ratio = c.horizon_dt / c.dt if c.horizon_dt > 0 and c.dt > 0 else 1.0
+    if c.replan_every > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and c.replan_every == (c.horizon - 2) * round(ratio):
+        c.replan_every = 0
+    return c
