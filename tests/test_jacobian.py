@@ -70,3 +70,21 @@ def test_unknown_mode():
     hp = fig9_problem(6)
     with pytest.raises(ValueError, match="allowed: full, coloured, auto"):
         hp.jacobian(hp.initial_guess(), mode="sparse")
+
+
+def test_step_below_the_resolution_of_x_is_the_smallest_representable_one():
+    # |lambda| = 1e8: lambda + 1e-10 == lambda, the paper's step does not exist there. The Jacobian is then
+    # taken with the smallest step that changes x: finite (no division by a zero step), its spectrum recordable
+    hp = fig9_problem(6)
+    x = hp.initial_guess()
+    x[2 * hp.D * hp.K:] = 1e8
+    assert np.all(x[2 * hp.D * hp.K:] + 1e-10 == x[2 * hp.D * hp.K:])
+    J, _ = hp.jacobian(x, 1e-10, mode="full")
+    assert np.all(np.isfinite(J)) and np.abs(J).max() > 0
+    assert np.all(np.isfinite(jtj_eigenvalues(J)))
+
+
+def test_eigenvalues_of_a_non_finite_jacobian_are_nan():
+    J = np.eye(3)
+    J[0, 1] = np.inf
+    assert np.isnan(jtj_eigenvalues(J)).all()

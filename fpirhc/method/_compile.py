@@ -18,17 +18,44 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import warnings
 
 import numpy as np
 
-__all__ = ["ENABLED", "jit", "plant_function", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "cholesky",
+__all__ = ["ENABLED", "CACHE_DIR", "jit", "plant_function", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "cholesky",
            "cho_solve", "solve_small", "as_c"]
 
 ENABLED = os.environ.get("FPIRHC_NUMBA", "1") != "0"
 """True: the kernels are compiled by numba; False (``FPIRHC_NUMBA=0``): they run as plain Python."""
 
+
+def _cache_dir() -> str:
+    """Where numba keeps the compiled kernels: a folder named after a hash of this package's sources.
+
+    numba checks a cached function against its own file only, not against the helpers it inlines from other
+    files (ipow, the costs, the deformation, the Euler step): after an edit to one of those, a kernel of
+    another file would load stale machine code. A folder per source fingerprint makes any edit recompile.
+    ``NUMBA_CACHE_DIR``, if set, is the parent folder.
+    """
+    import hashlib
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(here.glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "fpirhc")
+    return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
+
+
+CACHE_DIR = _cache_dir() if ENABLED else None
+"""The folder of the compiled kernels of this version of the sources (None when not compiling)."""
+
 if ENABLED:
+    if "numba" not in sys.modules:  # numba reads its cache folder once, when it is first imported
+        os.environ["NUMBA_CACHE_DIR"] = CACHE_DIR
     import numba
     from numba import types as _t
 
@@ -37,7 +64,8 @@ if ENABLED:
     warnings.filterwarnings("ignore", message="First-class function type feature is experimental")
     _a1, _a2, _a3 = _t.float64[::1], _t.float64[:, ::1], _t.float64[:, :, ::1]
     PLANT_SIGNATURE = _t.void(_a2, _a1, _a1, _a1, _a3, _a2)
-    jit = numba.njit(cache=True, nogil=True)
+    # error_model="numpy": a float division by zero gives inf or nan (as numpy and the oracle do), not an exception
+    jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
     def plant_function(fn):
         """Compile ``fn`` as a plant function of :data:`PLANT_SIGNATURE` (a cached numba cfunc)."""

@@ -17,7 +17,7 @@ from ._compile import jit, solve_small
 from .costs import cost_derivative, cost_value
 
 __all__ = ["workspace", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into",
-           "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "jacobian_into"]
+           "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "fd_step", "jacobian_into"]
 
 
 @jit
@@ -292,11 +292,21 @@ def force_grad_into(H, ws, F, lam, out):
 
 
 @jit
+def fd_step(x, dx):
+    """The forward-difference step at x: ``(x + dx) - x`` as represented, or, where dx is below the resolution
+    of x (|x| above about 1e6 for dx = 1e-10), the smallest step that changes x."""
+    h = (x + dx) - x
+    if h == 0.0:
+        h = np.nextafter(x, np.inf) - x
+    return h
+
+
+@jit
 def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
     """Forward-difference Jacobian of grad Psi at x (grad g0 there) into J; ncol perturbation groups.
 
     Full (ncol = nx, colour the identity) or coloured (variables of one colour perturbed together, entries
-    outside ``pattern`` zero). The step is ``(x + dx) - x`` as represented.
+    outside ``pattern`` zero). The step of each variable is :func:`fd_step`.
     """
     nx = x.size
     xp = np.empty(nx)
@@ -306,11 +316,11 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
         xp[:] = x
         for mm in range(nx):
             if colour[mm] == c:
-                xp[mm] = x[mm] + dx
+                xp[mm] = x[mm] + fd_step(x[mm], dx)
         grad_into(H, ws, xp, gp)
         for mm in range(nx):
             if colour[mm] == c:
-                h = (x[mm] + dx) - x[mm]
+                h = xp[mm] - x[mm]
                 for rr in range(nx):
                     if pattern[rr, mm]:
                         J[rr, mm] = (gp[rr] - g0[rr]) / h

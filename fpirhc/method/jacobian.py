@@ -8,7 +8,9 @@ the same entries:
   +-n of p, n the plant order), so variables whose time indices differ by a multiple of 2n+1 are
   perturbed together. The number of gradient evaluations, 3 D min(K, 2n+1), does not grow with N.
 
-The step actually taken is ``(x + dx) - x`` as represented in floating point, not ``dx`` itself. The
+The step actually taken is ``(x + dx) - x`` as represented in floating point, not ``dx`` itself; where dx
+is below the resolution of x (|x| above about 1e6 for the paper's dx = 1e-10) it is the smallest step that
+changes x (the paper's step does not exist there). The
 differences themselves are computed by the compiled kernel behind :meth:`fpirhc.method.horizon.HorizonProblem.jacobian`;
 this module says which variables are perturbed together.
 """
@@ -58,5 +60,9 @@ def coloured_columns(D: int, K: int, n: int, mode: str = "auto") -> tuple[np.nda
 
 
 def jtj_eigenvalues(J) -> np.ndarray:
-    """Eigenvalues of J^T J in ascending order (symmetric solver; tiny negatives are round-off)."""
-    return np.linalg.eigvalsh(J.T @ J)
+    """Eigenvalues of J^T J in ascending order (symmetric solver; tiny negatives are round-off); all nan when
+    J is not finite (an overflowing iterate has no spectrum to record)."""
+    JtJ = J.T @ J
+    if not np.all(np.isfinite(JtJ)):
+        return np.full(JtJ.shape[0], np.nan)
+    return np.linalg.eigvalsh(JtJ)
