@@ -269,3 +269,17 @@ def test_uncompiled_mode_runs_the_same_code(tmp_path):
     assert enabled is False
     np.testing.assert_allclose(q1, r.steps["q1"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(F1, r.steps["F1"], rtol=1e-9, atol=1e-9 * np.abs(r.steps["F1"]).max())
+
+
+def test_warm_up_compiles_every_kernel_a_run_reaches():
+    from fpirhc.method.warmup import warm_up
+
+    assert warm_up() > 0.0
+    # afterwards every kernel the closed loop calls has its compiled entry point: no compiling in a worker
+    from fpirhc.method import horizon, optimizer, plant, tracking
+
+    for mod, names in ((horizon, ("_grad_into", "_cost_of", "_jacobian_into", "_rollout_into", "_differences_into")),
+                       (optimizer, ("_solve_rules", "_solve_shooting")), (tracking, ("_track",)),
+                       (plant, ("open_loop",))):
+        for name in names:
+            assert getattr(mod, name)._entry is not None, (mod.__name__, name)
