@@ -82,20 +82,28 @@ def leverage_claims(runs: pd.DataFrame, add, verdicts: tuple[str, str, str]) -> 
     for rule, label in (("transpose", "the paper's iteration (transpose, 21 steps)"),
                         ("shooting", "the converged optimum (shooting)")):
         short = _select(runs, "fig9", 6, 0.001, rule, "track", on)
-        long_ = _select(runs, "fig9", 40, 0.025, rule, "track", on)
+        # the longest span whose run ended ok (a run that diverged has no delay to compare)
+        cells = sorted(((N - 1) * h, N, h) for N in HORIZONS for h in GRIDS)
+        long_, span = None, math.nan
+        for sp, N, h in reversed(cells):
+            r = _select(runs, "fig9", N, h, rule, "track", on)
+            if r is not None and str(r["status"]) == "ok":
+                long_, span = r, sp
+                break
         d0, d1 = _delay(short), _delay(long_)
-        usable = short is not None and long_ is not None and str(long_["status"]) == "ok"
-        if not usable or math.isnan(d0) or d0 <= _DELAY_MIN_S:
+        if short is None or long_ is None or span <= 0.005 or math.isnan(d0) or d0 <= _DELAY_MIN_S:
             verdict = NOT_MEASURABLE
         else:
             verdict = SUPPORTED if d1 < _DELAY_REL * d0 else CONTRADICTED
+        longer = "" if long_ is None else (f"N = {int(long_['horizon'])}, horizon_dt = "
+                                           f"{1e3 * (float(long_['horizon_dt']) or 1e-3):g} ms")
         add(f"fig9: a longer horizon reduces the delay, with {label}",
             "Conclusions: 'by increasing the horizon length the optimization gets more possibility for improving "
             "the delay' (an open question)",
-            "mean |delay_q| [s], adaptive tracking from the nominal's start: horizon span 5 ms (N = 6, 1 ms) vs "
-            "975 ms (N = 40, 25 ms)",
-            f"5 ms: {_fmt(d0)} s (rms {_fmt(_num(short, 'rms_error'))} m); 975 ms: {_fmt(d1)} s "
-            f"(rms {_fmt(_num(long_, 'rms_error'))} m, {long_['status'] if long_ is not None else 'missing'})",
+            "mean |delay_q| [s], adaptive tracking from the nominal's start: horizon span 5 ms (N = 6, 1 ms) vs the "
+            "longest span of the study whose run ended ok",
+            f"5 ms: {_fmt(d0)} s (rms {_fmt(_num(short, 'rms_error'))} m); {_fmt(1e3 * span)} ms ({longer}): "
+            f"{_fmt(d1)} s (rms {_fmt(_num(long_, 'rms_error'))} m)",
             f"< {_DELAY_REL} x the 5 ms delay (and that delay > {_DELAY_MIN_S} s)", verdict, [short, long_])
     wins, cells, used, ratios = 0, 0, [], []
     for s in ("fig9", "fig5"):
