@@ -90,8 +90,9 @@ def summarize(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int, dt: float) 
         out["grad_ratio_median"] = float(np.nanmedian(ratio)) if np.any(np.isfinite(ratio)) else float("nan")
         out["grad_reduced_fraction"] = float(np.mean(ga < gb)) if np.any(np.isfinite(ratio)) else float("nan")
     eig = [np.asarray(e, float) for e in horizons.get("eigenvalues", []) if e is not None and len(e)]
-    if eig:
-        E = np.concatenate(eig)
+    E = np.concatenate(eig) if eig else np.zeros(0)
+    E = E[np.isfinite(E)]  # a horizon whose Jacobian overflowed records nan eigenvalues
+    if E.size:
         out["eig_min"] = float(E.min())
         out["eig_max"] = float(E.max())
         pos = E[E > 0]
@@ -99,12 +100,37 @@ def summarize(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int, dt: float) 
     else:
         out["eig_min"] = out["eig_max"] = out["eig_span_decades"] = float("nan")
     out["max_abs_F"] = float(np.nanmax([out[f"max_abs_F{j}"] for j in range(1, dof + 1)]))
+    out.update(_ranges(steps, horizons, dof))
     if len(horizons):
         out["optimizer_nonfinite"] = int((horizons["opt_status"] == "nonfinite").sum())
         # a converging rule (ipopt, shooting) that stopped short of its tolerance
         out["optimizer_failed"] = int(horizons["opt_status"].isin(["solver_failed", "not_converged"]).sum())
     else:
         out["optimizer_nonfinite"] = out["optimizer_failed"] = 0
+    return out
+
+
+RANGE_SIGNALS = ("q", "d1q", "r", "F", "F_opt", "lam")
+"""Step columns whose range over the run (all DoFs together and per DoF) the summary records, as
+``min_<signal>[j]`` / ``max_<signal>[j]``: what the paper's figure axes show (see fpirhc.results.fidelity)."""
+
+
+def _ranges(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int) -> dict:
+    out = {}
+    for sig in RANGE_SIGNALS:
+        per = []
+        for j in range(1, dof + 1):
+            col = f"{sig}{j}"
+            v = steps[col].to_numpy(float) if col in steps else np.zeros(0)
+            v = v[np.isfinite(v)]
+            lo, hi = (float(v.min()), float(v.max())) if v.size else (float("nan"), float("nan"))
+            out[f"min_{sig}{j}"], out[f"max_{sig}{j}"] = lo, hi
+            per.append((lo, hi))
+        out[f"min_{sig}"] = float(np.nanmin([lo for lo, _ in per])) if any(np.isfinite(lo) for lo, _ in per) else float("nan")
+        out[f"max_{sig}"] = float(np.nanmax([hi for _, hi in per])) if any(np.isfinite(hi) for _, hi in per) else float("nan")
+    gb = horizons["grad_before"].to_numpy(float) if len(horizons) else np.zeros(0)
+    gb = gb[np.isfinite(gb)]
+    out["grad_before_max"] = float(gb.max()) if gb.size else float("nan")
     return out
 
 

@@ -32,6 +32,8 @@ from .claims import (ADAPTIVE_GAIN_MIN, CLAIM_SCENARIOS, CONTRADICTED, DELAY_MIN
                      TAMING_REL_TOL, _num, claims_markdown, evaluate_claims)
 from .figures import (FIGURES, PAPER_EIGENVALUES, _eig_matrix, _footer, _plt, plot_fig2, plot_fig3, plot_fig4,
                       plot_fig5, plot_fig6, plot_fig7, plot_fig8, plot_fig9, plot_fig10, plot_figure)
+from .fidelity import fidelity_table, figure_axes, with_fidelity
+from .leverage import leverage_table
 from .load import (UNREADABLE, Frames, check_files, config_columns, from_results, load, run_config, runs_row,
                    select_run, tidy_steps)
 from .summary import (COUNT_COLUMNS, DEFAULT_METRICS, MixedRunsError, _fmt, differing_keys, format_markdown, main,
@@ -44,7 +46,8 @@ __all__ = ["Frames", "load", "from_results", "runs_row", "tidy_steps", "config_c
            "plot_fig9", "plot_fig10", "main", "DELAY_MIN_S", "HORIZON_DELAY_REL", "HORIZON_RMS_REL", "EXTRA_RUNS",
            "SUPPORTED", "CONTRADICTED", "NOT_MEASURABLE", "TAMING_REL_TOL", "ADAPTIVE_GAIN_MIN",
            "GRAD_RATIO_MAX", "EIG_SPAN_MIN_DECADES", "PAPER_EIGENVALUES", "check_files", "UNREADABLE",
-           "differing_keys", "MixedRunsError", "COUNT_COLUMNS"]
+           "differing_keys", "MixedRunsError", "COUNT_COLUMNS", "fidelity_table", "figure_axes", "with_fidelity",
+           "leverage_table"]
 
 _PRIVATE = (_eig_matrix, _fmt, _footer, _num, _plt)
 """Helpers the paper tables and older callers reach through this module (kept importable from here)."""

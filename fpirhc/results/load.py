@@ -24,6 +24,7 @@ import pandas as pd
 from .. import __version__
 from ..runs.config import SimulationConfig, apply_overrides, flatten
 from ..runs.scenarios import SCENARIOS
+from .fidelity import with_fidelity
 
 __all__ = ["Frames", "load", "from_results", "runs_row", "tidy_steps", "config_columns", "select_run", "run_config",
            "check_files", "UNREADABLE"]
@@ -65,13 +66,15 @@ def load(store=None, steps: bool = True, horizons: bool = True, where: Optional[
 
     ``store`` is a path (default: ``fpirhc.store.resolve_store()``: ``$FPIRHC_STORE`` or ``./results``);
     ``where`` / ``filters`` select runs as in ``fpirhc.store.Store.runs``. Steps and horizons are read only
-    for the selected runs (pass ``steps=False`` / ``horizons=False`` to skip them).
+    for the selected runs (pass ``steps=False`` / ``horizons=False`` to skip them). The runs table gains the
+    fidelity columns of :func:`fpirhc.results.fidelity.with_fidelity`.
     """
     from ..runs import store as _store  # the store module is optional for everything else here
 
     st = _store.Store(_store.resolve_store(store))
     runs = st.runs(where=where, **filters)
     runs = runs.sort_values("run_id", kind="stable").reset_index(drop=True) if len(runs) else runs
+    runs = with_fidelity(runs)
     ids = list(runs["run_id"]) if len(runs) else []
     s = st.steps(run_ids=ids) if steps and ids else None
     h = st.horizons(run_ids=ids) if horizons and ids else None

@@ -21,6 +21,7 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 import pandas as pd
 
+from .fidelity import with_fidelity
 from .load import UNREADABLE, check_files, config_columns
 
 __all__ = ["DEFAULT_METRICS", "COUNT_COLUMNS", "summary_table", "differing_keys", "MixedRunsError", "format_markdown",
@@ -197,7 +198,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     path = _store.resolve_store(a.store)
     try:
         where = _parse_where(a.where)
-        runs = _store.Store(path).runs(where=where or None)
+        runs = with_fidelity(_store.Store(path).runs(where=where or None))
     except (KeyError, ValueError) as e:  # a malformed --where or a column no run has: bad input, one line
         print(f"error: --where: {e.args[0] if isinstance(e, KeyError) else e}", file=sys.stderr)
         return 2
