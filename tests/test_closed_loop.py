@@ -85,7 +85,7 @@ def test_overrides_and_bad_input():
     bad = [({"horizon": 3}, "horizon"), ({"dt": -1e-3}, "dt"), ({"T": 0}, "T"),
            ({"plant.name": "pendulum"}, "plant.name"), ({"optimizer.iteratons": 3}, "did you mean 'optimizer.iterations'"),
            ({"optimizer.iterations": "many"}, "optimizer.iterations must be an integer"),
-           ({"tracking.target": "qopt"}, "allowed: estimated, optimized, nominal")]
+           ({"tracking.target": "qopt"}, "allowed: estimated, optimized, predicted, nominal")]
     for overrides, text in bad:
         with pytest.raises(fpirhc.ConfigError, match=text.replace("(", r"\(")):
             fpirhc.simulate("fig9", **{"T": 0.1, **overrides})

@@ -16,7 +16,7 @@ import pandas as pd
 
 from .costs import HorizonCosts
 from ._compile import as_c
-from .horizon import HorizonProblem
+from .horizon import HorizonProblem, difference_stencils
 from .optimizer import HorizonOptimizer, OptimizerSettings
 from .plant import free_motion, open_loop
 from .result import Result, Status
@@ -56,6 +56,9 @@ class ClosedLoop:
     bound : float, |q| or |q'| beyond this stops the run as ``diverged``.
     horizon_dt : float, spacing of the horizon's grid, a whole multiple r of dt (None or 0: dt, the paper's).
     replan_every : int, plant steps between horizons (None or 0: the horizon's span K r, the paper's pattern).
+    chain : str, where a horizon's first n points come from: 'plant' (the plant's measured state), or the previous
+        horizon's 'estimated' (qRealEst) or 'optimized' (qOpt) trajectory at the new start (the paper: "The last
+        two points of a given horizon were used as the first two initial points of the next horizon").
 
     On a coarse grid (r > 1) the constraints, costs and nominal live on the horizon's grid; the trajectory
     tracked at plant steps is the model's rollout at dt under the horizon's forces, each held for r plant
@@ -64,7 +67,7 @@ class ClosedLoop:
 
     def __init__(self, exact, model, costs: HorizonCosts, optimizer: OptimizerSettings, tracking: TrackingSettings,
                  horizon: int = 6, dt: float = 1e-3, bound: float = 1e3, horizon_dt: Optional[float] = None,
-                 replan_every: Optional[int] = None):
+                 replan_every: Optional[int] = None, chain: str = "plant"):
         if exact.order != model.order or exact.dof != model.dof:
             raise ValueError("exact plant and model must have the same order and DoF")
         if horizon < model.order + 2:
@@ -86,6 +89,13 @@ class ClosedLoop:
             raise ValueError("tracking.target=optimized needs horizon_dt = dt: qOpt lives on the horizon's grid")
         if tracking.mode == "direct" and tracking.target == "nominal":
             raise ValueError("tracking.mode=direct applies the optimised forces: needs an optimised target")
+        if chain not in CHAINS:
+            raise ValueError(f"chain={chain!r} unknown; allowed: {', '.join(CHAINS)}")
+        if self.ratio > 1 and (tracking.target == "predicted" or chain == "optimized"):
+            raise ValueError("tracking.target=predicted and chain=optimized need horizon_dt = dt (qOpt's grid)")
+        if optimizer.warm_start == "shift" and self.replan_every % self.ratio:
+            raise ValueError("optimizer.warm_start=shift needs replan_every to be whole horizon steps")
+        self.chain = chain
 
     def nominal_steps(self, T: float) -> int:
         """How many nominal states :meth:`run` needs for ``T`` seconds."""
@@ -114,23 +124,39 @@ class ClosedLoop:
         status, message, k = Status.OK, "", 0
         nan_DK = np.full((D, K), np.nan)
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            S_dt = difference_stencils(n, dt)
+            warm = self.optimizer.settings.warm_start == "shift"
+            prev = None  # the previous horizon's (q_opt, q_est, F_opt, lam)
             for h in range(n_h):
                 k0 = h * step
-                hp = HorizonProblem(self.model, z, qN[k0:k0 + (N - 1) * r + 1:r], dt * r, self.costs)
+                start = z  # the horizon's state: the plant's, or the previous plan's at this time (chain)
+                if self.chain != "plant" and prev is not None:
+                    pts = prev[1][step:step + n] if self.chain == "estimated" else prev[0][step:step + n]
+                    start = as_c(S_dt[:n, :n] @ pts)
+                hp = HorizonProblem(self.model, start, qN[k0:k0 + (N - 1) * r + 1:r], dt * r, self.costs)
                 # the same start on the plant's grid: where the trajectory tracked at plant steps lives
-                fine = hp if r == 1 else HorizonProblem(self.model, z, qN[k0:k0 + self.span + n], dt, self.costs)
+                fine = hp if r == 1 else HorizonProblem(self.model, start, qN[k0:k0 + self.span + n], dt, self.costs)
                 sol = None
                 if target == "nominal":
                     track = qN[k0:k0 + self.span + n]
                     F_opt = lam = nan_DK
                     q_opt = q_est = np.full((N, D), np.nan)
                 else:
-                    sol = self.optimizer.solve(hp)
+                    x0 = None
+                    if warm and prev is not None:
+                        q0, _, _ = hp.split(hp.initial_guess())
+                        x0 = hp.join(q0, _shifted(prev[2], step // r), _shifted(prev[3], step // r))
+                    sol = self.optimizer.solve(hp, x0)
                     _, F_opt, lam = hp.split(sol.x)
                     q_opt = hp.points(sol.x)
                     q_est = fine.estimate(np.repeat(F_opt, r, axis=1))  # zero-order hold at dt
-                    track = q_opt if target == "optimized" else q_est
+                    track = {"optimized": q_opt, "estimated": q_est}.get(target)
+                    if target == "predicted":  # q(i+n) from the model's step at the qOpt points i..i+n-1
+                        track = q_opt.copy()
+                        track[n:] -= hp.residuals(sol.x).T / hp.S[n, n]
+                    prev = (q_opt, q_est, F_opt, lam)
                 diffs = fine.differences(track)[:step]  # (step, n+1, D) at dt
+                refs = qN[k0:k0 + step] if self.tracking.integral_ref == "nominal" else diffs[:, 0]
                 hrows.append(dict(
                     horizon=h, t=k0 * dt,
                     grad_before=sol.grad_before if sol else np.nan, grad_after=sol.grad_after if sol else np.nan,
@@ -150,7 +176,7 @@ class ClosedLoop:
                     done, diverged = open_loop(self.exact.function, self.exact.p, z, as_c(F_opt.T[held]), dt,
                                                self.bound, Zrec[rows], rec["r"][rows], rec["F"][rows])
                 else:
-                    done, diverged = tracker.run(self.exact, z, as_c(diffs), k0, self.bound, Zrec[rows],
+                    done, diverged = tracker.run(self.exact, z, as_c(diffs), as_c(refs), k0, self.bound, Zrec[rows],
                                                  rec["r"][rows], rec["r_des"][rows], rec["r_def"][rows],
                                                  rec["F"][rows])
                 k = k0 + done - 1
@@ -165,6 +191,16 @@ class ClosedLoop:
                             {"qN": qN[:n_rec], **{key: arr[:n_rec] for key, arr in rec.items()}})
         return Result(steps, pd.DataFrame(hrows, columns=_HORIZON_COLUMNS), status, message,
                       time.perf_counter() - t_wall, D, dt, config)
+
+
+CHAINS = ("plant", "estimated", "optimized")
+"""Where a horizon's first n points come from (``chain``)."""
+
+
+def _shifted(F, s):
+    """F (D, K) shifted left by s horizon steps, the last column repeated."""
+    K = F.shape[1]
+    return F[:, np.minimum(np.arange(K) + s, K - 1)]
 
 
 _HORIZON_COLUMNS = ["horizon", "t", "grad_before", "grad_after", "iterations", "residual_norm", "cost",

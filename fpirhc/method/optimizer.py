@@ -50,6 +50,9 @@ CONVERGING_RULES = ("shooting", "ipopt")
 STEP_RULES = ITERATIVE_RULES + CONVERGING_RULES
 """Every allowed ``rule``."""
 
+WARM_STARTS = ("none", "shift")
+"""Where a horizon's iteration starts (``OptimizerSettings.warm_start``)."""
+
 ARMIJO_C1 = 1e-4
 """Sufficient-decrease constant of the shooting rule's backtracking line search."""
 BACKTRACK = 0.5
@@ -107,6 +110,11 @@ class OptimizerSettings:
     floor of |grad Psi| on the paper's grid is about 1e-10; IPOPT at its tol = 1e-8 stops at 1e-11 .. 3e-8."""
     hessian_step: float = 1e-6
     """'shooting': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
+    warm_start: str = "none"
+    """Where each horizon's iteration starts: 'none' (the paper: "the Lagrange multipliers and the control forces
+    started from the 0 values, and the optimized trajectories were initiated with the nominal ones") or 'shift'
+    (F and lambda of the previous horizon shifted by the horizon steps elapsed, the last one repeated; q still
+    the nominal). 'ipopt' always starts from its own multiplier estimate."""
 
     def __post_init__(self):
         if self.rule not in STEP_RULES:
@@ -125,6 +133,8 @@ class OptimizerSettings:
             raise ValueError(f"optimizer.A={self.A!r} must be > 0")
         if not self.tol >= 0:
             raise ValueError(f"optimizer.tol={self.tol!r} must be >= 0")
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"optimizer.warm_start={self.warm_start!r} unknown; allowed: {', '.join(WARM_STARTS)}")
         if not self.hessian_step > 0:
             raise ValueError(f"optimizer.hessian_step={self.hessian_step!r} must be > 0")
 

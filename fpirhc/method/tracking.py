@@ -16,14 +16,18 @@ from .deformation import Deformation, step_scale
 from .kinematics import INTEGRAL_FROM, desired_into, pd_gains, pid_gains
 from .plant import Plant, euler_into, force_into, force_workspace, out_of_bound
 
-__all__ = ["TRACK_MODES", "TRACK_TARGETS", "TrackingSettings", "AdaptiveTracker", "control_into", "track_steps"]
+__all__ = ["TRACK_MODES", "TRACK_TARGETS", "INTEGRAL_REFS", "TrackingSettings", "AdaptiveTracker", "control_into", "track_steps"]
 
 TRACK_MODES = ("track", "direct")
 """How the plant gets its force: 'track' (the paper: the tracking controller follows the horizon's trajectory)
 or 'direct' (classical receding horizon control: the horizon's optimal forces F_opt are applied as they are)."""
 
-TRACK_TARGETS = ("estimated", "optimized", "nominal")
-"""What the controller tracks in each horizon: qRealEst (paper Figs. 5, 9), qOpt (Fig. 4), or qN."""
+TRACK_TARGETS = ("estimated", "optimized", "predicted", "nominal")
+"""What the controller tracks in each horizon: qRealEst (paper Figs. 5, 9), qOpt (Fig. 4), the one-step model
+prediction from consecutive qOpt points, or qN."""
+
+INTEGRAL_REFS = ("track", "nominal")
+"""What the PID integral integrates the plant's position against: the tracked trajectory, or the nominal."""
 
 
 @dataclass(frozen=True)
@@ -31,7 +35,9 @@ class TrackingSettings:
     """Settings of the tracking controller."""
 
     target: str = "estimated"
-    """Tracked trajectory: 'estimated' (model under the optimised forces), 'optimized' or 'nominal'."""
+    """Tracked trajectory: 'estimated' (qRealEst: the model under the optimised forces from the horizon's start),
+    'optimized' (qOpt), 'predicted' (each point the model's one-step prediction from the qOpt points before it
+    under F_opt) or 'nominal'."""
     adaptive: bool = True
     """Deform the desired response (True) or apply it as is (False)."""
     A: float = 1.0
@@ -46,6 +52,9 @@ class TrackingSettings:
     """Time of the PD -> PID switch [s]; 0 = PID from the start. The paper says only 'later'."""
     integral_from: str = "switch"
     """PID integral starts at the 'switch' or at the 'start' of control."""
+    integral_ref: str = "track"
+    """The PID integral's reference: 'track' (the tracked trajectory, so all of the kinematic block acts on one
+    error) or 'nominal', eq. (1a) as printed: "eInt(t) def= int_t0^t [qN(xi) - q(xi)] dxi"."""
     mode: str = "track"
     """'track': the tracking controller follows the horizon's trajectory (the paper's adaptive scheme); 'direct':
     the horizon's optimal forces are applied to the plant with no tracking controller (classical RHC, the scheme
@@ -56,6 +65,8 @@ class TrackingSettings:
             raise ValueError(f"tracking.target={self.target!r} unknown; allowed: {', '.join(TRACK_TARGETS)}")
         if self.mode not in TRACK_MODES:
             raise ValueError(f"tracking.mode={self.mode!r} unknown; allowed: {', '.join(TRACK_MODES)}")
+        if self.integral_ref not in INTEGRAL_REFS:
+            raise ValueError(f"tracking.integral_ref={self.integral_ref!r} unknown; allowed: {', '.join(INTEGRAL_REFS)}")
         if self.integral_from not in INTEGRAL_FROM:
             raise ValueError(f"tracking.integral_from={self.integral_from!r} unknown; allowed: {', '.join(INTEGRAL_FROM)}")
         if not self.Lambda > 0:
@@ -67,8 +78,10 @@ class TrackingSettings:
 
 
 @jit
-def control_into(mf, mp, tc, pd, pid, t, track, z, state, F, rdes, rdef, ws):
+def control_into(mf, mp, tc, pd, pid, t, track, ref, z, state, F, rdes, rdef, ws):
     """One control cycle of the tracker: the force F (D,) for the tracked ``[q, ..., q^(n)]`` (n+1, D) at state z.
+
+    ``ref`` (D,) is the position the PID integral integrates the plant's against (the tracked one or the nominal).
 
     ``tc = (t_switch, integral from start, adaptive, kind, A, D, x*, sign, eps, dt)``; ``state = (e_int, r_def,
     r_prev, flags)`` is updated in place (``flags[0]`` = 1 once a response was observed). The kinematic block
@@ -82,7 +95,7 @@ def control_into(mf, mp, tc, pd, pid, t, track, z, state, F, rdes, rdef, ws):
     desired_into(track, z, pd, pid, use_pid, e_int, rdes)
     if use_pid or int_start:
         for j in range(D):
-            e_int[j] = e_int[j] + dt * (track[0, j] - z[0, j])
+            e_int[j] = e_int[j] + dt * (ref[j] - z[0, j])
     if adaptive and flags[0] != 0.0:
         h = r_prev - rdes
         c = sign * step_scale(kind, A, Dd, x_star, eps, norm(h))
@@ -95,10 +108,11 @@ def control_into(mf, mp, tc, pd, pid, t, track, z, state, F, rdes, rdef, ws):
 
 
 @jit
-def track_steps(mf, mp, xf, xp, tc, pd, pid, z, diffs, k0, state, bound, Zrec, Rrec, Rdes, Rdef, Frec):
+def track_steps(mf, mp, xf, xp, tc, pd, pid, z, diffs, refs, k0, state, bound, Zrec, Rrec, Rdes, Rdef, Frec):
     """The K control steps of one horizon: tracker (model mf, mp), exact plant (xf, xp), explicit Euler.
 
-    z (n, D) is advanced in place; per step the state, realised response, r_des, r_def and F are recorded.
+    z (n, D) is advanced in place; per step the state, realised response, r_des, r_def and F are recorded;
+    refs (K, D) are the PID integral's reference positions.
     Returns (steps made, diverged): a step whose |q| or |q'| exceeds ``bound``, or whose force is not finite,
     ends the horizon early.
     """
@@ -110,7 +124,7 @@ def track_steps(mf, mp, xf, xp, tc, pd, pid, z, diffs, k0, state, bound, Zrec, R
     dz, dF = np.empty((D, n, D)), np.empty((D, D))
     r_prev, flags = state[2], state[3]
     for s in range(K):
-        control_into(mf, mp, tc, pd, pid, (k0 + s) * dt, diffs[s], z, state, F, rd, rdf, ws)
+        control_into(mf, mp, tc, pd, pid, (k0 + s) * dt, diffs[s], refs[s], z, state, F, rd, rdf, ws)
         xf(z, F, xp, r, dz, dF)
         Zrec[s] = z
         Rrec[s] = r
@@ -162,7 +176,7 @@ class AdaptiveTracker:
     def r_prev(self):
         return self.state[2] if self.state[3][0] else None
 
-    def control(self, t: float, track, z):
+    def control(self, t: float, track, z, ref=None):
         """Force for this cycle.
 
         Parameters
@@ -170,6 +184,7 @@ class AdaptiveTracker:
         t : float, time since the start of control.
         track : (n+1, D) tracked trajectory's ``[q, q', ..., q^(n)]`` at this cycle.
         z : (n, D) plant state.
+        ref : (D,) the PID integral's reference position (default: the tracked one, ``track[0]``).
 
         Returns
         -------
@@ -177,8 +192,10 @@ class AdaptiveTracker:
         """
         D = self.model.dof
         F, rdes, rdef = np.empty(D), np.empty(D), np.empty(D)
-        _control(self.model.function, self.model.p, self.constants, *self.gains, float(t), as_c(track), as_c(z),
-                     self.state, F, rdes, rdef, self._ws)
+        track = as_c(track)
+        ref = track[0] if ref is None else as_c(ref)
+        _control(self.model.function, self.model.p, self.constants, *self.gains, float(t), track, as_c(ref), as_c(z),
+                 self.state, F, rdes, rdef, self._ws)
         return F, rdes, rdef
 
     def observe(self, r_realised):
@@ -186,8 +203,9 @@ class AdaptiveTracker:
         self.state[2][:] = r_realised
         self.state[3][0] = 1.0
 
-    def run(self, exact: Plant, z, diffs, k0: int, bound: float, Zrec, Rrec, Rdes, Rdef, Frec):
+    def run(self, exact: Plant, z, diffs, refs, k0: int, bound: float, Zrec, Rrec, Rdes, Rdef, Frec):
         """The K steps of one horizon from state z (advanced in place) tracking ``diffs`` (K, n+1, D): the
-        tracked trajectory's differences. Returns (steps made, diverged)."""
+        tracked trajectory's differences; ``refs`` (K, D) the PID integral's reference positions. Returns
+        (steps made, diverged)."""
         return _track(self.model.function, self.model.p, exact.function, exact.p, self.constants, *self.gains,
-                           z, diffs, int(k0), self.state, float(bound), Zrec, Rrec, Rdes, Rdef, Frec)
+                      z, diffs, refs, int(k0), self.state, float(bound), Zrec, Rrec, Rdes, Rdef, Frec)

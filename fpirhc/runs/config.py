@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import List
 
 from ..method.optimizer import OptimizerSettings
+from ..method.closed_loop import CHAINS
 from ..method.tracking import TrackingSettings
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig",
@@ -31,7 +32,8 @@ CONTROLLERS = ("rhc", "none")
 """'rhc': the FPI-based adaptive RHC; 'none': free motion (paper Figs. 2-3)."""
 
 
-LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track"}
+LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track", "chain": "plant",
+              "optimizer.warm_start": "none", "tracking.integral_ref": "track"}
 """Keys added to the schema after results were stored, with the value that gives the earlier behaviour: a
 run id leaves such a key out while it has that value, so the results stored before keep their ids."""
 
@@ -123,6 +125,10 @@ class SimulationConfig:
     replan_every: int = 0
     """Plant steps between two horizons; 0 = the horizon's span K horizon_dt / dt (the paper's pattern: the
     last points of a horizon are the first of the next). At least 1, at most the span."""
+    chain: str = "plant"
+    """Where a horizon's first n points come from: 'plant' (the plant's measured state), or the previous
+    horizon's 'estimated' (qRealEst) or 'optimized' (qOpt) trajectory at the new start. The paper: "The last two
+    points of a given horizon were used as the first two initial points of the next horizon"."""
     dt: float = 1e-3
     """Time step [s] of the grid, the plant and the nominal."""
     T: float = 6.0
@@ -351,6 +357,11 @@ def _check_grid(c: SimulationConfig) -> None:
            f"T={c.T} shorter than one replanning interval ({c.replan_every or span} x dt={c.dt})")
     _check(round(ratio) == 1 or c.tracking.target != "optimized",
            "tracking.target=optimized needs horizon_dt = dt (qOpt lives on the horizon's grid); use estimated")
+    _check(c.chain in CHAINS, f"chain={c.chain!r} unknown; allowed: {', '.join(CHAINS)}")
+    _check(round(ratio) == 1 or (c.tracking.target != "predicted" and c.chain != "optimized"),
+           "tracking.target=predicted and chain=optimized need horizon_dt = dt (qOpt lives on the horizon's grid)")
+    _check(c.optimizer.warm_start != "shift" or (c.replan_every or span) % int(round(ratio)) == 0,
+           "optimizer.warm_start=shift needs replan_every to be a whole number of horizon steps (horizon_dt / dt)")
     _check(c.tracking.mode != "direct" or c.tracking.target != "nominal",
            "tracking.mode=direct applies the optimised forces; it needs tracking.target=estimated or optimized")
 

@@ -1,0 +1,125 @@
+"""The paper's open choices as keys (issue 9): each option's documented effect against an independent
+computation (the oracle's numpy horizon and Euler steps, sums of the recorded columns)."""
+import numpy as np
+import pytest
+
+from oracle import horizon as OH
+from oracle import plant as OP
+
+import fpirhc
+from fpirhc.method.kinematics import pid_gains
+from fpirhc.runs.scenarios import scenario_config
+from fpirhc.runs.simulate import build
+from fpirhc.runs.store import run_id
+
+
+def _run(**kw):
+    kw = {"T": 0.2, **kw}
+    return fpirhc.simulate("fig9", **kw), build(scenario_config("fig9", **kw))
+
+
+def _state(steps, k):
+    return np.stack([steps[["q1", "q2"]].iloc[k].to_numpy(), steps[["d1q1", "d1q2"]].iloc[k].to_numpy()])
+
+
+def test_defaults_keep_their_run_ids_and_new_values_change_them():
+    base = run_id(scenario_config("fig9"))
+    assert base == "6f76f26719ddf940"  # the id stored before these keys existed
+    for key, value in (("chain", "estimated"), ("optimizer.warm_start", "shift"), ("tracking.integral_ref", "nominal"),
+                       ("tracking.target", "predicted")):
+        assert run_id(scenario_config("fig9", **{key: value})) != base, key
+
+
+def test_shift_starts_each_horizon_from_the_previous_forces_and_multipliers_shifted():
+    res, c = _run(**{"optimizer.warm_start": "shift", "optimizer.rule": "shooting", "optimizer.tol": 1e-6})
+    K = 4
+    h = 3  # horizon h starts from horizon h-1's F and lambda shifted by K steps (the last one repeated)
+    F_prev = np.stack(res.horizons["F_opt"].iloc[h - 1]).reshape(2, K)
+    lam_prev = np.stack(res.horizons["lambda_opt"].iloc[h - 1]).reshape(2, K)
+    keep = np.minimum(np.arange(K) + K, K - 1)  # shifted by K: every entry is the last one
+    z = _state(res.steps, h * K)
+    qN = res.steps[["qN1", "qN2"]].to_numpy()
+    _, Z, _ = fpirhc.method.plant.free_motion(c.exact, 1.0)
+    ref = OH.Horizon(c.model, z, Z[h * K:h * K + 6, 0], 1e-3, c.costs)
+    np.testing.assert_allclose(Z[h * K:h * K + K, 0], qN[h * K:h * K + K], rtol=0, atol=1e-12)
+    x0 = ref.join(ref.nominal[2:].T, F_prev[:, keep], lam_prev[:, keep])
+    assert res.horizons["grad_before"].iloc[h] == pytest.approx(float(np.linalg.norm(ref.grad(x0))), rel=1e-9)
+    # and the default starts from F = lambda = 0, as the paper says
+    res0, _ = _run(**{"optimizer.rule": "shooting", "optimizer.tol": 1e-6})
+    x00 = ref.join(ref.nominal[2:].T, np.zeros((2, K)), np.zeros((2, K)))
+    z0 = _state(res0.steps, h * K)
+    ref0 = OH.Horizon(c.model, z0, Z[h * K:h * K + 6, 0], 1e-3, c.costs)
+    assert res0.horizons["grad_before"].iloc[h] == pytest.approx(float(np.linalg.norm(ref0.grad(x00))), rel=1e-9)
+
+
+def test_chain_optimized_starts_from_the_previous_qopt_points():
+    # shooting converges, so qOpt is the model's Euler rollout under F_opt from the horizon's first points
+    res, c = _run(chain="optimized", **{"optimizer.rule": "shooting"})
+    K = 4
+    q_opt = res.steps[["q_opt1", "q_opt2"]].to_numpy()
+    for h in (1, 5):
+        F = np.stack(res.horizons["F_opt"].iloc[h - 1]).reshape(2, K)
+        p0, p1 = q_opt[(h - 1) * K], q_opt[(h - 1) * K + 1]  # the previous horizon's first two points
+        z = np.stack([p0, (p1 - p0) / 1e-3])
+        pts = [p0]
+        for i in range(K + 1):
+            z, _ = OP.euler_step(c.model, z, F[:, i] if i < K else np.zeros(2), 1e-3)
+            pts.append(z[0])
+        # its last two points (K, K+1) are this horizon's first two
+        np.testing.assert_allclose(q_opt[h * K], pts[K], rtol=0, atol=1e-8)
+        np.testing.assert_allclose(q_opt[h * K + 1], pts[K + 1], rtol=0, atol=1e-8)
+    # with chain=plant the horizon starts at the plant's state instead
+    res_p, _ = _run(**{"optimizer.rule": "shooting"})
+    np.testing.assert_allclose(res_p.steps[["q_opt1", "q_opt2"]].to_numpy()[4], _state(res_p.steps, 4)[0], atol=1e-15)
+
+
+def test_predicted_target_is_the_models_one_step_prediction_from_qopt():
+    # the transpose rule leaves qOpt off the model's trajectory (c != 0), so the prediction differs from qOpt
+    res, c = _run(T=0.05, **{"tracking.target": "predicted"})
+    K = 4
+    F = np.stack(res.horizons["F_opt"].iloc[0]).reshape(2, K)
+    q_opt = res.steps[["q_opt1", "q_opt2"]].to_numpy()[:K]
+    q_track = res.steps[["q_track1", "q_track2"]].to_numpy()[:K]
+    np.testing.assert_array_equal(q_track[:2], q_opt[:2])  # the fixed points
+    for i in range(K - 2):  # point i+2: the model's Euler step from the state the qOpt points i, i+1 give
+        z = np.stack([q_opt[i], (q_opt[i + 1] - q_opt[i]) / 1e-3])
+        z1, _ = OP.euler_step(c.model, z, F[:, i], 1e-3)  # (q(i+1), q'(i) + dt q''(i))
+        np.testing.assert_allclose(q_track[i + 2], z1[0] + 1e-3 * z1[1], rtol=0, atol=1e-9)
+    assert np.abs(q_track[2:] - q_opt[2:]).max() > 1e-6
+
+
+@pytest.mark.parametrize("ref", ["track", "nominal"])
+def test_pid_integral_reference(ref):
+    # PID from the start: r_des = track'' + K_I e_int + K_P e + K_D e'; e_int is recovered from the recorded
+    # columns and compared with the running sum of dt (reference - q)
+    res, c = _run(T=0.1, **{"tracking.t_switch": 0.0, "tracking.integral_ref": ref})
+    s = res.steps
+    g = pid_gains(2, 6.0)
+    e = s[["q_track1", "q_track2"]].to_numpy() - s[["q1", "q2"]].to_numpy()
+    # e' from the tracked differences: q_track' is not recorded, but r_est = q_track'' and the state are; use
+    # the forward difference of q_track over the horizon's grid (the tracker's own input)
+    qt = s[["q_track1", "q_track2"]].to_numpy()
+    dq = s[["d1q1", "d1q2"]].to_numpy()
+    ed = np.vstack([(qt[1:] - qt[:-1]) / 1e-3, [np.nan, np.nan]]) - dq
+    e_int = (s[["r_des1", "r_des2"]].to_numpy() - s[["r_est1", "r_est2"]].to_numpy() - g[1] * e - g[2] * ed) / g[0]
+    refpos = s[["qN1", "qN2"]].to_numpy() if ref == "nominal" else qt
+    want = np.vstack([[0.0, 0.0], np.cumsum(1e-3 * (refpos - s[["q1", "q2"]].to_numpy()), axis=0)[:-1]])
+    K = 4  # the last step of each horizon has no forward difference inside the horizon: skip it
+    rows = np.arange(len(s)) % K != K - 1
+    np.testing.assert_allclose(e_int[rows], want[rows], rtol=1e-6, atol=1e-9)
+    if ref == "nominal":  # the two readings differ once q_track and qN part
+        other, _ = _run(T=0.1, **{"tracking.t_switch": 0.0})
+        assert np.abs(other.steps["r_des1"].to_numpy() - s["r_des1"].to_numpy()).max() > 1e-9
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"chain": "previous"}, "chain='previous' unknown; allowed: plant, estimated, optimized"),
+    ({"optimizer.warm_start": "cold"}, "optimizer.warm_start='cold' unknown; allowed: none, shift"),
+    ({"tracking.integral_ref": "qN"}, "tracking.integral_ref='qN' unknown; allowed: track, nominal"),
+    ({"tracking.target": "future"}, "tracking.target='future' unknown; allowed: estimated, optimized, predicted"),
+    ({"horizon_dt": 5e-3, "chain": "optimized"}, "chain=optimized need horizon_dt = dt"),
+    ({"horizon_dt": 5e-3, "replan_every": 7, "optimizer.warm_start": "shift"}, "warm_start=shift needs replan_every"),
+])
+def test_unknown_readings_are_rejected_before_anything_runs(overrides, message):
+    with pytest.raises(fpirhc.ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
+        scenario_config("fig9", **overrides)
