@@ -135,6 +135,9 @@ def test_step_rules_equal_the_oracle_loop(rule, jacobian, N):
     # the last digits of |grad Psi| are that round-off: compared to it in absolute terms
     assert a.grad_after == pytest.approx(b["grad_after"], rel=1e-5, abs=1e-10)
     np.testing.assert_allclose(a.x, b["x"], rtol=1e-6, atol=1e-8 * np.abs(b["x"]).max())
+    if b["J"] is None:  # the gradient rule estimates no Jacobian
+        assert a.eigenvalues is None and rule == "gradient"
+        return
     ev = np.linalg.eigvalsh(b["J"].T @ b["J"])
     np.testing.assert_allclose(a.eigenvalues, ev, rtol=1e-5, atol=1e-6 * ev.max())
 

@@ -123,3 +123,86 @@ def test_pid_integral_reference(ref):
 def test_unknown_readings_are_rejected_before_anything_runs(overrides, message):
     with pytest.raises(fpirhc.ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
         scenario_config("fig9", **overrides)
+
+
+def _fig9_horizon(k=700, offset=0.3):
+    from fpirhc.method.horizon import HorizonProblem
+    from fpirhc.method.plant import free_motion
+
+    c = build(scenario_config("fig9"))
+    _, Z, _ = free_motion(c.exact, 1.0)
+    z0 = Z[k].copy()
+    z0[0] += offset
+    return HorizonProblem(c.model, z0, Z[k:k + 6, 0], 1e-3, c.costs), c
+
+
+def _one_step(hp, **settings):
+    from fpirhc.method.optimizer import HorizonOptimizer, OptimizerSettings
+
+    return HorizonOptimizer(OptimizerSettings(iterations=1, record_eigenvalues=False, **settings)).solve(hp)
+
+
+@pytest.mark.parametrize("block", ["all", "qFl", "dof", "element"])
+def test_each_block_step_is_bounded_by_the_deformation(block):
+    from fpirhc.method.deformation import Deformation
+
+    hp, _ = _fig9_horizon()
+    d = Deformation("tanh", 1e-3, 0.3)
+    bound = d.F(1e12) - d.x_star  # F(inf) - x* = atanh(1/2) - x* = 0.29
+    x0 = hp.initial_guess()
+    step = _one_step(hp, block=block).x - x0
+    D, K = hp.D, hp.K
+    m = np.arange(hp.nx)
+    ids = {"all": 0 * m, "qFl": m // (D * K), "dof": m // K, "element": m}[block]
+    norms = np.array([np.linalg.norm(step[ids == b]) for b in np.unique(ids)])
+    # a block of large |h| takes the whole bound, F(inf) - x*, to round-off
+    assert norms.max() <= bound * (1 + 1e-12) and norms.max() > 0.5 * bound
+    F_move = np.abs(hp.split(step)[1]).max()
+    if block == "all":
+        assert F_move < 1e-3  # the whole-vector step is spent on q and lambda: F barely moves
+    else:
+        assert F_move > 1e-2  # its own bound: the F block moves
+
+
+def test_gradient_rule_is_the_bounded_step_along_grad_psi():
+    from fpirhc.method.deformation import Deformation
+
+    hp, c = _fig9_horizon()
+    ref = OH.Horizon(hp.plant, hp.z0, hp.nominal, hp.dt, hp.costs)
+    x0 = hp.initial_guess()
+    g = ref.grad(x0)
+    want = x0 - (Deformation("tanh", 1e-3, 0.3).F(Deformation("tanh", 1e-3, 0.3).x_star + 1e-3 * np.linalg.norm(g))
+                 - Deformation("tanh", 1e-3, 0.3).x_star) / (np.linalg.norm(g) + 1e-10) * g
+    np.testing.assert_allclose(_one_step(hp, rule="gradient").x, want, rtol=1e-12, atol=1e-12)
+
+
+def test_newton_bounded_takes_a_bounded_step_along_the_newton_direction():
+    from fpirhc.method.deformation import Deformation
+
+    hp, _ = _fig9_horizon()
+    x0 = hp.initial_guess()
+    J, _ = hp.jacobian(x0, 1e-10, mode="auto")
+    h = np.linalg.lstsq(J, hp.grad(x0), rcond=None)[0]
+    d = Deformation("tanh", 1e-3, 0.3)
+    nh = np.linalg.norm(h)
+    want = x0 - (d.F(d.x_star + 1e-3 * nh) - d.x_star) / (nh + 1e-10) * h
+    got = _one_step(hp, rule="newton_bounded").x
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9 * np.abs(want).max())
+    assert np.linalg.norm(got - x0) <= (d.F(1e12) - d.x_star) * (1 + 1e-12)
+
+
+def test_undamped_newton_stops_instead_of_growing_to_1e48():
+    # the bench's captured fig9 horizons: after the Jacobian is re-estimated at step 10, |grad Psi| used to
+    # grow to ~1e48 by step 21 without overflowing; it now stops as non-finite and returns the last iterate
+    from fpirhc.bench.harness import capture_problems
+    from fpirhc.method.optimizer import HorizonOptimizer, HorizonStatus, OptimizerSettings
+    from fpirhc.method._solver_kernels import NEWTON_GROWTH_STOP
+
+    probs = capture_problems(6, 3, 1.0)
+    probs = probs[0] if isinstance(probs, tuple) else probs
+    stopped = 0
+    for hp in probs:
+        sol = HorizonOptimizer(OptimizerSettings(rule="newton", iterations=21)).solve(hp)
+        assert sol.grad_after <= NEWTON_GROWTH_STOP * sol.grad_before
+        stopped += sol.status is HorizonStatus.NONFINITE
+    assert stopped >= 1

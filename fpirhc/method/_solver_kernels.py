@@ -14,17 +14,41 @@ from .deformation import step_scale
 
 __all__ = ["solve_rules", "solve_shooting"]
 
-RULE_CODES = {"transpose": 0, "newton": 1, "lm": 2}
+RULE_CODES = {"transpose": 0, "newton": 1, "lm": 2, "gradient": 3, "newton_bounded": 4}
 """The FPI-side rules as :func:`solve_rules` numbers them."""
+
+NEWTON_GROWTH_STOP = 1e6
+"""The undamped ``newton`` rule stops (status non-finite) when |grad Psi| exceeds this multiple of its start.
+Measured on fig9 horizons: after J is re-estimated at a point where grad Psi sits at the deformed target
+r_def, lstsq inverts singular values of J that are forward-difference noise (J is singular in the force
+directions, alpha_F = 6 being flat at F = 0), the step leaves along them and |grad Psi| grows geometrically,
+to ~1e48 in 21 steps without ever overflowing."""
 
 
 @jit
-def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, pattern, ncol):
+def bounded_step(x, h, blocks, nblocks, deform, out):
+    """``out = x + sign s(|h_b|) h_b`` per block b of the variables (``blocks[m]`` = the block of variable m):
+    Dineva's deformation of each block by its own norm, so each block moves by less than F(inf) - x*."""
+    kind, A, Dd, x_star, sign, eps = deform
+    nrm = np.zeros(nblocks)
+    for m in range(x.size):
+        nrm[blocks[m]] += h[m] * h[m]
+    for b in range(nblocks):
+        nrm[b] = sign * step_scale(kind, A, Dd, x_star, eps, np.sqrt(nrm[b]))
+    for m in range(x.size):
+        out[m] = x[m] + nrm[blocks[m]] * h[m]
+
+
+@jit
+def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, pattern, ncol, blocks, nblocks):
     """``iterations`` steps of one rule from x0; ``deform = (kind, A, D, x_star, sign, eps)`` of the tanh map.
 
-    - transpose (0): ``h = J^T g``, ``x <- x + sign s(|h|) h``;
-    - newton (1): ``r_def <- r_def + sign s(|g|) g``, ``x <- x + lstsq(J, r_def - g)``;
-    - lm (2): ``x <- x - (J^T J + mu I)^-1 J^T g``, accepted if |g| drops (mu / 3), else rejected (mu * 4).
+    - transpose (0): ``h = J^T g``, ``x <- x + sign s(|h|) h`` (:func:`bounded_step`, per block);
+    - newton (1): ``r_def <- r_def + sign s(|g|) g``, ``x <- x + lstsq(J, r_def - g)``; stops (non-finite)
+      when |g| exceeds :data:`NEWTON_GROWTH_STOP` times its start;
+    - lm (2): ``x <- x - (J^T J + mu I)^-1 J^T g``, accepted if |g| drops (mu / 3), else rejected (mu * 4);
+    - gradient (3): ``h = g`` (no J), the bounded step;
+    - newton_bounded (4): ``h = lstsq(J, g)``, the bounded step.
 
     J is re-estimated every ``jac_every`` steps from step 0. A step with a non-finite gradient is not taken.
     Returns (x, g, |g| before, |g| after, steps, status, J, J estimated, gradient evaluations).
@@ -49,7 +73,7 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
     have_J = False
     rcond = 2.220446049250313e-16 * nx  # numpy's rcond=None
     for it in range(iterations):
-        if it % jac_every == 0:
+        if it % jac_every == 0 and rule != 3:
             hk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
             have_J = True
             evals += ncol
@@ -57,9 +81,15 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
                 JtJ = J.T @ J
                 if mu < 0.0:
                     mu = lm_mu * max(np.max(np.diag(JtJ)), 1.0)
-        if rule == 0:
-            h = J.T @ g
-            x_new = x + sign * step_scale(kind, A, Dd, x_star, eps, norm(h)) * h
+        if rule == 0 or rule == 3 or rule == 4:
+            if rule == 0:
+                h = J.T @ g
+            elif rule == 3:
+                h = g.copy()
+            else:
+                h = np.linalg.lstsq(J, g, rcond)[0]
+            x_new = np.empty(nx)
+            bounded_step(x, h, blocks, nblocks, deform, x_new)
         elif rule == 1:
             r_def = r_def + sign * step_scale(kind, A, Dd, x_star, eps, norm(g)) * g
             x_new = x + np.linalg.lstsq(J, r_def - g, rcond)[0]
@@ -72,7 +102,7 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
         evals += 1
         done = it + 1
         gnorm_new = norm(g_new)
-        if not np.isfinite(gnorm_new):
+        if not np.isfinite(gnorm_new) or (rule == 1 and gnorm_new > NEWTON_GROWTH_STOP * gnorm0):
             status = 1
             break
         if rule == 2:

@@ -27,6 +27,7 @@ this module holds the settings, the statuses, the result record and the dispatch
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass
 
@@ -43,12 +44,15 @@ __all__ = ["STEP_RULES", "ITERATIVE_RULES", "CONVERGING_RULES", "OptimizerSettin
 _solve_rules = Kernel(sk.solve_rules)
 _solve_shooting = Kernel(sk.solve_shooting)
 
-ITERATIVE_RULES = ("transpose", "newton", "lm")
+ITERATIVE_RULES = ("transpose", "newton", "lm", "gradient", "newton_bounded")
 """The rules that iterate with the finite-difference Jacobian (fpirhc's own solvers)."""
 CONVERGING_RULES = ("shooting", "ipopt")
 """The rules that iterate to a tolerance: fpirhc's shooting Newton and the IPOPT reference."""
 STEP_RULES = ITERATIVE_RULES + CONVERGING_RULES
 """Every allowed ``rule``."""
+
+BLOCKS = ("all", "qFl", "dof", "element")
+"""Scopes of the bounded (Dineva) step (``OptimizerSettings.block``)."""
 
 WARM_STARTS = ("none", "shift")
 """Where a horizon's iteration starts (``OptimizerSettings.warm_start``)."""
@@ -86,7 +90,9 @@ class OptimizerSettings:
     """Settings of the horizon optimisation."""
 
     rule: str = "transpose"
-    """Step rule: 'transpose' (paper), 'newton' (Fig. 1 with J as model), 'lm', 'shooting' or 'ipopt'."""
+    """Step rule: 'transpose' (the paper as read: h = J^T grad Psi), 'newton' (Fig. 1 with J as the model),
+    'lm', 'gradient' (h = grad Psi, no J), 'newton_bounded' (h = lstsq(J, grad Psi) with the bounded step),
+    'shooting' or 'ipopt'. The paper: the deformation "that was used for the optimization of the horizon"."""
     iterations: int = 21
     """Internal steps per horizon (paper: 1, 100 or 21); for 'shooting' the most Newton steps."""
     jacobian_every: int = 10
@@ -110,6 +116,11 @@ class OptimizerSettings:
     floor of |grad Psi| on the paper's grid is about 1e-10; IPOPT at its tol = 1e-8 stops at 1e-11 .. 3e-8."""
     hessian_step: float = 1e-6
     """'shooting': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
+    block: str = "all"
+    """Scope of the bounded step of 'transpose', 'gradient' and 'newton_bounded' (each scope moves by less than
+    F(inf) - x* = 0.29 per step): 'all' (one step on the whole vector), 'qFl' (the q, F and lambda blocks each
+    their own), 'dof' (per block and degree of freedom), 'element' (per variable). The paper's formula
+    "rDef_{n+1} = (F(x + Ac ||h_n||) - x) h_n / ||h_n|| + rDef_n" does not say which vector h_n is."""
     warm_start: str = "none"
     """Where each horizon's iteration starts: 'none' (the paper: "the Lagrange multipliers and the control forces
     started from the 0 values, and the optimized trajectories were initiated with the nominal ones") or 'shift'
@@ -133,6 +144,8 @@ class OptimizerSettings:
             raise ValueError(f"optimizer.A={self.A!r} must be > 0")
         if not self.tol >= 0:
             raise ValueError(f"optimizer.tol={self.tol!r} must be >= 0")
+        if self.block not in BLOCKS:
+            raise ValueError(f"optimizer.block={self.block!r} unknown; allowed: {', '.join(BLOCKS)}")
         if self.warm_start not in WARM_STARTS:
             raise ValueError(f"optimizer.warm_start={self.warm_start!r} unknown; allowed: {', '.join(WARM_STARTS)}")
         if not self.hessian_step > 0:
@@ -193,10 +206,11 @@ class HorizonOptimizer:
         s, d = self.settings, self.deformation
         colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
         x0 = as_c(problem.initial_guess() if x0 is None else x0)
+        blocks, nblocks = _blocks(problem.D, problem.K, s.block)
         x, g, gnorm0, gnorm, done, status, J, have_J, evals = _solve_rules(
             problem.H, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every), float(s.dx),
             (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps)), float(s.lm_mu),
-            colour, pattern, int(ncol))
+            colour, pattern, int(ncol), blocks, nblocks)
         return self._solution(problem, x, g, gnorm0, gnorm, done,
                               HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals)
 
@@ -255,6 +269,14 @@ class HorizonOptimizer:
             residual_norm=_norm(problem.split(g)[2]),  # the lambda block of grad Psi is c
             cost=float(problem.cost(x)), status=status, jacobian=J, eigenvalues=eig, grad_evals=evals,
             message=message)
+
+
+@functools.lru_cache(maxsize=64)
+def _blocks(D: int, K: int, scope: str) -> tuple[np.ndarray, int]:
+    """(block of each of the 3 D K variables, number of blocks) for the bounded step's scope."""
+    m = np.arange(3 * D * K)
+    ids = {"all": np.zeros_like(m), "qFl": m // (D * K), "dof": m // K, "element": m}[scope]
+    return np.ascontiguousarray(ids, dtype=np.int64), int(ids.max()) + 1
 
 
 def _norm(v) -> float:

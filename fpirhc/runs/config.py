@@ -33,7 +33,7 @@ CONTROLLERS = ("rhc", "none")
 
 
 LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track", "chain": "plant",
-              "optimizer.warm_start": "none", "tracking.integral_ref": "track"}
+              "optimizer.warm_start": "none", "tracking.integral_ref": "track", "optimizer.block": "all"}
 """Keys added to the schema after results were stored, with the value that gives the earlier behaviour: a
 run id leaves such a key out while it has that value, so the results stored before keep their ids."""
 

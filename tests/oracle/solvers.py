@@ -54,14 +54,15 @@ def jacobian(hp, x, s):
 
 
 def solve_rule(hp, s):
-    """transpose / newton / lm from the paper's start: dict(x, grad_before, grad_after, iterations, status, J, evals)."""
+    """transpose / newton / lm / gradient / newton_bounded (one bounded step on the whole vector) from the
+    paper's start: dict(x, grad_before, grad_after, iterations, status, J, evals)."""
     de = Deformation("tanh", s.A, s.D, s.sign)
     x = hp.initial_guess()
     g = hp.grad(x)
     gnorm0 = gnorm = _norm(g)
     evals, J, r_def, mu, status, done = 1, None, np.zeros_like(x), None, "done", 0
     for it in range(s.iterations):
-        if it % s.jacobian_every == 0:
+        if it % s.jacobian_every == 0 and s.rule != "gradient":
             J, ne = jacobian(hp, x, s)
             evals += ne
             if s.rule == "lm":
@@ -70,6 +71,10 @@ def solve_rule(hp, s):
                     mu = s.lm_mu * max(float(np.max(np.diag(JtJ))), 1.0)
         if s.rule == "transpose":
             x_new = de.step(x, J.T @ g)
+        elif s.rule == "gradient":
+            x_new = de.step(x, g)
+        elif s.rule == "newton_bounded":
+            x_new = de.step(x, np.linalg.lstsq(J, g, rcond=None)[0])
         elif s.rule == "newton":
             r_def = de.step(r_def, g)
             x_new = x + np.linalg.lstsq(J, r_def - g, rcond=None)[0]
