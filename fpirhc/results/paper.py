@@ -44,7 +44,7 @@ from .summary import format_markdown
 __all__ = ["SWEEPS", "PAPER_SCENARIOS", "run_sweeps", "write_outputs", "table1_markdown", "results_table",
            "step_numbers", "comparison_table", "PAPER_REPORTS", "update_reproduction", "main", "RULES", "RULE_RUNS",
            "SHOOTING_ITERATIONS", "rule_overrides", "RESULT_COLUMNS", "STEP_COLUMNS", "BEGIN", "END", "STORE_SUBDIR",
-           "default_store"]
+           "default_store", "write_readings"]
 
 PAPER_SCENARIOS = ("free_decoupled", "free_coupled", "fig4", "fig4_untamed", "fig5_nonadaptive", "fig5",
                    "fig7", "fig9")
@@ -76,14 +76,15 @@ def default_store(out) -> Path:
 # running
 # ---------------------------------------------------------------------------------------------------------
 
-def run_sweeps(store: Path, T: Optional[float] = None, extra: Sequence[str] = (), echo=print) -> list[int]:
-    """Run :data:`SWEEPS` through ``python -m fpirhc.sweep`` into ``store``; return the exit codes.
+def run_sweeps(store: Path, T: Optional[float] = None, extra: Sequence[str] = (), echo=print,
+               sweeps=None) -> list[int]:
+    """Run ``sweeps`` (default :data:`SWEEPS`) through ``python -m fpirhc.sweep`` into ``store``; return the exit codes.
 
     Exit code 2 (bad input) raises ``RuntimeError``; 1 (some job failed) is reported and the failed runs
     appear as 'not measurable' in the claims.
     """
     codes = []
-    for args in SWEEPS:
+    for args in (SWEEPS if sweeps is None else sweeps):
         cmd = [sys.executable, "-m", "fpirhc.sweep", *args, f"store={store}"]
         if T is not None:
             cmd.append(f"T={T:g}")
@@ -166,11 +167,32 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
     return written
 
 
+def write_readings(store, out, T=None, echo=print) -> Path:
+    """readings.md, readings.csv and readings.png in ``out``: the readings of sweeps/readings.yaml ranked by
+    fidelity to the paper's figures, with their claims (:mod:`fpirhc.results.readings`)."""
+    from ..runs.store import Store
+    from .readings import READINGS_T, plot_readings, readings_markdown, readings_matrix, readings_table
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = Store(store).runs()
+    T = READINGS_T if T is None else T
+    table, claims = readings_table(runs, T)
+    table.to_csv(out / "readings.csv", index=False, lineterminator="\n")
+    (out / "readings.md").write_text(readings_markdown(table, claims, T=T))
+    matrix = readings_matrix(runs, T)
+    if len(matrix):
+        plot_readings(matrix.reindex([r for r in table["reading"] if r in matrix.index]), out / "readings.png")
+    echo(f"wrote {out}/readings.md, .csv" + (", .png" if len(matrix) else ""))
+    return out / "readings.md"
+
+
 def update_reproduction(path, out) -> None:
     """Replace the text between the GENERATED markers of ``path`` with the tables of ``out``.
 
-    comparison.md, results.md, claims.md, table1.md, and ``horizon_study/horizon_study.md`` if present
-    (``analysis/horizon_study.py --out OUT/horizon_study``)."""
+    comparison.md, results.md, claims.md, table1.md, and if present ``horizon_study/horizon_study.md`` and
+    ``horizon_study/horizon_leverage.md`` (``analysis/horizon_study.py --out OUT/horizon_study``) and
+    ``readings.md`` (``--readings``)."""
     path, out = Path(path), Path(out)
     text = path.read_text()
     if BEGIN not in text or END not in text:
@@ -184,6 +206,9 @@ def update_reproduction(path, out) -> None:
         _demote((out / "table1.md").read_text()),
         *([_demote((out / "horizon_study" / "horizon_study.md").read_text())]
           if (out / "horizon_study" / "horizon_study.md").is_file() else []),
+        *([_demote((out / "horizon_study" / "horizon_leverage.md").read_text())]
+          if (out / "horizon_study" / "horizon_leverage.md").is_file() else []),
+        *([_demote((out / "readings.md").read_text())] if (out / "readings.md").is_file() else []),
     ])
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
@@ -205,6 +230,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--no-run", action="store_true", help="do not run the sweeps; only read the store")
     p.add_argument("--reproduction", default=None, metavar="FILE",
                    help="also rewrite the generated section of FILE (e.g. REPRODUCTION.md)")
+    p.add_argument("--readings", action="store_true",
+                   help="also run sweeps/readings.yaml and write readings.md / .csv / .png (the paper's open "
+                        "choices ranked by fidelity to its figures)")
     p.add_argument("--sweep-arg", action="append", default=[], metavar="KEY=VALUE",
                    help="extra argument passed to every sweep call (e.g. hydra.launcher.n_jobs=2)")
     a = p.parse_args(argv)
@@ -219,6 +247,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f"error: {e}", file=sys.stderr)
             return 2
     write_outputs(store, a.out, a.T)
+    if a.readings:
+        if not a.no_run:
+            try:
+                run_sweeps(store, a.T, a.sweep_arg, sweeps=(("sweep=readings",),))
+            except RuntimeError as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 2
+        write_readings(store, a.out, a.T)
     if a.reproduction:
         update_reproduction(a.reproduction, a.out)
         print(f"updated {a.reproduction}")
