@@ -96,13 +96,17 @@ def flatten_schema(cfg):
     return out
 
 
-def test_default_launcher_is_joblib_with_two_jobs():
+def test_default_launcher_is_the_pool_launcher_with_two_jobs():
+    # issue 12: the default is fpirhc's own pool launcher (it was Hydra's JoblibLauncher, n_jobs 2)
     register_configs()
     GlobalHydra.instance().clear()
     with initialize_config_dir(str(_hydra.conf_dir()), version_base="1.3"):
         cfg = compose("config", return_hydra_config=True)
+        joblib = compose("config", overrides=["hydra/launcher=joblib"], return_hydra_config=True)
     GlobalHydra.instance().clear()
-    assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
+    assert cfg.hydra.launcher._target_ == "hydra_plugins.fpirhc_launcher.pool_launcher.PoolLauncher"
+    assert cfg.hydra.launcher.n_jobs == 2 and cfg.hydra.launcher.backend == "loky"
+    assert joblib.hydra.launcher._target_.endswith("JoblibLauncher")  # Hydra's joblib launcher is still there
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and cfg.hydra.job.chdir is False
 
 
@@ -210,7 +214,15 @@ def test_three_parallel_jobs_land_in_the_store(horizon_sweep):
     for h in (6, 10, 20):
         assert f"start    +horizon={h}" in out and f"ok       +horizon={h}" in out
     assert "ok 3 / cached 0 / diverged 0 / failed 0" in out
-    assert list(cwd.glob("multirun/*/*/*/.hydra/config.yaml"))  # Hydra's own output stays outside the store
+    # Hydra's own output stays outside the store; the pool launcher writes no .hydra folder per job (issue 12),
+    # only each job's log, which holds that job's messages
+    sweep_dirs = list(cwd.glob("multirun/*/*/multirun.yaml"))
+    assert len(sweep_dirs) == 1 and not list(cwd.glob("multirun/**/.hydra"))
+    for num, h in enumerate((6, 10, 20)):
+        log = (sweep_dirs[0].parent / str(num) / "job.log").read_text()
+        assert f"job {num} start    +horizon={h}" in log and f"job {num} ok       +horizon={h}" in log
+    assert "sweep [" in p.stderr and "3/3 jobs" in p.stderr and "ETA" in p.stderr  # the sweep progress bar
+    assert not list((cwd / "results").rglob("*.log")) and (cwd / "results" / "index" / "runs.parquet").is_file()
 
 
 @pytest.mark.slow
@@ -342,7 +354,7 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     for name in ("pyproject.toml", "README.md"):
         if (REPO / name).exists():
             shutil.copy(REPO / name, src / name)
-    for name in ("fpirhc", "conf", "sweeps"):  # a copy: the build leaves the checkout alone
+    for name in ("fpirhc", "conf", "sweeps", "hydra_plugins"):  # a copy: the build leaves the checkout alone
         shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     b = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "-q", "-w", str(dist)],
                        capture_output=True, text=True, timeout=300)

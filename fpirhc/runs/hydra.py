@@ -142,3 +142,21 @@ def register_configs() -> None:
         cs.store(group="schema", name=g, node=cls)
     # the sweep's primary schema (conf/config.yaml): the same fields, nullable, without `horizon`
     register_schema()
+    register_launchers()
+
+
+def register_launchers() -> None:
+    """Make sure Hydra knows fpirhc's launchers (``hydra_plugins.fpirhc_launcher``).
+
+    Hydra finds plugins by listing the ``hydra_plugins`` namespace package; an installed wheel is found
+    that way, but an editable install's import hook cannot be listed, so the classes (and the configs the
+    modules register) are added here as well. Idempotent.
+    """
+    from hydra.core.plugins import Plugins
+    from hydra_plugins.fpirhc_launcher import chunked_submitit, pool_launcher
+
+    plugins = Plugins.instance()
+    for cls in (pool_launcher.PoolLauncher, getattr(chunked_submitit, "LocalChunkedLauncher", None),
+                getattr(chunked_submitit, "SlurmChunkedLauncher", None)):
+        if cls is not None and f"{cls.__module__}.{cls.__name__}" not in plugins.class_name_to_class:
+            plugins._register(cls)

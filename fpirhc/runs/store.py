@@ -7,6 +7,7 @@ Layout (``store`` defaults to ``./results``; see :func:`resolve_store`)::
       steps/<run_id>.parquet      Result.steps + run_id
       horizons/<run_id>.parquet   Result.horizons + run_id (F_opt, lambda_opt, eigenvalues: list<double>)
       locks/<run_id>.lock         held while a job computes that run (JSON: pid, host, time)
+      index/runs.parquet          the compacted runs index: every runs row in one file (fpirhc.runs.index)
 
 Rules that make it safe for parallel jobs and killed jobs:
 
@@ -18,18 +19,22 @@ Rules that make it safe for parallel jobs and killed jobs:
   :func:`os.replace`-d into place. The ``runs`` file is written last: it is the commit marker. A run
   without a ``runs`` file does not exist for the readers; a killed writer leaves at most a hidden
   ``.tmp`` file, which readers never open and the next writer of that run deletes.
-* Readers open file by file and skip (with a warning naming it) any file they cannot read.
+* Readers skip (with a warning naming it) any file they cannot read. The runs table comes from the
+  compacted index (rebuilt atomically at the end of every sweep and by ``python -m fpirhc.store
+  compact``) plus every runs file the index does not cover unchanged, so a sweep killed before
+  compaction, or running concurrently, is never missed (:mod:`fpirhc.runs.index`).
 
 Reading: ``Store(path).runs(status="ok", horizon=[6, 10], where={"optimizer.iterations": 21})`` and
 ``.steps(...)`` / ``.horizons(...)`` with the same filters (they select runs by their ``runs`` columns);
 module functions :func:`read_runs`, :func:`read_steps`, :func:`read_horizons` do the same for a path.
+Filters on scalar columns are applied in Arrow before the conversion to pandas; steps and horizons of the
+selected runs are read in one ``pyarrow.dataset`` scan of their files.
 """
 from __future__ import annotations
 
 import contextlib
 import functools
 import datetime as _dt
-import difflib
 import hashlib
 import json
 import os
@@ -45,6 +50,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from . import tables as _tables
+
 __all__ = ["DATASETS", "STORE_ENV", "resolve_store", "run_id", "Store", "read_runs", "read_steps",
            "read_horizons", "git_commit", "LockHeld"]
 
@@ -53,8 +60,6 @@ STORE_ENV = "FPIRHC_STORE"
 WRITE_DELAY_ENV = "FPIRHC_TEST_WRITE_DELAY"
 """Test-only: seconds to pause in the middle of writing each steps/horizons file (to kill a job mid-write)."""
 
-_RUN_FIRST = ["run_id", "status", "error"]
-_RUN_LAST = ["started", "finished", "pid", "host", "version", "git_commit", "code", "overrides", "traceback"]
 
 
 def resolve_store(path=None) -> Path:
@@ -276,8 +281,8 @@ class Store:
                 with contextlib.suppress(FileNotFoundError):
                     self.file(ds, rid).unlink()
                 continue
-            self._write_table(_table(df, rid), self.file(ds, rid), delay)
-        self._write_table(_row_table({**row, "run_id": rid}), self.file("runs", rid))
+            self._write_table(_tables.data_table(df, rid), self.file(ds, rid), delay)
+        self._write_table(_tables.row_table({**row, "run_id": rid}), self.file("runs", rid))
 
     # ---------------------------------------------------------------- reading
     def _read(self, path: Path) -> Optional[pd.DataFrame]:
@@ -322,19 +327,15 @@ class Store:
         column names, e.g. ``{"optimizer.iterations": 21, "cost.alpha_c": [6, 8]}``. List-valued config
         columns (``plant.m``, ``q0_offset``, ...) hold tuples.
         """
-        frames = [df for df in (self._read(p) for p in self.files("runs")) if df is not None and len(df)]
-        if not frames:
-            out = pd.DataFrame({c: pd.Series(dtype="object") for c in ["run_id", "status", "error"]})
-        else:
-            out = pd.concat(frames, ignore_index=True, sort=False)
-            for c in out.columns:
-                if out[c].dtype == object and out[c].map(lambda v: isinstance(v, np.ndarray)).any():
-                    out[c] = out[c].map(lambda v: tuple(float(x) for x in v) if isinstance(v, np.ndarray) else v)
-            order = [c for c in _RUN_FIRST if c in out] + \
-                    [c for c in out.columns if c not in _RUN_FIRST and c not in _RUN_LAST] + \
-                    [c for c in _RUN_LAST if c in out]
-            out = out[order]
-        out = _filter(out, {**(where or {}), **filters})
+        from .index import read_runs_table
+
+        filters = {**(where or {}), **filters}
+        table, left = read_runs_table(self.path)
+        if table is not None and filters:
+            names = set(table.column_names).union(*(t.column_names for t in left))
+            _tables.check_columns(names, filters, empty=False)
+            table = _tables.push_down(table, filters)
+        out = _tables.filter_frame(_tables.runs_frame(table, left), filters)
         return out.sort_values(["run_id"], kind="stable").reset_index(drop=True)
 
     def _dataset(self, dataset: str, run_ids, where, filters) -> pd.DataFrame:
@@ -345,21 +346,18 @@ class Store:
             run_ids = [r for r in _as_list(run_ids) if r in keep]
         else:
             run_ids = _as_list(run_ids)
-        frames = []
-        for rid in run_ids:
+        paths = []
+        for rid in dict.fromkeys(run_ids):
             p = self.file(dataset, rid)
             if not p.exists():
                 row = self.run_row(rid)
                 if row is not None and row.get("status") != "failed":  # a failed run has no tables
                     warnings.warn(f"fpirhc.store: run {rid} has no {dataset} file ({p})", stacklevel=3)
                 continue
-            df = self._read(p)
-            if df is not None:
-                frames.append(df)
-        if not frames:
+            paths.append(p)
+        out = _tables.read_dataset(paths, stacklevel=4)
+        if out is None:
             return pd.DataFrame({"run_id": pd.Series(dtype="str")})
-        frames = [f for f in frames if len(f)] or frames[:1]
-        out = pd.concat(frames, ignore_index=True, sort=False)
         return out[["run_id"] + [c for c in out.columns if c != "run_id"]]
 
     def steps(self, run_ids=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:
@@ -375,72 +373,6 @@ def _as_list(v) -> list:
     if isinstance(v, str):
         return [v]
     return list(v)
-
-
-def _filter(df: pd.DataFrame, filters: dict) -> pd.DataFrame:
-    for key, value in filters.items():
-        if key not in df.columns:
-            if not len(df):
-                return df
-            near = difflib.get_close_matches(key, [str(c) for c in df.columns], n=1)
-            hint = f" (did you mean {near[0]!r}?)" if near else ""
-            raise KeyError(f"no runs column {key!r}{hint}; dotted names go in where={{...}}")
-        col = df[key]
-        if isinstance(value, (list, set, frozenset, np.ndarray)) and not isinstance(value, str):
-            values = list(value)
-            mask = col.isin(values)
-        elif isinstance(value, tuple):
-            mask = col.map(lambda v, t=tuple(float(x) for x in value): v == t)
-        else:
-            mask = col == value
-        df = df[mask.fillna(False).astype(bool)]
-    return df
-
-
-def _table(df: pd.DataFrame, rid: str) -> pa.Table:
-    """A Result table as Arrow with a leading run_id column; object columns of arrays become list<double>."""
-    df = df.drop(columns=["run_id"], errors="ignore")
-    df.insert(0, "run_id", pd.Series([rid] * len(df), index=df.index, dtype="str"))
-    fields, arrays = [], []
-    for c in df.columns:
-        s = df[c]
-        if s.dtype == object:
-            non_null = [v for v in s if v is not None and not (isinstance(v, float) and np.isnan(v))]
-            if non_null and all(isinstance(v, (np.ndarray, list, tuple)) for v in non_null):
-                arr = pa.array([None if v is None else np.asarray(v, float) for v in s], type=pa.list_(pa.float64()))
-                arrays.append(arr)
-                fields.append(pa.field(str(c), arr.type))
-                continue
-            if not len(s):
-                typ = pa.list_(pa.float64()) if c in ("F_opt", "lambda_opt", "eigenvalues") else \
-                    (pa.string() if c in ("opt_status", "run_id") else pa.float64())
-                arrays.append(pa.array([], type=typ))
-                fields.append(pa.field(str(c), typ))
-                continue
-        arr = pa.Array.from_pandas(s)
-        arrays.append(arr)
-        fields.append(pa.field(str(c), arr.type))
-    return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
-
-
-def _row_table(row: dict) -> pa.Table:
-    cols = {}
-    for k, v in row.items():
-        if isinstance(v, (list, tuple, np.ndarray)):
-            cols[k] = pa.array([np.asarray(v, float)], type=pa.list_(pa.float64()))
-        elif isinstance(v, (pd.Timestamp, _dt.datetime)):
-            cols[k] = pa.array([pd.Timestamp(v).to_pydatetime()], type=pa.timestamp("us", tz="UTC"))
-        elif isinstance(v, bool) or isinstance(v, np.bool_):
-            cols[k] = pa.array([bool(v)], type=pa.bool_())
-        elif isinstance(v, (int, np.integer)):
-            cols[k] = pa.array([int(v)], type=pa.int64())
-        elif isinstance(v, (float, np.floating)):
-            cols[k] = pa.array([float(v)], type=pa.float64())
-        elif v is None:
-            cols[k] = pa.array([None], type=pa.string())
-        else:
-            cols[k] = pa.array([str(v)], type=pa.string())
-    return pa.table(cols)
 
 
 def read_runs(store=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:

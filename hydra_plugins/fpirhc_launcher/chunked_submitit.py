@@ -1,0 +1,86 @@
+"""Hydra's submitit launchers packing ``chunk_size`` configs into one array task (for short jobs on Slurm).
+
+A cluster schedules each array task on its own, and caps arrays at about 1,000 tasks: jobs of a second
+or less are dominated by scheduling. ``hydra.launcher.chunk_size=K`` submits ceil(jobs / K) tasks, each
+running its K configs one after the other (each composed and run exactly as by the plain launcher).
+"""
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, List, Sequence
+
+from hydra.core.config_store import ConfigStore
+
+try:
+    from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
+    from hydra_plugins.hydra_submitit_launcher.submitit_launcher import LocalLauncher, SlurmLauncher
+except ImportError:  # hydra-submitit-launcher not installed: nothing to extend
+    LocalQueueConf = SlurmQueueConf = None
+
+log = logging.getLogger(__name__)
+
+
+if SlurmQueueConf is not None:
+    class _Chunked:
+        """Mixin over submitit's launchers: ``launch`` maps chunks of job parameters onto array tasks."""
+
+        _EXECUTOR = "abstract"
+
+        def __init__(self, chunk_size: int = 1, **params: Any) -> None:
+            super().__init__(**params)
+            self.chunk_size = max(1, int(chunk_size))
+
+        def run_chunk(self, chunk: List[tuple]) -> list:
+            """One array task: its configs one after the other (each exactly as the plain launcher runs it)."""
+            return [self(*p) for p in chunk]
+
+        def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
+            if self.chunk_size == 1:
+                return super().launch(job_overrides, initial_job_idx)
+            import submitit
+            from hydra.core.singleton import Singleton
+            from hydra.core.utils import filter_overrides
+            from hydra_plugins.hydra_submitit_launcher.config import BaseQueueConf
+            from omegaconf import OmegaConf
+
+            params = dict(self.params)
+            init_params = {"folder": params["submitit_folder"]}
+            if "max_num_timeout" in params:
+                init_params[f"{self._EXECUTOR}_max_num_timeout"] = params["max_num_timeout"]
+            executor = submitit.AutoExecutor(cluster=self._EXECUTOR, **init_params)
+            base = set(OmegaConf.structured(BaseQueueConf).keys())
+            executor.update_parameters(**{k if k in base else f"{self._EXECUTOR}_{k}": v for k, v in params.items()
+                                          if k not in ("submitit_folder", "max_num_timeout")})
+            sweep_dir = Path(str(self.config.hydra.sweep.dir))
+            sweep_dir.mkdir(parents=True, exist_ok=True)
+            job_params = []
+            for i, overrides in enumerate(job_overrides):
+                idx = initial_job_idx + i
+                log.info(f"\t#{idx} : {' '.join(filter_overrides(overrides))}")
+                job_params.append((list(overrides), "hydra.sweep.dir", idx, f"job_id_for_{idx}", Singleton.get_state()))
+            chunks = [job_params[i:i + self.chunk_size] for i in range(0, len(job_params), self.chunk_size)]
+            log.info(f"Submitit '{self._EXECUTOR}': {len(job_params)} jobs in {len(chunks)} array tasks "
+                     f"(chunk_size={self.chunk_size}), sweep output dir {sweep_dir}")
+            tasks = executor.map_array(self.run_chunk, chunks)
+            return [r for t in tasks for r in t.results()[0]]
+
+    class LocalChunkedLauncher(_Chunked, LocalLauncher):
+        _EXECUTOR = "local"
+
+    class SlurmChunkedLauncher(_Chunked, SlurmLauncher):
+        _EXECUTOR = "slurm"
+
+    @dataclass
+    class LocalChunkedConf(LocalQueueConf):
+        _target_: str = "hydra_plugins.fpirhc_launcher.chunked_submitit.LocalChunkedLauncher"
+        chunk_size: int = 1
+
+    @dataclass
+    class SlurmChunkedConf(SlurmQueueConf):
+        _target_: str = "hydra_plugins.fpirhc_launcher.chunked_submitit.SlurmChunkedLauncher"
+        chunk_size: int = 1
+
+    ConfigStore.instance().store(group="hydra/launcher", name="submitit_local_chunked", node=LocalChunkedConf,
+                                 provider="fpirhc")
+    ConfigStore.instance().store(group="hydra/launcher", name="submitit_slurm_chunked", node=SlurmChunkedConf,
+                                 provider="fpirhc")

@@ -1,0 +1,37 @@
+"""The pool launcher class; the work is in :mod:`fpirhc.runs.launcher` (imported when a sweep launches)."""
+from typing import Any, Optional, Sequence
+
+from hydra.core.utils import JobReturn
+from hydra.plugins.launcher import Launcher
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig, OmegaConf
+
+
+class PoolLauncher(Launcher):
+    """Runs prepared fpirhc jobs on a persistent joblib pool.
+
+    Keys (``hydra.launcher.<key>``): ``n_jobs`` (2; -1 = all cores), ``backend`` (loky, threading,
+    multiprocessing, dask), ``address`` (dask scheduler; null = a LocalCluster of ``n_jobs`` workers),
+    ``batch_size`` (joblib's; 1), ``progress`` (sweep progress bar; null = when the sweep has several jobs).
+    """
+
+    def __init__(self, **params: Any) -> None:
+        self.params = {k: (OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v)
+                       for k, v in params.items()}
+        unknown = sorted(set(self.params) - {"n_jobs", "backend", "address", "batch_size", "progress"})
+        if unknown:
+            raise ValueError(f"hydra.launcher: unknown key(s) {', '.join(unknown)} for the fpirhc pool launcher; "
+                             f"allowed: n_jobs, backend, address, batch_size, progress")
+        self.config: Optional[DictConfig] = None
+        self.task_function: Optional[TaskFunction] = None
+        self.hydra_context: Optional[HydraContext] = None
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        self.config = config
+        self.task_function = task_function
+        self.hydra_context = hydra_context
+
+    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        from fpirhc.runs.launcher import launch
+
+        return launch(self, job_overrides, initial_job_idx)
