@@ -66,8 +66,12 @@ def job_logging(log_file: Optional[str] = None, console=True):
     """Route ``fpirhc.sweep`` messages to stdout (``[fpirhc.sweep] msg``) and ``log_file`` while inside.
 
     The logger stops propagating meanwhile (the launching process's root logger is Hydra's, with its own
-    ``[HYDRA]`` format); everything is restored on exit.
+    ``[HYDRA]`` format); everything is restored on exit. The handlers take only this thread's records, so
+    jobs running in threads (``backend=threading``) each keep their own log.
     """
+    import threading
+
+    me = threading.get_ident()
     handlers = []
     if console:
         h = logging.StreamHandler(sys.stdout)
@@ -80,6 +84,7 @@ def job_logging(log_file: Optional[str] = None, console=True):
         handlers.append(h)
     saved = LOGGER.propagate, LOGGER.level
     for h in handlers:
+        h.addFilter(lambda record: record.thread == me)
         LOGGER.addHandler(h)
     LOGGER.propagate, LOGGER.level = False, logging.INFO
     try:

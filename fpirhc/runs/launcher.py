@@ -98,19 +98,27 @@ def _dask_client(address: Optional[str], n_jobs: int):
         from dask.distributed import Client, LocalCluster
     except ImportError as e:  # prepare() checks this too, before anything starts
         raise RuntimeError("hydra.launcher.backend=dask needs dask.distributed: pip install 'fpirhc[dask]'") from e
+    import logging
+
+    quiet = logging.getLogger("distributed")  # its INFO chatter would come out in Hydra's [HYDRA] format
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
     cluster = None
-    if address:
-        client = Client(address)
-    else:
-        cluster = LocalCluster(n_workers=_pool_size(n_jobs), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster)
     try:
-        yield client
+        if address:
+            client = Client(address)
+        else:
+            cluster = LocalCluster(n_workers=_pool_size(n_jobs), threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        quiet.setLevel(level)
 
 
 def _parallel_outcomes(todo: list, n_jobs: int, backend: str, address: Optional[str], batch_size):

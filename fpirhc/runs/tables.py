@@ -82,7 +82,9 @@ def read_file(path: Path, stacklevel: int = 4) -> tuple[Optional[pa.Table], Opti
     try:
         with open(path, "rb") as f:
             st = os.fstat(f.fileno())
-            return pq.read_table(f), st
+            data = f.read()
+        # one small file: a buffer and no threads is ~2x faster than pq.read_table(path)
+        return pq.ParquetFile(pa.BufferReader(data)).read(use_threads=False), st
     except Exception as e:  # noqa: BLE001 - any unreadable file is skipped, named
         warnings.warn(f"fpirhc.store: skipping unreadable file {path}: {type(e).__name__}: {e}", stacklevel=stacklevel)
         return None, None
