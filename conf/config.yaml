@@ -17,6 +17,8 @@ defaults:
   - optimizer: preset
   - tracking: preset
   - override hydra/launcher: parallel
+  # Hydra's basic sweeper without its second composition of the jobs fpirhc.sweep already composed
+  - override hydra/sweeper: fpirhc
   - _self_
 
 # Runner keys (not part of the run id):

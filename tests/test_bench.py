@@ -35,8 +35,22 @@ def quick(tmp_path_factory):
 def test_quick_run_schema(quick):
     data, stdout = quick
     for key in ("ipopt_ratio", "real_time_factor", "steps_per_second", "machine", "horizon", "ipopt",
-                "closed_loop", "sweep", "sweep_speedup", "growth", "verdicts", "settings"):
+                "closed_loop", "sweep", "sweep_speedup", "growth", "verdicts", "settings",
+                "sweep_main_job_speedup", "sweep_main_job_efficiency", "cached_rerun_seconds", "store_read_seconds"):
         assert key in data, key
+    # issue 12: store reads per store size and read kind (quick: stores of 100 and 300 runs)
+    s = data["store_read_seconds"]
+    assert sorted(s, key=int) == ["100", "300"]
+    for n in s:
+        for kind in ("runs", "runs_where", "steps_100", "compact", "runs_uncompacted"):
+            assert _pos(s[n][kind]), (n, kind)
+        d = data["store"]["details"][n]
+        assert d["n_runs"] == int(n) == d["index_rows"] and d["n_where"] == min(100, int(n) // 4)
+        assert d["n_steps_runs"] == d["n_where"] and d["n_steps_rows"] == d["n_where"] * data["store"]["steps_rows"]
+    # the main job and the cached rerun go through python -m fpirhc.sweep: not in --quick (joblib sweep)
+    assert data["sweep_main_job_speedup"] is None and data["cached_rerun_seconds"] is None
+    for k in ("sweep_speedup_issue12", "store_read_runs_10000", "cached_rerun_seconds"):
+        assert k in data["verdicts"] and k in data["targets"]
     m = data["machine"]
     assert m["cpu_count"] >= 1 and 1 <= m["affinity_cores"] <= m["cpu_count"]
     assert m["python"] and m["numpy"]
@@ -44,6 +58,35 @@ def test_quick_run_schema(quick):
     assert sorted(data["horizon"], key=int) == ["6", "10"]
     assert set(data["ipopt_ratio"]) == {"6", "10"}
     assert "fpirhc per horizon" in stdout and "closed loop" in stdout
+
+
+@pytest.mark.slow
+def test_only_runs_the_sections_asked_for(tmp_path):
+    path = tmp_path / "only.json"
+    out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--quick", "--only", "store", "--json", str(path)],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    data = json.loads(path.read_text())
+    assert data["sections"] == ["store"] and data["horizon"] == {} and data["closed_loop"] is None
+    assert data["sweep"]["skipped"] is True and data["ipopt"]["skipped"] is True
+    assert _pos(data["store_read_seconds"]["300"]["runs"])
+    assert "store reads" in out.stdout and "closed loop (fig9 preset)" not in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--only", "stor"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "unknown section(s) stor" in bad.stderr
+
+
+def test_main_job_numbers_and_verdicts():
+    """Efficiency = measured / ideal, ideal = min(2, total / longest), from given job times (no timing here)."""
+    from fpirhc.bench import sweep_bench
+    assert sweep_bench.ideal_speedup([1.0, 1.0, 1.0, 1.0]) == 2.0
+    assert sweep_bench.ideal_speedup([3.0, 1.0, 0.5]) == pytest.approx(4.5 / 3.0)  # one job dominates
+    out = dict(sweep_speedup=1.9, sweep_main_job_efficiency=0.85, cached_rerun_seconds=1.2)
+    assert sweep_bench.verdicts(out) == {"sweep_speedup_issue12": True, "sweep_main_job_efficiency": False,
+                                         "cached_rerun_seconds": True}
+    assert sweep_bench.verdicts({}) == {k: None for k in sweep_bench.TARGETS}
+    from fpirhc.bench import store_bench
+    v = store_bench.verdicts({"10000": dict(runs=0.4, runs_where=0.5, steps_100=1.0)})
+    assert v == {"store_read_runs_10000": True, "store_read_where_10000": False, "store_read_steps_100_of_10000": True}
 
 
 @pytest.mark.slow

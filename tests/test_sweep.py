@@ -155,6 +155,9 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["hydra/launcher=serial,parallel"], "sweeping over Hydra's own configuration is not supported"),
     (["T=0.1", "T=0"], "T=0.0 must be > 0"),  # the last of a repeated key wins, as in Hydra
     (["~T"], "deleting keys is not supported"),
+    (["hydra.launcher.backend=bogus"], "hydra.launcher.backend='bogus' unknown; allowed: loky, multiprocessing"),
+    (["hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0 must be a non-zero integer"),
+    (["hydra.launcher.chunk_size=0"], "hydra.launcher.chunk_size=0 must be an integer >= 1"),
 ]
 
 
@@ -343,6 +346,46 @@ def test_submitit_local_gives_the_same_runs_table(horizon_sweep, tmp_path):
     assert (b.n_steps == a.n_steps).all()
     pd.testing.assert_series_equal(a.rms_error, b.rms_error)  # deterministic simulation, same numbers
     assert not (tmp_path / "results").exists()                  # store=PATH was honoured
+
+
+def _same_runs_table(a, b):
+    assert b.run_id.tolist() == a.run_id.tolist() and b.status.tolist() == a.status.tolist()
+    cfg_cols = [c for c in flatten(SimulationConfig())]
+    pd.testing.assert_frame_equal(a[["run_id"] + cfg_cols], b[["run_id"] + cfg_cols])
+    assert (b.n_steps == a.n_steps).all() and b.overrides.tolist() == a.overrides.tolist()
+    pd.testing.assert_series_equal(a.rms_error, b.rms_error)  # deterministic simulation, same numbers
+
+
+@pytest.mark.slow
+def test_dask_backend_on_a_local_cluster_gives_the_same_runs_table(horizon_sweep, tmp_path):
+    pytest.importorskip("distributed", reason="the [dask] extra (in [dev], so CI runs this)")
+    cwd, p0 = horizon_sweep
+    assert p0.returncode == 0
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+              "hydra.launcher.backend=dask", f"store={tmp_path / 'dask'}")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "ok 3 / cached 0 / diverged 0 / failed 0" in p.stdout and "3/3 jobs" in p.stderr
+    a, b = st.read_runs(cwd / "results"), st.read_runs(tmp_path / "dask")
+    _same_runs_table(a, b)
+    assert os.getpid() not in set(b.pid) and not set(b.pid) & set(a.pid)  # dask's own worker processes
+    assert "[HYDRA]" not in p.stdout  # distributed's chatter kept out
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+              "hydra.launcher.backend=dask", f"store={tmp_path / 'dask'}")
+    assert p.returncode == 0 and "ok 0 / cached 3" in p.stdout  # cached: found without starting a cluster
+
+
+@pytest.mark.slow
+def test_chunked_submitit_packs_configs_into_array_tasks(horizon_sweep, tmp_path):
+    cwd, p0 = horizon_sweep
+    assert p0.returncode == 0
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+              "hydra/launcher=submitit_local_chunked", "hydra.launcher.chunk_size=2", f"store={tmp_path / 'sub'}")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "3 jobs in 2 array tasks (chunk_size=2)" in p.stdout + p.stderr
+    a, b = st.read_runs(cwd / "results"), st.read_runs(tmp_path / "sub")
+    _same_runs_table(a, b)
+    pid = b.set_index("horizon").pid
+    assert pid[6] == pid[10] != pid[20]  # jobs 0 and 1 in one task, job 2 in the other
 
 
 @pytest.mark.slow

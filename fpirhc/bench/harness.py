@@ -46,6 +46,7 @@ from ..method.jacobian import forward_difference
 from ..method.optimizer import ITERATIVE_RULES, OptimizerSettings, solve_horizon
 from ..method.plant import free_motion
 from ..runs.scenarios import scenario_config
+from . import store_bench, sweep_bench
 
 __all__ = ["run", "main", "machine_info", "capture_problems", "to_markdown", "to_text"]
 
@@ -77,10 +78,16 @@ TARGETS = {
     "sweep_speedup": "6-job sweep speed-up at least 1.7x from 1 to 2 jobs (calibrated jobs; paper-length row in the sweep table)",
 }
 
+TARGETS.update(sweep_bench.TARGETS)  # issue 12: the sweep runner and the store
+TARGETS.update(store_bench.TARGETS)
+SECTIONS = ("horizon", "closed_loop", "sweep", "store")
+"""``--only`` choices: per-horizon + IPOPT, closed-loop throughput, sweep scaling (+ main job), store reads."""
+
 QUICK = dict(horizons=(6, 10), repeats=1, problems=1, capture_T=0.1, closed_loop_T=0.1, match_ladder=(21, 42),
-             sweep_job_seconds=0.2, ipopt_max_scan=30)
+             sweep_job_seconds=0.2, ipopt_max_scan=30, store_sizes=(100, 300))
 FULL = dict(horizons=(6, 10, 20, 40), repeats=5, problems=3, capture_T=0.3, closed_loop_T=6.0,
-            match_ladder=(21, 42, 84, 168, 336), sweep_job_seconds=4.0, ipopt_max_scan=200)
+            match_ladder=(21, 42, 84, 168, 336), sweep_job_seconds=4.0, ipopt_max_scan=200,
+            store_sizes=store_bench.SIZES)
 
 
 def _log(msg: str) -> None:
@@ -566,9 +573,12 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True, T=None):
 # the whole run
 # ---------------------------------------------------------------------------------------------------------
 def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=None,
-        ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None) -> dict:
-    """Run the benchmark; returns the JSON-ready dict."""
+        ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None, only=None) -> dict:
+    """Run the benchmark (the sections in ``only``, default all of :data:`SECTIONS`); returns the JSON-ready dict."""
     p = dict(QUICK if quick else FULL)
+    only = tuple(only or SECTIONS)
+    if "horizon" not in only:
+        p["horizons"] = ()
     if horizons:
         p["horizons"] = tuple(horizons)
     if repeats:
@@ -583,10 +593,11 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     fingerprint = core_fingerprint()
     out = dict(schema=1, quick=bool(quick), settings=dict(p, iterations=PAPER_ITERATIONS,
                                                          jacobian_every=PAPER_JACOBIAN_EVERY, ipopt_tol=ipopt_tol),
-               machine=machine_info(), horizon={}, ipopt={}, targets=dict(TARGETS))
-    have_ipopt = ipopt and _ipopt.available()
+               machine=machine_info(), horizon={}, ipopt={}, targets=dict(TARGETS), sections=list(only))
+    have_ipopt = ipopt and _ipopt.available() and "horizon" in only
     if not have_ipopt:
-        reason = "disabled (--no-ipopt)" if not ipopt else "casadi not installed (pip install 'fpirhc[bench]')"
+        reason = "disabled (--no-ipopt)" if not ipopt else "not in --only" if "horizon" not in only else \
+            "casadi not installed (pip install 'fpirhc[bench]')"
         out["ipopt"] = dict(skipped=True, reason=reason)
         _log(f"IPOPT comparison skipped: {reason}")
     captured = {}
@@ -603,11 +614,11 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
             out["ipopt"][str(N)] = bench_ipopt(N, probs, fp, p["repeats"], p["match_ladder"], ipopt_tol,
                                                p["ipopt_max_scan"])
     Ns = [int(n) for n in out["horizon"]]
-    lo, hi = min(Ns), max(Ns)
+    lo, hi = (min(Ns), max(Ns)) if Ns else (None, None)
     growth = {}
-    for key in ("grad_time", "jacobian_full_time", "jacobian_coloured_time"):
+    for key in () if not Ns else ("grad_time", "jacobian_full_time", "jacobian_coloured_time"):
         growth[key] = _exponent(out["horizon"][str(lo)][key], out["horizon"][str(hi)][key], lo, hi)
-    for rule in STEP_RULES:
+    for rule in STEP_RULES if Ns else ():
         growth[f"{rule}_solve_time"] = _exponent(out["horizon"][str(lo)]["rules"][rule]["time"],
                                                  out["horizon"][str(hi)]["rules"][rule]["time"], lo, hi)
     out["growth"] = dict(N_from=lo, N_to=hi, exponents=growth)
@@ -619,12 +630,16 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     else:
         out["ipopt_ratio"] = {str(N): None for N in Ns}
         out["ipopt_ratio_at_lm21_level"] = {str(N): None for N in Ns}
-    _log(f"closed loop: fig9, N=6, T={p['closed_loop_T']}")
-    cl = bench_closed_loop(p["closed_loop_T"], p["repeats"])
-    out["closed_loop"] = cl
-    out["real_time_factor"] = cl["real_time_factor"]
-    out["steps_per_second"] = cl["steps_per_second"]
-    if sweep:
+    if "closed_loop" in only:
+        _log(f"closed loop: fig9, N=6, T={p['closed_loop_T']}")
+        cl = bench_closed_loop(p["closed_loop_T"], p["repeats"])
+        out["closed_loop"] = cl
+        out["real_time_factor"] = cl["real_time_factor"]
+        out["steps_per_second"] = cl["steps_per_second"]
+    else:
+        out["closed_loop"], out["real_time_factor"], out["steps_per_second"] = None, None, None
+    out["sweep_main_job_speedup"] = out["sweep_main_job_efficiency"] = out["cached_rerun_seconds"] = None
+    if sweep and "sweep" in only:
         # --quick measures through joblib (Hydra start-up would dominate its tiny jobs) unless asked otherwise
         sw = bench_sweep(p["sweep_job_seconds"], 1 if quick else min(3, p["repeats"]),
                          prefer_cli=sweep_cli if sweep_cli is not None else not quick)
@@ -636,9 +651,17 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
             out["sweep_paper_length"] = bench_sweep(None, 1, prefer_cli=True, T=PAPER_T)
             # the same jobs without the runner: parallel compute alone
             out["sweep_joblib"] = bench_sweep(None, min(3, p["repeats"]), prefer_cli="joblib", T=sw["T"])
+            out["cached_rerun_seconds"] = sw.get("fixed_2")  # the 6 jobs again, all cached, default launcher
+            m = sweep_bench.bench_main_job(min(3, p["repeats"]), log=_log)
+            out["sweep_main_job"] = m
+            out["sweep_main_job_speedup"], out["sweep_main_job_efficiency"] = m["speedup"], m["efficiency"]
     else:
-        out["sweep"] = dict(skipped=True, reason="disabled (--no-sweep)")
+        out["sweep"] = dict(skipped=True, reason="disabled (--no-sweep)" if not sweep else "not in --only")
         out["sweep_speedup"] = None
+    out["store_read_seconds"] = None
+    if "store" in only:
+        out["store"] = store_bench.bench_store(p["store_sizes"], repeats=min(3, p["repeats"]), log=_log)
+        out["store_read_seconds"] = out["store"]["seconds"]
     out["verdicts"] = _verdicts(out)
     out["total_time"] = time.perf_counter() - t_start
     end_fp = core_fingerprint()
@@ -664,6 +687,8 @@ def _verdicts(out) -> dict:
         v["growth"] = all(ex[k] is not None and ex[k] <= 2.0 for k in keys)
     s = out.get("sweep_speedup")
     v["sweep_speedup"] = None if s is None else bool(s >= 1.7)
+    v.update(sweep_bench.verdicts(out))
+    v.update(store_bench.verdicts(out.get("store_read_seconds") or {}))
     return v
 
 
@@ -713,14 +738,16 @@ def _rows(out):
                          _f(r["ratio_at_lm21_level"])])
         tables.append(("CasADi/IPOPT on the same problems (medians)", hdr, rows))
     ex = out["growth"]["exponents"]
-    tables.append((f"growth exponent p (t ~ N^p), N = {out['growth']['N_from']} -> {out['growth']['N_to']}",
-                   list(ex), [[_f(ex[k], fmt="{:.2f}") for k in ex]]))
+    if ex:
+        tables.append((f"growth exponent p (t ~ N^p), N = {out['growth']['N_from']} -> {out['growth']['N_to']}",
+                       list(ex), [[_f(ex[k], fmt="{:.2f}") for k in ex]]))
     cl = out["closed_loop"]
-    tables.append(("closed loop (fig9 preset)", ["N", "rule", "steps", "T [s]", "wall [s]", "steps/s",
-                                                 "real-time factor", "6 s extrapolated"],
-                   [[cl["horizon"], f"{cl['rule']} x {cl['iterations']}", cl["n_steps"], _f(cl["T"]),
-                     _f(cl["wall"]), _f(cl["steps_per_second"], fmt="{:.0f}"), _f(cl["real_time_factor"]),
-                     _f(cl["extrapolated_wall_6s"], " s")]]))
+    if cl:
+        tables.append(("closed loop (fig9 preset)", ["N", "rule", "steps", "T [s]", "wall [s]", "steps/s",
+                                                     "real-time factor", "6 s extrapolated"],
+                       [[cl["horizon"], f"{cl['rule']} x {cl['iterations']}", cl["n_steps"], _f(cl["T"]),
+                         _f(cl["wall"]), _f(cl["steps_per_second"], fmt="{:.0f}"), _f(cl["real_time_factor"]),
+                         _f(cl["extrapolated_wall_6s"], " s")]]))
     sw = out["sweep"]
     if sw.get("skipped"):
         tables.append(("sweep", ["status"], [[f"skipped: {sw.get('reason')}"]]))
@@ -738,8 +765,9 @@ def _rows(out):
                        ["via", "jobs", "T per job (compute s)", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
                         "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)",
                         "fixed cost: cached rerun (1 / 2 jobs)"], rows))
+    tables += sweep_bench.rows(out) + store_bench.rows(out)
     vr = out["verdicts"]
-    tables.append(("targets (issue 5)", ["target", "met"],
+    tables.append(("targets (issues 5 and 12)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))
     return tables
 
@@ -831,6 +859,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt-tol", type=float, default=1e-8)
     ap.add_argument("--no-ipopt", action="store_true", help="skip the CasADi/IPOPT comparison")
     ap.add_argument("--no-sweep", action="store_true", help="skip the sweep scaling")
+    ap.add_argument("--only", type=lambda v: [x for x in v.split(",") if x], metavar="SECTIONS",
+                    help=f"run only these sections (comma list of {', '.join(SECTIONS)}), e.g. --only store,sweep")
     ap.add_argument("--sweep-job-seconds", type=float,
                     help="wall seconds one sweep job should take (T is calibrated to it; default 1.5, quick 0.2); "
                          "the runner's fixed start-up cost weighs less on longer jobs")
@@ -841,6 +871,9 @@ def main(argv=None) -> int:
     ap.add_argument("--blas-threads", type=int, metavar="N",
                     help="re-run with OPENBLAS/OMP/MKL_NUM_THREADS=N (BLAS threads must be set before numpy loads)")
     a = ap.parse_args(argv)
+    bad = sorted(set(a.only or ()) - set(SECTIONS))
+    if bad:
+        ap.error(f"--only: unknown section(s) {', '.join(bad)}; allowed: {', '.join(SECTIONS)}")
     if a.blas_threads is not None:
         names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
         if any(os.environ.get(k) != str(a.blas_threads) for k in names):
@@ -854,7 +887,8 @@ def main(argv=None) -> int:
     else:
         out = run(quick=a.quick, horizons=a.horizons, repeats=a.repeats, problems=a.problems,
                   ipopt=not a.no_ipopt, sweep=not a.no_sweep, sweep_cli=a.sweep_cli,
-                  ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T, sweep_job_seconds=a.sweep_job_seconds)
+                  ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T, sweep_job_seconds=a.sweep_job_seconds,
+                  only=a.only)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1, allow_nan=False)

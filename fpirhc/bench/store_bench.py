@@ -154,3 +154,20 @@ def verdicts(store_read_seconds: dict) -> dict:
     return {"store_read_runs_10000": bool(s["runs"] <= 0.5),
             "store_read_where_10000": bool(s["runs_where"] < s["runs"]),
             "store_read_steps_100_of_10000": bool(s["steps_100"] <= 2.0)}
+
+
+def rows(out: dict) -> list:
+    """The store table (title, header, rows) for the harness's output."""
+    s = out.get("store_read_seconds")
+    if not s:
+        return []
+
+    def f(v, fmt="{:.3f}"):
+        return "-" if v is None else fmt.format(v)
+
+    build = (out.get("store") or {}).get("build_seconds", {})
+    kinds = ["runs", "runs_where", "steps_100", "runs_uncompacted", "compact"]
+    return [("store reads (synthetic stores written by Store.write; medians, seconds)",
+             ["runs in store", "read_runs", "where= (100 runs)", "steps of 100 runs", "read_runs without index",
+              "compact from scratch", "build"],
+             [[n] + [f(s[n].get(k)) for k in kinds] + [f(build.get(n), "{:.0f}")] for n in s])]

@@ -146,17 +146,21 @@ def register_configs() -> None:
 
 
 def register_launchers() -> None:
-    """Make sure Hydra knows fpirhc's launchers (``hydra_plugins.fpirhc_launcher``).
+    """Make sure Hydra knows fpirhc's launchers and sweeper (``hydra_plugins.fpirhc_launcher``).
 
     Hydra finds plugins by listing the ``hydra_plugins`` namespace package; an installed wheel is found
     that way, but an editable install's import hook cannot be listed, so the classes (and the configs the
     modules register) are added here as well. Idempotent.
     """
-    from hydra.core.plugins import Plugins
-    from hydra_plugins.fpirhc_launcher import chunked_submitit, pool_launcher
+    import importlib
 
+    from hydra.core.plugins import Plugins
+
+    # scan first: Hydra's scan re-executes plugin modules already imported, which would define our classes twice
     plugins = Plugins.instance()
-    for cls in (pool_launcher.PoolLauncher, getattr(chunked_submitit, "LocalChunkedLauncher", None),
-                getattr(chunked_submitit, "SlurmChunkedLauncher", None)):
+    names = ("pool_launcher", "prepared_sweeper", "chunked_submitit")
+    mods = [importlib.import_module(f"hydra_plugins.fpirhc_launcher.{n}") for n in names]
+    for cls in (mods[0].PoolLauncher, mods[1].PreparedSweeper, getattr(mods[2], "LocalChunkedLauncher", None),
+                getattr(mods[2], "SlurmChunkedLauncher", None)):
         if cls is not None and f"{cls.__module__}.{cls.__name__}" not in plugins.class_name_to_class:
             plugins._register(cls)

@@ -14,10 +14,8 @@ that is correct on its own.
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
-import sys
 import time
 import warnings
 from pathlib import Path
@@ -28,7 +26,7 @@ import pyarrow.parquet as pq
 
 from .tables import combine, read_file
 
-__all__ = ["INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "main"]
+__all__ = ["INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line"]
 
 INDEX_FILE = Path("index") / "runs.parquet"
 FORMAT = "1"
@@ -164,21 +162,8 @@ def compact(store) -> dict:
                 seconds=time.perf_counter() - t0, path=str(dest), unchanged=False)
 
 
-def main(argv=None) -> int:
-    """``python -m fpirhc.store compact [--store PATH]``."""
-    from .store import resolve_store
-
-    ap = argparse.ArgumentParser(prog="python -m fpirhc.store", description="fpirhc result store maintenance")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    c = sub.add_parser("compact", help="rebuild the compacted runs index (<store>/index/runs.parquet)")
-    c.add_argument("--store", default=None, help="store folder (default $FPIRHC_STORE or ./results)")
-    a = ap.parse_args(argv)
-    store = resolve_store(a.store)
-    if not (store / "runs").is_dir():
-        print(f"python -m fpirhc.store: error: {store} is not a store (no runs/ folder)", file=sys.stderr)
-        return 2
-    r = compact(store)
-    print(f"runs index {r['path']}: {r['rows']} runs ({r['reused']} unchanged, {r['read']} read"
-          + (f", {r['left_out']} left out: columns typed unlike the others, read from their files" if r["left_out"]
-             else "") + f") in {r['seconds']:.2f}s")
-    return 0
+def summary_line(r: dict) -> str:
+    """One line describing a :func:`compact` result."""
+    left = f", {r['left_out']} left out: columns typed unlike the others, read from their files" if r["left_out"] else ""
+    how = "already up to date" if r.get("unchanged") else f"{r['reused']} unchanged, {r['read']} read{left}"
+    return f"runs index {r['path']}: {r['rows']} runs ({how}) in {r['seconds']:.2f}s"

@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import sys
+import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -61,6 +62,10 @@ class JobSpec:
         return " ".join(self.overrides) or "(defaults)"
 
 
+_ACTIVE: dict = {}
+_ACTIVE_LOCK = threading.Lock()
+
+
 @contextlib.contextmanager
 def job_logging(log_file: Optional[str] = None, console=True):
     """Route ``fpirhc.sweep`` messages to stdout (``[fpirhc.sweep] msg``) and ``log_file`` while inside.
@@ -69,8 +74,6 @@ def job_logging(log_file: Optional[str] = None, console=True):
     ``[HYDRA]`` format); everything is restored on exit. The handlers take only this thread's records, so
     jobs running in threads (``backend=threading``) each keep their own log.
     """
-    import threading
-
     me = threading.get_ident()
     handlers = []
     if console:
@@ -82,20 +85,27 @@ def job_logging(log_file: Optional[str] = None, console=True):
         h = logging.FileHandler(log_file)
         h.setFormatter(logging.Formatter(FILE_FORMAT))
         handlers.append(h)
-    saved = LOGGER.propagate, LOGGER.level
-    for h in handlers:
-        h.addFilter(lambda record: record.thread == me)
-        LOGGER.addHandler(h)
-    LOGGER.propagate, LOGGER.level = False, logging.INFO
+    with _ACTIVE_LOCK:
+        if not _ACTIVE:
+            _ACTIVE["saved"] = LOGGER.propagate, LOGGER.level
+            LOGGER.propagate, LOGGER.level = False, logging.INFO
+        _ACTIVE["n"] = _ACTIVE.get("n", 0) + 1
+        for h in handlers:
+            h.addFilter(lambda record: record.thread == me)
+            LOGGER.addHandler(h)
     try:
         yield LOGGER
     finally:
-        for h in handlers:
-            LOGGER.removeHandler(h)
-            with contextlib.suppress(Exception):
-                h.flush()
-                h.close()
-        LOGGER.propagate, LOGGER.level = saved
+        with _ACTIVE_LOCK:
+            for h in handlers:
+                LOGGER.removeHandler(h)
+                with contextlib.suppress(Exception):
+                    h.flush()
+                    h.close()
+            _ACTIVE["n"] -= 1
+            if not _ACTIVE["n"]:
+                LOGGER.propagate, LOGGER.level = _ACTIVE.pop("saved")
+                _ACTIVE.clear()
 
 
 def _say(msg: str, *args, level=logging.INFO):

@@ -26,7 +26,7 @@ from typing import Optional, Sequence
 from .jobs import JOB_LOG, JobSpec, cached_outcome, job_key, job_logging
 from .store import Store, code_fingerprint
 
-__all__ = ["launch", "prepared", "run_specs", "warm_up", "shutdown", "outcomes", "DEFAULTS"]
+__all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "shutdown", "outcomes", "DEFAULTS"]
 
 DEFAULTS = dict(n_jobs=2, backend="loky", address=None, batch_size=1, progress=None)
 """The launcher's keys and defaults (``conf/hydra/launcher/parallel.yaml`` sets the same)."""
@@ -45,6 +45,12 @@ def prepared(specs: dict):
         warm, _STATE["warm"] = _STATE["warm"], None
         if warm is not None:
             warm.join()
+
+
+def is_prepared(batch) -> bool:
+    """True if every job of a Hydra batch (its override lists, numbered from 0) was handed over."""
+    specs = _STATE["specs"]
+    return bool(specs) and len(batch) <= len(specs) and all(job_key(i, o) in specs for i, o in enumerate(batch))
 
 
 def outcomes() -> dict:
@@ -149,12 +155,16 @@ def _estimate(store: Store, rid: str) -> Optional[float]:
 
 
 def run_specs(specs: Sequence[JobSpec], n_jobs: int = 2, backend: str = "loky", address: Optional[str] = None,
-              batch_size=1, progress: Optional[bool] = None) -> dict:
-    """Run jobs (steps 2-4 of the module docstring); returns ``{num: outcome}``. Never raises for a job."""
-    from .jobs import execute
+              batch_size=1, progress: Optional[bool] = None, out: Optional[dict] = None) -> dict:
+    """Run jobs (steps 2-4 of the module docstring); returns ``{num: outcome}`` (``out``, filled as jobs end).
+
+    Never raises for a job. If the pool itself breaks (a worker killed, a dask scheduler unreachable) the
+    error is logged and the jobs without an outcome are left out: the sweep reports them ``lost``.
+    """
+    from .jobs import LOGGER, execute
     from .progress import SweepBar
 
-    out: dict = {}
+    out = {} if out is None else out
     code = code_fingerprint()
     stores: dict = {}
     todo = []
@@ -180,10 +190,15 @@ def run_specs(specs: Sequence[JobSpec], n_jobs: int = 2, backend: str = "loky", 
                 if bar:
                     bar.update(o["status"])
         elif todo:
-            for o in _parallel_outcomes(todo, n_jobs, backend, address, batch_size):
-                out[o["num"]] = o
-                if bar:
-                    bar.update(o["status"])
+            try:
+                for o in _parallel_outcomes(todo, n_jobs, backend, address, batch_size):
+                    out[o["num"]] = o
+                    if bar:
+                        bar.update(o["status"])
+            except Exception as e:  # noqa: BLE001 - the pool, not a job: the rest is reported lost
+                with job_logging():
+                    LOGGER.error(f"the {backend} pool failed after {len(out)} of {len(specs)} jobs: "
+                                 f"{type(e).__name__}: {e}")
     finally:
         if bar:
             bar.close()
@@ -196,7 +211,11 @@ def _compose_spec(launcher, num: int, overrides: list) -> JobSpec:
     from . import hydra as _hydra
     from .store import resolve_store, run_id
 
+    from omegaconf import open_dict
+
     cfg = launcher.hydra_context.config_loader.load_sweep_config(launcher.config, list(overrides))
+    with open_dict(cfg):
+        cfg.pop("hydra", None)  # the job's own keys only (its hydra node has interpolations on job.num)
     opts = _hydra.runner_options(cfg)
     sim = _hydra.job_config(cfg)
     shown = [o for o in overrides if not o.startswith(("hydra.", "hydra/", "store=", "force="))]
@@ -220,8 +239,8 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     opts = {k: launcher.params.get(k, v) for k, v in DEFAULTS.items()}
     single = len(specs) == 1 and initial_job_idx == 0
     done = run_specs(specs, n_jobs=int(opts["n_jobs"]), backend=str(opts["backend"]), address=opts["address"],
-                     batch_size=opts["batch_size"], progress=opts["progress"] if not single else False)
-    _STATE["outcomes"].update(done)
+                     batch_size=opts["batch_size"], progress=opts["progress"] if not single else False,
+                     out=_STATE["outcomes"])
     return [JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(s.num)), task_name="fpirhc_sweep",
-                      status=JobStatus.COMPLETED, _return_value=str(done[s.num]["status"]))
+                      status=JobStatus.COMPLETED, _return_value=str(done.get(s.num, {}).get("status", "lost")))
             for o, s in zip(job_overrides, specs)]

@@ -51,6 +51,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import tables as _tables
+from .index import read_runs_table
 
 __all__ = ["DATASETS", "STORE_ENV", "resolve_store", "run_id", "Store", "read_runs", "read_steps",
            "read_horizons", "git_commit", "LockHeld"]
@@ -327,8 +328,6 @@ class Store:
         column names, e.g. ``{"optimizer.iterations": 21, "cost.alpha_c": [6, 8]}``. List-valued config
         columns (``plant.m``, ``q0_offset``, ...) hold tuples.
         """
-        from .index import read_runs_table
-
         filters = {**(where or {}), **filters}
         table, left = read_runs_table(self.path)
         if table is not None and filters:

@@ -5,6 +5,8 @@
   persistent joblib pool (loky, or dask.distributed with ``backend=dask``), no ``.hydra`` per job.
 - ``submitit_local_chunked`` / ``submitit_slurm_chunked`` (:mod:`.chunked_submitit`, used by
   ``conf/hydra/launcher/slurm.yaml``): Hydra's submitit launchers with ``chunk_size`` configs per array task.
+- ``hydra/sweeper=fpirhc`` (:mod:`.prepared_sweeper`, the default in ``conf/config.yaml``): Hydra's basic
+  sweeper, without composing again the jobs the sweep driver already composed.
 
 Kept import-light: Hydra imports every module here each time it starts.
 """

@@ -25,9 +25,10 @@ if SlurmQueueConf is not None:
         """Mixin over submitit's launchers: ``launch`` maps chunks of job parameters onto array tasks."""
 
         _EXECUTOR = "abstract"
+        _BASE: Any = None  # the submitit launcher class (explicit: no zero-argument super() in plugin classes)
 
         def __init__(self, chunk_size: int = 1, **params: Any) -> None:
-            super().__init__(**params)
+            self._BASE.__init__(self, **params)
             self.chunk_size = max(1, int(chunk_size))
 
         def run_chunk(self, chunk: List[tuple]) -> list:
@@ -36,7 +37,7 @@ if SlurmQueueConf is not None:
 
         def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
             if self.chunk_size == 1:
-                return super().launch(job_overrides, initial_job_idx)
+                return self._BASE.launch(self, job_overrides, initial_job_idx)
             import submitit
             from hydra.core.singleton import Singleton
             from hydra.core.utils import filter_overrides
@@ -66,9 +67,11 @@ if SlurmQueueConf is not None:
 
     class LocalChunkedLauncher(_Chunked, LocalLauncher):
         _EXECUTOR = "local"
+        _BASE = LocalLauncher
 
     class SlurmChunkedLauncher(_Chunked, SlurmLauncher):
         _EXECUTOR = "slurm"
+        _BASE = SlurmLauncher
 
     @dataclass
     class LocalChunkedConf(LocalQueueConf):

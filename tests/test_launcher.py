@@ -1,0 +1,151 @@
+"""The default (pool) launcher in-process: job semantics, no composition in the launcher, logs, progress.
+
+The end-to-end cases through ``python -m fpirhc.sweep`` (parallel jobs, cached rerun and force, a failing job,
+duplicate configs, bad input, dask, chunked submitit) are in tests/test_sweep.py, which runs the default launcher.
+"""
+from __future__ import annotations
+
+import io
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+from fpirhc.runs import launcher as L
+from fpirhc.runs import store as st
+from fpirhc.runs.jobs import JobSpec
+from fpirhc.runs.progress import SweepBar, format_seconds
+from fpirhc.runs.scenarios import scenario_config
+from fpirhc.runs.sweep import main
+
+QUICK = ["scenario=fig9", "T=0.1", "optimizer.iterations=1"]
+
+
+@pytest.fixture(autouse=True)
+def _no_numba(monkeypatch):
+    monkeypatch.setenv("FPIRHC_NUMBA", "0")
+
+
+def spec(num, store, horizon, **kw):
+    cfg = scenario_config("fig9", T=0.05, horizon=horizon, **{"optimizer.iterations": 1})
+    return JobSpec(num, [f"+horizon={horizon}"], cfg, st.run_id(cfg), str(store), **kw)
+
+
+def test_cached_stale_force_and_failure_semantics(tmp_path, capsys):
+    store = st.Store(tmp_path)
+    specs = [spec(0, tmp_path, 6), spec(1, tmp_path, 10)]
+    out = L.run_specs(specs, n_jobs=1)
+    assert [out[i]["status"] for i in (0, 1)] == ["ok", "ok"]
+    assert sorted(store.runs().horizon) == [6, 10] and set(store.runs().pid) == {os.getpid()}
+    files = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*.parquet")}
+    out = L.run_specs(specs, n_jobs=2)  # every job cached: nothing starts, nothing is written
+    assert [out[i]["status"] for i in (0, 1)] == ["cached", "cached"]
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*.parquet")} == files
+    assert capsys.readouterr().out.count("already has a complete ok result") == 2
+    # computed by other simulation code: recomputed, says stale
+    rid = specs[0].run_id
+    row = store.run_row(rid)
+    store.write(rid, {**row, "code": "0" * 16}, store.steps(run_ids=[rid]).drop(columns="run_id"),
+                store.horizons(run_ids=[rid]).drop(columns="run_id"))
+    out = L.run_specs(specs, n_jobs=1)
+    assert (out[0]["status"], out[1]["status"]) == ("ok", "cached")
+    assert "stale" in capsys.readouterr().out and store.run_row(rid)["code"] == st.code_fingerprint()
+    # force recomputes; a forced failure is recorded with its traceback and the other job still lands
+    failing = [spec(0, tmp_path, 6, force=True, fail_at_horizon=6), spec(1, tmp_path, 10, force=True)]
+    out = L.run_specs(failing, n_jobs=1)
+    assert (out[0]["status"], out[1]["status"]) == ("failed", "ok")
+    rows = store.runs().set_index("horizon")
+    assert rows.loc[6, "status"] == "failed" and "forced failure" in rows.loc[6, "traceback"]
+
+
+def test_a_run_locked_by_a_live_job_is_skipped_not_failed(tmp_path, capsys):
+    s = spec(0, tmp_path, 6)
+    with st.Store(tmp_path).lock(s.run_id):
+        out = L.run_specs([s], n_jobs=1)
+    assert out[0]["status"] == "locked" and "being computed by pid" in out[0]["error"]
+    assert st.read_runs(tmp_path).empty and "skipped" in capsys.readouterr().out
+
+
+def test_pool_runs_jobs_in_two_worker_processes(tmp_path):
+    specs = [spec(i, tmp_path, h) for i, h in enumerate((6, 8, 10, 12))]
+    out = L.run_specs(specs, n_jobs=2, backend="loky")
+    assert sorted(out) == [0, 1, 2, 3] and {o["status"] for o in out.values()} == {"ok"}
+    pids = {o["pid"] for o in out.values()}
+    assert os.getpid() not in pids and len(pids) == 2
+    assert set(st.read_runs(tmp_path).pid) == pids
+
+
+def test_longest_known_job_is_dispatched_first(tmp_path):
+    store = st.Store(tmp_path)
+    specs = [spec(0, tmp_path, 6), spec(1, tmp_path, 8), spec(2, tmp_path, 10)]
+    L.run_specs(specs, n_jobs=1)
+    for s, seconds in zip(specs, (1.0, 30.0, 5.0)):  # pretend earlier walls; then recompute all (force)
+        row = store.run_row(s.run_id)
+        store.write(s.run_id, {**row, "finished": row["started"] + __import__("pandas").Timedelta(seconds=seconds)},
+                    store.steps(run_ids=[s.run_id]).drop(columns="run_id"),
+                    store.horizons(run_ids=[s.run_id]).drop(columns="run_id"))
+    for s in specs:
+        s.force = True
+    L.run_specs(specs, n_jobs=1)
+    started = st.read_runs(tmp_path).sort_values("started").horizon.tolist()
+    assert started == [8, 10, 6]
+
+
+def test_main_hands_prepared_configs_to_the_launcher_which_composes_nothing(tmp_path, monkeypatch, capsys):
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+    calls = []
+    real = ConfigLoaderImpl.load_sweep_config
+    monkeypatch.setattr(ConfigLoaderImpl, "load_sweep_config",
+                        lambda self, *a, **k: calls.append(a) or real(self, *a, **k))
+    monkeypatch.chdir(tmp_path)
+    args = ["+horizon=6,10,20", *QUICK, "store=s", "hydra.launcher.backend=threading", "hydra.sweep.dir=m"]
+    assert main(args) == 0
+    assert calls == []  # no job composed again (Hydra's joblib launcher composes each one in its worker)
+    runs = st.read_runs(tmp_path / "s")
+    assert sorted(runs.horizon) == [6, 10, 20] and set(runs.status) == {"ok"}
+    assert not list((tmp_path / "m").rglob(".hydra"))
+    for num, h in enumerate((6, 10, 20)):  # each job's log holds its own messages only (threads share a logger)
+        log = (tmp_path / "m" / str(num) / "job.log").read_text()
+        assert f"job {num} start    +horizon={h}" in log and f"job {num} ok       +horizon={h}" in log
+        assert len(re.findall(r"job \d+ start", log)) == 1
+    err = capsys.readouterr().err
+    assert "3/3 jobs" in err and "ETA" in err
+    # the same jobs again: all cached, found by the launching process without starting a worker
+    assert main(args) == 0
+    assert "ok 0 / cached 3" in capsys.readouterr().out
+
+
+def test_a_job_not_handed_over_is_composed_once_by_the_launcher(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    real = L.prepared
+    monkeypatch.setattr(L, "prepared", lambda specs: real({}))  # as if another Hydra app used the launcher
+    assert main(["+horizon=6,10", *QUICK, "store=a", "hydra.launcher.backend=threading"]) == 0
+    monkeypatch.setattr(L, "prepared", real)
+    assert main(["+horizon=6,10", *QUICK, "store=b", "hydra/launcher=serial"]) == 0
+    a, b = st.read_runs(tmp_path / "a"), st.read_runs(tmp_path / "b")
+    assert a.run_id.tolist() == b.run_id.tolist() and a.rms_error.tolist() == b.rms_error.tolist()
+    assert a.overrides.tolist() == b.overrides.tolist()
+
+
+def test_sweep_bar_counts_elapsed_and_eta():
+    buf = io.StringIO()
+    bar = SweepBar(6, "[x] sweep", done=2, stream=buf)
+    bar.update("ok")
+    bar.update("failed")
+    bar.close()
+    lines = buf.getvalue().splitlines()
+    assert lines[0].startswith("[x] sweep [") and "2/6 jobs" in lines[0] and lines[0].endswith("ETA ?")
+    assert "4/6 jobs (1 failed)" in lines[-1] and re.search(r"elapsed 0:\d\d ETA 0:\d\d$", lines[-1])
+    assert format_seconds(3725) == "1:02:05" and format_seconds(None) == "?"
+
+
+def test_backend_dask_without_distributed_is_bad_input(monkeypatch):
+    import importlib.util
+
+    from fpirhc.runs.prepare import SweepError, prepare
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a))
+    with pytest.raises(SweepError, match=r"pip install 'fpirhc\[dask\]'"):
+        prepare(["hydra.launcher.backend=dask"])
