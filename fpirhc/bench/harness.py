@@ -717,10 +717,13 @@ def _rows(out):
                      _f(h["jacobian_coloured_time"], " us", 1e6) + f" ({h['jacobian_coloured_evals']})"]
                     + [_f(h["rules"][r]["time"], " ms", 1e3) for r in rules]
                     + [_f(h["rules"][r]["grad_after"]) for r in rules])
-    tables.append(("fpirhc per horizon (medians; FPI rules at the paper's settings: 21 steps, J every 10; "
-                   "shooting to its tol)", hdr, rows))
+    if rows:
+        tables.append(("fpirhc per horizon (medians; FPI rules at the paper's settings: 21 steps, J every 10; "
+                       "shooting to its tol)", hdr, rows))
     ip = out["ipopt"]
-    if ip.get("skipped"):
+    if ip.get("skipped") and "horizon" not in out.get("sections", SECTIONS):
+        pass  # not measured in this run (--only)
+    elif ip.get("skipped"):
         tables.append(("CasADi/IPOPT", ["status"], [[f"skipped: {ip.get('reason')}"]]))
     else:
         hdr = ["N", "build", "IPOPT solve", "IPOPT iters", "|grad| at IPOPT", "fpirhc matched", "rule x steps",

@@ -86,22 +86,31 @@ def _valid_rows(index: pa.Table, files: dict) -> pa.Table:
 
 
 def _fresh(store, files: dict, have: set, with_identity: bool) -> list:
-    """The runs files not covered by the index, read one by one (each with the identity of what was read)."""
-    out = []
+    """The runs files not covered by the index, read (each with the identity of what was read).
+
+    Many files (an index built from scratch) are read by a few threads: pyarrow decodes without the GIL.
+    """
     d = Path(store) / "runs"
-    for stem in sorted(set(files) - have):
-        t, st = read_file(d / f"{stem}.parquet", stacklevel=5)
-        if t is None:
-            continue
-        if with_identity:
-            ino, mt, size = _identity(st)
-            n = t.num_rows
-            t = t.append_column("_file", pa.array([stem] * n, pa.string())) \
-                 .append_column("_file_ino", pa.array([ino] * n, pa.int64())) \
-                 .append_column("_file_mtime_ns", pa.array([mt] * n, pa.int64())) \
-                 .append_column("_file_size", pa.array([size] * n, pa.int64()))
-        out.append(t)
-    return out
+    stems = sorted(set(files) - have)
+
+    def one(stem):
+        t, st = read_file(d / f"{stem}.parquet", stacklevel=6)
+        if t is None or not with_identity:
+            return t
+        ino, mt, size = _identity(st)
+        n = t.num_rows
+        return t.append_column("_file", pa.array([stem] * n, pa.string())) \
+                .append_column("_file_ino", pa.array([ino] * n, pa.int64())) \
+                .append_column("_file_mtime_ns", pa.array([mt] * n, pa.int64())) \
+                .append_column("_file_size", pa.array([size] * n, pa.int64()))
+
+    if len(stems) < 64:
+        tables = [one(s) for s in stems]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=4) as ex:
+            tables = list(ex.map(one, stems))
+    return [t for t in tables if t is not None]
 
 
 def read_runs_table(store) -> tuple[Optional[pa.Table], list]:
