@@ -1,6 +1,6 @@
 # Primary config of `python -m fpirhc.sweep` (MULTIRUN by default: no -m needed).
 #
-# Schema: fpirhc_schema (fpirhc/_hydra.py), generated from fpirhc.runs.config.SimulationConfig: every key
+# Schema: fpirhc_schema (fpirhc/runs/hydra.py), generated from fpirhc.runs.config.SimulationConfig: every key
 # of the simulation config, nullable, default null = "the scenario preset's value". A job runs
 # fpirhc.runs.scenarios.scenario_config(scenario, **<the non-null keys>), so only what you set overrides
 # the preset. `horizon` is deliberately absent: set it with +horizon=N (or ++horizon=N, or horizon=N).
@@ -51,6 +51,7 @@ hydra:
         python -m fpirhc.sweep +horizon=6,10,20 optimizer.iterations=1,21,100 cost.alpha_c=6,8
         python -m fpirhc.sweep sweep=paper T=0.5
         python -m fpirhc.sweep hydra/launcher=serial          (one job at a time)
+        python -m fpirhc.sweep hydra.launcher.backend=dask    (a dask.distributed cluster; sweeps/README.md)
         python -m fpirhc.sweep hydra/launcher=submitit_local  (submitit; hydra/launcher=slurm on a cluster)
 
       == Config groups ==

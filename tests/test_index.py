@@ -230,3 +230,23 @@ def test_a_sweep_killed_before_compaction_is_still_read(tmp_path):
     assert set(pq.read_table(ix.index_path(store)).column("run_id").to_pylist()) == indexed  # not compacted
     runs = st.read_runs(store)
     assert set(runs.run_id) == on_disk and set(runs.status) == {"ok"}
+
+
+@pytest.mark.slow
+def test_two_sweeps_into_one_store_at_once(tmp_path):
+    """Two sweeps with an overlapping config run concurrently into one store: every run lands once, both
+    end cleanly (the shared run: computed by one, cached or locked for the other), index and files agree."""
+    quick = ["scenario=fig9", "T=0.5", "optimizer.iterations=1", "store=s"]
+    procs = [subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", h, *quick, f"hydra.sweep.dir=m{i}"],
+                              cwd=tmp_path, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for i, h in enumerate(("+horizon=6,8,10", "+horizon=10,12,14"))]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    runs = st.read_runs(tmp_path / "s")
+    assert sorted(runs.horizon) == [6, 8, 10, 12, 14] and set(runs.status) == {"ok"}
+    assert all("/ failed 0" in o for o in outs)
+    same_runs(runs, file_by_file(tmp_path / "s"))
+    # the last compaction of the two may have run before the other sweep's last commit: readers still see all
+    assert ix.compact(tmp_path / "s")["rows"] == 5
+    assert sorted(pq.read_table(ix.index_path(tmp_path / "s")).column("horizon").to_pylist()) == [6, 8, 10, 12, 14]
+    assert not list((tmp_path / "s").rglob("*.tmp")) and not list((tmp_path / "s" / "locks").iterdir())
