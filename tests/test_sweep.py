@@ -96,13 +96,17 @@ def flatten_schema(cfg):
     return out
 
 
-def test_default_launcher_is_joblib_with_two_jobs():
+def test_default_launcher_is_the_pool_launcher_with_two_jobs():
+    # issue 12: the default is fpirhc's own pool launcher (it was Hydra's JoblibLauncher, n_jobs 2)
     register_configs()
     GlobalHydra.instance().clear()
     with initialize_config_dir(str(_hydra.conf_dir()), version_base="1.3"):
         cfg = compose("config", return_hydra_config=True)
+        joblib = compose("config", overrides=["hydra/launcher=joblib"], return_hydra_config=True)
     GlobalHydra.instance().clear()
-    assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
+    assert cfg.hydra.launcher._target_ == "hydra_plugins.fpirhc_launcher.pool_launcher.PoolLauncher"
+    assert cfg.hydra.launcher.n_jobs == 2 and cfg.hydra.launcher.backend == "loky"
+    assert joblib.hydra.launcher._target_.endswith("JoblibLauncher")  # Hydra's joblib launcher is still there
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and cfg.hydra.job.chdir is False
 
 
@@ -151,6 +155,9 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["hydra/launcher=serial,parallel"], "sweeping over Hydra's own configuration is not supported"),
     (["T=0.1", "T=0"], "T=0.0 must be > 0"),  # the last of a repeated key wins, as in Hydra
     (["~T"], "deleting keys is not supported"),
+    (["hydra.launcher.backend=bogus"], "hydra.launcher.backend='bogus' unknown; allowed: loky, multiprocessing"),
+    (["hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0 must be a non-zero integer"),
+    (["hydra.launcher.chunk_size=0"], "hydra.launcher.chunk_size=0 must be an integer >= 1"),
 ]
 
 
@@ -210,7 +217,15 @@ def test_three_parallel_jobs_land_in_the_store(horizon_sweep):
     for h in (6, 10, 20):
         assert f"start    +horizon={h}" in out and f"ok       +horizon={h}" in out
     assert "ok 3 / cached 0 / diverged 0 / failed 0" in out
-    assert list(cwd.glob("multirun/*/*/*/.hydra/config.yaml"))  # Hydra's own output stays outside the store
+    # Hydra's own output stays outside the store; the pool launcher writes no .hydra folder per job (issue 12),
+    # only each job's log, which holds that job's messages
+    sweep_dirs = list(cwd.glob("multirun/*/*/multirun.yaml"))
+    assert len(sweep_dirs) == 1 and not list(cwd.glob("multirun/**/.hydra"))
+    for num, h in enumerate((6, 10, 20)):
+        log = (sweep_dirs[0].parent / str(num) / "job.log").read_text()
+        assert f"job {num} start    +horizon={h}" in log and f"job {num} ok       +horizon={h}" in log
+    assert "sweep [" in p.stderr and "3/3 jobs" in p.stderr and "ETA" in p.stderr  # the sweep progress bar
+    assert not list((cwd / "results").rglob("*.log")) and (cwd / "results" / "index" / "runs.parquet").is_file()
 
 
 @pytest.mark.slow
@@ -333,6 +348,46 @@ def test_submitit_local_gives_the_same_runs_table(horizon_sweep, tmp_path):
     assert not (tmp_path / "results").exists()                  # store=PATH was honoured
 
 
+def _same_runs_table(a, b):
+    assert b.run_id.tolist() == a.run_id.tolist() and b.status.tolist() == a.status.tolist()
+    cfg_cols = [c for c in flatten(SimulationConfig())]
+    pd.testing.assert_frame_equal(a[["run_id"] + cfg_cols], b[["run_id"] + cfg_cols])
+    assert (b.n_steps == a.n_steps).all() and b.overrides.tolist() == a.overrides.tolist()
+    pd.testing.assert_series_equal(a.rms_error, b.rms_error)  # deterministic simulation, same numbers
+
+
+@pytest.mark.slow
+def test_dask_backend_on_a_local_cluster_gives_the_same_runs_table(horizon_sweep, tmp_path):
+    pytest.importorskip("distributed", reason="the [dask] extra (in [dev], so CI runs this)")
+    cwd, p0 = horizon_sweep
+    assert p0.returncode == 0
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+              "hydra.launcher.backend=dask", f"store={tmp_path / 'dask'}")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "ok 3 / cached 0 / diverged 0 / failed 0" in p.stdout and "3/3 jobs" in p.stderr
+    a, b = st.read_runs(cwd / "results"), st.read_runs(tmp_path / "dask")
+    _same_runs_table(a, b)
+    assert os.getpid() not in set(b.pid) and not set(b.pid) & set(a.pid)  # dask's own worker processes
+    assert "[HYDRA]" not in p.stdout  # distributed's chatter kept out
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+              "hydra.launcher.backend=dask", f"store={tmp_path / 'dask'}")
+    assert p.returncode == 0 and "ok 0 / cached 3" in p.stdout  # cached: found without starting a cluster
+
+
+@pytest.mark.slow
+def test_chunked_submitit_packs_configs_into_array_tasks(horizon_sweep, tmp_path):
+    cwd, p0 = horizon_sweep
+    assert p0.returncode == 0
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+              "hydra/launcher=submitit_local_chunked", "hydra.launcher.chunk_size=2", f"store={tmp_path / 'sub'}")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "3 jobs in 2 array tasks (chunk_size=2)" in p.stdout + p.stderr
+    a, b = st.read_runs(cwd / "results"), st.read_runs(tmp_path / "sub")
+    _same_runs_table(a, b)
+    pid = b.set_index("horizon").pid
+    assert pid[6] == pid[10] != pid[20]  # jobs 0 and 1 in one task, job 2 in the other
+
+
 @pytest.mark.slow
 def test_built_wheel_runs_from_another_directory(tmp_path):
     """Build the wheel, install it (no deps) into a fresh venv that sees .venv's packages, sweep elsewhere."""
@@ -342,7 +397,7 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     for name in ("pyproject.toml", "README.md"):
         if (REPO / name).exists():
             shutil.copy(REPO / name, src / name)
-    for name in ("fpirhc", "conf", "sweeps"):  # a copy: the build leaves the checkout alone
+    for name in ("fpirhc", "conf", "sweeps", "hydra_plugins"):  # a copy: the build leaves the checkout alone
         shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     b = subprocess.run([sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "-q", "-w", str(dist)],
                        capture_output=True, text=True, timeout=300)
