@@ -156,8 +156,12 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["T=0.1", "T=0"], "T=0.0 must be > 0"),  # the last of a repeated key wins, as in Hydra
     (["~T"], "deleting keys is not supported"),
     (["hydra.launcher.backend=bogus"], "hydra.launcher.backend='bogus' unknown; allowed: loky, multiprocessing"),
-    (["hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0 must be a non-zero integer"),
+    (["hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0 must be an integer >= 1, or -1"),
     (["hydra.launcher.chunk_size=0"], "hydra.launcher.chunk_size=0 must be an integer >= 1"),
+    (["hydra.launcher.n_jobs=-2"], "hydra.launcher.n_jobs=-2 must be an integer >= 1, or -1"),
+    (["hydra.launcher.n_jobs=1.5"], "hydra.launcher.n_jobs=1.5 must be an integer >= 1, or -1"),
+    (["hydra.launcher.n_jobs=two"], "hydra.launcher.n_jobs='two' must be an integer >= 1, or -1"),
+    (["hydra.launcher.batch_size=0"], "hydra.launcher.batch_size=0 must be an integer >= 1 or auto"),
 ]
 
 

@@ -164,3 +164,54 @@ def register_launchers() -> None:
                 getattr(mods[2], "SlurmChunkedLauncher", None)):
         if cls is not None and f"{cls.__module__}.{cls.__name__}" not in plugins.class_name_to_class:
             plugins._register(cls)
+
+
+def help_text(args: list, jobs: list) -> str:
+    """``python -m fpirhc.sweep [overrides] --help``: usage, groups, and the effective config of the first job.
+
+    ``args``/``jobs``: :func:`fpirhc.runs.prepare.prepare`'s result for the overrides given with ``--help``,
+    so every key shows the value a job would run with (the chosen scenario's preset plus the keys set).
+    """
+    import dataclasses as _dc
+
+    import yaml
+
+    job = jobs[0]
+    conf = yaml.safe_load((conf_dir() / "config.yaml").read_text())["hydra"]["help"]
+    groups = {g: sorted(p.stem for p in (conf_dir() / g).glob("*.yaml"))
+              for g in ("scenario",) + tuple(_config._GROUPS)}
+
+    def plain(v):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        return v
+
+    class _Dumper(yaml.SafeDumper):  # block mappings, one key a line; lists on one line
+        pass
+
+    _Dumper.add_representer(list, lambda d, v: d.represent_sequence("tag:yaml.org,2002:seq", v, flow_style=True))
+    cfg = plain(_dc.asdict(job.config))
+    runner = {k: job.options.get(k) for k in RUNNER_KEYS if k != "fail_at_horizon"}
+    shown = " ".join(job.overrides) or "(none)"
+    many = f"; job 0 of {len(jobs)}" if len(jobs) > 1 else ""
+    lines = [
+        conf["header"], "",
+        "python -m fpirhc.sweep [sweep=NAME] [store=PATH] [force=true] [key=value ...] [--help]", "",
+        "Every key=value may be a comma list (a sweep axis); every key not set keeps the scenario preset's",
+        "value. Examples:",
+        "  python -m fpirhc.sweep +horizon=6,10,20",
+        "  python -m fpirhc.sweep scenario=fig5 +horizon=6,10,20 optimizer.iterations=1,21,100 cost.alpha_c=6,8",
+        "  python -m fpirhc.sweep sweep=paper T=0.5",
+        "  python -m fpirhc.sweep hydra/launcher=serial          (one job at a time)",
+        "  python -m fpirhc.sweep scenario=fig5 --help           (the keys with the fig5 preset's values)", "",
+        "== Config groups ==",
+        *[f"{g}: {', '.join(opts)}" for g, opts in groups.items()], "",
+        f"== Config: the values a job runs with (scenario {job.config.scenario}; overrides: {shown}{many}) ==",
+        yaml.dump(cfg, Dumper=_Dumper, sort_keys=False, default_flow_style=False).rstrip(), "",
+        "== Runner keys (not part of the run id; store null = $FPIRHC_STORE or ./results) ==",
+        yaml.safe_dump(runner, sort_keys=False).rstrip(), "",
+        conf["footer"],
+    ]
+    return "\n".join(lines)

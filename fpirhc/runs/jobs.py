@@ -125,15 +125,20 @@ def _metrics(summary: dict) -> str:
     return " ".join(f"{k}={summary[k]:.4g}" for k in keys if isinstance(summary.get(k), float))
 
 
-def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[str] = None) -> Optional[dict]:
-    """The ``cached`` outcome if the store already has a complete ok result of this code (and not force)."""
+def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[str] = None,
+                   why: Optional[list] = None) -> Optional[dict]:
+    """The ``cached`` outcome if the store already has a complete ok result of this code whose files verify
+    (and not force); else None, and why the stored result (if any) is not reused is appended to ``why``."""
     if spec.force:
         return None
     store = store or Store(spec.store)
-    if not store.is_complete(spec.run_id, code or code_fingerprint()):
+    complete, reason = store.check(spec.run_id, code or code_fingerprint())
+    if not complete:
+        if why is not None:
+            why.append(reason)
         return None
     _say(f"job {spec.num} cached   {spec.shown}: run {spec.run_id} already has a complete ok result in "
-         f"{store.path} (force=true recomputes)")
+         f"{store.path}, its files verified (force=true recomputes)")
     return {"num": spec.num, "overrides": spec.overrides, "status": "cached", "run_id": spec.run_id,
             "pid": os.getpid()}
 
@@ -149,13 +154,13 @@ def execute(spec: JobSpec) -> dict:
     try:
         store = Store(spec.store)
         code = code_fingerprint()
-        cached = cached_outcome(spec, store, code)
+        why: list = []
+        cached = cached_outcome(spec, store, code, why)
         if cached is not None:
             outcome = cached
         else:
-            if not spec.force and store.is_complete(spec.run_id):
-                _say(f"job {spec.num} stale    {spec.shown}: run {spec.run_id} was computed by other simulation "
-                     f"code; recomputing")
+            if why and why[0]:
+                _say(f"job {spec.num} stale    {spec.shown}: run {spec.run_id} in the store: {why[0]}; recomputing")
             with store.lock(spec.run_id, force=spec.force):
                 if not spec.force and store.is_complete(spec.run_id, code):
                     outcome["status"] = "cached"

@@ -177,9 +177,13 @@ def _check_launcher_option(name: str, v):
     if name == "backend" and v not in LAUNCHER_BACKENDS:
         raise SweepError(f"hydra.launcher.backend={v!r} unknown; allowed: {', '.join(LAUNCHER_BACKENDS)}")
     if name in ("n_jobs", "chunk_size") and (isinstance(v, bool) or not isinstance(v, int) or v == 0
-                                             or (name == "chunk_size" and v < 1)):
-        allowed = "an integer >= 1" if name == "chunk_size" else "a non-zero integer (-1: all cores)"
+                                             or v < (1 if name == "chunk_size" else -1)):
+        allowed = "an integer >= 1" if name == "chunk_size" else "an integer >= 1, or -1 (all cores)"
         raise SweepError(f"hydra.launcher.{name}={v!r} must be {allowed}")
+    if name == "batch_size" and not (v == "auto" or (isinstance(v, int) and not isinstance(v, bool) and v >= 1)):
+        raise SweepError(f"hydra.launcher.batch_size={v!r} must be an integer >= 1 or auto")
+    if name == "progress" and v is not None and not isinstance(v, bool):
+        raise SweepError(f"hydra.launcher.progress={v!r} must be true, false or null")
     if name == "backend" and v == "dask":
         import importlib.util
         if importlib.util.find_spec("distributed") is None:

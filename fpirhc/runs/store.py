@@ -40,7 +40,6 @@ import json
 import os
 import socket
 import subprocess
-import time
 import warnings
 from pathlib import Path
 from typing import Iterable, Optional
@@ -52,9 +51,10 @@ import pyarrow.parquet as pq
 
 from . import tables as _tables
 from .index import read_runs_table
+from .locks import LockHeld, hold as _hold_lock
 
 __all__ = ["DATASETS", "STORE_ENV", "resolve_store", "run_id", "Store", "read_runs", "read_steps",
-           "read_horizons", "git_commit", "LockHeld"]
+           "read_horizons", "git_commit", "LockHeld", "check_writable"]
 
 DATASETS = ("runs", "steps", "horizons")
 STORE_ENV = "FPIRHC_STORE"
@@ -68,6 +68,36 @@ def resolve_store(path=None) -> Path:
     if path is None or str(path) == "":
         path = os.environ.get(STORE_ENV) or "results"
     return Path(path).expanduser().absolute()
+
+
+def check_writable(path) -> str:
+    """Why a sweep could not write the store folder ``path`` ('' if it can); creates nothing.
+
+    The folder (or, if it does not exist yet, its nearest existing parent) must be a writable folder,
+    and so must each of its dataset folders that exists.
+    """
+    path = Path(path)
+    probe = path
+    while not probe.exists():
+        if probe.is_symlink():
+            return f"{probe} is a broken symbolic link"
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"{probe} is not a folder"
+    dirs = [probe] + ([path / d for d in DATASETS + ("locks", "index") if (path / d).exists()] if probe == path else [])
+    for d in dirs:
+        if not d.is_dir():
+            return f"{d} is not a folder"
+        if not os.access(d, os.W_OK | os.X_OK):
+            return f"{d} is not writable" + (" (read-only file system)" if _read_only_fs(d) else "")
+    return ""
+
+
+def _read_only_fs(d: Path) -> bool:
+    try:
+        return bool(os.statvfs(d).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
 
 
 def run_id(config) -> str:
@@ -149,20 +179,6 @@ def git_commit() -> Optional[str]:
     return _GIT["commit"]
 
 
-class LockHeld(RuntimeError):
-    """Another live job holds the lock of this run."""
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _now() -> pd.Timestamp:
     return pd.Timestamp(_dt.datetime.now(_dt.timezone.utc))
 
@@ -195,41 +211,13 @@ class Store:
     # ---------------------------------------------------------------- writing
     @contextlib.contextmanager
     def lock(self, rid: str, force: bool = False):
-        """Hold the lock of run ``rid`` (raises :class:`LockHeld` if a live job holds it).
+        """Hold the lock of run ``rid`` (raises :class:`LockHeld` if a live job holds it; :mod:`fpirhc.runs.locks`).
 
-        A lock left by a dead process on this host is taken over; one from another host is honoured
-        unless ``force`` (delete ``locks/<run_id>.lock`` by hand if that job is known dead).
+        The lock file is created atomically with its holder (pid, host, time) written; a lock whose holder
+        on this host is dead is taken over; one from another host is honoured unless ``force``.
         """
-        path = self._lockfile(rid)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        me = {"pid": os.getpid(), "host": socket.gethostname(), "time": time.time()}
-        for _ in range(3):
-            try:
-                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                try:
-                    held = json.loads(path.read_text() or "{}")
-                except (OSError, ValueError):
-                    held = {}
-                same_host = held.get("host") == me["host"]
-                stale = (same_host and not _pid_alive(int(held.get("pid", -1)))) or held == {} or \
-                    (force and not same_host)
-                if not stale:
-                    raise LockHeld(f"run {rid} is being computed by pid {held.get('pid')} on {held.get('host')} "
-                                   f"(lock {path})")
-                with contextlib.suppress(FileNotFoundError):
-                    path.unlink()
-                continue
-            with os.fdopen(fd, "w") as f:
-                json.dump(me, f)
-            break
-        else:
-            raise LockHeld(f"could not take the lock {path}")
-        try:
+        with _hold_lock(self._lockfile(rid), rid, force=force) as path:
             yield path
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                path.unlink()
 
     def _clean_temps(self, rid: str):
         for ds in DATASETS:
@@ -238,30 +226,6 @@ class Store:
                 for p in d.glob(f".{rid}.parquet.*.tmp"):
                     with contextlib.suppress(OSError):
                         p.unlink()
-
-    def _write_table(self, table: pa.Table, dest: Path, delay: float = 0.0):
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dest.parent / f".{dest.name}.{os.getpid()}.tmp"
-        try:
-            if delay > 0 and table.num_rows > 1:
-                # test-only path: a half-written file (no footer) sits under its temp name for `delay` s
-                with open(tmp, "wb") as f:
-                    with pq.ParquetWriter(f, table.schema) as w:
-                        half = table.num_rows // 2
-                        w.write_table(table.slice(0, half))
-                        f.flush()
-                        os.fsync(f.fileno())
-                        time.sleep(delay)
-                        w.write_table(table.slice(half))
-            else:
-                pq.write_table(table, tmp)
-            with open(tmp, "rb") as f:
-                os.fsync(f.fileno())
-            os.replace(tmp, dest)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-            raise
 
     def uncommit(self, rid: str):
         """Remove the ``runs`` row of ``rid`` (first step of recomputing it: readers stop seeing the run)."""
@@ -272,18 +236,21 @@ class Store:
               horizons: Optional[pd.DataFrame] = None):
         """Write one run: steps and horizons first, the runs row last (the commit marker).
 
-        Call it while holding :meth:`lock`. ``row`` is the runs row (``run_id`` is set here).
+        Call it while holding :meth:`lock`. ``row`` is the runs row (``run_id`` is set here, and the
+        checksums ``<ds>_sha256`` / ``<ds>_bytes`` of the steps and horizons files written).
         """
         self._clean_temps(rid)
         self.uncommit(rid)
         delay = float(os.environ.get(WRITE_DELAY_ENV, "0") or 0)
+        sums = {}
         for ds, df in (("steps", steps), ("horizons", horizons)):
             if df is None:
                 with contextlib.suppress(FileNotFoundError):
                     self.file(ds, rid).unlink()
                 continue
-            self._write_table(_tables.data_table(df, rid), self.file(ds, rid), delay)
-        self._write_table(_tables.row_table({**row, "run_id": rid}), self.file("runs", rid))
+            sha, size = _tables.write_file(_tables.data_table(df, rid), self.file(ds, rid), delay)
+            sums.update({f"{ds}_sha256": sha, f"{ds}_bytes": size})
+        _tables.write_file(_tables.row_table({**row, **sums, "run_id": rid}), self.file("runs", rid))
 
     # ---------------------------------------------------------------- reading
     def _read(self, path: Path) -> Optional[pd.DataFrame]:
@@ -303,23 +270,46 @@ class Store:
             return None
         return df.iloc[0].to_dict()
 
+    def damage(self, rid: str, row: dict) -> str:
+        """Why the steps/horizons files of a committed run are not the ones written ('' if they verify).
+
+        Each file is checked against the checksum and size in its runs row (a row written before checksums
+        were recorded: the file is decoded instead). A failed run has no files to check.
+        """
+        if row.get("status") == "failed":
+            return ""
+        for ds in ("steps", "horizons"):
+            why = _tables.check_file(self.file(ds, rid), row.get(f"{ds}_sha256"), row.get(f"{ds}_bytes"))
+            if why:
+                return f"{ds} file {why}"
+        return ""
+
+    def check(self, rid: str, code: Optional[str] = None) -> tuple[bool, str]:
+        """``(complete, why not)``: complete = a committed ``ok`` row (computed by ``code`` if given) whose
+        files verify. ``why not`` is '' for a run never committed."""
+        p = self.file("runs", rid)
+        if not p.exists():
+            return False, ""
+        try:
+            df = pq.read_table(p).to_pandas()
+            row = df.iloc[0].to_dict()
+        except Exception as e:  # noqa: BLE001
+            return False, f"runs file unreadable ({type(e).__name__})"
+        why = self.damage(rid, row)
+        if why:
+            return False, why
+        if row.get("status") != "ok":
+            return False, f"previous result {row.get('status')}"
+        if code is not None and row.get("code") != code:
+            return False, "computed by other simulation code"
+        return True, ""
+
     def is_complete(self, rid: str, code: Optional[str] = None) -> bool:
-        """True if ``rid`` has a committed ``ok`` runs row and readable steps and horizons files.
+        """True if ``rid`` has a committed ``ok`` runs row and steps and horizons files that verify.
 
         With ``code`` (a :func:`code_fingerprint`), the row must also have been computed by that code.
         """
-        row = self.run_row(rid)
-        if row is None or row.get("status") != "ok":
-            return False
-        if code is not None and row.get("code") != code:
-            return False
-        for ds in ("steps", "horizons"):
-            p = self.file(ds, rid)
-            try:
-                pq.read_metadata(p)
-            except Exception:  # noqa: BLE001
-                return False
-        return True
+        return self.check(rid, code)[0]
 
     def runs(self, where: Optional[dict] = None, **filters) -> pd.DataFrame:
         """All committed runs, one row each, filtered by column values.

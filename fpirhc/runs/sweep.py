@@ -57,7 +57,12 @@ from typing import Optional
 from . import hydra as _hydra
 from .jobs import OUTCOME_FILE, JobSpec, job_key, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, prepare
-from .store import Store, code_fingerprint, git_commit, resolve_store
+from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
+
+try:  # the method's kernel warm-up (fpirhc.method.warmup); absent in older checkouts
+    from fpirhc.method.warmup import warm_up as _warm_kernels
+except ImportError:
+    _warm_kernels = None
 
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
 
@@ -92,18 +97,43 @@ def _pool_settings(args: list[str]) -> Optional[dict]:
 
 
 def _start_pool_early(args: list[str], specs: list[JobSpec]):
-    """Start the pool's workers while Hydra sets up, if at least two jobs will be computed on loky."""
+    """If at least two jobs will be computed on a local pool of several workers: compile the kernels here,
+    once (:func:`warm_kernels`), then start the loky pool's workers while Hydra sets up."""
     pool = _pool_settings(args)
-    if pool is None or pool["backend"] != "loky" or pool["n_jobs"] == 1:
+    if pool is None or pool["n_jobs"] == 1 or (pool["backend"] == "dask" and _arg(args, "hydra.launcher.address")):
         return
     store, code, todo = Store(specs[0].store) if specs else None, code_fingerprint(), []
     for s in specs:
         if s.force or not store.is_complete(s.run_id, code):
             todo.append(s)
             if len(todo) == 2:
-                from .launcher import warm_up
-                warm_up(pool["n_jobs"], todo[0].config)
+                warm_kernels()
+                if pool["backend"] == "loky":
+                    from .launcher import warm_up
+                    warm_up(pool["n_jobs"], todo[0].config)
                 return
+
+
+_WARM: dict = {}
+
+
+def warm_kernels() -> Optional[float]:
+    """Compile (first time on a machine) or load the method's kernels in this process, once; seconds taken.
+
+    Called before the workers start, so they load the on-disk cache instead of each compiling the same
+    kernels. None if this checkout has no :mod:`fpirhc.method.warmup`; a failure only warns.
+    """
+    if _warm_kernels is None or "done" in _WARM:
+        return _WARM.get("done")
+    try:
+        _WARM["done"] = secs = float(_warm_kernels())
+    except Exception as e:  # noqa: BLE001 - a head start only; the jobs compile what they need
+        _WARM["done"] = None
+        print(f"[{PROG}] warning: kernel warm-up failed: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        return None
+    if secs > 0.05:
+        print(f"[{PROG}] kernels compiled/loaded once before the workers start ({secs:.1f}s)", flush=True)
+    return secs
 
 
 def _collect(sweep_dir: Path, jobs: list[Job], found: dict):
@@ -165,6 +195,13 @@ def main(argv: Optional[list[str]] = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     _hydra.register_configs()
     task = hydra.main(config_path=str(_hydra.conf_dir()), config_name="config", version_base="1.3")(run_job)
+    if any(a in ("-h", "--help") for a in argv):
+        try:
+            print(_hydra.help_text(*prepare([a for a in argv if a not in ("-h", "--help")])))
+        except SweepError as e:
+            print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr, flush=True)
+            return 2
+        return 0
     if any(a.split("=", 1)[0] in _PASSTHROUGH_FLAGS for a in argv):
         sys.argv = [PROG] + [a for a in argv if not a.startswith("sweep=")]
         task()
@@ -175,6 +212,10 @@ def main(argv: Optional[list[str]] = None) -> int:
         print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr, flush=True)
         return 2
     store = resolve_store(_arg(args, "store"))
+    why = check_writable(store)
+    if why:
+        print(f"{PROG}: error: store={store} cannot be written: {why}", file=sys.stderr, flush=True)
+        return 2
     args = [a for a in args if a.split("=", 1)[0] != "store"] + [f"store={_quote(str(store))}"]
     sweep_dir = next((a.split("=", 1)[1] for a in args if a.startswith("hydra.sweep.dir=")), None)
     if sweep_dir is None or "${" in sweep_dir:

@@ -7,9 +7,12 @@ unified with the others (a value typed differently) is converted on its own and 
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import difflib
+import hashlib
 import os
+import time
 import warnings
 from pathlib import Path
 from typing import Iterable, Optional
@@ -20,11 +23,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-__all__ = ["row_table", "data_table", "read_file", "read_dataset", "combine", "to_frame", "filter_frame", "check_columns",
+__all__ = ["row_table", "data_table", "write_file", "check_file", "read_file", "read_dataset", "combine", "to_frame", "filter_frame", "check_columns",
            "push_down", "RUN_FIRST", "RUN_LAST"]
 
 RUN_FIRST = ["run_id", "status", "error"]
-RUN_LAST = ["started", "finished", "pid", "host", "version", "git_commit", "code", "overrides", "traceback"]
+RUN_LAST = ["started", "finished", "pid", "host", "version", "git_commit", "code", "overrides", "steps_sha256",
+            "steps_bytes", "horizons_sha256", "horizons_bytes", "traceback"]
 _LIST_COLUMNS = ("F_opt", "lambda_opt", "eigenvalues")
 
 
@@ -74,6 +78,69 @@ def row_table(row: dict) -> pa.Table:
         else:
             cols[k] = pa.array([str(v)], type=pa.string())
     return pa.table(cols)
+
+
+def write_file(table: pa.Table, dest: Path, delay: float = 0.0) -> tuple[str, int]:
+    """Write ``table`` to ``dest`` atomically; returns ``(sha256 hex, size)`` of the bytes written.
+
+    The file is encoded in memory, written under a hidden temp name (``.<name>.<pid>.tmp``), fsynced and
+    :func:`os.replace`-d into place. ``delay`` (test-only): pause after the first half of the bytes.
+    """
+    buf = pa.BufferOutputStream()
+    pq.write_table(table, buf)
+    data = buf.getvalue().to_pybytes()
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.parent / f".{dest.name}.{os.getpid()}.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            if delay > 0 and table.num_rows > 1:  # a half-written file (no footer) sits under its temp name
+                f.write(data[: len(data) // 2])
+                f.flush()
+                os.fsync(f.fileno())
+                time.sleep(delay)
+                f.write(data[len(data) // 2:])
+            else:
+                f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, dest)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return hashlib.sha256(data).hexdigest(), len(data)
+
+
+def check_file(path: Path, sha256: Optional[str] = None, size=None) -> str:
+    """Why the file is not the one written ('' if it verifies).
+
+    With the recorded ``sha256`` (and ``size``) the bytes are hashed; without them (rows written before
+    checksums were recorded) the whole file is decoded instead.
+    """
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        return "missing"
+    except OSError as e:
+        return f"unreadable ({type(e).__name__}: {e})"
+    if isinstance(sha256, str) and sha256:
+        if size is not None and not (isinstance(size, float) and np.isnan(size)) and len(data) != int(size):
+            kind = "truncated" if len(data) < int(size) else "damaged"
+            return f"{kind} ({len(data)} of {int(size)} bytes)"
+        if hashlib.sha256(data).hexdigest() != sha256:
+            return "damaged (checksum)"
+        return ""
+    try:
+        pq.ParquetFile(pa.BufferReader(data)).read(use_threads=False)
+    except Exception as e:  # noqa: BLE001
+        return f"unreadable ({type(e).__name__}: {_first_line(e)})"
+    return ""
+
+
+def _first_line(e) -> str:
+    s = str(e).strip()
+    return s.splitlines()[0][:120] if s else ""
 
 
 # --------------------------------------------------------------------------------------------- reading

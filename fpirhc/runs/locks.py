@@ -1,0 +1,157 @@
+"""Run locks of the store: ``<store>/locks/<run_id>.lock``, never empty, taken over only when provably stale.
+
+Taking a lock: the holder (JSON: pid, host, time) is written to a hidden temp file in ``locks/``, fsynced,
+and hard-linked to the lock's name with :func:`os.link` (atomic; fails if the lock exists). So a lock
+exists only with its holder written: a full disk fails the temp write and creates no lock at all.
+
+An existing lock is stale (taken over) when
+
+* its holder is on this host and its pid is dead, or is alive but started after the lock was written
+  (the pid was reused);
+* it has no readable holder (an empty lock left by an older fpirhc, or a damaged one) and is older than
+  :data:`UNWRITTEN_GRACE` seconds: a younger one may be a lock an older writer created and is writing;
+* ``force`` and the holder is on another host.
+
+A lock held on another host is otherwise honoured (delete the file by hand if that job is known dead).
+A stale lock is taken over by renaming it to a unique name first, so two jobs taking over the same stale
+lock never delete each other's fresh lock.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+__all__ = ["LockHeld", "hold", "holder", "UNWRITTEN_GRACE"]
+
+UNWRITTEN_GRACE = 60.0
+"""Seconds an empty/unreadable lock is honoured (it may be being written by an older fpirhc)."""
+
+
+class LockHeld(RuntimeError):
+    """Another live job holds the lock of this run."""
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _pid_started_after(pid: int, t: float) -> bool:
+    """True if process ``pid`` started after epoch time ``t`` (Linux /proc; else False: cannot tell)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        ticks = int(stat.rsplit(")", 1)[1].split()[19])
+        boot = next(float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                    if line.startswith("btime "))
+        return boot + ticks / os.sysconf("SC_CLK_TCK") > t + 1.0
+    except (OSError, ValueError, IndexError, StopIteration):
+        return False
+
+
+def holder(path: Path):
+    """``(holder dict or None, os.stat_result)`` of an existing lock; raises FileNotFoundError if gone."""
+    with open(path, "rb") as f:
+        st = os.fstat(f.fileno())
+        data = f.read()
+    try:
+        held = json.loads(data.decode() or "null")
+        return (held if isinstance(held, dict) and "pid" in held else None), st
+    except (ValueError, UnicodeDecodeError):
+        return None, st
+
+
+def _stale(held, st, me: dict, force: bool) -> str:
+    """Why the lock is stale ('' if it is held)."""
+    if held is None:
+        age = time.time() - st.st_mtime
+        return f"no holder written, {age:.0f}s old" if age > UNWRITTEN_GRACE else ""
+    same_host = held.get("host") == me["host"]
+    try:
+        pid, t = int(held.get("pid")), float(held.get("time", 0.0))
+    except (TypeError, ValueError):
+        return "unreadable holder"
+    if same_host and not _pid_alive(pid):
+        return f"pid {pid} is dead"
+    if same_host and _pid_started_after(pid, t):
+        return f"pid {pid} was reused"
+    if force and not same_host:
+        return "force=true"
+    return ""
+
+
+def _write_temp(d: Path, me: dict) -> Path:
+    tmp = d / f".lock.{me['pid']}.{time.monotonic_ns()}.tmp"
+    fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(json.dumps(me).encode())
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return tmp
+
+
+def _take_over(path: Path, st) -> None:
+    """Move the stale lock ``path`` (the file of stat ``st``) out of the way, never someone else's."""
+    grave = path.parent / f".{path.name}.{os.getpid()}.{time.monotonic_ns()}.stale"
+    try:
+        os.rename(path, grave)
+    except FileNotFoundError:
+        return
+    try:
+        if os.stat(grave).st_ino != st.st_ino:  # replaced meanwhile by a fresh lock: put it back
+            with contextlib.suppress(FileExistsError):
+                os.link(grave, path)
+    finally:
+        with contextlib.suppress(OSError):
+            grave.unlink()
+
+
+@contextlib.contextmanager
+def hold(path: Path, rid: str, force: bool = False):
+    """Hold the lock file ``path`` of run ``rid`` while inside (see the module docstring)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "time": time.time()}
+    tmp = _write_temp(path.parent, me)
+    try:
+        for _ in range(5):
+            try:
+                os.link(tmp, path)
+                break
+            except FileExistsError:
+                pass
+            try:
+                held, st = holder(path)
+            except FileNotFoundError:
+                continue
+            if not _stale(held, st, me, force):
+                who = f"pid {held.get('pid')} on {held.get('host')}" if held else "a job still writing its lock"
+                raise LockHeld(f"run {rid} is being computed by {who} (lock {path})")
+            _take_over(path, st)
+        else:
+            raise LockHeld(f"could not take the lock {path}")
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    try:
+        yield path
+    finally:
+        with contextlib.suppress(OSError):
+            held, _ = holder(path)
+            if held is not None and held.get("pid") == me["pid"] and held.get("time") == me["time"]:
+                path.unlink()
