@@ -237,3 +237,29 @@ def test_result_from_other_simulation_code_is_not_complete(tmp_path):
     assert st.is_complete(rid) and st.is_complete(rid, code_fingerprint())
     st.write(rid, {**row, "code": "0" * 16}, res.steps, res.horizons)
     assert st.is_complete(rid) and not st.is_complete(rid, code_fingerprint())
+
+
+def test_checksums_in_the_runs_row_and_rows_written_before_them(tmp_path, results):
+    """Each runs row carries sha256+size of its steps/horizons files; a row without them (written by an older
+    fpirhc) is checked by decoding the files."""
+    import hashlib
+
+    a, _ = results
+    store = st.Store(tmp_path)
+    rid = _write(store, a)
+    row = store.run_row(rid)
+    for ds in ("steps", "horizons"):
+        data = store.file(ds, rid).read_bytes()
+        assert row[f"{ds}_sha256"] == hashlib.sha256(data).hexdigest() and row[f"{ds}_bytes"] == len(data)
+    assert store.check(rid) == (True, "")
+    legacy = {k: v for k, v in row.items() if not k.endswith(("_sha256", "_bytes"))}
+    pq.write_table(st._tables.row_table(legacy), store.file("runs", rid))
+    assert store.check(rid) == (True, "")
+    f = store.file("steps", rid)
+    data = bytearray(f.read_bytes())
+    data[len(data) // 2 - 2048: len(data) // 2 + 2048] = bytes(4096)
+    f.write_bytes(data)
+    ok, why = store.check(rid)
+    assert not ok and why.startswith("steps file unreadable ("), why
+    f.unlink()
+    assert store.check(rid) == (False, "steps file missing")

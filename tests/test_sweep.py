@@ -475,3 +475,38 @@ def test_fast_validation_composes_exactly_like_hydra(args):
     _, full = prepare(args, fast=False)
     assert [j.config for j in fast] == [j.config for j in full]
     assert [j.run_id for j in fast] == [j.run_id for j in full]
+
+
+def test_help_shows_the_effective_values_of_the_chosen_scenario(tmp_path, monkeypatch, capsys):
+    import yaml
+
+    from fpirhc.runs.sweep import main
+    monkeypatch.chdir(tmp_path)
+    assert main(["scenario=fig5", "T=2", "--help"]) == 0
+    out = capsys.readouterr().out
+    body = out.split("== Config: the values a job runs with", 1)[1].split("\n", 1)[1].split("\n== ", 1)[0]
+    shown = yaml.safe_load(body)
+    want = apply_overrides(SCENARIOS["fig5"], {"T": 2.0})
+    flat = {}
+    for g, d in shown.items():
+        flat.update({f"{g}.{k}": v for k, v in d.items()} if isinstance(d, dict) else {g: d})
+    lists = lambda d: {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}  # noqa: E731
+    assert lists(flat) == lists(flatten(want)) and flat["T"] == 2.0
+    assert "horizon" in flat and "null" not in body
+    assert main(["scenario=nope", "--help"]) == 2 and not list(tmp_path.iterdir())
+
+
+def test_a_store_that_cannot_be_written_stops_the_sweep_before_anything_starts(tmp_path, monkeypatch, capsys):
+    from fpirhc.runs.sweep import main
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    assert st.check_writable(tmp_path / "afile" / "s") == f"{tmp_path / 'afile'} is not a folder"
+    (tmp_path / "s" / "runs").mkdir(parents=True)
+    (tmp_path / "s" / "steps").write_text("x")
+    assert st.check_writable(tmp_path / "s") == f"{tmp_path / 's' / 'steps'} is not a folder"
+    assert st.check_writable(tmp_path / "new" / "deeper") == ""
+    before = listing(tmp_path)
+    assert main([*QUICK, "store=afile/s"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot be written" in err[0] and "afile is not a folder" in err[0]
+    assert listing(tmp_path) == before  # no multirun/, no store

@@ -6,7 +6,7 @@ Layout (``store`` defaults to ``./results``; see :func:`resolve_store`)::
       runs/<run_id>.parquet       one row: config, status, error, traceback, summary, provenance
       steps/<run_id>.parquet      Result.steps + run_id
       horizons/<run_id>.parquet   Result.horizons + run_id (F_opt, lambda_opt, eigenvalues: list<double>)
-      locks/<run_id>.lock         held while a job computes that run (JSON: pid, host, time)
+      locks/<run_id>.lock         held while a job computes that run (JSON: pid, host, time; runs.locks)
       index/runs.parquet          the compacted runs index: every runs row in one file (fpirhc.runs.index)
 
 Rules that make it safe for parallel jobs and killed jobs:
@@ -15,10 +15,14 @@ Rules that make it safe for parallel jobs and killed jobs:
   (:func:`run_id`): the same configuration always lands in the same three files, and a different
   one never does.
 * A job takes the run's lock before writing (:meth:`Store.lock`), so two jobs never write the same file.
+  A lock is created atomically with its holder written (:mod:`fpirhc.runs.locks`): it is never empty.
 * Every file is written under a temporary hidden name (``.<name>.<pid>.tmp``) in the same folder and
   :func:`os.replace`-d into place. The ``runs`` file is written last: it is the commit marker. A run
   without a ``runs`` file does not exist for the readers; a killed writer leaves at most a hidden
   ``.tmp`` file, which readers never open and the next writer of that run deletes.
+* The runs row records the SHA-256 and size of the steps and horizons files (``steps_sha256``,
+  ``steps_bytes``, ``horizons_sha256``, ``horizons_bytes``); a run is complete (:meth:`Store.check`) only
+  if both files still match them, so a damaged or truncated file is recomputed, never reported ``cached``.
 * Readers skip (with a warning naming it) any file they cannot read. The runs table comes from the
   compacted index (rebuilt atomically at the end of every sweep and by ``python -m fpirhc.store
   compact``) plus every runs file the index does not cover unchanged, so a sweep killed before

@@ -20,10 +20,13 @@ you do not set keeps the scenario preset's value (default scenario fig9, horizon
 Before Hydra starts, every job's config is composed and validated (:func:`prepare`): an unknown key, a
 wrong type, ``horizon < 4``, ``dt <= 0``, ``T <= 0``, an unknown scenario, plant or group option stops
 everything with a one-line error naming the key and the allowed values, exit code 2, no job started and
-the store untouched.
+the store untouched; so do a store path that cannot be written and a bad launcher setting
+(``hydra.launcher.n_jobs=0``). ``--help`` (with any overrides) shows every key with the value a job would run
+with: ``python -m fpirhc.sweep scenario=fig5 --help``.
 
 Each job: run id = :func:`fpirhc.store.run_id` of its resolved config; skipped (says ``cached``) if the
-store already holds a complete ``ok`` result for it, unless ``force=true``; otherwise it takes the run's
+store already holds a complete ``ok`` result for it whose files verify against the checksums in its runs row,
+unless ``force=true`` (a damaged, truncated or missing file: the job says ``stale`` and why); otherwise it takes the run's
 lock, simulates, and writes steps, horizons and finally its ``runs`` row (status ok / diverged / failed,
 with the traceback of a failure). Exceptions never leave the job, so one failure does not stop the others.
 Each job logs a start and an end line (:mod:`logging`, logger ``fpirhc.sweep``: stdout and the job's log);
