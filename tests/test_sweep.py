@@ -510,3 +510,19 @@ def test_a_store_that_cannot_be_written_stops_the_sweep_before_anything_starts(t
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot be written" in err[0] and "afile is not a folder" in err[0]
     assert listing(tmp_path) == before  # no multirun/, no store
+
+
+def test_kernels_warmed_once_in_the_driver_before_a_multi_job_pool_starts(tmp_path, monkeypatch):
+    from fpirhc.runs import jobs as _jobs
+    from fpirhc.runs import sweep as _sweep
+    calls = []
+    monkeypatch.setattr(_sweep, "_warm_kernels", lambda: calls.append(os.getpid()) or 1.0)
+    monkeypatch.setattr(_sweep, "_WARM", {})
+    cfgs = [apply_overrides(SCENARIOS["fig9"], {"T": 0.05, "horizon": h}) for h in (6, 7)]
+    specs = [_jobs.JobSpec(i, [], c, st.run_id(c), str(tmp_path / "s")) for i, c in enumerate(cfgs)]
+    _sweep._start_pool_early(["hydra/launcher=serial"], specs)      # one job at a time: no warm-up
+    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs[:1])  # a single job to compute
+    assert calls == []
+    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
+    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
+    assert calls == [os.getpid()]                                    # once, in this (the driver's) process

@@ -54,7 +54,8 @@ def _pid_started_after(pid: int, t: float) -> bool:
         ticks = int(stat.rsplit(")", 1)[1].split()[19])
         boot = next(float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
                     if line.startswith("btime "))
-        return boot + ticks / os.sysconf("SC_CLK_TCK") > t + 1.0
+        # a margin for the clock: a live holder started before it wrote its lock; a reused pid much later
+        return boot + ticks / os.sysconf("SC_CLK_TCK") > t + 30.0
     except (OSError, ValueError, IndexError, StopIteration):
         return False
 
