@@ -156,8 +156,12 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["T=0.1", "T=0"], "T=0.0 must be > 0"),  # the last of a repeated key wins, as in Hydra
     (["~T"], "deleting keys is not supported"),
     (["hydra.launcher.backend=bogus"], "hydra.launcher.backend='bogus' unknown; allowed: loky, multiprocessing"),
-    (["hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0 must be a non-zero integer"),
+    (["hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0 must be an integer >= 1, or -1"),
     (["hydra.launcher.chunk_size=0"], "hydra.launcher.chunk_size=0 must be an integer >= 1"),
+    (["hydra.launcher.n_jobs=-2"], "hydra.launcher.n_jobs=-2 must be an integer >= 1, or -1"),
+    (["hydra.launcher.n_jobs=1.5"], "hydra.launcher.n_jobs=1.5 must be an integer >= 1, or -1"),
+    (["hydra.launcher.n_jobs=two"], "hydra.launcher.n_jobs='two' must be an integer >= 1, or -1"),
+    (["hydra.launcher.batch_size=0"], "hydra.launcher.batch_size=0 must be an integer >= 1 or auto"),
 ]
 
 
@@ -471,3 +475,54 @@ def test_fast_validation_composes_exactly_like_hydra(args):
     _, full = prepare(args, fast=False)
     assert [j.config for j in fast] == [j.config for j in full]
     assert [j.run_id for j in fast] == [j.run_id for j in full]
+
+
+def test_help_shows_the_effective_values_of_the_chosen_scenario(tmp_path, monkeypatch, capsys):
+    import yaml
+
+    from fpirhc.runs.sweep import main
+    monkeypatch.chdir(tmp_path)
+    assert main(["scenario=fig5", "T=2", "--help"]) == 0
+    out = capsys.readouterr().out
+    body = out.split("== Config: the values a job runs with", 1)[1].split("\n", 1)[1].split("\n== ", 1)[0]
+    shown = yaml.safe_load(body)
+    want = apply_overrides(SCENARIOS["fig5"], {"T": 2.0})
+    flat = {}
+    for g, d in shown.items():
+        flat.update({f"{g}.{k}": v for k, v in d.items()} if isinstance(d, dict) else {g: d})
+    lists = lambda d: {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}  # noqa: E731
+    assert lists(flat) == lists(flatten(want)) and flat["T"] == 2.0
+    assert "horizon" in flat and "null" not in body
+    assert main(["scenario=nope", "--help"]) == 2 and not list(tmp_path.iterdir())
+
+
+def test_a_store_that_cannot_be_written_stops_the_sweep_before_anything_starts(tmp_path, monkeypatch, capsys):
+    from fpirhc.runs.sweep import main
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    assert st.check_writable(tmp_path / "afile" / "s") == f"{tmp_path / 'afile'} is not a folder"
+    (tmp_path / "s" / "runs").mkdir(parents=True)
+    (tmp_path / "s" / "steps").write_text("x")
+    assert st.check_writable(tmp_path / "s") == f"{tmp_path / 's' / 'steps'} is not a folder"
+    assert st.check_writable(tmp_path / "new" / "deeper") == ""
+    before = listing(tmp_path)
+    assert main([*QUICK, "store=afile/s"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot be written" in err[0] and "afile is not a folder" in err[0]
+    assert listing(tmp_path) == before  # no multirun/, no store
+
+
+def test_kernels_warmed_once_in_the_driver_before_a_multi_job_pool_starts(tmp_path, monkeypatch):
+    from fpirhc.runs import jobs as _jobs
+    from fpirhc.runs import sweep as _sweep
+    calls = []
+    monkeypatch.setattr(_sweep, "_warm_kernels", lambda: calls.append(os.getpid()) or 1.0)
+    monkeypatch.setattr(_sweep, "_WARM", {})
+    cfgs = [apply_overrides(SCENARIOS["fig9"], {"T": 0.05, "horizon": h}) for h in (6, 7)]
+    specs = [_jobs.JobSpec(i, [], c, st.run_id(c), str(tmp_path / "s")) for i, c in enumerate(cfgs)]
+    _sweep._start_pool_early(["hydra/launcher=serial"], specs)      # one job at a time: no warm-up
+    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs[:1])  # a single job to compute
+    assert calls == []
+    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
+    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
+    assert calls == [os.getpid()]                                    # once, in this (the driver's) process
