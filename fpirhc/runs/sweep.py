@@ -62,10 +62,7 @@ from .jobs import OUTCOME_FILE, JobSpec, job_key, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, prepare
 from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
 
-try:  # the method's kernel warm-up (fpirhc.method.warmup); absent in older checkouts
-    from fpirhc.method.warmup import warm_up as _warm_kernels
-except ImportError:
-    _warm_kernels = None
+from ..method.warmup import warm_up as _warm_kernels
 
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
 
@@ -124,9 +121,9 @@ def warm_kernels() -> Optional[float]:
     """Compile (first time on a machine) or load the method's kernels in this process, once; seconds taken.
 
     Called before the workers start, so they load the on-disk cache instead of each compiling the same
-    kernels. None if this checkout has no :mod:`fpirhc.method.warmup`; a failure only warns.
+    kernels (:mod:`fpirhc.method.warmup`); a failure only warns.
     """
-    if _warm_kernels is None or "done" in _WARM:
+    if "done" in _WARM:
         return _WARM.get("done")
     try:
         _WARM["done"] = secs = float(_warm_kernels())
@@ -265,8 +262,3 @@ def main(argv: Optional[list[str]] = None) -> int:
     return code
 
 
-if __name__ == "__main__":
-    # run as fpirhc.sweep (not __main__) so that launchers pickle run_job by reference
-    from fpirhc.sweep import main as _main
-
-    sys.exit(_main())
