@@ -146,14 +146,15 @@ def test_shooting_matches_the_ipopt_optimum():
     assert sol.grad_after <= ref.grad_after  # IPOPT (tol 1e-8) stops at |grad Psi| ~ 1e-9
 
 
-def test_shooting_on_the_third_order_plant():
+@pytest.mark.parametrize("hessian", ["exact", "fd"])
+def test_shooting_on_the_third_order_plant(hessian):
     from fpirhc.method.plant import ThirdOrderOscillator
 
     costs = HorizonCosts.from_params(1e-1, 6, 2e-1, 8, 1.0, 6, 1e1, 0.1)
     plant = ThirdOrderOscillator()
     rng = np.random.default_rng(2)
     hp = HorizonProblem(plant, rng.normal(size=(3, 1)), rng.normal(size=(12, 1)), 1e-2, costs)
-    sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60))
+    sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60, tol=1e-10, hessian=hessian))
     assert sol.success, sol.message
     assert sol.grad_after <= 1e-10
 

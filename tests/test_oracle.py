@@ -153,7 +153,8 @@ def test_shooting_equals_the_oracle_loop(plant, N):
         args, cost = (p, 0.3 * rng.normal(size=(p.order, p.dof)), 0.3 * rng.normal(size=(N, p.dof)), 1e-2,
                       COSTS["mid"]), "mid"
     hp, ref = HorizonProblem(*args), OH.Horizon(*args)
-    s = OptimizerSettings(rule="shooting", iterations=30, tol=1e-10 if cost == "fig9" else 1e-9)
+    # the oracle implements the forward-difference Hessian (the exact one: tests/test_hessian.py)
+    s = OptimizerSettings(rule="shooting", hessian="fd", iterations=30, tol=1e-10 if cost == "fig9" else 1e-9)
     fast, slow = HorizonOptimizer(s).solve(hp), OS.solve_shooting(ref, s)
     assert fast.success and slow["status"] == "done"
     # the same iteration to round-off: the line-search and Hessian-shift decisions agree
@@ -237,7 +238,7 @@ def test_closed_loop_of_other_plants_equals_the_oracle_loop(plant):
         model = VanDerPolChain(approximate_params(p.params, dict(m=(0.9, 1.1, 1.0), k=(1.1, 0.9, 1.0))))
     z0 = np.full((exact.order, exact.dof), 0.05)
     for rule in ("transpose", "shooting"):
-        opt = OptimizerSettings(rule=rule, iterations=5, record_eigenvalues=False)
+        opt = OptimizerSettings(rule=rule, iterations=5, record_eigenvalues=False, hessian="fd")
         res = _compare_loops(exact, model, COSTS["mid"], opt, TrackingSettings(t_switch=0.1), 7, 1e-3, 0.3, z0)
         assert res.status.value == "ok"
 

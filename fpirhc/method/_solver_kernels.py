@@ -8,11 +8,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _hessian_kernels as hx
 from . import _horizon_kernels as hk
 from ._compile import cho_solve, cholesky, jit, norm
 from .deformation import step_scale
 
 __all__ = ["solve_rules", "solve_shooting"]
+
+DAMP_DOWN, DAMP_UP = 0.1, 10.0
+"""The exact-Hessian Newton step's damping mu (the eigenvalue floor of corrected stages) times these after a
+full / a backtracked step."""
 
 RULE_CODES = {"transpose": 0, "newton": 1, "lm": 2}
 """The FPI-side rules as :func:`solve_rules` numbers them."""
@@ -88,15 +93,24 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
 
 
 @jit
-def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_step, flat_slope):
+def solve_shooting(H, f2, F0, iterations, tol, exact, hstep, tau, shift0, c1, backtrack, min_step, flat_slope):
     """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from F0 (D K).
 
     Each step: the polished feasible point of F (every iterate satisfies the constraints, lambda from the
-    adjoint), |grad Psi| <= tol stops; the Hessian of the reduced gradient (the F block of grad Psi) by
-    forward differences, a column perturbing F(j, i) restarting the rollout at constraint i; a multiple of I
-    (``shift0`` max |diag H|, then x10) added until Cholesky succeeds; Armijo backtracking on the reduced
-    cost, or the full step when the predicted decrease is below the cost's round-off.
-    Returns (x, g, |g|, Newton steps, status, gradient evaluations).
+    adjoint), |grad Psi| <= tol stops; then the Newton direction, either
+
+    - ``exact``: the exact Hessian through the Riccati recursion of :func:`_hessian_kernels.newton_step` (the
+      second plant function f2; O(N)); where it is not positive definite (``tau`` the relative pivot margin),
+      the convex model damped by mu I in a second O(N) pass (mu starts at max |grad_F| / A_P, a gradient
+      step of about the force scale, falls x DAMP_DOWN after a full step, rises x DAMP_UP after a
+      backtracked one), or
+    - forward differences of the reduced gradient (the F block of grad Psi), a column perturbing F(j, i)
+      restarting the rollout at constraint i, a multiple of I (``shift0`` max |diag H|, then x10) added until
+      Cholesky succeeds (O(N^2) columns of O(N), O(N^3) per factorisation);
+
+    and Armijo backtracking on the reduced cost, or the full step when the predicted decrease is below the
+    cost's round-off. Returns (x, g, |g|, Newton steps, status, gradient evaluations; the exact Hessian
+    counts as one).
     """
     fixed, qN = H[2], H[3]
     n, D = fixed.shape
@@ -105,6 +119,7 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
     DK = D * K
     nx = 3 * DK
     ws = hk.workspace(N, D, n)
+    hws = hx.hessian_workspace(N, D, n)
     Pb, DZb, DFb = np.empty((N, D)), np.empty((K, D, n, D)), np.empty((K, D, D))
     F = F0.copy()
     x = np.empty(nx)
@@ -112,17 +127,21 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
     g = np.empty(nx)
     g0 = np.empty(DK)
     gc = np.empty(DK)
-    H2 = np.empty((DK, DK))
-    Hs = np.empty((DK, DK))
-    L = np.empty((DK, DK))
+    m = 1 if exact else DK  # the dense matrices of the forward-difference Hessian
+    H2 = np.empty((m, m))
+    Hs = np.empty((m, m))
+    L = np.empty((m, m))
     d = np.empty(DK)
     Fp = np.empty(DK)
     evals = 0
     done = 0
     gn = 0.0
     status = 2
+    mu = -1.0
+    damped = False
+    fresh = False  # ws holds the rollout of F (the line search's last trial was the accepted one)
     while True:
-        hk.feasible_into(H, ws, F, x, True, 0)
+        hk.feasible_into(H, ws, F, x, True, K if fresh else 0)
         F[:] = x[DK:2 * DK]
         hk.grad_into(H, ws, x, g)
         evals += 2
@@ -136,56 +155,71 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
         if done == iterations:
             status = 2
             break
-        # forward-difference Hessian of the reduced gradient at unpolished feasible points
-        hk.feasible_into(H, ws, F, xu, False, 0)
-        hk.force_grad_into(H, ws, F, xu[2 * DK:], g0)
-        Pb[:, :] = ws[0]
-        DZb[:] = ws[7]
-        DFb[:] = ws[8]
-        for c in range(DK):
-            Fp[:] = F
-            h = (F[c] + hstep * max(1.0, abs(F[c]))) - F[c]
-            Fp[c] = F[c] + h
-            i0 = c % K
-            ws[0][:i0 + n, :] = Pb[:i0 + n, :]
-            ws[7][:i0] = DZb[:i0]
-            ws[8][:i0] = DFb[:i0]
-            hk.feasible_into(H, ws, Fp, xu, False, i0)
-            hk.force_grad_into(H, ws, Fp, xu[2 * DK:], gc)
-            for r in range(DK):
-                H2[r, c] = (gc[r] - g0[r]) / h
-        evals += DK + 1
-        scale = 0.0
-        for r in range(DK):
-            for c in range(r):
-                v = 0.5 * (H2[r, c] + H2[c, r])
-                H2[r, c] = v
-                H2[c, r] = v
-            scale = max(scale, abs(H2[r, r]))
-        scale = max(scale, 2.2250738585072014e-308)
-        if not np.all(np.isfinite(H2)):  # a perturbed rollout overflowed: no Newton step to take
-            status = 1
-            break
-        tau = 0.0
-        while True:
-            Hs[:, :] = H2
-            for r in range(DK):
-                Hs[r, r] += tau
-            if cholesky(Hs, L):
+        if exact:
+            damped = hx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, 0.0, False, d) < 0
+            if damped:  # not a minimiser's Hessian: the convex model, Levenberg-Marquardt damped
+                if mu < 0.0:  # first damping: a gradient step of about the force scale A_P
+                    mu = 0.0
+                    for r in range(DK):
+                        mu = max(mu, abs(g[DK + r]))
+                    mu /= H[5][2, 0]
+                hx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, mu, True, d)
+            evals += 1
+            if not np.all(np.isfinite(d)):
+                status = 1
                 break
-            tau = max(10.0 * tau, shift0 * scale)
-        for r in range(DK):
-            Fp[r] = -g[DK + r]
-        cho_solve(L, Fp, d)
+        else:
+            # forward-difference Hessian of the reduced gradient at unpolished feasible points
+            hk.feasible_into(H, ws, F, xu, False, 0)
+            hk.force_grad_into(H, ws, F, xu[2 * DK:], g0)
+            Pb[:, :] = ws[0]
+            DZb[:] = ws[7]
+            DFb[:] = ws[8]
+            for c in range(DK):
+                Fp[:] = F
+                h = (F[c] + hstep * max(1.0, abs(F[c]))) - F[c]
+                Fp[c] = F[c] + h
+                i0 = c % K
+                ws[0][:i0 + n, :] = Pb[:i0 + n, :]
+                ws[7][:i0] = DZb[:i0]
+                ws[8][:i0] = DFb[:i0]
+                hk.feasible_into(H, ws, Fp, xu, False, i0)
+                hk.force_grad_into(H, ws, Fp, xu[2 * DK:], gc)
+                for r in range(DK):
+                    H2[r, c] = (gc[r] - g0[r]) / h
+            evals += DK + 1
+            scale = 0.0
+            for r in range(DK):
+                for c in range(r):
+                    v = 0.5 * (H2[r, c] + H2[c, r])
+                    H2[r, c] = v
+                    H2[c, r] = v
+                scale = max(scale, abs(H2[r, r]))
+            scale = max(scale, 2.2250738585072014e-308)
+            if not np.all(np.isfinite(H2)):  # a perturbed rollout overflowed: no Newton step to take
+                status = 1
+                break
+            shift = 0.0
+            while True:
+                Hs[:, :] = H2
+                for r in range(DK):
+                    Hs[r, r] += shift
+                if cholesky(Hs, L):
+                    break
+                shift = max(10.0 * shift, shift0 * scale)
+            for r in range(DK):
+                Fp[r] = -g[DK + r]
+            cho_solve(L, Fp, d)
         slope = 0.0
         for r in range(DK):
             slope += g[DK + r] * d[r]
         if not slope < 0.0:
             status = 3
             break
-        phi0 = hk.reduced_cost(H, ws, F)
+        phi0 = hk.cost_of(H, ws, x) if exact else hk.reduced_cost(H, ws, F)  # exact: x is F's feasible point
         a = 1.0
         accepted = -slope <= flat_slope * (1.0 + abs(phi0))  # below the cost's round-off: full step
+        fresh = False
         if accepted:
             for r in range(DK):
                 Fp[r] = F[r] + d[r]
@@ -194,6 +228,7 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
                 Fp[r] = F[r] + a * d[r]
             if hk.reduced_cost(H, ws, Fp) <= phi0 + c1 * a * slope:
                 accepted = True
+                fresh = True
                 break
             a *= backtrack
         if not accepted:
@@ -201,5 +236,7 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
             break
         F[:] = Fp
         done += 1
+        if exact and damped:  # damping: less after a full step, more after a backtracked one
+            mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
     return x, g, gn, done, status, evals
 

@@ -9,10 +9,12 @@
   a step accepted only if |grad Psi| drops (mu / 3), else rejected (mu * 4).
 - ``shooting``: not in the paper; a converging solver on the same NLP. The constraints are eliminated
   (``q = rollout(F)``, lambda from the adjoint, :meth:`HorizonProblem.feasible_point`), leaving the reduced
-  cost ``F -> cost(rollout(F), F)`` of D K unknowns; damped Newton on it, with a forward-difference
+  cost ``F -> cost(rollout(F), F)`` of D K unknowns; damped Newton on it, with (``hessian='fd'``) a forward-difference
   Hessian of the reduced gradient (the F block of grad Psi), made positive definite by a multiple of I
   where needed, and an Armijo backtracking line search on the reduced cost (a true merit function: every
-  iterate is feasible). It starts from the paper's F = 0 (so q = the model's free motion, not the
+  iterate is feasible). ``hessian='exact'`` (the default) takes the exact Hessian instead, through a Riccati
+  recursion over the horizon (:mod:`fpirhc.method._hessian_kernels`: O(N) per Newton step, stages whose
+  curvature block is not positive definite corrected in the same pass). It starts from the paper's F = 0 (so q = the model's free motion, not the
   nominal) and stops when |grad Psi| <= ``tol`` or after ``iterations`` Newton steps.
 - ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
   (:mod:`fpirhc.method._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
@@ -61,7 +63,12 @@ HESSIAN_SHIFT0 = 1e-10
 FLAT_SLOPE = 1e-12
 """When the predicted decrease |grad . d| is below FLAT_SLOPE (1 + |cost|), the reduced cost cannot resolve it
 (round-off, near the optimum): the full Newton step is taken without a line search."""
-SHOOTING_CONSTANTS = (HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
+EIGENVALUE_FLOOR = 1e-8
+"""``hessian='exact'``: a stage's curvature block whose smallest Cholesky pivot^2 is below this times its largest
+diagonal entry (or that is indefinite) has its eigenvalues mu replaced by max(|mu|, EIGENVALUE_FLOOR max |mu|)."""
+SHOOTING_CONSTANTS = (EIGENVALUE_FLOOR, HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
+HESSIANS = ("exact", "fd")
+"""``optimizer.hessian`` of the shooting rule."""
 """The shooting rule's constants in the order the compiled kernel takes them."""
 
 
@@ -106,7 +113,10 @@ class OptimizerSettings:
     """'shooting': stop when |grad Psi| <= tol (the FPI rules always make ``iterations`` steps). The round-off
     floor of |grad Psi| on the paper's grid is about 1e-10; IPOPT at its tol = 1e-8 stops at 1e-11 .. 3e-8."""
     hessian_step: float = 1e-6
-    """'shooting': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
+    """'shooting' with hessian='fd': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
+    hessian: str = "exact"
+    """'shooting': the Newton step's Hessian, 'exact' (second-order, Riccati recursion, O(N)) or 'fd' (forward
+    differences of the reduced gradient, dense, shifted until Cholesky succeeds)."""
 
     def __post_init__(self):
         if self.rule not in STEP_RULES:
@@ -127,6 +137,8 @@ class OptimizerSettings:
             raise ValueError(f"optimizer.tol={self.tol!r} must be >= 0")
         if not self.hessian_step > 0:
             raise ValueError(f"optimizer.hessian_step={self.hessian_step!r} must be > 0")
+        if self.hessian not in HESSIANS:
+            raise ValueError(f"optimizer.hessian={self.hessian!r} unknown; allowed: {', '.join(HESSIANS)}")
 
 
 @dataclass
@@ -225,8 +237,9 @@ class HorizonOptimizer:
         start = problem.initial_guess() if x0 is None else np.asarray(x0, float)
         gnorm0 = _norm(problem.grad(start))
         F = as_c(problem.split(start)[1].ravel())
-        x, g, gnorm, done, code, evals = _solve_shooting(problem.H, F, int(s.iterations), float(s.tol),
-                                                         float(s.hessian_step), *SHOOTING_CONSTANTS)
+        x, g, gnorm, done, code, evals = _solve_shooting(problem.H, problem.plant.second, F, int(s.iterations),
+                                                         float(s.tol), s.hessian == "exact", float(s.hessian_step),
+                                                         *SHOOTING_CONSTANTS)
         status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
                   HorizonStatus.NOT_CONVERGED)[code]
         message = ("", f"non-finite gradient or Hessian at Newton step {done}",

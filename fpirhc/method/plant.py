@@ -18,9 +18,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._compile import Kernel, as_c, ipow, jit, plant_function, solve_small
+from ._compile import ENABLED, Kernel, as_c, ipow, jit, plant_function, solve_small
 
-__all__ = ["Plant", "VanDerPolParams", "VanDerPolChain", "CoupledVanDerPol", "VanDerPol", "ThirdOrderOscillator",
+__all__ = ["PLANT2_SIGNATURE", "second_plant_function", "Plant", "VanDerPolParams", "VanDerPolChain", "CoupledVanDerPol", "VanDerPol", "ThirdOrderOscillator",
            "TABLE1_EXACT", "TABLE1_FACTORS", "approximate_params", "euler_step", "free_motion"]
 
 
@@ -78,6 +78,72 @@ def third_order_function(z, F, p, r, dz, dF):
     dz[0, 1, 0] = -b * (q * q - a * a) / m
     dz[0, 2, 0] = -c / m
     dF[0, 0] = 1.0 / m
+
+
+# ---- second plant functions: the second derivatives, contracted ----------------------------------------------
+if ENABLED:
+    import numba
+    from numba import types as _t
+
+    PLANT2_SIGNATURE = _t.void(_t.float64[:, ::1], _t.float64[::1], _t.float64[::1], _t.float64[::1],
+                               _t.float64[:, :, :, ::1], _t.float64[:, :, ::1])
+    """``f2(z (n, D), F (D,), p, w (D,), hzz (n, D, n, D), hzF (n, D, D))``: writes
+    ``hzz[m, k, o, l] = sum_j w_j d2r_j / dz_mk dz_ol`` and ``hzF[m, k, l] = sum_j w_j d2r_j / dz_mk dF_l``
+    (the plant is control-affine: no d2r/dF2). The exact Hessian of the shooting rule reads it."""
+
+    def second_plant_function(fn):
+        """Compile ``fn`` as a second plant function of :data:`PLANT2_SIGNATURE` (a cached numba cfunc)."""
+        return numba.cfunc(PLANT2_SIGNATURE, cache=True, nopython=True)(fn)
+else:  # pragma: no cover - the debugging mode
+    PLANT2_SIGNATURE = None
+
+    def second_plant_function(fn):
+        return fn
+
+
+@second_plant_function
+def vdp_chain_second(z, F, p, w, hzz, hzF):
+    """Second derivatives of :func:`vdp_chain_function`, contracted with w.
+
+    Own terms of oscillator j: d2/dq_j2 = -2 b_j q_j' / m_j, d2/dq_j dq_j' = -2 b_j y_j / m_j; coupling
+    ``g''(d) = sigma (sigma - 1) |d|^(sigma-2) sign(d)`` on q_j, q_{j+1} (0 at d = 0, where it is singular for
+    sigma < 2).
+    """
+    D = z.shape[1]
+    sigma, k12, L12 = p[5 * D], p[5 * D + 1], p[5 * D + 2]
+    hzz[:, :, :, :] = 0.0
+    hzF[:, :, :] = 0.0
+    for j in range(D):
+        y = z[0, j] - p[2 * D + j]
+        c = w[j] / p[j] * p[3 * D + j]
+        hzz[0, j, 0, j] -= 2.0 * c * z[1, j]
+        hzz[0, j, 1, j] -= 2.0 * c * y
+        hzz[1, j, 0, j] -= 2.0 * c * y
+    if k12 != 0.0:
+        for j in range(D - 1):
+            d = z[0, j + 1] - z[0, j] - L12
+            ad = abs(d)
+            if ad == 0.0:
+                continue
+            g2 = sigma * (sigma - 1.0) * ipow(ad, sigma - 2.0) * np.sign(d)
+            c = k12 * g2 * (w[j] / p[j] - w[j + 1] / p[j + 1])
+            hzz[0, j, 0, j] += c
+            hzz[0, j + 1, 0, j + 1] += c
+            hzz[0, j, 0, j + 1] -= c
+            hzz[0, j + 1, 0, j] -= c
+
+
+@second_plant_function
+def third_order_second(z, F, p, w, hzz, hzF):
+    """Second derivatives of :func:`third_order_function`, contracted with w: d2/dq2 = -2 b q' / m,
+    d2/dq dq' = -2 b q / m."""
+    m, b = p[0], p[2]
+    hzz[:, :, :, :] = 0.0
+    hzF[:, :, :] = 0.0
+    c = w[0] * b / m
+    hzz[0, 0, 0, 0] = -2.0 * c * z[1, 0]
+    hzz[0, 0, 1, 0] = -2.0 * c * z[0, 0]
+    hzz[1, 0, 0, 0] = -2.0 * c * z[0, 0]
 
 
 # ---- generic evaluation, written once for every plant ------------------------------------------------------
@@ -158,6 +224,8 @@ class Plant:
     order: int
     function = None
     """The compiled plant function (each subclass sets it)."""
+    second = None
+    """The compiled second plant function (:data:`PLANT2_SIGNATURE`; each subclass sets it)."""
     p: np.ndarray
     """The parameter vector the plant function reads."""
 
@@ -266,6 +334,7 @@ class VanDerPolChain(Plant):
 
     order = 2
     function = staticmethod(vdp_chain_function)
+    second = staticmethod(vdp_chain_second)
 
     def __init__(self, params: VanDerPolParams = TABLE1_EXACT):
         self.params = params
@@ -300,6 +369,7 @@ class ThirdOrderOscillator(Plant):
     order = 3
     dof = 1
     function = staticmethod(third_order_function)
+    second = staticmethod(third_order_second)
 
     def __init__(self, m=1.0, k=2.0, b=0.5, a=0.5, c=3.0):
         self.m, self.k, self.b, self.a, self.c = float(m), float(k), float(b), float(a), float(c)

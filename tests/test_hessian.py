@@ -1,0 +1,193 @@
+"""The exact second derivatives of the shooting rule (method/_hessian_kernels.py) against independent references.
+
+- the second plant functions against central differences of the plants' first partials;
+- the exact reduced Hessian (second-order adjoint, H v column by column) against central differences of the
+  reduced gradient (the F block of grad Psi at the rollout), for the coupled, chain and third-order plants;
+- the Riccati Newton step against a dense solve with that Hessian (uncorrected), and its convex damped model
+  being a descent direction bounded by |grad| / mu;
+- shooting with the exact Hessian converging to the minimum the forward-difference one finds.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fpirhc.method import _hessian_kernels as hx
+from fpirhc.method._compile import Kernel, as_c
+from fpirhc.method.costs import HorizonCosts
+from fpirhc.method.horizon import HorizonProblem
+from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
+from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPolChain,
+                                 VanDerPolParams, approximate_params, evaluate, free_motion)
+
+_hessian = Kernel(hx.reduced_hessian_into)
+_direction = Kernel(hx.newton_direction_into)
+_evaluate = Kernel(evaluate)
+
+COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)  # the paper's fig9 costs
+MILD = HorizonCosts.from_params(1e-1, 4, 2e-1, 4, 1.0, 4, 1e-1, 0.1)
+
+
+def _fig9_problem(N=10, offset=(1.0, -0.5)):
+    exact = CoupledVanDerPol(TABLE1_EXACT)
+    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
+    _, Z, _ = free_motion(exact, T=1.0)
+    z0 = Z[700].copy()
+    z0[0] += offset
+    return HorizonProblem(model, z0, Z[700:700 + N, 0], 1e-3, COSTS9)
+
+
+def _chain3(N=9):
+    p = VanDerPolParams(m=(1.0, 2.0, 1.5), k=(10.0, 15.0, 12.0), L0=(-5.0, 3.0, 11.0), b=(1.2, 1.3, 1.1),
+                        a=(0.4, 0.5, 0.45), sigma=1.2, k12=16.0, L12=8.0)
+    rng = np.random.default_rng(3)
+    z0 = np.array([[-5.1, 3.2, 10.8], [0.3, -0.2, 0.1]])
+    nominal = z0[0] + 0.05 * rng.normal(size=(N, 3))
+    return HorizonProblem(VanDerPolChain(p), z0, nominal, 1e-2, MILD)
+
+
+def _third_order(N=12):
+    rng = np.random.default_rng(2)
+    return HorizonProblem(ThirdOrderOscillator(), rng.normal(size=(3, 1)), rng.normal(size=(N, 1)), 1e-2, MILD)
+
+
+PROBLEMS = {"coupled": _fig9_problem, "chain3": _chain3, "third_order": _third_order}
+
+
+def _reduced_grad(hp, F):
+    return hp.split(hp.grad(hp.feasible_point(F.reshape(hp.D, hp.K), polish=False)))[1].ravel()
+
+
+def _exact_hessian(hp, F):
+    Hm = np.empty((F.size, F.size))
+    _hessian(hp.H, hp.plant.second, as_c(F), Hm)
+    return Hm
+
+
+def _forces(hp, kind):
+    """Forces at which the Hessian is checked: 0 (the paper's start), random, and near the optimum."""
+    DK = hp.D * hp.K
+    if kind == "zero":
+        return np.zeros(DK)
+    if kind == "random":
+        scale = 20.0 if hp.costs is COSTS9 else 0.5
+        return np.random.default_rng(DK).normal(scale=scale, size=DK)
+    sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60, record_eigenvalues=False))
+    return hp.split(sol.x)[1].ravel().copy()
+
+
+@pytest.mark.parametrize("plant", [CoupledVanDerPol(approximate_params(TABLE1_EXACT)), _chain3().plant,
+                                   ThirdOrderOscillator()], ids=["coupled", "chain3", "third_order"])
+def test_second_plant_function_is_the_derivative_of_the_partials(plant):
+    n, D = plant.order, plant.dof
+    rng = np.random.default_rng(5)
+    z = as_c(rng.normal(size=(n, D)) + (np.arange(D) * 8.0 - 5.0 if D > 1 else 0.0))  # coupling d away from 0
+    F = as_c(rng.normal(size=D))
+    w = as_c(rng.normal(size=D))
+    hzz, hzF = np.empty((n, D, n, D)), np.empty((n, D, D))
+    plant.second(z, F, plant.p, w, hzz, hzF)
+
+    def wdz(zz, FF):  # sum_j w_j dr_j/dz (n, D) and dr_j/dF (D,)
+        _, DZ, DF = plant._eval(zz, FF)
+        return np.einsum("j,jmk->mk", w, DZ), w @ DF
+
+    h = 1e-6
+    for m in range(n):
+        for k in range(D):
+            e = np.zeros((n, D))
+            e[m, k] = h
+            fd = (wdz(z + e, F)[0] - wdz(z - e, F)[0]) / (2 * h)
+            # central differences: truncation O(h^2 r''''), round-off O(eps |dz| / h) ~ 1e-9
+            np.testing.assert_allclose(hzz[m, k], fd, rtol=1e-6, atol=1e-7)
+    for l in range(D):
+        e = np.zeros(D)
+        e[l] = h
+        fdF = (wdz(z, F + e)[0] - wdz(z, F - e)[0]) / (2 * h)
+        np.testing.assert_allclose(hzF[:, :, l], fdF, atol=1e-7)  # control-affine: dr/dF depends on z only
+
+
+@pytest.mark.parametrize("kind", ["zero", "random", "optimum"])
+@pytest.mark.parametrize("name", list(PROBLEMS))
+def test_exact_reduced_hessian_equals_central_differences(name, kind):
+    hp = PROBLEMS[name]()
+    F = _forces(hp, kind)
+    Hm = _exact_hessian(hp, F)
+    np.testing.assert_allclose(Hm, Hm.T, rtol=0, atol=1e-12 * np.abs(Hm).max())
+    Hc = np.empty_like(Hm)
+
+    def central(c, h):
+        e = np.zeros(F.size)
+        e[c] = h
+        return (_reduced_grad(hp, F + e) - _reduced_grad(hp, F - e)) / (2 * h)
+
+    for c in range(F.size):
+        h = 1e-3 * max(1.0, abs(F[c]))
+        Hc[:, c] = (4.0 * central(c, h / 2) - central(c, h)) / 3.0  # Richardson: truncation O(h^4)
+    # central differences of the reduced gradient, extrapolated: truncation O(h^4 phi^(6)), round-off
+    # O(eps |g| / h); compared relative to the largest entry (the fig9 costs, alpha = 8 on a 1 mm scale, make
+    # the entries span many decades)
+    np.testing.assert_allclose(Hm, Hc, rtol=0, atol=1e-6 * np.abs(Hm).max())
+
+
+@pytest.mark.parametrize("kind", ["zero", "random", "optimum"])
+@pytest.mark.parametrize("name", list(PROBLEMS))
+def test_riccati_step_solves_the_newton_system(name, kind):
+    hp = PROBLEMS[name]()
+    F = as_c(_forces(hp, kind))
+    Hm = _exact_hessian(hp, F)
+    d, g = np.empty(F.size), np.empty(F.size)
+    assert _direction(hp.H, hp.plant.second, F, -1.0, 0.0, False, d, g) == 0  # uncorrected
+    np.testing.assert_allclose(g, _reduced_grad(hp, F), rtol=1e-12, atol=1e-12 * np.abs(g).max())
+    ref = np.linalg.solve(Hm, -g)
+    np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
+    # the exact model reports whether H is positive definite (the recursion's pivots are its inertia; tau = 0:
+    # no margin); eigenvalues within round-off of 0 (1e-9 of the largest) are not judged
+    code = _direction(hp.H, hp.plant.second, F, 0.0, 0.0, False, d, g)
+    ev, big = np.linalg.eigvalsh(Hm), np.abs(Hm).max()
+    if ev.min() > 1e-9 * big:
+        assert code == 0
+        np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
+    elif ev.min() < -1e-9 * big:
+        assert code == -1
+
+
+@pytest.mark.parametrize("name", list(PROBLEMS))
+def test_damped_convex_step_is_a_bounded_descent_direction(name):
+    hp = PROBLEMS[name]()
+    F = as_c(_forces(hp, "zero"))
+    d, g = np.empty(F.size), np.empty(F.size)
+    for mu in (1e-6, 1e-3, 1.0):
+        assert _direction(hp.H, hp.plant.second, F, 1e-8, mu, True, d, g) == 0
+        assert g @ d < 0
+        assert np.linalg.norm(d) <= np.linalg.norm(g) / mu * (1 + 1e-9)
+
+
+def test_fig9_hessian_at_zero_force_is_indefinite_and_positive_at_the_optimum():
+    # why the step needs an inertia correction: at the paper's start F = 0 the reduced Hessian is not positive
+    # definite; at the minimum it is, and the exact model is taken there (quadratic convergence)
+    hp = _fig9_problem()
+    assert np.linalg.eigvalsh(_exact_hessian(hp, _forces(hp, "zero"))).min() < 0
+    F = as_c(_forces(hp, "optimum"))
+    assert np.linalg.eigvalsh(_exact_hessian(hp, F)).min() > 0
+    d, g = np.empty(F.size), np.empty(F.size)
+    assert _direction(hp.H, hp.plant.second, F, 1e-8, 0.0, False, d, g) == 0
+
+
+@pytest.mark.parametrize("name", list(PROBLEMS))
+def test_exact_and_fd_shooting_reach_the_same_minimum(name):
+    hp = PROBLEMS[name]()
+    sols = {h: solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60, tol=1e-10, hessian=h,
+                                                    record_eigenvalues=False)) for h in ("exact", "fd")}
+    for s in sols.values():
+        assert s.success, s.message
+        assert s.grad_after <= 1e-10
+    assert sols["exact"].cost == pytest.approx(sols["fd"].cost, rel=1e-10)
+    Fe, Ff = hp.split(sols["exact"].x)[1], hp.split(sols["fd"].x)[1]
+    np.testing.assert_allclose(Fe, Ff, rtol=0, atol=1e-6 * max(1.0, np.abs(Ff).max()))
+    # the exact Hessian is one evaluation per Newton step, the forward-difference one D K + 1
+    assert sols["exact"].grad_evals < sols["fd"].grad_evals
+
+
+def test_bad_hessian_setting():
+    with pytest.raises(ValueError, match="optimizer.hessian"):
+        OptimizerSettings(hessian="bfgs")
