@@ -39,6 +39,7 @@ from statistics import median
 import numpy as np
 
 from .. import __version__
+from . import peer
 from ..method import _ipopt
 from ..runs.simulate import build, simulate_config
 from ..method.horizon import HorizonProblem
@@ -563,7 +564,7 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True, T=None):
 # the whole run
 # ---------------------------------------------------------------------------------------------------------
 def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=None,
-        ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None) -> dict:
+        ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None, peer_section=True, dompc=True) -> dict:
     """Run the benchmark; returns the JSON-ready dict."""
     p = dict(QUICK if quick else FULL)
     if horizons:
@@ -621,6 +622,10 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     out["closed_loop"] = cl
     out["real_time_factor"] = cl["real_time_factor"]
     out["steps_per_second"] = cl["steps_per_second"]
+    if peer_section:  # issue 11: N = 100, do-mpc, the shooting closed loop (fpirhc/bench/peer.py)
+        peer.run(out, captured, quick, p["repeats"], lambda hp, rule, tol: _solve(hp, rule, PAPER_ITERATIONS, tol=tol),
+                 _solve_timed, capture_problems, lambda hp: _IpoptCache(hp.plant, hp.costs, hp.dt, ipopt_tol),
+                 have_ipopt, _log, dompc=dompc)
     if sweep:
         # --quick measures through joblib (Hydra start-up would dominate its tiny jobs) unless asked otherwise
         sw = bench_sweep(p["sweep_job_seconds"], 1 if quick else min(3, p["repeats"]),
@@ -661,6 +666,8 @@ def _verdicts(out) -> dict:
         v["growth"] = all(ex[k] is not None and ex[k] <= 2.0 for k in keys)
     s = out.get("sweep_speedup")
     v["sweep_speedup"] = None if s is None else bool(s >= 1.7)
+    if "peer" in out:
+        v.update(peer.verdicts(out))
     return v
 
 
@@ -735,9 +742,10 @@ def _rows(out):
                        ["via", "jobs", "T per job (compute s)", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
                         "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)",
                         "fixed cost: cached rerun (1 / 2 jobs)"], rows))
+    tables += peer.tables(out)
     vr = out["verdicts"]
     tables.append(("targets (issue 5)", ["target", "met"],
-                   [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))
+                   [[TARGETS[k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in TARGETS if k in out["targets"]]))
     return tables
 
 
@@ -828,6 +836,8 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt-tol", type=float, default=1e-8)
     ap.add_argument("--no-ipopt", action="store_true", help="skip the CasADi/IPOPT comparison")
     ap.add_argument("--no-sweep", action="store_true", help="skip the sweep scaling")
+    ap.add_argument("--no-peer", action="store_true", help="skip the issue-11 section (N = 100, do-mpc, shooting loop)")
+    ap.add_argument("--no-dompc", action="store_true", help="skip do-mpc in the issue-11 section")
     ap.add_argument("--sweep-job-seconds", type=float,
                     help="wall seconds one sweep job should take (T is calibrated to it; default 1.5, quick 0.2); "
                          "the runner's fixed start-up cost weighs less on longer jobs")
@@ -851,7 +861,8 @@ def main(argv=None) -> int:
     else:
         out = run(quick=a.quick, horizons=a.horizons, repeats=a.repeats, problems=a.problems,
                   ipopt=not a.no_ipopt, sweep=not a.no_sweep, sweep_cli=a.sweep_cli,
-                  ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T, sweep_job_seconds=a.sweep_job_seconds)
+                  ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T, sweep_job_seconds=a.sweep_job_seconds,
+                  peer_section=not a.no_peer, dompc=not a.no_dompc)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1, allow_nan=False)
