@@ -24,7 +24,7 @@ RULE_CODES = {"transpose": 0, "newton": 1, "lm": 2}
 
 
 @jit
-def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, pattern, ncol):
+def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, pattern, ncol, record):
     """``iterations`` steps of one rule from x0; ``deform = (kind, A, D, x_star, sign, eps)`` of the tanh map.
 
     - transpose (0): ``h = J^T g``, ``x <- x + sign s(|h|) h``;
@@ -32,7 +32,9 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
     - lm (2): ``x <- x - (J^T J + mu I)^-1 J^T g``, accepted if |g| drops (mu / 3), else rejected (mu * 4).
 
     J is re-estimated every ``jac_every`` steps from step 0. A step with a non-finite gradient is not taken.
-    Returns (x, g, |g| before, |g| after, steps, status, J, J estimated, gradient evaluations).
+    Returns (x, g, |g| before, |g| after, steps, status, J, J estimated, gradient evaluations, eigenvalues of
+    J^T J (ascending; empty unless ``record`` and J was estimated), C + T + P at x, |c| at x): what the
+    solution records, computed here rather than by further calls from Python.
     """
     fixed, qN = H[2], H[3]
     ws = hk.workspace(qN.shape[0], fixed.shape[1], fixed.shape[0])
@@ -89,12 +91,24 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
         x = x_new
         g[:] = g_new
         gnorm = gnorm_new
-    return x, g, gnorm0, gnorm, done, status, J, have_J, evals
+    eig, cost, rnorm = _record(H, ws, x, g, J, record and have_J)
+    return x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm
 
 
 @jit
-def solve_shooting(H, f2, F0, iterations, tol, exact, hstep, tau, shift0, c1, backtrack, min_step, flat_slope):
-    """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from F0 (D K).
+def _record(H, ws, x, g, J, eigenvalues):
+    """What a solution records besides x and g: the eigenvalues of J^T J (ascending; empty unless
+    ``eigenvalues``), C + T + P at x and |c| (the lambda block of g)."""
+    eig = np.linalg.eigvalsh(J.T @ J) if eigenvalues else np.zeros(0)
+    DK = x.size // 3
+    return eig, hk.cost_of(H, ws, x), norm(g[2 * DK:])
+
+
+@jit
+def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour, pattern, ncol, tau, shift0, c1,
+                   backtrack, min_step, flat_slope):
+    """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from the forces F0 of x0 (|grad Psi| at x0
+    is the record's 'before').
 
     Each step: the polished feasible point of F (every iterate satisfies the constraints, lambda from the
     adjoint), |grad Psi| <= tol stops; then the Newton direction, either
@@ -109,8 +123,10 @@ def solve_shooting(H, f2, F0, iterations, tol, exact, hstep, tau, shift0, c1, ba
       Cholesky succeeds (O(N^2) columns of O(N), O(N^3) per factorisation);
 
     and Armijo backtracking on the reduced cost, or the full step when the predicted decrease is below the
-    cost's round-off. Returns (x, g, |g|, Newton steps, status, gradient evaluations; the exact Hessian
-    counts as one).
+    cost's round-off. With ``record``, the forward-difference Jacobian of grad Psi at the last x (``dx``,
+    colouring as :func:`_horizon_kernels.jacobian_into`) for the eigenvalue record. Returns (x, g, |g| at x0,
+    |g|, Newton steps, status, gradient evaluations (the exact Hessian counts as one), J, J estimated,
+    eigenvalues of J^T J, C + T + P, |c|).
     """
     fixed, qN = H[2], H[3]
     n, D = fixed.shape
@@ -121,10 +137,12 @@ def solve_shooting(H, f2, F0, iterations, tol, exact, hstep, tau, shift0, c1, ba
     ws = hk.workspace(N, D, n)
     hws = hx.hessian_workspace(N, D, n)
     Pb, DZb, DFb = np.empty((N, D)), np.empty((K, D, n, D)), np.empty((K, D, D))
-    F = F0.copy()
+    g = np.empty(nx)
+    hk.grad_into(H, ws, x0, g)
+    gnorm0 = norm(g)
+    F = x0[DK:2 * DK].copy()
     x = np.empty(nx)
     xu = np.empty(nx)
-    g = np.empty(nx)
     g0 = np.empty(DK)
     gc = np.empty(DK)
     m = 1 if exact else DK  # the dense matrices of the forward-difference Hessian
@@ -133,7 +151,7 @@ def solve_shooting(H, f2, F0, iterations, tol, exact, hstep, tau, shift0, c1, ba
     L = np.empty((m, m))
     d = np.empty(DK)
     Fp = np.empty(DK)
-    evals = 0
+    evals = 1
     done = 0
     gn = 0.0
     status = 2
@@ -238,5 +256,10 @@ def solve_shooting(H, f2, F0, iterations, tol, exact, hstep, tau, shift0, c1, ba
         done += 1
         if exact and damped:  # damping: less after a full step, more after a backtracked one
             mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
-    return x, g, gn, done, status, evals
+    J = np.zeros((nx, nx) if record else (1, 1))
+    if record:
+        hk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
+        evals += ncol
+    eig, cost, rnorm = _record(H, ws, x, g, J, record)
+    return x, g, gnorm0, gn, done, status, evals, J, record, eig, cost, rnorm
 

@@ -176,7 +176,9 @@ class HorizonOptimizer:
 
     def __init__(self, settings: OptimizerSettings = OptimizerSettings()):
         self.settings = settings
-        self.deformation = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
+        self.deformation = d = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
+        self._deform = (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps))
+        """The deformation as the compiled step rules take it."""
 
     def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:
         """Run the step rule from ``x0`` (default: the problem's initial guess).
@@ -195,12 +197,12 @@ class HorizonOptimizer:
         s, d = self.settings, self.deformation
         colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
         x0 = as_c(problem.initial_guess() if x0 is None else x0)
-        x, g, gnorm0, gnorm, done, status, J, have_J, evals = _solve_rules(
+        x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm = _solve_rules(
             problem.H, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every), float(s.dx),
-            (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps)), float(s.lm_mu),
-            colour, pattern, int(ncol))
+            self._deform, float(s.lm_mu), colour, pattern, int(ncol), bool(s.record_eigenvalues))
         return self._solution(problem, x, g, gnorm0, gnorm, done,
-                              HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals)
+                              HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals,
+                              eig=eig if (have_J and s.record_eigenvalues) else None, cost=cost, rnorm=rnorm)
 
     def _solve_ipopt(self, problem: HorizonProblem) -> HorizonSolution:
         """The horizon solved to convergence by IPOPT (one solver per model, costs, N and dt, reused)."""
@@ -234,30 +236,33 @@ class HorizonOptimizer:
     def _solve_shooting(self, problem: HorizonProblem, x0) -> HorizonSolution:
         """Damped Newton on the reduced cost in F (see the module docstring)."""
         s = self.settings
-        start = problem.initial_guess() if x0 is None else np.asarray(x0, float)
-        gnorm0 = _norm(problem.grad(start))
-        F = as_c(problem.split(start)[1].ravel())
-        x, g, gnorm, done, code, evals = _solve_shooting(problem.H, problem.plant.second, F, int(s.iterations),
-                                                         float(s.tol), s.hessian == "exact", float(s.hessian_step),
-                                                         *SHOOTING_CONSTANTS)
+        start = as_c(problem.initial_guess() if x0 is None else x0)
+        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
+        x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(
+            problem.H, problem.plant.second, start, int(s.iterations), float(s.tol), s.hessian == "exact",
+            float(s.hessian_step), bool(s.record_eigenvalues), float(s.dx), colour, pattern, int(ncol),
+            *SHOOTING_CONSTANTS)
         status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
                   HorizonStatus.NOT_CONVERGED)[code]
         message = ("", f"non-finite gradient or Hessian at Newton step {done}",
                    f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps",
                    f"line search failed at Newton step {done}")[code]
-        J, ne = self._final_jacobian(problem, x, g)
-        out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J, 1 + evals + ne)
+        out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J if have_J else None, evals,
+                             eig=eig if have_J else None, cost=cost, rnorm=rnorm)
         out.message = message
         return out
 
-    def _solution(self, problem, x, g, gnorm0, gnorm, done, status, J, evals) -> HorizonSolution:
-        eig = jtj_eigenvalues(J) if (J is not None and self.settings.record_eigenvalues) else None
+    def _solution(self, problem, x, g, gnorm0, gnorm, done, status, J, evals, eig=None, cost=None,
+                  rnorm=None) -> HorizonSolution:
+        """The record of one solve; ``eig``, ``cost``, ``rnorm`` when the compiled solver computed them already."""
+        if eig is None and J is not None and self.settings.record_eigenvalues:
+            eig = jtj_eigenvalues(J)
         message = f"non-finite gradient at step {done}" if status is HorizonStatus.NONFINITE else ""
         return HorizonSolution(
             x=x, grad_before=gnorm0, grad_after=gnorm, iterations=done,
-            residual_norm=_norm(problem.split(g)[2]),  # the lambda block of grad Psi is c
-            cost=float(problem.cost(x)), status=status, jacobian=J, eigenvalues=eig, grad_evals=evals,
-            message=message)
+            residual_norm=_norm(problem.split(g)[2]) if rnorm is None else rnorm,  # the lambda block of grad Psi is c
+            cost=float(problem.cost(x)) if cost is None else cost, status=status, jacobian=J, eigenvalues=eig,
+            grad_evals=evals, message=message)
 
 
 def _norm(v) -> float:
