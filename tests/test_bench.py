@@ -13,6 +13,7 @@ import pytest
 from fpirhc.method import _ipopt
 
 from fpirhc.bench import harness as bench
+from fpirhc.bench import peer
 from fpirhc.method.horizon import HorizonProblem
 
 
@@ -107,6 +108,42 @@ def test_quick_run_ipopt_part(quick):
             m = p["match"]
             assert m["matched"] == (m["grad"] <= p["grad"])
             assert p["fpi_match"] is None or p["fpi_match"]["rule"] in bench.MATCH_RULES
+
+
+@pytest.mark.slow
+def test_quick_run_issue11_keys(quick):
+    """The issue-11 section: do-mpc per N, the shooting closed loop, the growth exponent, the targets."""
+    data, stdout = quick
+    for key in ("dompc_ratio", "shooting_growth_exponent", "real_time_factor_shooting", "peer"):
+        assert key in data, key
+    assert set(data["dompc_ratio"]) == {"6", "10"}
+    sec = data["peer"]
+    assert sec["long"] == {}  # N = 100 only in the full run
+    lo, hi = data["horizon"]["6"]["rules"]["shooting"]["time"], data["horizon"]["10"]["rules"]["shooting"]["time"]
+    assert math.isclose(data["shooting_growth_exponent"], math.log(hi / lo) / math.log(10 / 6), rel_tol=1e-9)
+    cl = sec["closed_loop"]
+    assert cl["shooting"]["rule"] == "shooting" and cl["shooting"]["status"] == "ok"
+    assert math.isclose(data["real_time_factor_shooting"], cl["shooting"]["T"] / cl["shooting"]["wall"], rel_tol=1e-9)
+    for k in peer.TARGETS:
+        assert k in data["targets"] and k in data["verdicts"]
+    assert "targets (issue 11)" in stdout
+    if sec["skipped"]:
+        assert all(v is None for v in data["dompc_ratio"].values()) and "dompc" not in cl
+        return
+    assert sec["dompc_version"] == "5.1.2"
+    for N, r in data["dompc_ratio"].items():
+        e = sec["dompc"][N]
+        assert _pos(e["time"]) and _pos(e["fpirhc_matched_time"]) and e["matched"]
+        assert math.isclose(r, e["time"] / e["fpirhc_matched_time"], rel_tol=1e-9)
+        assert all(s == "Solve_Succeeded" for s in e["statuses"])
+        assert e["same_minimum"] + e["distinct_minima"] == len(e["problems"])
+        for p in e["problems"]:
+            # do-mpc's forces, rolled out by fpirhc, are feasible and nearly stationary for fpirhc's Psi
+            assert p["grad"] < 1e-3 * data["horizon"][N]["grad_before"]
+            if p["same_minimum"]:
+                assert p["force_difference"] == pytest.approx(0.0, abs=1e-4)  # N, both sides converged tightly
+    d = cl["dompc"]
+    assert _pos(d["wall"]) and d["horizons"] == round(d["T"] / 1e-3) // 4
 
 
 @pytest.mark.slow

@@ -15,6 +15,9 @@ from .deformation import step_scale
 
 __all__ = ["solve_rules", "solve_shooting"]
 
+POLISH_AT = 100.0
+"""exact: |grad Psi| (at the polished feasible point) is evaluated once the reduced gradient at the plain rollout
+is below POLISH_AT tol; above, the Newton step is taken from the rollout and its adjoint alone."""
 DAMP_DOWN, DAMP_UP = 0.1, 10.0
 """The exact-Hessian Newton step's damping mu (the eigenvalue floor of corrected stages) times these after a
 full / a backtracked step."""
@@ -114,10 +117,11 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour,
     adjoint), |grad Psi| <= tol stops; then the Newton direction, either
 
     - ``exact``: the exact Hessian through the Riccati recursion of :func:`_hessian_kernels.newton_step` (the
-      second plant function f2; O(N)); where it is not positive definite (``tau`` the relative pivot margin),
-      the convex model damped by mu I in a second O(N) pass (mu starts at max |grad_F| / A_P, a gradient
-      step of about the force scale, falls x DAMP_DOWN after a full step, rises x DAMP_UP after a
-      backtracked one), or
+      second plant function f2; O(N)); where it is not positive definite (``tau`` the relative pivot margin)
+      or its step is longer (max |dF|) than the trust radius (A_P at first, then twice the last full step or
+      the last backtracked step's length), the convex model damped by mu I in a second O(N) pass (mu starts at
+      max |grad_F| / A_P, a gradient step of about the force scale, falls x DAMP_DOWN after a full step,
+      rises x DAMP_UP after a backtracked one), or
     - forward differences of the reduced gradient (the F block of grad Psi), a column perturbing F(j, i)
       restarting the rollout at constraint i, a multiple of I (``shift0`` max |diag H|, then x10) added until
       Cholesky succeeds (O(N^2) columns of O(N), O(N^3) per factorisation);
@@ -156,18 +160,33 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour,
     gn = 0.0
     status = 2
     mu = -1.0
+    radius = -1.0  # exact: the longest exact Newton step taken (max |dF|), A_P at first
     damped = False
     fresh = False  # ws holds the rollout of F (the line search's last trial was the accepted one)
+    gF = np.empty(DK)
     while True:
-        hk.feasible_into(H, ws, F, x, True, K if fresh else 0)
-        F[:] = x[DK:2 * DK]
-        hk.grad_into(H, ws, x, g)
-        evals += 2
-        gn = norm(g)
+        full = True
+        if exact:  # the reduced gradient at the rollout first; grad Psi at the polished point only near the end
+            hk.feasible_into(H, ws, F, x, False, K if fresh else 0)
+            hk.force_grad_into(H, ws, F, x[2 * DK:], gF)
+            evals += 1
+            gn = norm(gF)
+            full = not np.isfinite(gn) or gn <= POLISH_AT * tol or done == iterations
+            if full:
+                hk.feasible_into(H, ws, F, x, True, K)
+            else:
+                g[DK:2 * DK] = gF
+        else:
+            hk.feasible_into(H, ws, F, x, True, K if fresh else 0)
+        if full:
+            F[:] = x[DK:2 * DK]
+            hk.grad_into(H, ws, x, g)
+            evals += 2
+            gn = norm(g)
         if not np.isfinite(gn):
             status = 1
             break
-        if gn <= tol:
+        if full and gn <= tol:
             status = 0
             break
         if done == iterations:
@@ -175,7 +194,14 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour,
             break
         if exact:
             damped = hx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, 0.0, False, d) < 0
-            if damped:  # not a minimiser's Hessian: the convex model, Levenberg-Marquardt damped
+            if not damped:  # a minimiser's Hessian, but its step must stay within the trust radius
+                if radius < 0.0:
+                    radius = H[5][2, 0]
+                big = 0.0
+                for r in range(DK):
+                    big = max(big, abs(d[r]))
+                damped = big > radius
+            if damped:  # not a minimiser's Hessian or too long a step: the convex model, Levenberg-Marquardt damped
                 if mu < 0.0:  # first damping: a gradient step of about the force scale A_P
                     mu = 0.0
                     for r in range(DK):
@@ -254,8 +280,15 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour,
             break
         F[:] = Fp
         done += 1
-        if exact and damped:  # damping: less after a full step, more after a backtracked one
-            mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
+        if exact:  # damping: less after a full step, more after a backtracked one; the radius: the step taken
+            step = 0.0
+            for r in range(DK):
+                step = max(step, abs(a * d[r]))
+            if radius < 0.0:
+                radius = H[5][2, 0]
+            radius = max(radius, 2.0 * step) if a == 1.0 else step
+            if damped:
+                mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
     J = np.zeros((nx, nx) if record else (1, 1))
     if record:
         hk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
