@@ -84,29 +84,30 @@ def hessian_workspace(N, D, n):
 
 @jit
 def stage_into(H, f2, ws, hws, F, lam, i, convex):
-    """The blocks of stage i at the points ws[0] (partials ws[7], ws[8]) into hws: Lxx, Lxu, A, B.
+    """The blocks of stage i at the points ws[0] (partials ws[7], ws[8]) into hws: Lxx, Lxu and A_i, B_i (kept
+    per stage for the forward pass).
 
     ``A`` and ``B`` map (window, force) perturbations to the next window: the window shifts by one point and
-    the newest point is the linearised solution of c(i) = 0. ``convex``: Lxx = Lxu = 0 (f2 not called).
+    the newest point is the linearised solution of c(i) = 0 (B is zero but in the newest point's D rows).
+    ``convex``: Lxx = Lxu = 0 (f2 not called).
     """
     p, fixed, qN, S = H[1], H[2], H[3], H[4]
     P, z, Fi, DZ, DF = ws[0], ws[2], ws[3], ws[7], ws[8]
-    hzz, hzF, Lxx, Lxu, A, B = hws[0], hws[1], hws[2], hws[3], hws[4], hws[5]
+    hzz, hzF, Lxx, Lxu, A, B = hws[0], hws[1], hws[2], hws[3], hws[6][i], hws[7][i]
     n, D = fixed.shape
     K = qN.shape[0] - n
-    W = n * D
     hk._state_at(P, S, i, z)
     lam_i = hws[19]
     for j in range(D):
         Fi[j] = F[j * K + i]
         lam_i[j] = lam[j * K + i]
     if convex:
-        hzz[:, :, :, :] = 0.0
-        hzF[:, :, :] = 0.0
+        Lxx[:, :] = 0.0
+        Lxu[:, :] = 0.0
     else:
         f2(z, Fi, p, lam_i, hzz, hzF)
     # Lxx[(s,k),(t,l)] = -sum_{m,o} S[m,s] hzz[m,k,o,l] S[o,t] (S[m, s] = 0 for s > m)
-    for s in range(n):
+    for s in range(n if not convex else 0):
         for k in range(D):
             for t in range(n):
                 for l in range(D):
@@ -162,7 +163,7 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
     n, D = fixed.shape
     K = qN.shape[0] - n
     W = n * D
-    Lxx, Lxu, A, B = hws[2], hws[3], hws[4], hws[5]
+    Lxx, Lxu = hws[2], hws[3]
     As, Bs, Kf, kf = hws[6], hws[7], hws[8], hws[9]
     Pm, pv, PA, Qux, Quu, L, qu = hws[10], hws[11], hws[12], hws[13], hws[14], hws[15], hws[16]
     qx, Inv, e, col, Qs = hws[20], hws[21], hws[22], hws[23], hws[25]
@@ -176,9 +177,9 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
         pv[last + j] = g1
     for i in range(K - 1, -1, -1):
         stage_into(H, f2, ws, hws, F, lam, i, convex)
-        As[i] = A
-        Bs[i] = B
-        # PA = P A; Qxx = A^T P A + Lxx (into Lxx); Qux = B^T P A + Lxu^T; Quu = B^T P B + Ruu; qx, qu
+        A, B = As[i], Bs[i]
+        # PA = P A; Qxx = A^T P A + Lxx (into Lxx); Qux = B^T P A + Lxu^T; Quu = B^T P B + Ruu; qx, qu (B: rows
+        # of the newest point only)
         for r in range(W):
             for c in range(W):
                 acc = 0.0
@@ -198,20 +199,20 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
         for a in range(D):
             for c in range(W):
                 acc = Lxu[c, a]
-                for t in range(W):
+                for t in range(last, W):
                     acc += B[t, a] * PA[t, c]
                 Qux[a, c] = acc
             for b in range(D):
                 acc = 0.0
-                for t in range(W):
+                for t in range(last, W):
                     bt = 0.0
-                    for r in range(W):
+                    for r in range(last, W):
                         bt += Pm[t, r] * B[r, b]
                     acc += B[t, a] * bt
                 Quu[a, b] = acc
             Quu[a, a] += cost_second(F[a * K + i], cm[2], convex) + (mu if convex else 0.0)
             acc = cost_derivative(F[a * K + i], cm[2])
-            for t in range(W):
+            for t in range(last, W):
                 acc += B[t, a] * pv[t]
             qu[a] = acc
         scale = 0.0
@@ -301,15 +302,14 @@ def hessian_vector(H, f2, ws, hws, F, lam, v, out):
     n, D = fixed.shape
     K = qN.shape[0] - n
     W = n * D
-    Lxx, Lxu, A, B, As, Bs = hws[2], hws[3], hws[4], hws[5], hws[6], hws[7]
+    Lxx, Lxu, As, Bs = hws[2], hws[3], hws[6], hws[7]
     dx, psi, nxt = hws[17], hws[18], hws[24]
     P = ws[0]
     last = (n - 1) * D
     dx[0, :] = 0.0
     for i in range(K):
         stage_into(H, f2, ws, hws, F, lam, i, False)
-        As[i] = A
-        Bs[i] = B
+        A, B = As[i], Bs[i]
         for r in range(W):
             acc = 0.0
             for c in range(W):

@@ -194,7 +194,7 @@ class HorizonOptimizer:
             return self._solve_rule(problem, x0)
 
     def _solve_rule(self, problem: HorizonProblem, x0) -> HorizonSolution:
-        s, d = self.settings, self.deformation
+        s = self.settings
         colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
         x0 = as_c(problem.initial_guess() if x0 is None else x0)
         x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm = _solve_rules(
