@@ -18,8 +18,8 @@ __all__ = ["solve_rules", "solve_shooting"]
 POLISH_AT = 100.0
 """exact: |grad Psi| (at the polished feasible point) is evaluated once the reduced gradient at the plain rollout
 is below POLISH_AT tol; above, the Newton step is taken from the rollout and its adjoint alone."""
-DAMP_DOWN, DAMP_UP = 0.1, 10.0
-"""The exact-Hessian Newton step's damping mu (the eigenvalue floor of corrected stages) times these after a
+DAMP_DOWN, DAMP_UP = 0.2, 5.0
+"""The exact-Hessian Newton step's damping mu (Levenberg-Marquardt, of the convex model) times these after a
 full / a backtracked step."""
 
 RULE_CODES = {"transpose": 0, "newton": 1, "lm": 2}
