@@ -39,6 +39,7 @@ from statistics import median
 import numpy as np
 
 from .. import __version__
+from . import peer
 from ..method import _ipopt
 from ..runs.simulate import build, simulate_config
 from ..method.horizon import HorizonProblem
@@ -79,7 +80,7 @@ TARGETS = {
 
 TARGETS.update(sweep_bench.TARGETS)  # issue 12: the sweep runner and the store
 TARGETS.update(store_bench.TARGETS)
-SECTIONS = ("horizon", "closed_loop", "sweep", "store")
+SECTIONS = ("horizon", "closed_loop", "peer", "sweep", "store")
 """``--only`` choices: per-horizon + IPOPT, closed-loop throughput, sweep scaling (+ main job), store reads."""
 
 QUICK = dict(horizons=(6, 10), repeats=1, problems=1, capture_T=0.1, closed_loop_T=0.1, match_ladder=(21, 42),
@@ -570,7 +571,8 @@ def bench_sweep(job_seconds, repeats, prefer_cli=True, T=None):
 # the whole run
 # ---------------------------------------------------------------------------------------------------------
 def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=None,
-        ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None, only=None) -> dict:
+        ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None, only=None, peer_section=True,
+        dompc=True) -> dict:
     """Run the benchmark (the sections in ``only``, default all of :data:`SECTIONS`); returns the JSON-ready dict."""
     p = dict(QUICK if quick else FULL)
     only = tuple(only or SECTIONS)
@@ -635,6 +637,10 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
         out["steps_per_second"] = cl["steps_per_second"]
     else:
         out["closed_loop"], out["real_time_factor"], out["steps_per_second"] = None, None, None
+    if peer_section and "peer" in only:  # issue 11: N = 100, do-mpc, the shooting closed loop (fpirhc/bench/peer.py)
+        peer.run(out, captured, quick, p["repeats"], lambda hp, rule, tol: _solve(hp, rule, PAPER_ITERATIONS, tol=tol),
+                 _solve_timed, capture_problems, lambda hp: _IpoptCache(hp.plant, hp.costs, hp.dt, ipopt_tol),
+                 have_ipopt, _log, dompc=dompc)
     out["sweep_main_job_speedup"] = out["sweep_main_job_efficiency"] = out["cached_rerun_seconds"] = None
     if sweep and "sweep" in only:
         # --quick measures through joblib (Hydra start-up would dominate its tiny jobs) unless asked otherwise
@@ -686,6 +692,8 @@ def _verdicts(out) -> dict:
     v["sweep_speedup"] = None if s is None else bool(s >= 1.7)
     v.update(sweep_bench.verdicts(out))
     v.update(store_bench.verdicts(out.get("store_read_seconds") or {}))
+    if "peer" in out:
+        v.update(peer.verdicts(out))
     return v
 
 
@@ -765,9 +773,9 @@ def _rows(out):
                        ["via", "jobs", "T per job (compute s)", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
                         "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)",
                         "fixed cost: cached rerun (1 / 2 jobs)"], rows))
-    tables += sweep_bench.rows(out) + store_bench.rows(out)
+    tables += sweep_bench.rows(out) + store_bench.rows(out) + peer.tables(out)
     vr = out["verdicts"]
-    tables.append(("targets (issues 5 and 12)", ["target", "met"],
+    tables.append(("targets (issues 5, 11 and 12)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))
     return tables
 
@@ -861,6 +869,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-sweep", action="store_true", help="skip the sweep scaling")
     ap.add_argument("--only", type=lambda v: [x for x in v.split(",") if x], metavar="SECTIONS",
                     help=f"run only these sections (comma list of {', '.join(SECTIONS)}), e.g. --only store,sweep")
+    ap.add_argument("--no-peer", action="store_true", help="skip the issue-11 section (N = 100, do-mpc, shooting loop)")
+    ap.add_argument("--no-dompc", action="store_true", help="skip do-mpc in the issue-11 section")
     ap.add_argument("--sweep-job-seconds", type=float,
                     help="wall seconds one sweep job should take (T is calibrated to it; default 1.5, quick 0.2); "
                          "the runner's fixed start-up cost weighs less on longer jobs")
@@ -888,7 +898,7 @@ def main(argv=None) -> int:
         out = run(quick=a.quick, horizons=a.horizons, repeats=a.repeats, problems=a.problems,
                   ipopt=not a.no_ipopt, sweep=not a.no_sweep, sweep_cli=a.sweep_cli,
                   ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T, sweep_job_seconds=a.sweep_job_seconds,
-                  only=a.only)
+                  only=a.only, peer_section=not a.no_peer, dompc=not a.no_dompc)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1, allow_nan=False)

@@ -9,10 +9,12 @@
   a step accepted only if |grad Psi| drops (mu / 3), else rejected (mu * 4).
 - ``shooting``: not in the paper; a converging solver on the same NLP. The constraints are eliminated
   (``q = rollout(F)``, lambda from the adjoint, :meth:`HorizonProblem.feasible_point`), leaving the reduced
-  cost ``F -> cost(rollout(F), F)`` of D K unknowns; damped Newton on it, with a forward-difference
+  cost ``F -> cost(rollout(F), F)`` of D K unknowns; damped Newton on it, with (``hessian='fd'``) a forward-difference
   Hessian of the reduced gradient (the F block of grad Psi), made positive definite by a multiple of I
   where needed, and an Armijo backtracking line search on the reduced cost (a true merit function: every
-  iterate is feasible). It starts from the paper's F = 0 (so q = the model's free motion, not the
+  iterate is feasible). ``hessian='exact'`` (the default) takes the exact Hessian instead, through a Riccati
+  recursion over the horizon (:mod:`fpirhc.method._hessian_kernels`: O(N) per Newton step, stages whose
+  curvature block is not positive definite corrected in the same pass). It starts from the paper's F = 0 (so q = the model's free motion, not the
   nominal) and stops when |grad Psi| <= ``tol`` or after ``iterations`` Newton steps.
 - ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
   (:mod:`fpirhc.method._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
@@ -68,7 +70,12 @@ HESSIAN_SHIFT0 = 1e-10
 FLAT_SLOPE = 1e-12
 """When the predicted decrease |grad . d| is below FLAT_SLOPE (1 + |cost|), the reduced cost cannot resolve it
 (round-off, near the optimum): the full Newton step is taken without a line search."""
-SHOOTING_CONSTANTS = (HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
+EIGENVALUE_FLOOR = 1e-8
+"""``hessian='exact'``: a stage's curvature block whose smallest Cholesky pivot^2 is below this times its largest
+diagonal entry (or that is indefinite) has its eigenvalues mu replaced by max(|mu|, EIGENVALUE_FLOOR max |mu|)."""
+SHOOTING_CONSTANTS = (EIGENVALUE_FLOOR, HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
+HESSIANS = ("exact", "fd")
+"""``optimizer.hessian`` of the shooting rule."""
 """The shooting rule's constants in the order the compiled kernel takes them."""
 
 
@@ -115,7 +122,10 @@ class OptimizerSettings:
     """'shooting': stop when |grad Psi| <= tol (the FPI rules always make ``iterations`` steps). The round-off
     floor of |grad Psi| on the paper's grid is about 1e-10; IPOPT at its tol = 1e-8 stops at 1e-11 .. 3e-8."""
     hessian_step: float = 1e-6
-    """'shooting': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
+    """'shooting' with hessian='fd': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
+    hessian: str = "exact"
+    """'shooting': the Newton step's Hessian, 'exact' (second-order, Riccati recursion, O(N)) or 'fd' (forward
+    differences of the reduced gradient, dense, shifted until Cholesky succeeds)."""
     block: str = "all"
     """Scope of the bounded step of 'transpose', 'gradient' and 'newton_bounded' (each scope moves by less than
     F(inf) - x* = 0.29 per step): 'all' (one step on the whole vector), 'qFl' (the q, F and lambda blocks each
@@ -150,6 +160,8 @@ class OptimizerSettings:
             raise ValueError(f"optimizer.warm_start={self.warm_start!r} unknown; allowed: {', '.join(WARM_STARTS)}")
         if not self.hessian_step > 0:
             raise ValueError(f"optimizer.hessian_step={self.hessian_step!r} must be > 0")
+        if self.hessian not in HESSIANS:
+            raise ValueError(f"optimizer.hessian={self.hessian!r} unknown; allowed: {', '.join(HESSIANS)}")
 
 
 @dataclass
@@ -187,7 +199,9 @@ class HorizonOptimizer:
 
     def __init__(self, settings: OptimizerSettings = OptimizerSettings()):
         self.settings = settings
-        self.deformation = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
+        self.deformation = d = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
+        self._deform = (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps))
+        """The deformation as the compiled step rules take it."""
 
     def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:
         """Run the step rule from ``x0`` (default: the problem's initial guess).
@@ -203,16 +217,16 @@ class HorizonOptimizer:
             return self._solve_rule(problem, x0)
 
     def _solve_rule(self, problem: HorizonProblem, x0) -> HorizonSolution:
-        s, d = self.settings, self.deformation
+        s = self.settings
         colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
         x0 = as_c(problem.initial_guess() if x0 is None else x0)
         blocks, nblocks = _blocks(problem.D, problem.K, s.block)
-        x, g, gnorm0, gnorm, done, status, J, have_J, evals = _solve_rules(
+        x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm = _solve_rules(
             problem.H, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every), float(s.dx),
-            (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps)), float(s.lm_mu),
-            colour, pattern, int(ncol), blocks, nblocks)
+            self._deform, float(s.lm_mu), colour, pattern, int(ncol), blocks, nblocks, bool(s.record_eigenvalues))
         return self._solution(problem, x, g, gnorm0, gnorm, done,
-                              HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals)
+                              HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals,
+                              eig=eig if (have_J and s.record_eigenvalues) else None, cost=cost, rnorm=rnorm)
 
     def _solve_ipopt(self, problem: HorizonProblem) -> HorizonSolution:
         """The horizon solved to convergence by IPOPT (one solver per model, costs, N and dt, reused)."""
@@ -246,29 +260,33 @@ class HorizonOptimizer:
     def _solve_shooting(self, problem: HorizonProblem, x0) -> HorizonSolution:
         """Damped Newton on the reduced cost in F (see the module docstring)."""
         s = self.settings
-        start = problem.initial_guess() if x0 is None else np.asarray(x0, float)
-        gnorm0 = _norm(problem.grad(start))
-        F = as_c(problem.split(start)[1].ravel())
-        x, g, gnorm, done, code, evals = _solve_shooting(problem.H, F, int(s.iterations), float(s.tol),
-                                                         float(s.hessian_step), *SHOOTING_CONSTANTS)
+        start = as_c(problem.initial_guess() if x0 is None else x0)
+        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
+        x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(
+            problem.H, problem.plant.second, start, int(s.iterations), float(s.tol), s.hessian == "exact",
+            float(s.hessian_step), bool(s.record_eigenvalues), float(s.dx), colour, pattern, int(ncol),
+            *SHOOTING_CONSTANTS)
         status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
                   HorizonStatus.NOT_CONVERGED)[code]
         message = ("", f"non-finite gradient or Hessian at Newton step {done}",
                    f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps",
                    f"line search failed at Newton step {done}")[code]
-        J, ne = self._final_jacobian(problem, x, g)
-        out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J, 1 + evals + ne)
+        out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J if have_J else None, evals,
+                             eig=eig if have_J else None, cost=cost, rnorm=rnorm)
         out.message = message
         return out
 
-    def _solution(self, problem, x, g, gnorm0, gnorm, done, status, J, evals) -> HorizonSolution:
-        eig = jtj_eigenvalues(J) if (J is not None and self.settings.record_eigenvalues) else None
+    def _solution(self, problem, x, g, gnorm0, gnorm, done, status, J, evals, eig=None, cost=None,
+                  rnorm=None) -> HorizonSolution:
+        """The record of one solve; ``eig``, ``cost``, ``rnorm`` when the compiled solver computed them already."""
+        if eig is None and J is not None and self.settings.record_eigenvalues:
+            eig = jtj_eigenvalues(J)
         message = f"non-finite gradient at step {done}" if status is HorizonStatus.NONFINITE else ""
         return HorizonSolution(
             x=x, grad_before=gnorm0, grad_after=gnorm, iterations=done,
-            residual_norm=_norm(problem.split(g)[2]),  # the lambda block of grad Psi is c
-            cost=float(problem.cost(x)), status=status, jacobian=J, eigenvalues=eig, grad_evals=evals,
-            message=message)
+            residual_norm=_norm(problem.split(g)[2]) if rnorm is None else rnorm,  # the lambda block of grad Psi is c
+            cost=float(problem.cost(x)) if cost is None else cost, status=status, jacobian=J, eigenvalues=eig,
+            grad_evals=evals, message=message)
 
 
 @functools.lru_cache(maxsize=64)
