@@ -7,6 +7,8 @@ paper's coupled pair, a single oscillator, a 3-chain and the third-order oscilla
 import numpy as np
 import pytest
 
+import fpirhc
+
 from oracle import horizon as OH
 from oracle import loop as OL
 from oracle import plant as OP
@@ -275,15 +277,33 @@ def test_uncompiled_mode_runs_the_same_code(tmp_path):
     np.testing.assert_allclose(F1, r.steps["F1"], rtol=1e-9, atol=1e-9 * np.abs(r.steps["F1"]).max())
 
 
+_WARM_CHECK = """
+import json, fpirhc
+from fpirhc.method import _hessian_kernels, _horizon_kernels, _solver_kernels, costs, deformation, kinematics
+from fpirhc.method import plant, tracking
+from fpirhc.method.warmup import warm_up
+mods = (_horizon_kernels, _solver_kernels, _hessian_kernels, costs, deformation, kinematics, plant, tracking)
+disp = {m.__name__ + '.' + n: f for m in mods for n, f in vars(m).items() if hasattr(f, 'overloads')}
+seconds = warm_up()
+before = {k: len(f.overloads) for k, f in disp.items()}
+for rule in ('transpose', 'newton', 'lm', 'gradient', 'newton_bounded', 'shooting'):
+    for mode in ('track', 'direct'):
+        fpirhc.simulate('fig9', T=0.02, **{'optimizer.rule': rule, 'tracking.mode': mode})
+fpirhc.simulate('fig9', T=0.02, **{'tracking.target': 'nominal'})
+after = {k: len(f.overloads) for k, f in disp.items()}
+print(json.dumps([seconds, len(disp), sum(before.values()), {k: [before[k], after[k]] for k in disp if before[k] != after[k]}]))
+"""
+
+
 def test_warm_up_compiles_every_kernel_a_run_reaches():
-    from fpirhc.method.warmup import warm_up
+    # in a fresh process: after warm_up no run of any rule or controller compiles or loads a further kernel, so
+    # a worker started after the warm-up finds everything in the on-disk cache the warm-up filled
+    import json
+    import subprocess
+    import sys
 
-    assert warm_up() > 0.0
-    # afterwards every kernel the closed loop calls has its compiled entry point: no compiling in a worker
-    from fpirhc.method import horizon, optimizer, plant, tracking
-
-    for mod, names in ((horizon, ("_grad_into", "_cost_of", "_jacobian_into", "_rollout_into", "_differences_into")),
-                       (optimizer, ("_solve_rules", "_solve_shooting")), (tracking, ("_track",)),
-                       (plant, ("open_loop",))):
-        for name in names:
-            assert getattr(mod, name)._entry is not None, (mod.__name__, name)
+    out = subprocess.run([sys.executable, "-c", _WARM_CHECK], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    seconds, n, loaded, missed = json.loads(out.stdout.strip().splitlines()[-1])
+    assert seconds > 0 and n > 20 and loaded > 20
+    assert missed == {}, missed

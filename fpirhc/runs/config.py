@@ -33,9 +33,11 @@ CONTROLLERS = ("rhc", "none")
 
 
 LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track", "chain": "plant",
-              "optimizer.warm_start": "none", "tracking.integral_ref": "track", "optimizer.block": "all"}
-"""Keys added to the schema after results were stored, with the value that gives the earlier behaviour: a
-run id leaves such a key out while it has that value, so the results stored before keep their ids."""
+              "optimizer.warm_start": "none", "tracking.integral_ref": "track", "optimizer.block": "all",
+              "optimizer.hessian": "exact"}
+"""Keys added to the schema after results were stored, with their default: a run id leaves such a key out
+while it holds that value, so the ids of configs that do not set it stay those of the results stored before
+(results made by other code are still recomputed: the store compares the code fingerprint too)."""
 
 
 class ConfigError(ValueError):
