@@ -8,11 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _hessian_kernels as hx
 from . import _horizon_kernels as hk
 from ._compile import cho_solve, cholesky, jit, norm
 from .deformation import step_scale
 
 __all__ = ["solve_rules", "solve_shooting"]
+
+POLISH_AT = 100.0
+"""exact: |grad Psi| (at the polished feasible point) is evaluated once the reduced gradient at the plain rollout
+is below POLISH_AT tol; above, the Newton step is taken from the rollout and its adjoint alone."""
+DAMP_DOWN, DAMP_UP = 0.2, 5.0
+"""The exact-Hessian Newton step's damping mu (Levenberg-Marquardt, of the convex model) times these after a
+full / a backtracked step."""
 
 RULE_CODES = {"transpose": 0, "newton": 1, "lm": 2, "gradient": 3, "newton_bounded": 4}
 """The FPI-side rules as :func:`solve_rules` numbers them."""
@@ -40,7 +48,8 @@ def bounded_step(x, h, blocks, nblocks, deform, out):
 
 
 @jit
-def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, pattern, ncol, blocks, nblocks):
+def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, pattern, ncol, blocks, nblocks,
+                record):
     """``iterations`` steps of one rule from x0; ``deform = (kind, A, D, x_star, sign, eps)`` of the tanh map.
 
     - transpose (0): ``h = J^T g``, ``x <- x + sign s(|h|) h`` (:func:`bounded_step`, per block);
@@ -51,7 +60,9 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
     - newton_bounded (4): ``h = lstsq(J, g)``, the bounded step.
 
     J is re-estimated every ``jac_every`` steps from step 0. A step with a non-finite gradient is not taken.
-    Returns (x, g, |g| before, |g| after, steps, status, J, J estimated, gradient evaluations).
+    Returns (x, g, |g| before, |g| after, steps, status, J, J estimated, gradient evaluations, eigenvalues of
+    J^T J (ascending; empty unless ``record`` and J was estimated), C + T + P at x, |c| at x): what the
+    solution records, computed here rather than by further calls from Python.
     """
     fixed, qN = H[2], H[3]
     ws = hk.workspace(qN.shape[0], fixed.shape[1], fixed.shape[0])
@@ -114,19 +125,43 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
         x = x_new
         g[:] = g_new
         gnorm = gnorm_new
-    return x, g, gnorm0, gnorm, done, status, J, have_J, evals
+    eig, cost, rnorm = _record(H, ws, x, g, J, record and have_J)
+    return x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm
 
 
 @jit
-def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_step, flat_slope):
-    """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from F0 (D K).
+def _record(H, ws, x, g, J, eigenvalues):
+    """What a solution records besides x and g: the eigenvalues of J^T J (ascending; empty unless
+    ``eigenvalues``), C + T + P at x and |c| (the lambda block of g)."""
+    eig = np.linalg.eigvalsh(J.T @ J) if eigenvalues else np.zeros(0)
+    DK = x.size // 3
+    return eig, hk.cost_of(H, ws, x), norm(g[2 * DK:])
+
+
+@jit
+def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour, pattern, ncol, tau, shift0, c1,
+                   backtrack, min_step, flat_slope):
+    """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from the forces F0 of x0 (|grad Psi| at x0
+    is the record's 'before').
 
     Each step: the polished feasible point of F (every iterate satisfies the constraints, lambda from the
-    adjoint), |grad Psi| <= tol stops; the Hessian of the reduced gradient (the F block of grad Psi) by
-    forward differences, a column perturbing F(j, i) restarting the rollout at constraint i; a multiple of I
-    (``shift0`` max |diag H|, then x10) added until Cholesky succeeds; Armijo backtracking on the reduced
-    cost, or the full step when the predicted decrease is below the cost's round-off.
-    Returns (x, g, |g|, Newton steps, status, gradient evaluations).
+    adjoint), |grad Psi| <= tol stops; then the Newton direction, either
+
+    - ``exact``: the exact Hessian through the Riccati recursion of :func:`_hessian_kernels.newton_step` (the
+      second plant function f2; O(N)); where it is not positive definite (``tau`` the relative pivot margin)
+      or its step is longer (max |dF|) than the trust radius (A_P at first, then twice the last full step or
+      the last backtracked step's length), the convex model damped by mu I in a second O(N) pass (mu starts at
+      max |grad_F| / A_P, a gradient step of about the force scale, falls x DAMP_DOWN after a full step,
+      rises x DAMP_UP after a backtracked one), or
+    - forward differences of the reduced gradient (the F block of grad Psi), a column perturbing F(j, i)
+      restarting the rollout at constraint i, a multiple of I (``shift0`` max |diag H|, then x10) added until
+      Cholesky succeeds (O(N^2) columns of O(N), O(N^3) per factorisation);
+
+    and Armijo backtracking on the reduced cost, or the full step when the predicted decrease is below the
+    cost's round-off. With ``record``, the forward-difference Jacobian of grad Psi at the last x (``dx``,
+    colouring as :func:`_horizon_kernels.jacobian_into`) for the eigenvalue record. Returns (x, g, |g| at x0,
+    |g|, Newton steps, status, gradient evaluations (the exact Hessian counts as one), J, J estimated,
+    eigenvalues of J^T J, C + T + P, |c|).
     """
     fixed, qN = H[2], H[3]
     n, D = fixed.shape
@@ -135,87 +170,131 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
     DK = D * K
     nx = 3 * DK
     ws = hk.workspace(N, D, n)
+    hws = hx.hessian_workspace(N, D, n)
     Pb, DZb, DFb = np.empty((N, D)), np.empty((K, D, n, D)), np.empty((K, D, D))
-    F = F0.copy()
+    g = np.empty(nx)
+    hk.grad_into(H, ws, x0, g)
+    gnorm0 = norm(g)
+    F = x0[DK:2 * DK].copy()
     x = np.empty(nx)
     xu = np.empty(nx)
-    g = np.empty(nx)
     g0 = np.empty(DK)
     gc = np.empty(DK)
-    H2 = np.empty((DK, DK))
-    Hs = np.empty((DK, DK))
-    L = np.empty((DK, DK))
+    m = 1 if exact else DK  # the dense matrices of the forward-difference Hessian
+    H2 = np.empty((m, m))
+    Hs = np.empty((m, m))
+    L = np.empty((m, m))
     d = np.empty(DK)
     Fp = np.empty(DK)
-    evals = 0
+    evals = 1
     done = 0
     gn = 0.0
     status = 2
+    mu = -1.0
+    radius = -1.0  # exact: the longest exact Newton step taken (max |dF|), A_P at first
+    damped = False
+    fresh = False  # ws holds the rollout of F (the line search's last trial was the accepted one)
+    gF = np.empty(DK)
     while True:
-        hk.feasible_into(H, ws, F, x, True, 0)
-        F[:] = x[DK:2 * DK]
-        hk.grad_into(H, ws, x, g)
-        evals += 2
-        gn = norm(g)
+        full = True
+        if exact:  # the reduced gradient at the rollout first; grad Psi at the polished point only near the end
+            hk.feasible_into(H, ws, F, x, False, K if fresh else 0)
+            hk.force_grad_into(H, ws, F, x[2 * DK:], gF)
+            evals += 1
+            gn = norm(gF)
+            full = not np.isfinite(gn) or gn <= POLISH_AT * tol or done == iterations
+            if full:
+                hk.feasible_into(H, ws, F, x, True, K)
+            else:
+                g[DK:2 * DK] = gF
+        else:
+            hk.feasible_into(H, ws, F, x, True, K if fresh else 0)
+        if full:
+            F[:] = x[DK:2 * DK]
+            hk.grad_into(H, ws, x, g)
+            evals += 2
+            gn = norm(g)
         if not np.isfinite(gn):
             status = 1
             break
-        if gn <= tol:
+        if full and gn <= tol:
             status = 0
             break
         if done == iterations:
             status = 2
             break
-        # forward-difference Hessian of the reduced gradient at unpolished feasible points
-        hk.feasible_into(H, ws, F, xu, False, 0)
-        hk.force_grad_into(H, ws, F, xu[2 * DK:], g0)
-        Pb[:, :] = ws[0]
-        DZb[:] = ws[7]
-        DFb[:] = ws[8]
-        for c in range(DK):
-            Fp[:] = F
-            h = (F[c] + hstep * max(1.0, abs(F[c]))) - F[c]
-            Fp[c] = F[c] + h
-            i0 = c % K
-            ws[0][:i0 + n, :] = Pb[:i0 + n, :]
-            ws[7][:i0] = DZb[:i0]
-            ws[8][:i0] = DFb[:i0]
-            hk.feasible_into(H, ws, Fp, xu, False, i0)
-            hk.force_grad_into(H, ws, Fp, xu[2 * DK:], gc)
-            for r in range(DK):
-                H2[r, c] = (gc[r] - g0[r]) / h
-        evals += DK + 1
-        scale = 0.0
-        for r in range(DK):
-            for c in range(r):
-                v = 0.5 * (H2[r, c] + H2[c, r])
-                H2[r, c] = v
-                H2[c, r] = v
-            scale = max(scale, abs(H2[r, r]))
-        scale = max(scale, 2.2250738585072014e-308)
-        if not np.all(np.isfinite(H2)):  # a perturbed rollout overflowed: no Newton step to take
-            status = 1
-            break
-        tau = 0.0
-        while True:
-            Hs[:, :] = H2
-            for r in range(DK):
-                Hs[r, r] += tau
-            if cholesky(Hs, L):
+        if exact:
+            damped = hx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, 0.0, False, d) < 0
+            if not damped:  # a minimiser's Hessian, but its step must stay within the trust radius
+                if radius < 0.0:
+                    radius = H[5][2, 0]
+                big = 0.0
+                for r in range(DK):
+                    big = max(big, abs(d[r]))
+                damped = big > radius
+            if damped:  # not a minimiser's Hessian or too long a step: the convex model, Levenberg-Marquardt damped
+                if mu < 0.0:  # first damping: a gradient step of about the force scale A_P
+                    mu = 0.0
+                    for r in range(DK):
+                        mu = max(mu, abs(g[DK + r]))
+                    mu /= H[5][2, 0]
+                hx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, mu, True, d)
+            evals += 1
+            if not np.all(np.isfinite(d)):
+                status = 1
                 break
-            tau = max(10.0 * tau, shift0 * scale)
-        for r in range(DK):
-            Fp[r] = -g[DK + r]
-        cho_solve(L, Fp, d)
+        else:
+            # forward-difference Hessian of the reduced gradient at unpolished feasible points
+            hk.feasible_into(H, ws, F, xu, False, 0)
+            hk.force_grad_into(H, ws, F, xu[2 * DK:], g0)
+            Pb[:, :] = ws[0]
+            DZb[:] = ws[7]
+            DFb[:] = ws[8]
+            for c in range(DK):
+                Fp[:] = F
+                h = (F[c] + hstep * max(1.0, abs(F[c]))) - F[c]
+                Fp[c] = F[c] + h
+                i0 = c % K
+                ws[0][:i0 + n, :] = Pb[:i0 + n, :]
+                ws[7][:i0] = DZb[:i0]
+                ws[8][:i0] = DFb[:i0]
+                hk.feasible_into(H, ws, Fp, xu, False, i0)
+                hk.force_grad_into(H, ws, Fp, xu[2 * DK:], gc)
+                for r in range(DK):
+                    H2[r, c] = (gc[r] - g0[r]) / h
+            evals += DK + 1
+            scale = 0.0
+            for r in range(DK):
+                for c in range(r):
+                    v = 0.5 * (H2[r, c] + H2[c, r])
+                    H2[r, c] = v
+                    H2[c, r] = v
+                scale = max(scale, abs(H2[r, r]))
+            scale = max(scale, 2.2250738585072014e-308)
+            if not np.all(np.isfinite(H2)):  # a perturbed rollout overflowed: no Newton step to take
+                status = 1
+                break
+            shift = 0.0
+            while True:
+                Hs[:, :] = H2
+                for r in range(DK):
+                    Hs[r, r] += shift
+                if cholesky(Hs, L):
+                    break
+                shift = max(10.0 * shift, shift0 * scale)
+            for r in range(DK):
+                Fp[r] = -g[DK + r]
+            cho_solve(L, Fp, d)
         slope = 0.0
         for r in range(DK):
             slope += g[DK + r] * d[r]
         if not slope < 0.0:
             status = 3
             break
-        phi0 = hk.reduced_cost(H, ws, F)
+        phi0 = hk.cost_of(H, ws, x) if exact else hk.reduced_cost(H, ws, F)  # exact: x is F's feasible point
         a = 1.0
         accepted = -slope <= flat_slope * (1.0 + abs(phi0))  # below the cost's round-off: full step
+        fresh = False
         if accepted:
             for r in range(DK):
                 Fp[r] = F[r] + d[r]
@@ -224,6 +303,7 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
                 Fp[r] = F[r] + a * d[r]
             if hk.reduced_cost(H, ws, Fp) <= phi0 + c1 * a * slope:
                 accepted = True
+                fresh = True
                 break
             a *= backtrack
         if not accepted:
@@ -231,5 +311,19 @@ def solve_shooting(H, F0, iterations, tol, hstep, shift0, c1, backtrack, min_ste
             break
         F[:] = Fp
         done += 1
-    return x, g, gn, done, status, evals
+        if exact:  # damping: less after a full step, more after a backtracked one; the radius: the step taken
+            step = 0.0
+            for r in range(DK):
+                step = max(step, abs(a * d[r]))
+            if radius < 0.0:
+                radius = H[5][2, 0]
+            radius = max(radius, 2.0 * step) if a == 1.0 else step
+            if damped:
+                mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
+    J = np.zeros((nx, nx) if record else (1, 1))
+    if record:
+        hk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
+        evals += ncol
+    eig, cost, rnorm = _record(H, ws, x, g, J, record)
+    return x, g, gnorm0, gn, done, status, evals, J, record, eig, cost, rnorm
 
