@@ -8,7 +8,6 @@ trajectory, so the last n points of one horizon are the first n of the next and 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np

@@ -50,7 +50,6 @@ from typing import Iterable, Optional
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import tables as _tables
