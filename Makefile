@@ -29,7 +29,7 @@ summary: $(STAMP)
 # paper_out/ and keeps its runs in paper_out/store/
 paper: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py --out analysis/paper_snapshot/horizon_study
-	$(BIN)/python -m fpirhc.paper --store results --out analysis/paper_snapshot --reproduction REPRODUCTION.md
+	$(BIN)/python -m fpirhc.paper --store results --out analysis/paper_snapshot --reproduction REPRODUCTION.md --readings
 
 study: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py
