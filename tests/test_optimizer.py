@@ -173,13 +173,16 @@ def test_bad_shooting_settings():
         OptimizerSettings(hessian_step=0.0)
 
 
-def test_shooting_from_an_overflowing_start_reports_nonfinite():
+@pytest.mark.parametrize("record", [False, True])  # with the record: nan eigenvalues, not an exception
+def test_shooting_from_an_overflowing_start_reports_nonfinite(record):
     from fpirhc.method.optimizer import HorizonOptimizer
 
     hp = fig9_problem()
     x0 = hp.initial_guess()
     x0[hp.D * hp.K:2 * hp.D * hp.K] = 1e300  # forces whose rollout overflows
     with np.errstate(all="ignore"):
-        sol = HorizonOptimizer(OptimizerSettings(rule="shooting", record_eigenvalues=False)).solve(hp, x0)
+        sol = HorizonOptimizer(OptimizerSettings(rule="shooting", record_eigenvalues=record)).solve(hp, x0)
     assert sol.status is HorizonStatus.NONFINITE and not sol.success
     assert "non-finite" in sol.message and sol.iterations == 0
+    if record:  # the final Jacobian of an overflowed iterate is not finite: its spectrum is recorded as nan
+        assert sol.eigenvalues is not None and np.isnan(sol.eigenvalues).all()

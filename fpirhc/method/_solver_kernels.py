@@ -132,8 +132,13 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
 @jit
 def _record(H, ws, x, g, J, eigenvalues):
     """What a solution records besides x and g: the eigenvalues of J^T J (ascending; empty unless
-    ``eigenvalues``), C + T + P at x and |c| (the lambda block of g)."""
-    eig = np.linalg.eigvalsh(J.T @ J) if eigenvalues else np.zeros(0)
+    ``eigenvalues``; all nan when J is not finite: an overflowing iterate has no spectrum), C + T + P at x and
+    |c| (the lambda block of g)."""
+    if not eigenvalues:
+        eig = np.zeros(0)
+    else:
+        JtJ = J.T @ J
+        eig = np.linalg.eigvalsh(JtJ) if np.all(np.isfinite(JtJ)) else np.full(JtJ.shape[0], np.nan)
     DK = x.size // 3
     return eig, hk.cost_of(H, ws, x), norm(g[2 * DK:])
 
