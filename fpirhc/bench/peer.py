@@ -8,11 +8,7 @@ Keys it adds to the bench JSON: ``ipopt_ratio["100"]``, ``dompc_ratio`` per N, `
 from __future__ import annotations
 
 import math
-import time
-import warnings
 from statistics import median
-
-import numpy as np
 
 from .dompc import available, bench_dompc, dompc_closed_loop, timed, version
 
@@ -20,24 +16,9 @@ __all__ = ["TARGETS", "run", "verdicts", "tables", "bench_closed_loops"]
 
 
 def _fpirhc_closed_loop(T, repeats, **overrides):
-    from ..runs.scenarios import scenario_config
-    from ..runs.simulate import simulate_config
+    from .solvers import bench_closed_loop
 
-    cfg = scenario_config("fig9", T=T, **overrides)
-    walls = []
-    for _ in range(max(1, repeats)):
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            t0 = time.perf_counter()
-            res = simulate_config(cfg)
-            walls.append(time.perf_counter() - t0)
-    wall = median(walls)
-    st = res.steps
-    err = float(np.nanmax(np.abs(st[[c for c in st if c.startswith("q") and c[1:].isdigit()]].to_numpy()
-                                 - st[[c for c in st if c.startswith("qN")]].to_numpy())))
-    return dict(T=T, rule=cfg.optimizer.rule, iterations=cfg.optimizer.iterations, horizon=cfg.horizon,
-                status=res.status.value, wall=wall, walls=walls, real_time_factor=T / wall,
-                wall_per_simulated_second=wall / T, max_tracking_error=err)
+    return bench_closed_loop(T, repeats, **overrides)
 
 
 def bench_closed_loops(T, repeats, dompc_T, with_dompc=True):

@@ -241,8 +241,9 @@ def bench_ipopt(N, problems, fp, repeats, ladder, tol, max_scan):
 # ---------------------------------------------------------------------------------------------------------
 # 5. closed loop
 # ---------------------------------------------------------------------------------------------------------
-def bench_closed_loop(T, repeats):
-    cfg = scenario_config("fig9", T=T)
+def bench_closed_loop(T, repeats, **overrides):
+    """fig9 (with ``overrides``) for ``T`` simulated seconds: the median wall time over ``repeats`` runs."""
+    cfg = scenario_config("fig9", T=T, **overrides)
     walls, steps = [], None
     for _ in range(max(1, repeats)):
         with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -252,9 +253,13 @@ def bench_closed_loop(T, repeats):
             walls.append(time.perf_counter() - t0)
         steps = len(res.steps)
     wall = median(walls)
+    st = res.steps
+    err = float(np.nanmax(np.abs(st[[c for c in st if c.startswith("q") and c[1:].isdigit()]].to_numpy()
+                                 - st[[c for c in st if c.startswith("qN")]].to_numpy())))
     return dict(scenario="fig9", horizon=cfg.horizon, iterations=cfg.optimizer.iterations, rule=cfg.optimizer.rule,
                 T=T, n_steps=steps, wall=wall, walls=walls, steps_per_second=steps / wall,
-                real_time_factor=T / wall, extrapolated_wall_6s=6.0 * wall / T, status=res.status.value)
+                real_time_factor=T / wall, extrapolated_wall_6s=6.0 * wall / T, status=res.status.value,
+                wall_per_simulated_second=wall / T, max_tracking_error=err)
 
 
 # ---------------------------------------------------------------------------------------------------------
