@@ -114,7 +114,9 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
         out["steps_per_second"] = cl["steps_per_second"]
     else:
         out["closed_loop"], out["real_time_factor"], out["steps_per_second"] = None, None, None
-    if peer_section and "peer" in only:  # issue 11: N = 100, do-mpc, the shooting closed loop (fpirhc/bench/peer.py)
+    if peer_section and "peer" in only and not captured:
+        _log("peer: skipped (it compares on the horizon section's captured problems: add 'horizon' to --only)")
+    if peer_section and "peer" in only and captured:  # issue 11: N = 100, do-mpc, the shooting closed loop (bench/peer.py)
         peer.run(out, captured, quick, p["repeats"], lambda hp, rule, tol: _solve(hp, rule, PAPER_ITERATIONS, tol=tol),
                  _solve_timed, capture_problems, lambda hp: _IpoptCache(hp.plant, hp.costs, hp.dt, ipopt_tol),
                  have_ipopt, _log, dompc=dompc)
