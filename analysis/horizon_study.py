@@ -224,6 +224,7 @@ def leverage_markdown(table: pd.DataFrame) -> str:
                                       g["status"].str.replace("missing", "-")))
             pv = val.pivot_table(index=["start", "mode", "rule"], columns="span", values="v", aggfunc="first",
                                  sort=False)
+            pv = pv.reindex(sorted(pv.columns), axis=1)
             pv.columns = [f"{1e3 * s:g} ms" for s in pv.columns]
             out += [f"### {scen}: {title} against the horizon span\n", A.format_markdown(pv.reset_index()), ""]
     return "\n".join(out)
