@@ -305,5 +305,6 @@ def test_warm_up_compiles_every_kernel_a_run_reaches():
     out = subprocess.run([sys.executable, "-c", _WARM_CHECK], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     seconds, n, loaded, missed = json.loads(out.stdout.strip().splitlines()[-1])
-    assert seconds > 0 and n > 20 and loaded > 20
+    # from the cache only the kernels called from Python load (their callees are inside them)
+    assert seconds > 0 and n > 20 and loaded >= 10
     assert missed == {}, missed
