@@ -24,7 +24,7 @@ from typing import Optional
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .tables import combine, read_file
+from .tables import combine, read_file, write_file
 
 __all__ = ["INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line"]
 
@@ -153,20 +153,9 @@ def compact(store) -> dict:
                     path=str(dest), unchanged=True)
     fresh = _fresh(store, files, have, with_identity=True)
     table, left = combine(tables + fresh)
-    dest.parent.mkdir(parents=True, exist_ok=True)
     if table is None:
         table = pa.table({c: pa.array([], pa.int64() if c != "_file" else pa.string()) for c in _ID_COLS})
-    table = table.replace_schema_metadata({_META_KEY: FORMAT.encode()})
-    tmp = dest.parent / f".{dest.name}.{os.getpid()}.tmp"
-    try:
-        pq.write_table(table, tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, dest)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
+    write_file(table.replace_schema_metadata({_META_KEY: FORMAT.encode()}), dest)  # atomic, like every run file
     return dict(rows=table.num_rows, reused=reused, read=len(fresh), left_out=len(left),
                 seconds=time.perf_counter() - t0, path=str(dest), unchanged=False)
 
