@@ -67,13 +67,48 @@ def test_a_run_locked_by_a_live_job_is_skipped_not_failed(tmp_path, capsys):
     assert st.read_runs(tmp_path).empty and "skipped" in capsys.readouterr().out
 
 
-def test_pool_runs_jobs_in_two_worker_processes(tmp_path):
+@pytest.mark.parametrize("backend", ["fork", "loky"])
+def test_pool_runs_jobs_in_two_worker_processes(tmp_path, backend):
     specs = [spec(i, tmp_path, h) for i, h in enumerate((6, 8, 10, 12))]
-    out = L.run_specs(specs, n_jobs=2, backend="loky")
+    out = L.run_specs(specs, n_jobs=2, backend=backend)
+    L.shutdown()
     assert sorted(out) == [0, 1, 2, 3] and {o["status"] for o in out.values()} == {"ok"}
     pids = {o["pid"] for o in out.values()}
     assert os.getpid() not in pids and len(pids) == 2
     assert set(st.read_runs(tmp_path).pid) == pids
+
+
+def _blas_threads(_):
+    from threadpoolctl import threadpool_info
+
+    return os.getpid(), max((i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"), default=1)
+
+
+def test_fork_workers_run_blas_on_one_thread_and_the_driver_keeps_its_own(monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    monkeypatch.setattr("fpirhc.runs.jobs.run_in_worker", _blas_threads)
+    got = list(L._fork_outcomes([0, 1, 2, 3], 2))
+    L.shutdown()
+    assert {pid for pid, _ in got} - {os.getpid()} and {t for _, t in got} == {1}
+    assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
+
+
+def test_a_killed_fork_worker_loses_the_jobs_not_the_sweep(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("fpirhc.runs.jobs.run_in_worker", _die)
+    specs = [spec(0, tmp_path, 6), spec(1, tmp_path, 8)]
+    out = L.run_specs(specs, n_jobs=2, backend="fork")
+    c = capsys.readouterr()
+    assert out == {} and "the fork pool failed after 0 of 2 jobs: BrokenProcessPool" in c.out + c.err
+    monkeypatch.undo()
+    out = L.run_specs(specs, n_jobs=2, backend="fork")  # the next sweep in this process gets a new pool
+    L.shutdown()
+    assert {o["status"] for o in out.values()} == {"ok"} and len(out) == 2
+
+
+def _die(_):
+    os._exit(3)
 
 
 def test_longest_known_job_is_dispatched_first(tmp_path):

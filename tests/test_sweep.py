@@ -105,7 +105,7 @@ def test_default_launcher_is_the_pool_launcher_with_two_jobs():
         joblib = compose("config", overrides=["hydra/launcher=joblib"], return_hydra_config=True)
     GlobalHydra.instance().clear()
     assert cfg.hydra.launcher._target_ == "hydra_plugins.fpirhc_launcher.pool_launcher.PoolLauncher"
-    assert cfg.hydra.launcher.n_jobs == 2 and cfg.hydra.launcher.backend == "loky"
+    assert cfg.hydra.launcher.n_jobs == 2 and cfg.hydra.launcher.backend == "fork"
     assert joblib.hydra.launcher._target_.endswith("JoblibLauncher")  # Hydra's joblib launcher is still there
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and cfg.hydra.job.chdir is False
 
@@ -155,7 +155,7 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["hydra/launcher=serial,parallel"], "sweeping over Hydra's own configuration is not supported"),
     (["T=0.1", "T=0"], "T=0.0 must be > 0"),  # the last of a repeated key wins, as in Hydra
     (["~T"], "deleting keys is not supported"),
-    (["hydra.launcher.backend=bogus"], "hydra.launcher.backend='bogus' unknown; allowed: loky, multiprocessing"),
+    (["hydra.launcher.backend=bogus"], "hydra.launcher.backend='bogus' unknown; allowed: fork, loky, threading"),
     (["hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0 must be an integer >= 1, or -1"),
     (["hydra.launcher.chunk_size=0"], "hydra.launcher.chunk_size=0 must be an integer >= 1"),
     (["hydra.launcher.n_jobs=-2"], "hydra.launcher.n_jobs=-2 must be an integer >= 1, or -1"),

@@ -8,10 +8,12 @@ launcher then, in the launching process:
    launcher is used by another Hydra app, is composed here, once, never in the worker);
 2. reports the jobs the store already holds (``cached``) without starting anything;
 3. runs the others longest first (by a previous wall time of the same run id in the store, when there is
-   one) on a persistent joblib pool: ``backend=loky`` (default; the pool survives the sweep and is started
-   early by :func:`warm_up`), ``threading``, ``multiprocessing`` or ``dask`` (a dask.distributed cluster at
-   ``address``, or a LocalCluster of ``n_jobs`` single-threaded workers); a single job to compute, or
-   ``n_jobs=1``, runs in the launching process, as joblib does;
+   one) on a persistent pool: ``backend=fork`` (default where the OS can fork: workers forked from the
+   launching process after it loaded the compiled kernels, so they start in milliseconds instead of each
+   importing fpirhc and loading numba's cache, about a second), ``loky`` (joblib's; started early by
+   :func:`warm_up`), ``threading`` or ``dask`` (a dask.distributed cluster at ``address``, or a LocalCluster
+   of ``n_jobs`` single-threaded workers); a single job to compute, or ``n_jobs=1``, runs in the launching
+   process, as joblib does;
 4. draws a sweep-level progress bar on stderr as results come back (``return_as="generator_unordered"``).
 
 No job folder gets a ``.hydra``; each job's messages go to ``<sweep dir>/<num>/job.log`` (and stdout).
@@ -28,10 +30,10 @@ from .store import Store, code_fingerprint
 
 __all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "shutdown", "outcomes", "DEFAULTS"]
 
-DEFAULTS = dict(n_jobs=2, backend="loky", address=None, batch_size=1, progress=None)
+DEFAULTS = dict(n_jobs=2, backend="fork", address=None, batch_size=1, progress=None)
 """The launcher's keys and defaults (``conf/hydra/launcher/parallel.yaml`` sets the same)."""
 
-_STATE: dict = {"specs": {}, "outcomes": {}, "warm": None}
+_STATE: dict = {"specs": {}, "outcomes": {}, "warm": None, "fork": None}
 
 
 @contextlib.contextmanager
@@ -87,9 +89,49 @@ def warm_up(n_jobs: int, config=None):
     _STATE["warm"] = t
 
 
+def _fork_pool(n_workers: int):
+    """The persistent fork pool (a ``ProcessPoolExecutor`` on the fork context), made once per process."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = _STATE["fork"]
+    if pool is None or pool[0] != n_workers:
+        if pool is not None:
+            pool[1].shutdown(wait=True)
+        _STATE["fork"] = pool = (n_workers, ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("fork")))
+    return pool[1]
+
+
+def _fork_outcomes(todo: list, n_jobs: int):
+    """Yield outcomes as they finish on the fork pool; jobs are submitted in ``todo``'s order (longest first)."""
+    from concurrent.futures import as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    from .jobs import run_in_worker
+
+    from threadpoolctl import threadpool_limits
+
+    # the workers (forked in here, inheriting it) run BLAS on one thread, as loky's workers do: two workers
+    # of two OpenBLAS threads each on two cores made the main sweep's N = 20 jobs 2-3x slower
+    with threadpool_limits(1):
+        pool = _fork_pool(_pool_size(n_jobs))
+        futures = [pool.submit(run_in_worker, s) for s in todo]
+    try:
+        for f in as_completed(futures):
+            yield f.result()
+    except BrokenProcessPool:
+        _STATE["fork"] = None  # a worker died: the next sweep in this process gets a new pool
+        raise
+
+
 def shutdown():
-    """Stop the persistent loky pool's idle workers (if this process started one)."""
+    """Stop the persistent pool's idle workers (fork or loky, if this process started one)."""
     import sys
+
+    pool, _STATE["fork"] = _STATE["fork"], None
+    if pool is not None:
+        with contextlib.suppress(Exception):
+            pool[1].shutdown(wait=True)
 
     reusable = sys.modules.get("joblib.externals.loky.reusable_executor")
     executor = getattr(reusable, "_executor", None)
@@ -133,6 +175,9 @@ def _parallel_outcomes(todo: list, n_jobs: int, backend: str, address: Optional[
 
     from .jobs import run_in_worker
 
+    if backend == "fork":
+        yield from _fork_outcomes(todo, n_jobs)
+        return
     calls = (delayed(run_in_worker)(s) for s in todo)
     if backend == "dask":
         with _dask_client(address, n_jobs), parallel_config(backend="dask"):
@@ -154,7 +199,7 @@ def _estimate(store: Store, rid: str) -> Optional[float]:
         return None
 
 
-def run_specs(specs: Sequence[JobSpec], n_jobs: int = 2, backend: str = "loky", address: Optional[str] = None,
+def run_specs(specs: Sequence[JobSpec], n_jobs: int = 2, backend: str = "fork", address: Optional[str] = None,
               batch_size=1, progress: Optional[bool] = None, out: Optional[dict] = None) -> dict:
     """Run jobs (steps 2-4 of the module docstring); returns ``{num: outcome}`` (``out``, filled as jobs end).
 

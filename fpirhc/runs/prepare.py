@@ -16,7 +16,7 @@ __all__ = ["prepare", "Job", "SweepError", "load_sweep", "available_sweeps", "PR
 
 PROG = "fpirhc.sweep"
 _GROUPS = ("plant", "cost", "optimizer", "tracking")
-LAUNCHER_BACKENDS = ("loky", "multiprocessing", "threading", "dask")
+LAUNCHER_BACKENDS = ("fork", "loky", "threading", "dask")
 """``hydra.launcher.backend`` values of the default (pool) launcher."""
 
 
@@ -176,6 +176,10 @@ def _check_launcher_option(name: str, v):
     """The default launcher's own keys (other launchers' keys are checked by Hydra when it starts them)."""
     if name == "backend" and v not in LAUNCHER_BACKENDS:
         raise SweepError(f"hydra.launcher.backend={v!r} unknown; allowed: {', '.join(LAUNCHER_BACKENDS)}")
+    if name == "backend" and v == "fork":
+        import multiprocessing
+        if "fork" not in multiprocessing.get_all_start_methods():
+            raise SweepError("hydra.launcher.backend=fork: this OS cannot fork processes; use hydra.launcher.backend=loky")
     if name in ("n_jobs", "chunk_size") and (isinstance(v, bool) or not isinstance(v, int) or v == 0
                                              or v < (1 if name == "chunk_size" else -1)):
         allowed = "an integer >= 1" if name == "chunk_size" else "an integer >= 1, or -1 (all cores)"

@@ -93,12 +93,12 @@ def _pool_settings(args: list[str]) -> Optional[dict]:
     conf = yaml.safe_load((_hydra.conf_dir() / "hydra" / "launcher" / f"{POOL_LAUNCHER}.yaml").read_text()) or {}
     n_jobs = _arg(args, "hydra.launcher.n_jobs")
     return {"n_jobs": int(n_jobs) if n_jobs is not None else int(conf.get("n_jobs", 2)),
-            "backend": _arg(args, "hydra.launcher.backend") or conf.get("backend", "loky")}
+            "backend": _arg(args, "hydra.launcher.backend") or conf.get("backend", "fork")}
 
 
 def _start_pool_early(args: list[str], specs: list[JobSpec]):
     """If at least two jobs will be computed on a local pool of several workers: compile the kernels here,
-    once (:func:`warm_kernels`), then start the loky pool's workers while Hydra sets up."""
+    once (:func:`warm_kernels`; fork workers inherit them), then start a loky pool's workers while Hydra sets up."""
     pool = _pool_settings(args)
     if pool is None or pool["n_jobs"] == 1 or (pool["backend"] == "dask" and _arg(args, "hydra.launcher.address")):
         return

@@ -10,8 +10,8 @@ from omegaconf import DictConfig, OmegaConf
 class PoolLauncher(Launcher):
     """Runs prepared fpirhc jobs on a persistent joblib pool.
 
-    Keys (``hydra.launcher.<key>``): ``n_jobs`` (2; -1 = all cores), ``backend`` (loky, threading,
-    multiprocessing, dask), ``address`` (dask scheduler; null = a LocalCluster of ``n_jobs`` workers),
+    Keys (``hydra.launcher.<key>``): ``n_jobs`` (2; -1 = all cores), ``backend`` (fork, loky,
+    threading, dask), ``address`` (dask scheduler; null = a LocalCluster of ``n_jobs`` workers),
     ``batch_size`` (joblib's; 1), ``progress`` (sweep progress bar; null = when the sweep has several jobs).
     """
 
