@@ -16,6 +16,7 @@ defaults:
   - cost: preset
   - optimizer: preset
   - tracking: preset
+  - constraint: preset
   - override hydra/launcher: parallel
   # Hydra's basic sweeper without its second composition of the jobs fpirhc.sweep already composed
   - override hydra/sweeper: fpirhc

@@ -33,5 +33,24 @@ def test_short_readings_sweep_is_ranked_against_the_papers_figures(tmp_path):
     assert (tmp_path / "out" / "readings.png").stat().st_size > 1000
     # the qFl scope moves the forces by orders of magnitude more than the whole-vector step (fig9, transpose)
     by = t.set_index("reading")
-    assert (by.loc["block=qFl rule=transpose warm_start=none chain=plant integral_ref=track", "max_abs_F_opt_fig9"]
-            > 1e3 * by.loc["block=all rule=transpose warm_start=none chain=plant integral_ref=track", "max_abs_F_opt_fig9"])
+    tail = " scale=acceleration velocity=forward"
+    assert (by.loc["block=qFl rule=transpose warm_start=none chain=plant integral_ref=track" + tail, "max_abs_F_opt_fig9"]
+            > 1e3 * by.loc["block=all rule=transpose warm_start=none chain=plant integral_ref=track" + tail,
+                           "max_abs_F_opt_fig9"])
+
+
+@pytest.mark.slow
+def test_short_constraint_readings_sweep_joins_the_ranking(tmp_path):
+    store = tmp_path / "store"
+    args = ["sweep=readings_constraint", "T=0.05", "scenario=fig4", "constraint.scale=acceleration,position",
+            "constraint.velocity=forward,central", "optimizer.rule=transpose", f"store={store}"]
+    p = subprocess.run([sys.executable, "-m", "fpirhc.sweep", *args], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = read_runs(store)
+    t, _ = readings_table(runs, 0.05)
+    assert len(t) == 4 and set(t["constraint.velocity"]) == {"forward", "central"}
+    assert set(t["constraint.scale"]) == {"acceleration", "position"}
+    # the velocity difference moves fig4's closed loop (it tracks qOpt, the constraint's own trajectory)
+    acc = runs[runs["constraint.scale"] == "acceleration"].set_index("constraint.velocity")["rms_error"]
+    assert acc["forward"] != acc["central"]

@@ -96,11 +96,11 @@ def stage_into(H, f2, ws, hws, F, lam, i, convex):
     hzz, hzF, Lxx, Lxu, A, B = hws[0], hws[1], hws[2], hws[3], hws[6][i], hws[7][i]
     n, D = fixed.shape
     K = qN.shape[0] - n
-    hk._state_at(P, S, i, z)
+    hk.state_into(H, P, i, z)  # forward differences only (the optimizer refuses b != 0 for this Hessian)
     lam_i = hws[19]
     for j in range(D):
         Fi[j] = F[j * K + i]
-        lam_i[j] = lam[j * K + i]
+        lam_i[j] = lam[j * K + i] * H[6][0, j]  # the multiplier of the unweighted constraint
     if convex:
         Lxx[:, :] = 0.0
         Lxu[:, :] = 0.0

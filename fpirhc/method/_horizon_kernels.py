@@ -1,13 +1,17 @@
 """The horizon's math, written once for any plant of order n and D degrees of freedom, compiled.
 
-Every kernel takes the horizon as a tuple ``H = (f, p, fixed, qN, S, cm)``: the plant function and its
+Every kernel takes the horizon as a tuple ``H = (f, p, fixed, qN, S, cm, E)``: the plant function and its
 parameters (:mod:`fpirhc.method.plant`), the n fixed points (n, D), the nominal at the N grid points (N, D),
-the forward-difference stencils S (n+1, n+1) and the cost matrix cm (rows C, T, P of
-:attr:`fpirhc.method.costs.PowerCost.row`); and a workspace ``ws`` from :func:`workspace`. Vectors are in
-the paper's layout (:mod:`fpirhc.method.horizon`): ``x = [q (D K), F (D K), lambda (D K)]``, j-major.
+the constraint's stencils S (n+1, n+1; lower triangular), the cost matrix cm (rows C, T, P of
+:attr:`fpirhc.method.costs.PowerCost.row`) and the constraint's extras E (3, max(D, n+1)): row 0 the weight
+w_j of constraint j (``constraint.scale``), row 1 the point before the horizon, row 2 the weight b_m of that
+previous point P(i-1) in z_m (``constraint.velocity``; all zero for forward differences, and b_n = 0); and a
+workspace ``ws`` from :func:`workspace`. Vectors are in the paper's layout (:mod:`fpirhc.method.horizon`):
+``x = [q (D K), F (D K), lambda (D K)]``, j-major.
 
-Constraint i (0-based, i < K) reads the points i..i+n: ``z_m(i) = sum_s S[m, s] P(i+s)`` (m < n) and
-``c(i) = sum_s S[n, s] P(i+s) - f(z(i), F(i))``.
+Constraint i (0-based, i < K) reads the points i..i+n (and i-1 when b is not zero):
+``z_m(i) = sum_s S[m, s] P(i+s) + b_m P(i-1)`` (m < n) and ``c_j(i) = w_j (sum_s S[n, s] P_j(i+s) - f_j(z(i),
+F(i)))``. The weight only rescales the multipliers at the optimum; it changes the iteration's path.
 """
 from __future__ import annotations
 
@@ -16,7 +20,7 @@ import numpy as np
 from ._compile import jit, solve_small
 from .costs import cost_derivative, cost_value
 
-__all__ = ["workspace", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into",
+__all__ = ["workspace", "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into",
            "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "fd_step", "jacobian_into"]
 
 
@@ -43,6 +47,29 @@ def _state_at(P, S, i, z):
 
 
 @jit
+def _has_previous(E, n):
+    """True when the state reads the point before the constraint's window (b not all zero)."""
+    for m in range(n):
+        if E[2, m] != 0.0:
+            return True
+    return False
+
+
+@jit
+def state_into(H, P, i, z):
+    """z(i) of constraint i at the points P: :func:`_state_at` plus ``b_m P(i-1)`` (E[1] for i = 0)."""
+    S, E = H[4], H[6]
+    n, D = z.shape
+    _state_at(P, S, i, z)
+    if _has_previous(E, n):
+        for m in range(n):
+            b = E[2, m]
+            if b != 0.0:
+                for j in range(D):
+                    z[m, j] += b * (P[i - 1, j] if i > 0 else E[1, j])
+
+
+@jit
 def _load_points(H, x, P):
     fixed, qN = H[2], H[3]
     n, D = fixed.shape
@@ -57,16 +84,17 @@ def _load_points(H, x, P):
 @jit
 def grad_into(H, ws, x, g):
     """grad Psi at x into g: the q block, the F block ``P'(F) - lambda^T dr/dF`` and the lambda block c."""
-    f, p, fixed, qN, S, cm = H
+    f, p, fixed, qN, S, cm, E = H
     P, gP, z, Fi, r, dz, dF = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6]
     n, D = fixed.shape
     N = qN.shape[0]
     K = N - n
     DK = D * K
+    back = _has_previous(E, n)
     _load_points(H, x, P)
     gP[:, :] = 0.0
     for i in range(K):
-        _state_at(P, S, i, z)
+        state_into(H, P, i, z)
         for j in range(D):
             Fi[j] = x[DK + j * K + i]
         f(z, Fi, p, r, dz, dF)
@@ -74,22 +102,30 @@ def grad_into(H, ws, x, g):
             dn = 0.0
             for s in range(n + 1):
                 dn += S[n, s] * P[i + s, j]
-            g[2 * DK + j * K + i] = dn - r[j]
+            g[2 * DK + j * K + i] = E[0, j] * (dn - r[j])
             acc = cost_derivative(Fi[j], cm[2])
             for l in range(D):
-                acc -= x[2 * DK + l * K + i] * dF[l, j]
+                acc -= x[2 * DK + l * K + i] * E[0, l] * dF[l, j]
             g[DK + j * K + i] = acc
-        # d/dP_k(i+s) of sum_j lam_j c_j(i) = lam_k S[n, s] - sum_{j, m} lam_j dr_j/dz_mk S[m, s]
+        # d/dP_k(i+s) of sum_j lam_j c_j(i) = wlam_k S[n, s] - sum_{j, m} wlam_j dr_j/dz_mk S[m, s], wlam = w lam
         for k in range(D):
-            lam_k = x[2 * DK + k * K + i]
+            lam_k = x[2 * DK + k * K + i] * E[0, k]
             for s in range(n + 1):
                 w = lam_k * S[n, s]
                 for m in range(s, n):
                     Lm = 0.0
                     for j in range(D):
-                        Lm += x[2 * DK + j * K + i] * dz[j, m, k]
+                        Lm += x[2 * DK + j * K + i] * E[0, j] * dz[j, m, k]
                     w -= Lm * S[m, s]
                 gP[i + s, k] += w
+            if back and i > 0:  # the point before the window, through b_m
+                w = 0.0
+                for m in range(n):
+                    Lm = 0.0
+                    for j in range(D):
+                        Lm += x[2 * DK + j * K + i] * E[0, j] * dz[j, m, k]
+                    w -= Lm * E[2, m]
+                gP[i - 1, k] += w
     for j in range(D):
         for i in range(K):
             e = qN[n + i, j] - P[n + i, j]
@@ -165,7 +201,7 @@ def rollout_into(H, ws, F, start):
     if start == 0:
         P[:n, :] = fixed
     for i in range(start, K):
-        _state_at(P, S, i, z)
+        state_into(H, P, i, z)
         for j in range(D):
             Fi[j] = F[j * K + i]
         f(z, Fi, p, r, dz, dF)
@@ -182,10 +218,11 @@ def rollout_into(H, ws, F, start):
 def multipliers_into(H, ws, lam):
     """The lambda (D K) that zeroes the q block of grad Psi at the points ws[0] with the partials ws[7]: the
     adjoint equations, by back-substitution from the last point (lambda(i) enters point i+n with S[n, n])."""
-    fixed, qN, S, cm = H[2], H[3], H[4], H[5]
+    fixed, qN, S, cm, E = H[2], H[3], H[4], H[5], H[6]
     P, DZ, Lz = ws[0], ws[7], ws[9]
     n, D = fixed.shape
     K = qN.shape[0] - n
+    back = _has_previous(E, n)
     for i in range(K - 1, -1, -1):
         pt = i + n
         for k in range(D):
@@ -193,15 +230,18 @@ def multipliers_into(H, ws, lam):
             for s in range(n):  # constraints ii = pt - s > i touch point pt with stencil offset s
                 ii = pt - s
                 if ii < K:
-                    acc -= lam[k * K + ii] * S[n, s]
+                    acc -= lam[k * K + ii] * E[0, k] * S[n, s]
                     for m in range(s, n):
                         acc += Lz[ii, m, k] * S[m, s]
-            lam[k * K + i] = acc / S[n, n]
-        for m in range(n):
+            if back and pt + 1 < K:  # and constraint pt + 1 through its previous point
+                for m in range(n):
+                    acc += Lz[pt + 1, m, k] * E[2, m]
+            lam[k * K + i] = acc / S[n, n] / E[0, k]
+        for m in range(n):  # Lz(i) = (w lam(i))^T dr/dz_m
             for k in range(D):
                 acc = 0.0
                 for j in range(D):
-                    acc += lam[j * K + i] * DZ[i, j, m, k]
+                    acc += lam[j * K + i] * E[0, j] * DZ[i, j, m, k]
                 Lz[i, m, k] = acc
 
 
@@ -219,12 +259,12 @@ def _pack(H, P, F, x):
 @jit
 def _repartials(H, ws, x):
     """The partials DZ, DF at the points ws[0] and the forces of x (after the forces moved)."""
-    f, p, fixed, qN, S = H[0], H[1], H[2], H[3], H[4]
+    f, p, fixed, qN = H[0], H[1], H[2], H[3]
     P, z, Fi, r, dz, dF, DZ, DF = ws[0], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8]
     n, D = fixed.shape
     K = qN.shape[0] - n
     for i in range(K):
-        _state_at(P, S, i, z)
+        state_into(H, P, i, z)
         for j in range(D):
             Fi[j] = x[D * K + j * K + i]
         f(z, Fi, p, r, dz, dF)
@@ -260,7 +300,7 @@ def feasible_into(H, ws, F, x, polish, start):
         grad_into(H, ws, x, g)
         for i in range(K):
             for j in range(D):
-                c[j] = g[2 * DK + j * K + i]
+                c[j] = g[2 * DK + j * K + i] / H[6][0, j]
             solve_small(DF[i], c, dlt)
             for j in range(D):
                 x[DK + j * K + i] += dlt[j]
@@ -279,7 +319,7 @@ def reduced_cost(H, ws, F):
 @jit
 def force_grad_into(H, ws, F, lam, out):
     """The F block of grad Psi, ``P'(F) - lambda^T dr/dF``, with the partials ws[8] of the last rollout."""
-    fixed, qN, cm = H[2], H[3], H[5]
+    fixed, qN, cm, E = H[2], H[3], H[5], H[6]
     DF = ws[8]
     n, D = fixed.shape
     K = qN.shape[0] - n
@@ -287,7 +327,7 @@ def force_grad_into(H, ws, F, lam, out):
         for i in range(K):
             acc = cost_derivative(F[j * K + i], cm[2])
             for l in range(D):
-                acc -= lam[l * K + i] * DF[i, l, j]
+                acc -= lam[l * K + i] * E[0, l] * DF[i, l, j]
             out[j * K + i] = acc
 
 

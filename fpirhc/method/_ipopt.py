@@ -88,7 +88,7 @@ class IpoptHorizon:
     """
 
     def __init__(self, model, costs, N: int, dt: float, tol: float = 1e-8, warm_start: bool = True,
-                 options: dict | None = None):
+                 options: dict | None = None, constraint=None):
         if ca is None:
             raise ImportError("casadi is not installed: pip install 'fpirhc[bench]'")
         if getattr(model, "order", None) != 2 or not hasattr(model, "params"):
@@ -109,14 +109,22 @@ class IpoptHorizon:
         F = [[w[D * K + j * K + i] for i in range(K)] for j in range(D)]
         # grid points: P(1) = q(t), P(2) = q(t) + dt q'(t), P(3..N) = variables
         P = [z0q, [z0q[j] + dt * z0v[j] for j in range(D)]] + [[q[j][i] for j in range(D)] for i in range(K)]
+        # the constraint's stencils and weights, as HorizonProblem takes them (constraint.velocity, .scale)
+        from .horizon import ConstraintSettings, constraint_stencils, constraint_weights
+
+        constraint = ConstraintSettings() if constraint is None else constraint
+        S, b = constraint_stencils(2, self.dt, constraint.velocity)
+        wts = constraint_weights(model, constraint.scale, self.dt)
+        before = [z0q[j] - dt * z0v[j] for j in range(D)]  # the point before the horizon: q(t) - dt q'(t)
         cons = [[None] * K for _ in range(D)]
         for i in range(K):
-            pos = P[i]
-            vel = [(P[i + 1][j] - P[i][j]) / dt for j in range(D)]
-            acc = [(P[i + 2][j] - 2.0 * P[i + 1][j] + P[i][j]) / dt ** 2 for j in range(D)]
+            prev = P[i - 1] if i > 0 else before
+            pos = [S[0, 0] * P[i][j] for j in range(D)]
+            vel = [S[1, 0] * P[i][j] + S[1, 1] * P[i + 1][j] + b[1] * prev[j] for j in range(D)]
+            acc = [S[2, 0] * P[i][j] + S[2, 1] * P[i + 1][j] + S[2, 2] * P[i + 2][j] for j in range(D)]
             r = _vdp_response(model.params, pos, vel, [F[j][i] for j in range(D)])
             for j in range(D):
-                cons[j][i] = acc[j] - r[j]
+                cons[j][i] = float(wts[j]) * (acc[j] - r[j])
         g = ca.vertcat(*[cons[j][i] for j in range(D) for i in range(K)])
         f = 0
         for j in range(D):

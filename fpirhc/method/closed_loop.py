@@ -15,7 +15,7 @@ import pandas as pd
 
 from .costs import HorizonCosts
 from ._compile import as_c
-from .horizon import HorizonProblem, difference_stencils
+from .horizon import ConstraintSettings, HorizonProblem, difference_stencils
 from .optimizer import HorizonOptimizer, OptimizerSettings
 from .plant import free_motion, open_loop
 from .result import Result, Status
@@ -58,6 +58,7 @@ class ClosedLoop:
     chain : str, where a horizon's first n points come from: 'plant' (the plant's measured state), or the previous
         horizon's 'estimated' (qRealEst) or 'optimized' (qOpt) trajectory at the new start (the paper: "The last
         two points of a given horizon were used as the first two initial points of the next horizon").
+    constraint : ConstraintSettings, the constraint's velocity difference and scale.
 
     On a coarse grid (r > 1) the constraints, costs and nominal live on the horizon's grid; the trajectory
     tracked at plant steps is the model's rollout at dt under the horizon's forces, each held for r plant
@@ -66,7 +67,8 @@ class ClosedLoop:
 
     def __init__(self, exact, model, costs: HorizonCosts, optimizer: OptimizerSettings, tracking: TrackingSettings,
                  horizon: int = 6, dt: float = 1e-3, bound: float = 1e3, horizon_dt: Optional[float] = None,
-                 replan_every: Optional[int] = None, chain: str = "plant"):
+                 replan_every: Optional[int] = None, chain: str = "plant",
+                 constraint: ConstraintSettings = ConstraintSettings()):
         if exact.order != model.order or exact.dof != model.dof:
             raise ValueError("exact plant and model must have the same order and DoF")
         if horizon < model.order + 2:
@@ -95,6 +97,11 @@ class ClosedLoop:
         if optimizer.warm_start == "shift" and self.replan_every % self.ratio:
             raise ValueError("optimizer.warm_start=shift needs replan_every to be whole horizon steps")
         self.chain = chain
+        if constraint.velocity != "forward" and model.order != 2:
+            raise ValueError(f"constraint.velocity={constraint.velocity} needs a second-order model (order {model.order})")
+        if constraint.velocity != "forward" and optimizer.rule == "shooting" and optimizer.hessian == "exact":
+            raise ValueError(f"optimizer.hessian=exact takes constraint.velocity=forward only; use optimizer.hessian=fd")
+        self.constraint = constraint
 
     def nominal_steps(self, T: float) -> int:
         """How many nominal states :meth:`run` needs for ``T`` seconds."""
@@ -132,9 +139,10 @@ class ClosedLoop:
                 if self.chain != "plant" and prev is not None:
                     pts = prev[1][step:step + n] if self.chain == "estimated" else prev[0][step:step + n]
                     start = as_c(S_dt[:n, :n] @ pts)
-                hp = HorizonProblem(self.model, start, qN[k0:k0 + (N - 1) * r + 1:r], dt * r, self.costs)
+                hp = HorizonProblem(self.model, start, qN[k0:k0 + (N - 1) * r + 1:r], dt * r, self.costs, self.constraint)
                 # the same start on the plant's grid: where the trajectory tracked at plant steps lives
-                fine = hp if r == 1 else HorizonProblem(self.model, start, qN[k0:k0 + self.span + n], dt, self.costs)
+                fine = hp if r == 1 else HorizonProblem(self.model, start, qN[k0:k0 + self.span + n], dt, self.costs,
+                                                        self.constraint)
                 sol = None
                 if target == "nominal":
                     track = qN[k0:k0 + self.span + n]
@@ -152,7 +160,7 @@ class ClosedLoop:
                     track = {"optimized": q_opt, "estimated": q_est}.get(target)
                     if target == "predicted":  # q(i+n) from the model's step at the qOpt points i..i+n-1
                         track = q_opt.copy()
-                        track[n:] -= hp.residuals(sol.x).T / hp.S[n, n]
+                        track[n:] -= hp.residuals(sol.x).T / (hp.S[n, n] * hp.weights)
                     prev = (q_opt, q_est, F_opt, lam)
                 diffs = fine.differences(track)[:step]  # (step, n+1, D) at dt
                 refs = qN[k0:k0 + step] if self.tracking.integral_ref == "nominal" else diffs[:, 0]

@@ -12,7 +12,10 @@ Constraint i = 1..K (paper Sec. 3, generalised to order n with forward differenc
 
     c_j(i) = Delta^n q_j(i) / dt^n - f_j(z(i), F(i)),   z_m(i) = Delta^m q(i) / dt^m,  m < n
 
-so c = 0 exactly when q is the explicit-Euler trajectory of the model ``f`` under F. With
+so c = 0 exactly when q is the explicit-Euler trajectory of the model ``f`` under F. The paper prints the
+constraint as "(qH(i+2) - 2 qH(i+1) + qH(i)) / dt^2 - q''H(i) = 0" and leaves open the difference that feeds
+the model's velocity and the constraint's scale: :class:`ConstraintSettings` selects them (backward or
+central differences read the point before the window, for i = 1 the point ``q(t) - dt q'(t)``). With
 ``e = qN - q`` (nominal minus optimised)::
 
     Psi = sum_{points n+1..N-1} C(e) + T(e(N)) + sum_i P(F(i)) + sum_j sum_i lambda_j(i) c_j(i)
@@ -24,6 +27,7 @@ shape ``(nx,)`` or a batch ``(..., nx)``; ``rollout``, ``multipliers`` and ``fea
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 from math import comb
 
@@ -35,7 +39,34 @@ from .costs import HorizonCosts
 from .jacobian import coloured_columns
 from .plant import Plant
 
-__all__ = ["HorizonProblem", "difference_stencils", "MIN_HORIZON_MARGIN"]
+__all__ = ["HorizonProblem", "ConstraintSettings", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES",
+           "difference_stencils", "constraint_stencils", "MIN_HORIZON_MARGIN"]
+
+CONSTRAINT_SCALES = ("acceleration", "position", "force")
+CONSTRAINT_VELOCITIES = ("forward", "backward", "central")
+
+
+@dataclass(frozen=True)
+class ConstraintSettings:
+    """How the constraints discretise the model (paper Sec. 3: "The constraints within the horizon were
+    formulated by the approximation as (qH(i+2) - 2 qH(i+1) + qH(i)) / dt^2 - q''H(i) = 0")."""
+
+    scale: str = "acceleration"
+    """The residual's units: 'acceleration' (the printed form, today), 'position' (times dt^n: the second
+    difference itself) or 'force' (times the model's mass of each DoF). The optimum's q and F do not depend
+    on it (its multipliers are divided by the weight); the fixed-point iteration's path does."""
+    velocity: str = "forward"
+    """The difference that gives q''H(i) its velocity at point i: 'forward' (q(i+1) - q(i)) / dt (explicit Euler,
+    today), 'backward' (q(i) - q(i-1)) / dt or 'central' (q(i+1) - q(i-1)) / (2 dt). The paper blames "the
+    finite element approximation of the 2nd time-derivatives in the constraints" for Fig. 4's delay. Orders
+    other than 2 take 'forward' only."""
+
+    def __post_init__(self):
+        if self.scale not in CONSTRAINT_SCALES:
+            raise ValueError(f"constraint.scale={self.scale!r} unknown; allowed: {', '.join(CONSTRAINT_SCALES)}")
+        if self.velocity not in CONSTRAINT_VELOCITIES:
+            raise ValueError(f"constraint.velocity={self.velocity!r} unknown; allowed: "
+                             f"{', '.join(CONSTRAINT_VELOCITIES)}")
 
 MIN_HORIZON_MARGIN = 2
 """N must be at least order + 2, i.e. N >= 4 for a second-order plant (K >= 2 active points)."""
@@ -71,6 +102,39 @@ def difference_stencils(n: int, dt: float) -> np.ndarray:
     return S  # cached and shared: callers do not modify it
 
 
+@lru_cache(maxsize=64)
+def constraint_stencils(n: int, dt: float, velocity: str = "forward") -> tuple[np.ndarray, np.ndarray]:
+    """(S, b): the constraint's weights ``z_m(i) = sum_s S[m, s] q(i+s) + b_m q(i-1)``, ``Delta^n q(i) / dt^n
+    = sum_s S[n, s] q(i+s)`` for ``constraint.velocity`` (b = 0 for 'forward': :func:`difference_stencils`)."""
+    S = difference_stencils(n, dt)
+    b = np.zeros(n + 1)
+    if velocity == "forward":
+        return S, b
+    if n != 2:
+        raise ValueError(f"constraint.velocity={velocity!r} needs a second-order model (order {n}: 'forward' only)")
+    S = S.copy()
+    if velocity == "backward":  # z_1 = (q(i) - q(i-1)) / dt
+        S[1] = (1.0 / dt, 0.0, 0.0)
+        b[1] = -1.0 / dt
+    else:  # central: z_1 = (q(i+1) - q(i-1)) / (2 dt)
+        S[1] = (0.0, 0.5 / dt, 0.0)
+        b[1] = -0.5 / dt
+    S.flags.writeable = b.flags.writeable = False
+    return S, b
+
+
+def constraint_weights(plant: Plant, scale: str, dt: float) -> np.ndarray:
+    """w (D,) of ``constraint.scale``: 1 ('acceleration'), dt^n ('position') or the model's mass of each DoF
+    ('force': 1 / (dq_j^(n) / dF_j), read from the plant function at rest; m_j for the van der Pol models)."""
+    D, n = plant.dof, plant.order
+    if scale == "acceleration":
+        return np.ones(D)
+    if scale == "position":
+        return np.full(D, float(dt) ** n)
+    DF = plant.partials(np.zeros((n, D)), np.zeros(D))[1]
+    return 1.0 / np.diag(DF)
+
+
 def _rows(a, width):
     """``a`` as C-contiguous rows of ``width`` and a function restoring the leading shape."""
     a = np.asarray(a, float)
@@ -93,9 +157,12 @@ class HorizonProblem:
         Grid spacing.
     costs : HorizonCosts
         C, T and P.
+    constraint : ConstraintSettings
+        The constraint's velocity difference and scale (default: the paper's formula, explicit Euler).
     """
 
-    def __init__(self, plant: Plant, z0, nominal, dt: float, costs: HorizonCosts):
+    def __init__(self, plant: Plant, z0, nominal, dt: float, costs: HorizonCosts,
+                 constraint: ConstraintSettings = ConstraintSettings()):
         self.plant = plant
         self.costs = costs
         self.dt = float(dt)
@@ -111,11 +178,22 @@ class HorizonProblem:
             raise ValueError(f"dt must be > 0, got {dt}")
         self.K = K = N - n
         self.nx = 3 * D * K
-        self.S = difference_stencils(n, self.dt)
+        self.constraint = constraint
+        self.S, b = constraint_stencils(n, self.dt, constraint.velocity)
         self.z0 = as_c(z0).reshape(n, D)
         # fixed points from the state: P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain)
         self.fixed = as_c(_fixed_matrix(n, self.dt) @ self.z0)
-        self.H = (plant.function, plant.p, self.fixed, self.nominal, self.S, costs.matrix)
+        self.weights = constraint_weights(plant, constraint.scale, self.dt)
+        """w_j: constraint j's residual is w_j times the printed one (``constraint.scale``)."""
+        self.reads_previous = bool(np.any(b))
+        """True when the state reads the point before the window (backward or central velocity)."""
+        self.band = n + int(self.reads_previous)
+        """How many time indices J couples on either side (for the Jacobian's colouring)."""
+        E = np.zeros((3, max(D, n + 1)))
+        E[0, :D] = self.weights
+        E[1, :D] = self.z0[0] - self.dt * self.z0[1] if n >= 2 else self.z0[0]  # q(t) - dt q'(t)
+        E[2, :n + 1] = b
+        self.H = (plant.function, plant.p, self.fixed, self.nominal, self.S, costs.matrix, E)
         """The horizon as the compiled kernels take it."""
         self._ws = None
 
@@ -175,8 +253,8 @@ class HorizonProblem:
         return out.reshape(lead)
 
     def residuals(self, x):
-        """Constraint residuals c, shape (..., D, K): the lambda block of grad Psi (zero on the model's Euler
-        trajectory)."""
+        """Constraint residuals c, shape (..., D, K): the lambda block of grad Psi, weighted by ``constraint.scale``
+        (zero on the model's trajectory)."""
         return self.split(self.grad(x))[2]
 
     def psi(self, x):
@@ -191,7 +269,7 @@ class HorizonProblem:
         """
         x = as_c(x)
         g0 = self.grad(x) if g is None else as_c(g)
-        colour, pattern, ncol = coloured_columns(self.D, self.K, self.n, mode)
+        colour, pattern, ncol = coloured_columns(self.D, self.K, self.band, mode)
         J = np.empty((self.nx, self.nx))
         _jacobian_into(self.H, self.ws, x, g0, float(dx), colour, pattern, ncol, J)
         return J, ncol
@@ -254,7 +332,7 @@ class HorizonProblem:
         the model's response must equal.
         """
         out = np.empty((self.K, self.n + 1, self.D))
-        _differences_into(as_c(P), self.S, out)
+        _differences_into(as_c(P), difference_stencils(self.n, self.dt), out)
         return out
 
     def estimate(self, F):

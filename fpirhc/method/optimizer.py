@@ -218,7 +218,7 @@ class HorizonOptimizer:
 
     def _solve_rule(self, problem: HorizonProblem, x0) -> HorizonSolution:
         s = self.settings
-        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
+        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.band, s.jacobian)
         x0 = as_c(problem.initial_guess() if x0 is None else x0)
         blocks, nblocks = _blocks(problem.D, problem.K, s.block)
         x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm = _solve_rules(
@@ -232,11 +232,12 @@ class HorizonOptimizer:
         """The horizon solved to convergence by IPOPT (one solver per model, costs, N and dt, reused)."""
         from ._ipopt import IpoptHorizon
 
-        key = (problem.plant.params, problem.costs, problem.N, problem.dt)
+        key = (problem.plant.params, problem.costs, problem.N, problem.dt, problem.constraint)
         cache = self.__dict__.setdefault("_ipopt", {})
         if key not in cache:
             # IPOPT's own least-squares multiplier estimate: starting it from lambda = 0 fails at N = 10
-            cache[key] = IpoptHorizon(problem.plant, problem.costs, problem.N, problem.dt, warm_start=False)
+            cache[key] = IpoptHorizon(problem.plant, problem.costs, problem.N, problem.dt, warm_start=False,
+                                      constraint=problem.constraint)
         ip = cache[key]
         x0 = problem.initial_guess()
         g0 = problem.grad(x0)
@@ -260,8 +261,11 @@ class HorizonOptimizer:
     def _solve_shooting(self, problem: HorizonProblem, x0) -> HorizonSolution:
         """Damped Newton on the reduced cost in F (see the module docstring)."""
         s = self.settings
+        if s.hessian == "exact" and problem.reads_previous:
+            raise ValueError(f"optimizer.hessian=exact takes forward differences only (constraint.velocity="
+                             f"{problem.constraint.velocity}); use optimizer.hessian=fd")
         start = as_c(problem.initial_guess() if x0 is None else x0)
-        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.n, s.jacobian)
+        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.band, s.jacobian)
         x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(
             problem.H, problem.plant.second, start, int(s.iterations), float(s.tol), s.hessian == "exact",
             float(s.hessian_step), bool(s.record_eigenvalues), float(s.dx), colour, pattern, int(ncol),

@@ -76,6 +76,10 @@ def default_store(out) -> Path:
 # running
 # ---------------------------------------------------------------------------------------------------------
 
+READING_SWEEPS = (("sweep=readings",), ("sweep=readings_constraint",))
+"""The sweeps ``--readings`` runs: the optimisation's open choices, and the constraint's."""
+
+
 def run_sweeps(store: Path, T: Optional[float] = None, extra: Sequence[str] = (), echo=print,
                sweeps=None) -> list[int]:
     """Run ``sweeps`` (default :data:`SWEEPS`) through ``python -m fpirhc.sweep`` into ``store``; return the exit codes.
@@ -250,7 +254,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if a.readings:
         if not a.no_run:
             try:
-                run_sweeps(store, a.T, a.sweep_arg, sweeps=(("sweep=readings",),))
+                run_sweeps(store, a.T, a.sweep_arg, sweeps=READING_SWEEPS)
             except RuntimeError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2

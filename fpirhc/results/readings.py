@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from ..runs.config import flatten
+from ..runs.config import LATER_KEYS, flatten
 from ..runs.scenarios import SCENARIOS
 from .claims import CONTRADICTED, SUPPORTED, evaluate_claims
 from .fidelity import INSIDE, MISSING, TOO_LARGE, TOO_SMALL, fidelity_table, with_fidelity
@@ -21,8 +21,10 @@ from .summary import format_markdown
 __all__ = ["READING_KEYS", "READING_SCENARIOS", "READINGS_T", "readings_table", "readings_matrix",
            "readings_markdown", "plot_readings"]
 
-READING_KEYS = ("optimizer.block", "optimizer.rule", "optimizer.warm_start", "chain", "tracking.integral_ref")
-"""The keys a reading sets (sweeps/readings.yaml varies the first four)."""
+READING_KEYS = ("optimizer.block", "optimizer.rule", "optimizer.warm_start", "chain", "tracking.integral_ref",
+                "constraint.scale", "constraint.velocity")
+"""The keys a reading sets (sweeps/readings.yaml varies the first four, sweeps/readings_constraint.yaml the
+last two with the rule)."""
 READING_SCENARIOS = ("fig4", "fig5", "fig5_nonadaptive", "fig7", "fig9")
 READINGS_T = 2.0
 """Simulated time of the readings sweep [s]."""
@@ -40,7 +42,8 @@ def _reading_runs(runs: pd.DataFrame, T) -> pd.DataFrame:
         same = all(k in keys or k == "T" or k not in r or _eq(r[k], v) for k, v in want.items())
         ok.append(same)
     sel = sel[np.asarray(ok, bool)] if len(sel) else sel
-    return sel.assign(**{k: sel[k].astype(str) for k in keys})
+    # a key added to the schema later is missing (nan) in rows stored before it: those ran its default
+    return sel.assign(**{k: sel[k].where(sel[k].notna(), LATER_KEYS.get(k)).astype(str) for k in keys})
 
 
 def _eq(a, b) -> bool:

@@ -17,11 +17,12 @@ import math
 from dataclasses import dataclass, field
 from typing import List
 
+from ..method.horizon import ConstraintSettings
 from ..method.optimizer import OptimizerSettings
 from ..method.closed_loop import CHAINS
 from ..method.tracking import TrackingSettings
 
-__all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig",
+__all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig", "ConstraintConfig",
            "SimulationConfig", "PLANTS", "CONTROLLERS", "LATER_KEYS", "validate", "apply_overrides", "to_dict",
            "from_dict", "flatten", "numeric_keys"]
 
@@ -34,7 +35,7 @@ CONTROLLERS = ("rhc", "none")
 
 LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track", "chain": "plant",
               "optimizer.warm_start": "none", "tracking.integral_ref": "track", "optimizer.block": "all",
-              "optimizer.hessian": "exact"}
+              "optimizer.hessian": "exact", "constraint.scale": "acceleration", "constraint.velocity": "forward"}
 """Keys added to the schema after results were stored, with their default: a run id leaves such a key out
 while it holds that value, so the ids of configs that do not set it stay those of the results stored before
 (results made by other code are still recomputed: the store compares the code fingerprint too)."""
@@ -110,6 +111,9 @@ OptimizerConfig = OptimizerSettings
 TrackingConfig = TrackingSettings
 """The ``tracking`` group: :class:`fpirhc.method.tracking.TrackingSettings` itself (one definition, validated on construction)."""
 
+ConstraintConfig = ConstraintSettings
+"""The ``constraint`` group: :class:`fpirhc.method.horizon.ConstraintSettings` itself (one definition, validated on construction)."""
+
 
 @dataclass
 class SimulationConfig:
@@ -145,9 +149,11 @@ class SimulationConfig:
     cost: CostConfig = field(default_factory=CostConfig)
     optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    constraint: ConstraintConfig = field(default_factory=ConstraintConfig)
 
 
-_GROUPS = {"plant": PlantConfig, "cost": CostConfig, "optimizer": OptimizerConfig, "tracking": TrackingConfig}
+_GROUPS = {"plant": PlantConfig, "cost": CostConfig, "optimizer": OptimizerConfig, "tracking": TrackingConfig,
+           "constraint": ConstraintConfig}
 
 
 def _fields(cls) -> dict:
@@ -338,7 +344,11 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
     _check(c.optimizer.lm_mu >= 0, f"optimizer.lm_mu={c.optimizer.lm_mu!r} must be >= 0")
     _check_grid(c)
-    # optimizer and tracking values are checked when their settings objects are constructed
+    # optimizer, tracking and constraint values are checked when their settings objects are constructed
+    o = c.optimizer
+    _check(c.constraint.velocity == "forward" or o.rule != "shooting" or o.hessian != "exact",
+           f"constraint.velocity={c.constraint.velocity} with optimizer.rule=shooting needs optimizer.hessian=fd "
+           f"(the exact Hessian takes forward differences only)")
     if c.optimizer.rule == "ipopt":
         from ..method import _ipopt
 

@@ -66,7 +66,8 @@ def simulate_config(cfg: SimulationConfig, progress: Optional[ProgressFn] = None
     if cfg.controller == "none":
         return free_run(c.exact, cfg.T, cfg.dt, config=cfg)
     loop = ClosedLoop(c.exact, c.model, c.costs, c.optimizer, c.tracking, cfg.horizon, cfg.dt, cfg.bound,
-                      horizon_dt=cfg.horizon_dt, replan_every=cfg.replan_every, chain=cfg.chain)
+                      horizon_dt=cfg.horizon_dt, replan_every=cfg.replan_every, chain=cfg.chain,
+                      constraint=cfg.constraint)
     # nominal: free motion of the exact model from rest, long enough for the last horizon
     _, Znom, _ = free_motion(c.exact, (loop.nominal_steps(cfg.T) + 1) * cfg.dt, cfg.dt)
     z0 = Znom[0].copy()
