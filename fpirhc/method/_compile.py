@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["ENABLED", "CACHE_DIR", "jit", "plant_function", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "cholesky",
+__all__ = ["ENABLED", "CACHE_DIR", "jit", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "cholesky",
            "cho_solve", "solve_small", "as_c"]
 
 ENABLED = os.environ.get("FPIRHC_NUMBA", "1") != "0"
@@ -68,8 +68,8 @@ if ENABLED:
     jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
     def plant_function(fn):
-        """Compile ``fn`` as a plant function of :data:`PLANT_SIGNATURE` (a cached numba cfunc)."""
-        return numba.cfunc(PLANT_SIGNATURE, cache=True, nopython=True)(fn)
+        """``fn`` as a plant function of :data:`PLANT_SIGNATURE`: a cached numba cfunc, made on first use."""
+        return LazyFunction(fn, lambda f: numba.cfunc(PLANT_SIGNATURE, cache=True, nopython=True)(f))
 else:  # pragma: no cover - the debugging mode
     PLANT_SIGNATURE = None
 
@@ -77,7 +77,30 @@ else:  # pragma: no cover - the debugging mode
         return fn
 
     def plant_function(fn):
-        return fn
+        return LazyFunction(fn, lambda f: f)
+
+
+class LazyFunction:
+    """A plant function compiled (or loaded from numba's cache, ~0.1 s each) when first used, not at import:
+    ``import fpirhc`` and a sweep whose runs are all cached need none. As a class attribute it reads as the
+    compiled function itself (a descriptor, never a bound method); :attr:`compiled` from anywhere else."""
+
+    __slots__ = ("py_func", "_make", "_compiled")
+
+    def __init__(self, fn, make):
+        self.py_func, self._make, self._compiled = fn, make, None
+
+    @property
+    def compiled(self):
+        if self._compiled is None:
+            self._compiled = self._make(self.py_func)
+        return self._compiled
+
+    def __get__(self, instance, owner=None):
+        return self.compiled
+
+    def __repr__(self):
+        return f"LazyFunction({self.py_func.__name__!r})"
 
 
 class Kernel:

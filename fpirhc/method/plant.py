@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._compile import ENABLED, Kernel, as_c, ipow, jit, plant_function, solve_small
+from ._compile import ENABLED, Kernel, LazyFunction, as_c, ipow, jit, plant_function, solve_small
 
 __all__ = ["PLANT2_SIGNATURE", "second_plant_function", "Plant", "VanDerPolParams", "VanDerPolChain", "CoupledVanDerPol", "VanDerPol", "ThirdOrderOscillator",
            "TABLE1_EXACT", "TABLE1_FACTORS", "approximate_params", "euler_step", "free_motion",
@@ -93,13 +93,13 @@ if ENABLED:
     (the plant is control-affine: no d2r/dF2). The exact Hessian of the shooting rule reads it."""
 
     def second_plant_function(fn):
-        """Compile ``fn`` as a second plant function of :data:`PLANT2_SIGNATURE` (a cached numba cfunc)."""
-        return numba.cfunc(PLANT2_SIGNATURE, cache=True, nopython=True)(fn)
+        """``fn`` as a second plant function of :data:`PLANT2_SIGNATURE`: a cached numba cfunc, made on first use."""
+        return LazyFunction(fn, lambda f: numba.cfunc(PLANT2_SIGNATURE, cache=True, nopython=True)(f))
 else:  # pragma: no cover - the debugging mode
     PLANT2_SIGNATURE = None
 
     def second_plant_function(fn):
-        return fn
+        return LazyFunction(fn, lambda f: f)
 
 
 @second_plant_function
@@ -370,8 +370,8 @@ class VanDerPolChain(Plant):
     """
 
     order = 2
-    function = staticmethod(vdp_chain_function)
-    second = staticmethod(vdp_chain_second)
+    function = vdp_chain_function
+    second = vdp_chain_second
 
     def __init__(self, params: VanDerPolParams = TABLE1_EXACT):
         self.params = params
@@ -405,8 +405,8 @@ class ThirdOrderOscillator(Plant):
 
     order = 3
     dof = 1
-    function = staticmethod(third_order_function)
-    second = staticmethod(third_order_second)
+    function = third_order_function
+    second = third_order_second
 
     def __init__(self, m=1.0, k=2.0, b=0.5, a=0.5, c=3.0):
         self.m, self.k, self.b, self.a, self.c = float(m), float(k), float(b), float(a), float(c)

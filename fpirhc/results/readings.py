@@ -97,7 +97,8 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T) -> tuple[pd.DataFrame, dict
                                 if len(f9) else "-"),
                    rms_fig9=float(f9.get("rms_error", np.nan)) if len(f9) else np.nan,
                    delay_fig4=float(np.nanmean([abs(float(f4.get(f"delay_q{j}", np.nan))) for j in (1, 2)]))
-                   if len(f4) else np.nan)
+                   if len(f4) else np.nan,
+                   rms_fig4=float(f4.get("rms_error", np.nan)) if len(f4) else np.nan)
         # the paper's claims on this reading's runs: its keys become the presets' values
         as_presets = g.assign(**{k: str(defaults.get(k)) for k in keys}) if defaults else g
         c = evaluate_claims(as_presets, T)
@@ -129,10 +130,12 @@ def readings_markdown(table: pd.DataFrame, claims: dict, top: int = 10, T: float
     cols = ["reading", "fidelity"] + [f"fidelity_{s}" for s in READING_SCENARIOS] + [
         "claims_supported", "claims_contradicted", "max_abs_F_opt_fig9", "lambda_fig9", "rms_fig9", "delay_fig4"]
     lines = ["# Which reading reproduces the paper?\n",
-             f"{len(table)} readings of `sweeps/readings.yaml` (T = {T:g} s), ranked by their fidelity to the "
+             f"{len(table)} readings of `sweeps/readings.yaml` and `sweeps/readings_constraint.yaml` (T = {T:g} s), "
+             "ranked by their fidelity to the "
              "paper's figure axes (the fraction of the quantities the figures show whose range is within half a "
              "decade of the axis, averaged over the scenarios), then by the claims they support.\n",
              format_markdown(table[[c for c in cols if c in table.columns]].head(top)), ""]
+    lines += _constraint_section(table)
     best = table.iloc[0]["reading"]
     c = claims.get(best)
     if c is not None:
@@ -153,6 +156,30 @@ def readings_markdown(table: pd.DataFrame, claims: dict, top: int = 10, T: float
         lines += ["Not measured by the readings sweep (its runs lack what these claims compare): "
                   + "; ".join(unmeasured) + ".", ""]
     return "\n".join(lines)
+
+
+def _constraint_section(table: pd.DataFrame) -> list:
+    """The readings of sweeps/readings_constraint.yaml (the constraint's keys x the rule, the others at their
+    defaults), with fig4's delay and error: the place the paper blames for Fig. 4's delay."""
+    keys = ("constraint.scale", "constraint.velocity")
+    if not all(k in table.columns for k in keys):
+        return []
+    rest = {k: str(LATER_KEYS[k]) for k in ("optimizer.block", "optimizer.warm_start", "chain", "tracking.integral_ref")
+            if k in table.columns}
+    sel = table[np.logical_and.reduce([table[k] == v for k, v in rest.items()])] if rest else table
+    sel = sel[sel["optimizer.rule"].isin(["transpose", "newton_bounded"])] if "optimizer.rule" in sel else sel
+    if sel[list(keys)].drop_duplicates().shape[0] < 2:
+        return []
+    cols = ["constraint.velocity", "constraint.scale", "optimizer.rule", "fidelity", "fidelity_fig5", "fidelity_fig9",
+            "delay_fig4", "rms_fig4", "rms_fig9", "max_abs_F_opt_fig9", "lambda_fig9", "claims_supported",
+            "claims_contradicted"]
+    sel = sel.sort_values(["constraint.velocity", "constraint.scale", "optimizer.rule"])
+    return ["## The constraint's readings (`sweeps/readings_constraint.yaml`)\n",
+            "The difference that feeds the model's velocity and the residual's units, with the paper's step "
+            "direction and the best reading's, the other keys at their defaults. `delay_fig4` and `rms_fig4` are "
+            "fig4's tracking of the nominal (the paper: \"an accumulated delay ... partly might be caused by the "
+            "finite element approximation of the 2nd time-derivatives in the constraints\").\n",
+            format_markdown(sel[[c for c in cols if c in sel.columns]]), ""]
 
 
 def plot_readings(matrix: pd.DataFrame, path, top: int = 30) -> None:
