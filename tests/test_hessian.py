@@ -18,23 +18,18 @@ from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
 from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
 from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPolChain,
-                                 VanDerPolParams, approximate_params, evaluate, free_motion)
+                                 VanDerPolParams, approximate_params, evaluate)
 
 _hessian = Kernel(hx.reduced_hessian_into)
 _direction = Kernel(hx.newton_direction_into)
 _evaluate = Kernel(evaluate)
 
-COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)  # the paper's fig9 costs
+from fig9_horizon import COSTS9, fig9_problem  # noqa: E402 - tests/ helper
 MILD = HorizonCosts.from_params(1e-1, 4, 2e-1, 4, 1.0, 4, 1e-1, 0.1)
 
 
-def _fig9_problem(N=10, offset=(1.0, -0.5)):
-    exact = CoupledVanDerPol(TABLE1_EXACT)
-    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
-    _, Z, _ = free_motion(exact, T=1.0)
-    z0 = Z[700].copy()
-    z0[0] += offset
-    return HorizonProblem(model, z0, Z[700:700 + N, 0], 1e-3, COSTS9)
+def _fig9_problem(N=10):
+    return fig9_problem(N)
 
 
 def _chain3(N=9):

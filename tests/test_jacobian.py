@@ -2,21 +2,16 @@
 import numpy as np
 import pytest
 
-from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
 from fpirhc.method.jacobian import coloring, jtj_eigenvalues
-from fpirhc.method.plant import TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, approximate_params, free_motion
+from fpirhc.method.plant import ThirdOrderOscillator
 
-COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)
+from fig9_horizon import COSTS9
+from fig9_horizon import fig9_problem as _fig9_problem
 
 
 def fig9_problem(N, offset=0.01, k=700):
-    exact = CoupledVanDerPol(TABLE1_EXACT)
-    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
-    _, Z, _ = free_motion(exact, T=1.0)
-    z0 = Z[k].copy()
-    z0[0] += offset
-    return HorizonProblem(model, z0, Z[k:k + N, 0], 1e-3, COSTS9)
+    return _fig9_problem(N, offset, k)
 
 
 @pytest.mark.parametrize("N", [6, 10, 20])

@@ -5,11 +5,11 @@ import pytest
 from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
 from fpirhc.method.optimizer import STEP_RULES, HorizonStatus, OptimizerSettings, solve_horizon
-from fpirhc.method.plant import TABLE1_EXACT, CoupledVanDerPol, approximate_params, free_motion
+from fpirhc.method.plant import TABLE1_EXACT, CoupledVanDerPol, free_motion
 from dataclasses import replace
 
 COSTS4 = HorizonCosts.from_params(1e-2, 6, 1e-2, 6, 1.0, 6, 0.0, 0.1)
-COSTS9 = HorizonCosts.from_params(1e-3, 8, 1e-3, 8, 1e2, 6, 1e4, 0.1)
+from fig9_horizon import COSTS9, fig9_problem  # noqa: E402 - tests/ helper
 
 
 def offset_problem(costs, offset=0.01, k=700, N=6, coupled=False):
@@ -91,12 +91,7 @@ def test_bad_settings():
 def test_ipopt_reference_finds_the_forces_the_fpi_rules_miss():
     pytest.importorskip("casadi")
     # plant 1 m / -0.5 m off the nominal, fig9 costs, Table 1 model: the force penalty is flat at F = 0
-    exact = CoupledVanDerPol(TABLE1_EXACT)
-    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
-    _, Z, _ = free_motion(exact, T=1.0)
-    z0 = Z[700].copy()
-    z0[0] += [1.0, -0.5]
-    hp = HorizonProblem(model, z0, Z[700:706, 0], 1e-3, COSTS9)
+    hp = fig9_problem()
     ref = solve_horizon(hp, OptimizerSettings(rule="ipopt"))
     assert ref.success and ref.grad_after < 1e-6 * ref.grad_before
     assert ref.grad_after == pytest.approx(np.linalg.norm(hp.grad(ref.x)))
@@ -107,16 +102,6 @@ def test_ipopt_reference_finds_the_forces_the_fpi_rules_miss():
     # ~0.0025 higher: the optimum is real but the landscape in F is extremely flat
     assert np.abs(F_ref).min() > 1.0 and np.abs(F_lm).max() < 1e-2
     assert ref.cost <= lm.cost
-
-
-def fig9_problem(offset=(1.0, -0.5), N=6):
-    """Table 1 model, fig9 costs, the plant 1 m / -0.5 m off the nominal (the force penalty is flat at F = 0)."""
-    exact = CoupledVanDerPol(TABLE1_EXACT)
-    model = CoupledVanDerPol(approximate_params(TABLE1_EXACT))
-    _, Z, _ = free_motion(exact, T=1.0)
-    z0 = Z[700].copy()
-    z0[0] += offset
-    return HorizonProblem(model, z0, Z[700:700 + N, 0], 1e-3, COSTS9)
 
 
 @pytest.mark.parametrize("N", [6, 20])
