@@ -384,3 +384,17 @@ def test_summary_cli_prints_grouped_table(small_store):
     bad = subprocess.run([sys.executable, "-m", "fpirhc.analysis", "summary", "--store", str(path), "--by", "nope"],
                          capture_output=True, text=True, env=env, timeout=120)
     assert bad.returncode == 2 and "nope" in bad.stderr
+
+
+def test_select_run_reads_a_row_stored_before_a_later_key_as_its_default():
+    """A store holding rows from before a key was added (the column is missing there) and rows after it."""
+    from fpirhc.results.load import select_run
+    from fpirhc.runs.config import flatten
+    from fpirhc.runs.scenarios import scenario_config
+
+    old = {k: v for k, v in flatten(scenario_config("fig9")).items() if not k.startswith("constraint.")}
+    new = flatten(scenario_config("fig9", **{"constraint.velocity": "central"}))
+    runs = pd.DataFrame([{**old, "run_id": "a", "status": "ok"}, {**new, "run_id": "b", "status": "ok"}])
+    assert select_run(runs, "fig9")["run_id"] == "a"
+    assert select_run(runs, "fig9", **{"constraint.velocity": "central"})["run_id"] == "b"
+    assert select_run(runs, "fig9", **{"constraint.velocity": "backward"}) is None

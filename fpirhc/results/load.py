@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .. import __version__
-from ..runs.config import SimulationConfig, apply_overrides, flatten
+from ..runs.config import LATER_KEYS, SimulationConfig, apply_overrides, flatten
 from ..runs.scenarios import SCENARIOS
 from .fidelity import with_fidelity
 
@@ -155,6 +155,13 @@ def tidy_steps(steps: pd.DataFrame) -> pd.DataFrame:
     return out.sort_values([*(k for k in ("run_id",) if k in keys), "dof", "t"], kind="stable").reset_index(drop=True)
 
 
+_NO_DEFAULT = object()
+
+
+def _missing(v) -> bool:
+    return v is None or (isinstance(v, float) and np.isnan(v))
+
+
 def _same(a, b) -> bool:
     if isinstance(a, (list, tuple, np.ndarray)) or isinstance(b, (list, tuple, np.ndarray)):
         try:
@@ -175,8 +182,9 @@ def select_run(runs: pd.DataFrame, scenario: str, T: Optional[float] = None, **o
     """The runs row of preset ``scenario`` with ``overrides`` (dotted keys as ``simulate`` takes them).
 
     Every config column present in ``runs`` must equal the preset's value, except ``T`` when ``T`` is None
-    (then the longest stored run is taken); ``T="preset"`` asks for the preset's own simulated time. Ties are
-    broken by ``run_id``; None when nothing matches.
+    (then the longest stored run is taken); ``T="preset"`` asks for the preset's own simulated time. A key
+    added to the schema later (``LATER_KEYS``) is missing in rows stored before it: those ran its default.
+    Ties are broken by ``run_id``; None when nothing matches.
     """
     if runs is None or not len(runs) or "scenario" not in runs.columns:
         return None
@@ -189,7 +197,8 @@ def select_run(runs: pd.DataFrame, scenario: str, T: Optional[float] = None, **o
             break
         if col == "T" and T is None:
             continue
-        cand = cand[[_same(v, want[col]) for v in cand[col]]]
+        old = LATER_KEYS.get(col, _NO_DEFAULT)
+        cand = cand[[_same(old if old is not _NO_DEFAULT and _missing(v) else v, want[col]) for v in cand[col]]]
     if not len(cand):
         return None
     cand = cand.assign(_T=pd.to_numeric(cand["T"], errors="coerce") if "T" in cand else 0.0)
