@@ -268,3 +268,20 @@ def test_checksums_in_the_runs_row_and_rows_written_before_them(tmp_path, result
     assert not ok and why.startswith("steps file unreadable ("), why
     f.unlink()
     assert store.check(rid) == (False, "steps file missing")
+
+
+def test_a_verified_run_is_not_hashed_again_but_a_damaged_one_is_caught(tmp_path, results, monkeypatch):
+    store = st.Store(tmp_path)
+    rid = _write(store, results[0])
+    code = st.code_fingerprint()
+    assert store.check(rid, code) == (True, "")
+    hashed = []
+    real = st._tables.check_file
+    monkeypatch.setattr(st._tables, "check_file", lambda *a: hashed.append(a[0]) or real(*a))
+    assert store.check(rid, code) == (True, "") and hashed == []  # unchanged files: the earlier verification holds
+    p = store.file("steps", rid)
+    data = bytearray(p.read_bytes())
+    data[200:1200] = bytes(1000)  # same size; the write changes the modification time
+    p.write_bytes(bytes(data))
+    ok, why = store.check(rid, code)
+    assert not ok and "steps file damaged" in why and hashed

@@ -127,6 +127,8 @@ def _json_default(v):
 
 
 _GIT: dict = {}
+_VERIFIED: dict = {}
+"""{(runs file, code): the files' signature when they last verified complete} (:meth:`Store.check`)."""
 
 
 SIMULATION_MODULES = ("method/*.py", "runs/config.py", "runs/scenarios.py", "runs/simulate.py")
@@ -289,12 +291,28 @@ class Store:
                 return f"{ds} file {why}"
         return ""
 
+    def _signature(self, rid: str):
+        """(size, mtime_ns, inode) of the run's three files, or None if one is missing."""
+        try:
+            return tuple((st.st_size, st.st_mtime_ns, st.st_ino) for st in
+                         (self.file(ds, rid).stat() for ds in ("runs", "steps", "horizons")))
+        except OSError:
+            return None
+
     def check(self, rid: str, code: Optional[str] = None) -> tuple[bool, str]:
         """``(complete, why not)``: complete = a committed ``ok`` row (computed by ``code`` if given) whose
-        files verify. ``why not`` is '' for a run never committed."""
+        files verify. ``why not`` is '' for a run never committed.
+
+        A run verified complete earlier in this process is not hashed again while its three files keep their
+        size, modification time and inode (a sweep asks twice: to plan its pool, then per job).
+        """
         p = self.file("runs", rid)
         if not p.exists():
             return False, ""
+        key = (str(p.resolve()), code)
+        sig = self._signature(rid)
+        if sig is not None and _VERIFIED.get(key) == sig:
+            return True, ""
         try:
             df = pq.read_table(p).to_pandas()
             row = df.iloc[0].to_dict()
@@ -307,6 +325,8 @@ class Store:
             return False, f"previous result {row.get('status')}"
         if code is not None and row.get("code") != code:
             return False, "computed by other simulation code"
+        if sig is not None and sig == self._signature(rid):
+            _VERIFIED[key] = sig
         return True, ""
 
     def is_complete(self, rid: str, code: Optional[str] = None) -> bool:
