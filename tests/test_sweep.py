@@ -70,8 +70,13 @@ def test_group_options_change_only_their_keys(hydra_compose):
     assert _hydra.job_config(hydra_compose("optimizer=newton", "scenario=fig5")) == \
         apply_overrides(SCENARIOS["fig5"], {"optimizer.rule": "newton"})
     assert _hydra.job_config(hydra_compose("tracking=nonadaptive")).tracking.adaptive is False
+    assert _hydra.job_config(hydra_compose("constraint=central")) == \
+        apply_overrides(fig9, {"constraint.velocity": "central"})
     # every shipped option composes and validates on every scenario-independent basis
-    for g in ("plant", "cost", "optimizer", "tracking"):
+    from fpirhc.runs.config import _GROUPS
+    assert sorted(p.name for p in (REPO / "conf").iterdir() if p.is_dir() and p.name not in ("hydra", "scenario")) \
+        == sorted(_GROUPS)
+    for g in _GROUPS:
         for p in (REPO / "conf" / g).glob("*.yaml"):
             _hydra.job_config(hydra_compose(f"{g}={p.stem}"))
 
@@ -526,3 +531,10 @@ def test_kernels_warmed_once_in_the_driver_before_a_multi_job_pool_starts(tmp_pa
     _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
     _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
     assert calls == [os.getpid()]                                    # once, in this (the driver's) process
+
+
+def test_prepare_takes_every_config_group_as_a_sweep_axis():
+    from fpirhc.runs.prepare import prepare
+
+    _, jobs = prepare(["scenario=fig4", "T=0.5", "constraint=central,backward", "optimizer=transpose"])
+    assert sorted(j.config.constraint.velocity for j in jobs) == ["backward", "central"]

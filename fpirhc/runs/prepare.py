@@ -9,13 +9,14 @@ import difflib
 from dataclasses import dataclass, field
 
 from . import hydra as _hydra
+from . import config as _config
 from .config import ConfigError, SimulationConfig, apply_overrides, flatten
 from .store import run_id
 
 __all__ = ["prepare", "Job", "SweepError", "load_sweep", "available_sweeps", "PROG"]
 
 PROG = "fpirhc.sweep"
-_GROUPS = ("plant", "cost", "optimizer", "tracking")
+_GROUPS = tuple(_config._GROUPS)  # the config groups (conf/<group>/*.yaml), as the schema has them
 LAUNCHER_BACKENDS = ("fork", "loky", "threading", "dask")
 """``hydra.launcher.backend`` values of the default (pool) launcher."""
 
