@@ -533,6 +533,44 @@ def test_kernels_warmed_once_in_the_driver_before_a_multi_job_pool_starts(tmp_pa
     assert calls == [os.getpid()]                                    # once, in this (the driver's) process
 
 
+def test_fork_pool_starts_early_once_the_kernel_cache_is_written(tmp_path, monkeypatch):
+    from fpirhc.runs import jobs as _jobs
+    from fpirhc.runs import launcher as _launcher
+    from fpirhc.runs import sweep as _sweep
+    warmed, forked = [], []
+    monkeypatch.setattr(_sweep, "_warm_kernels", lambda: warmed.append(os.getpid()) or 1.0)
+    monkeypatch.setattr(_sweep, "_WARM", {})
+    monkeypatch.setattr(_launcher, "fork_early", lambda n, config=None: forked.append((n, config)))
+    cfgs = [apply_overrides(SCENARIOS["fig9"], {"T": 0.05, "horizon": h}) for h in (6, 7)]
+    specs = [_jobs.JobSpec(i, [], c, st.run_id(c), str(tmp_path / "s")) for i, c in enumerate(cfgs)]
+    monkeypatch.setattr(_sweep, "kernels_cached", lambda: False)  # a cold cache: compile once, here
+    _sweep._start_pool_early([], specs)
+    assert warmed == [os.getpid()] and forked == []
+    monkeypatch.setattr(_sweep, "kernels_cached", lambda: True)   # written: the workers load it themselves
+    _sweep._start_pool_early([], specs)
+    assert warmed == [os.getpid()] and forked == [(2, cfgs[0])]
+
+
+def test_early_fork_workers_load_scipys_blas_with_one_thread():
+    import subprocess
+    import sys
+
+    code = ("from fpirhc.runs import launcher as L\n"
+            "import fpirhc.runs.jobs as J, os\n"
+            "def probe(_):\n"
+            "    import scipy.linalg\n"
+            "    from threadpoolctl import threadpool_info\n"
+            "    return sorted({i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'})\n"
+            "J.run_in_worker = probe\n"
+            "L.fork_early(2)\n"
+            "print(list(L._fork_outcomes([0, 1], 2)))\n"
+            "L.shutdown()\n")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[[1], [1]]"
+
+
 def test_prepare_takes_every_config_group_as_a_sweep_axis():
     from fpirhc.runs.prepare import prepare
 

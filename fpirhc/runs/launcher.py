@@ -21,6 +21,7 @@ No job folder gets a ``.hydra``; each job's messages go to ``<sweep dir>/<num>/j
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 from pathlib import Path
 from typing import Optional, Sequence
@@ -28,7 +29,8 @@ from typing import Optional, Sequence
 from .jobs import JOB_LOG, JobSpec, cached_outcome, job_key, job_logging
 from .store import Store, code_fingerprint
 
-__all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "shutdown", "outcomes", "DEFAULTS"]
+__all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "fork_early", "shutdown", "outcomes",
+           "DEFAULTS"]
 
 DEFAULTS = dict(n_jobs=2, backend="fork", address=None, batch_size=1, progress=None)
 """The launcher's keys and defaults (``conf/hydra/launcher/parallel.yaml`` sets the same)."""
@@ -98,8 +100,35 @@ def _fork_pool(n_workers: int):
     if pool is None or pool[0] != n_workers:
         if pool is not None:
             pool[1].shutdown(wait=True)
-        _STATE["fork"] = pool = (n_workers, ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("fork")))
+        _STATE["fork"] = pool = (n_workers, ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("fork"),
+                                                                initializer=_one_thread_env))
     return pool[1]
+
+
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+def _one_thread_env():
+    """In a fork worker: the BLAS libraries it loads later (scipy's, for the kernels' LAPACK calls) start
+    with one thread, as loky's workers do; those the driver had loaded are limited around the fork."""
+    for k in _THREAD_VARS:
+        os.environ[k] = "1"
+
+
+def fork_early(n_jobs: int, config=None):
+    """Fork the pool's workers now and have each load the kernels (a few steps of ``config``) while the
+    driver sets up Hydra; the jobs then queue behind that warm-up. For a machine whose kernel cache is
+    written (otherwise the driver compiles first, once: :func:`fpirhc.runs.sweep.warm_kernels`)."""
+    from threadpoolctl import threadpool_limits
+
+    from .jobs import warm_worker
+
+    if _STATE["fork"] is not None or _pool_size(n_jobs) < 2:
+        return
+    with threadpool_limits(1):
+        pool = _fork_pool(_pool_size(n_jobs))
+        for _ in range(_pool_size(n_jobs)):
+            pool.submit(warm_worker, config)
 
 
 def _fork_outcomes(todo: list, n_jobs: int):

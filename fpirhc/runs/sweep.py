@@ -49,6 +49,7 @@ steps/horizons file (to kill a job mid-write).
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
@@ -97,8 +98,13 @@ def _pool_settings(args: list[str]) -> Optional[dict]:
 
 
 def _start_pool_early(args: list[str], specs: list[JobSpec]):
-    """If at least two jobs will be computed on a local pool of several workers: compile the kernels here,
-    once (:func:`warm_kernels`; fork workers inherit them), then start a loky pool's workers while Hydra sets up."""
+    """If at least two jobs will be computed on a local pool of several workers, start it while Hydra sets up.
+
+    The fork pool, once this machine's kernel cache is written (:func:`kernels_cached`): its workers are
+    forked now and each loads the kernels, in parallel with the driver (0.5 s less on the main sweep than
+    loading them here first). Otherwise the kernels are compiled or loaded here, once (:func:`warm_kernels`:
+    workers started before the cache is written would each compile them), and a loky pool's workers start.
+    """
     pool = _pool_settings(args)
     if pool is None or pool["n_jobs"] == 1 or (pool["backend"] == "dask" and _arg(args, "hydra.launcher.address")):
         return
@@ -107,6 +113,10 @@ def _start_pool_early(args: list[str], specs: list[JobSpec]):
         if s.force or not store.is_complete(s.run_id, code):
             todo.append(s)
             if len(todo) == 2:
+                if pool["backend"] == "fork" and kernels_cached():
+                    from .launcher import fork_early
+                    fork_early(pool["n_jobs"], todo[0].config)
+                    return
                 warm_kernels()
                 if pool["backend"] == "loky":
                     from .launcher import warm_up
@@ -115,6 +125,15 @@ def _start_pool_early(args: list[str], specs: list[JobSpec]):
 
 
 _WARM: dict = {}
+_CACHED_MARK = "warmed-up"
+"""A file in the kernel cache folder, written after a warm-up there succeeded (:func:`kernels_cached`)."""
+
+
+def kernels_cached() -> bool:
+    """True when this version's kernels are compiled on this machine (or are not compiled at all)."""
+    from ..method._compile import CACHE_DIR
+
+    return CACHE_DIR is None or (Path(CACHE_DIR) / _CACHED_MARK).is_file()
 
 
 def warm_kernels() -> Optional[float]:
@@ -133,6 +152,11 @@ def warm_kernels() -> Optional[float]:
         return None
     if secs > 0.05:
         print(f"[{PROG}] kernels compiled/loaded once before the workers start ({secs:.1f}s)", flush=True)
+    from ..method._compile import CACHE_DIR
+
+    if CACHE_DIR is not None:
+        with contextlib.suppress(OSError):
+            (Path(CACHE_DIR) / _CACHED_MARK).touch()
     return secs
 
 
