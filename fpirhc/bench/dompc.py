@@ -20,7 +20,6 @@ loop (its optimal forces applied to the exact plant) in wall seconds per simulat
 """
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from statistics import median
@@ -28,6 +27,7 @@ from statistics import median
 import numpy as np
 
 from ..method import _ipopt
+from .common import _time_call
 
 __all__ = ["available", "version", "DompcHorizon", "bench_dompc", "dompc_closed_loop", "timed"]
 
@@ -148,17 +148,8 @@ class DompcHorizon:
 
 
 def timed(fn, repeats, min_time=0.05, max_number=200):
-    t0 = time.perf_counter()
-    fn()
-    first = time.perf_counter() - t0
-    number = max(1, min(max_number, int(math.ceil(min_time / max(first, 1e-9)))))
-    out = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        out.append((time.perf_counter() - t0) / number)
-    return median(out)
+    """The bench's per-call timer (:func:`fpirhc.bench.common._time_call`) with the peer section's loop limits."""
+    return _time_call(fn, repeats, min_time=min_time, max_number=max_number)
 
 
 def bench_dompc(N, problems, fp, repeats, solve):
