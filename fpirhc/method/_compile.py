@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["ENABLED", "CACHE_DIR", "jit", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "cholesky",
+__all__ = ["ENABLED", "CACHE_DIR", "jit", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky",
            "cho_solve", "solve_small", "as_c"]
 
 ENABLED = os.environ.get("FPIRHC_NUMBA", "1") != "0"
@@ -158,6 +158,19 @@ def norm(v):
     for i in range(v.size):
         s += v[i] * v[i]
     return math.sqrt(s)
+
+
+@jit
+def symmetrise(M, n):
+    """``M[:n, :n] <- (M + M^T) / 2`` in place; returns the largest |diagonal entry| (the pivot scale)."""
+    scale = 0.0
+    for r in range(n):
+        for c in range(r):
+            v = 0.5 * (M[r, c] + M[c, r])
+            M[r, c] = v
+            M[c, r] = v
+        scale = max(scale, abs(M[r, r]))
+    return scale
 
 
 @jit

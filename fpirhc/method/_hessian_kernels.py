@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _horizon_kernels as hk
-from ._compile import cho_solve, cholesky, ipow, jit
+from ._compile import cho_solve, cholesky, ipow, jit, symmetrise
 from .costs import cost_derivative
 
 __all__ = ["cost_second", "hessian_workspace", "stage_into", "newton_step", "hessian_vector",
@@ -215,13 +215,7 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
             for t in range(last, W):
                 acc += B[t, a] * pv[t]
             qu[a] = acc
-        scale = 0.0
-        for a in range(D):
-            for b in range(a):
-                v = 0.5 * (Quu[a, b] + Quu[b, a])
-                Quu[a, b] = v
-                Quu[b, a] = v
-            scale = max(scale, abs(Quu[a, a]))
+        scale = symmetrise(Quu, D)
         # Inv = Quu^-1 (Cholesky; the exact model gives up on a Quu that is not positive definite)
         if tau < 0.0:
             Inv[:, :] = np.linalg.inv(Quu)
@@ -261,11 +255,7 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
             for a in range(D):
                 acc += Qux[a, r] * kf[i, a]
             pv[r] = acc
-        for r in range(W):
-            for c in range(r):
-                v = 0.5 * (Pm[r, c] + Pm[c, r])
-                Pm[r, c] = v
-                Pm[c, r] = v
+        symmetrise(Pm, W)
         if i >= 1:
             for j in range(D):
                 g1, g2 = _point_curvature(cm, qN, n, P, n + i - 1, K, j, convex)

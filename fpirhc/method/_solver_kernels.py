@@ -10,7 +10,7 @@ import numpy as np
 
 from . import _hessian_kernels as hx
 from . import _horizon_kernels as hk
-from ._compile import cho_solve, cholesky, jit, norm
+from ._compile import cho_solve, cholesky, jit, norm, symmetrise
 from .deformation import step_scale
 
 __all__ = ["solve_rules", "solve_shooting"]
@@ -268,14 +268,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour,
                 for r in range(DK):
                     H2[r, c] = (gc[r] - g0[r]) / h
             evals += DK + 1
-            scale = 0.0
-            for r in range(DK):
-                for c in range(r):
-                    v = 0.5 * (H2[r, c] + H2[c, r])
-                    H2[r, c] = v
-                    H2[c, r] = v
-                scale = max(scale, abs(H2[r, r]))
-            scale = max(scale, 2.2250738585072014e-308)
+            scale = max(symmetrise(H2, DK), 2.2250738585072014e-308)
             if not np.all(np.isfinite(H2)):  # a perturbed rollout overflowed: no Newton step to take
                 status = 1
                 break
