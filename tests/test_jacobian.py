@@ -83,3 +83,58 @@ def test_eigenvalues_of_a_non_finite_jacobian_are_nan():
     J = np.eye(3)
     J[0, 1] = np.inf
     assert np.isnan(jtj_eigenvalues(J)).all()
+
+
+def _jacobian_by_full_gradients(hp, x, mode, dx=1e-10):
+    """J as the paper defines it, one full grad Psi per perturbation group: every row of grad Psi(x + h) is
+    computed again (the kernel computes only the rows a perturbation reaches)."""
+    from fpirhc.method.jacobian import coloured_columns
+
+    colour, pattern, ncol = coloured_columns(hp.D, hp.K, hp.band, mode)
+    g0 = hp.grad(x)
+    h = (x + dx) - x
+    small = h == 0.0
+    h[small] = np.nextafter(x[small], np.inf) - x[small]
+    J = np.zeros((hp.nx, hp.nx))
+    for c in range(ncol):
+        members = colour == c
+        xp = x.copy()
+        xp[members] = x[members] + h[members]
+        gp = hp.grad(xp)
+        for m in np.flatnonzero(members):
+            rows = pattern[:, m]
+            J[rows, m] = (gp[rows] - g0[rows]) / (xp[m] - x[m])
+    return J
+
+
+def _chain3(N):
+    from fpirhc.method.plant import VanDerPolChain, VanDerPolParams
+
+    p = VanDerPolParams(m=(1.0, 2.0, 1.5), k=(10.0, 15.0, 12.0), L0=(-5.0, 3.0, 11.0), b=(1.2, 1.3, 1.1),
+                        a=(0.4, 0.5, 0.45), sigma=1.2, k12=16.0, L12=8.0)
+    z0 = np.array([[-5.1, 3.2, 10.8], [0.3, -0.2, 0.1]])
+    return HorizonProblem(VanDerPolChain(p), z0, z0[0] + 0.05 * np.ones((N, 3)), 1e-2, COSTS9)
+
+
+@pytest.mark.parametrize("plant", ["coupled", "chain3", "third_order"])
+@pytest.mark.parametrize("N", [6, 9, 30])
+@pytest.mark.parametrize("velocity", ["forward", "backward", "central"])
+def test_jacobian_is_the_full_gradients_number_for_number(plant, N, velocity):
+    """The kernel re-evaluates only the constraints and rows a perturbation reaches; the other rows are
+    grad Psi(x)'s. So J equals the paper's definition, one full gradient per group, bit for bit: for every
+    plant, both modes, every constraint reading, and at a point far from the constraints (lambda large)."""
+    from fpirhc.method.horizon import ConstraintSettings
+
+    if plant == "third_order" and velocity != "forward":
+        pytest.skip("backward and central velocities are for second-order models")
+    base = {"coupled": lambda: fig9_problem(N), "chain3": lambda: _chain3(N),
+            "third_order": lambda: HorizonProblem(ThirdOrderOscillator(), np.array([[0.1], [0.2], [0.3]]),
+                                                  np.linspace(0.0, 1.0, N)[:, None], 1e-3, COSTS9)}[plant]()
+    hp = HorizonProblem(base.plant, base.z0, base.nominal, base.dt, base.costs,
+                        ConstraintSettings(velocity=velocity, scale="force" if N == 9 else "acceleration"))
+    rng = np.random.default_rng(N)
+    nq = hp.D * hp.K
+    for x in (hp.initial_guess(), hp.initial_guess() + rng.normal(size=hp.nx) * np.repeat([1e-2, 5.0, 1e3], nq)):
+        for mode in ("full", "coloured"):
+            J, _ = hp.jacobian(x, 1e-10, mode=mode)
+            np.testing.assert_array_equal(J, _jacobian_by_full_gradients(hp, x, mode))

@@ -26,10 +26,11 @@ __all__ = ["workspace", "state_into", "grad_into", "grad_batch", "cost_of", "cos
 
 @jit
 def workspace(N, D, n):
-    """(P, gP, z, F, r, dz, dF, DZ, DF, Lz, g, c, dlt): points, their gradient, one evaluation's scratch,
-    the partials along a rollout, the adjoint sums, a gradient row and two D-vectors."""
+    """(P, R, z, F, r, dz, dF, DZ, DF, Lz, g, c, dlt): the points, the response at each constraint, one
+    evaluation's scratch, the partials at each constraint (of the last rollout or gradient: both evaluate the
+    plant there), the adjoint sums, a gradient row and two D-vectors."""
     K = N - n
-    return (np.empty((N, D)), np.empty((N, D)), np.empty((n, D)), np.empty(D), np.empty(D), np.empty((D, n, D)),
+    return (np.empty((N, D)), np.empty((K, D)), np.empty((n, D)), np.empty(D), np.empty(D), np.empty((D, n, D)),
             np.empty((D, D)), np.empty((K, D, n, D)), np.empty((K, D, D)), np.zeros((K, n, D)),
             np.empty(3 * D * K), np.empty(D), np.empty(D))
 
@@ -82,54 +83,70 @@ def _load_points(H, x, P):
 
 
 @jit
-def grad_into(H, ws, x, g):
-    """grad Psi at x into g: the q block, the F block ``P'(F) - lambda^T dr/dF`` and the lambda block c."""
+def _grad_parts(H, ws, x, g, replant, rows, points):
+    """grad Psi at x into g, in two passes: the plant at each constraint (kept in ws: R, DZ, DF), then each
+    row from the constraints it reads. The masks (None: all) say which constraints' plant is evaluated again
+    (``replant``; the others keep ws's partials), which constraints' rows (``rows``: the lambda block c(i) and
+    the F block ``P'(F(i)) - lambda(i)^T dr/dF``) and which free points' q rows (``points``) are assembled;
+    what :func:`jacobian_into` needs to compute only what a perturbation reaches, with the same numbers."""
     f, p, fixed, qN, S, cm, E = H
-    P, gP, z, Fi, r, dz, dF = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6]
+    P, R, z, Fi, GZ, GF = ws[0], ws[1], ws[2], ws[3], ws[7], ws[8]
     n, D = fixed.shape
     N = qN.shape[0]
     K = N - n
     DK = D * K
     back = _has_previous(E, n)
     _load_points(H, x, P)
-    gP[:, :] = 0.0
     for i in range(K):
-        state_into(H, P, i, z)
-        for j in range(D):
-            Fi[j] = x[DK + j * K + i]
-        f(z, Fi, p, r, dz, dF)
-        for j in range(D):
-            dn = 0.0
-            for s in range(n + 1):
-                dn += S[n, s] * P[i + s, j]
-            g[2 * DK + j * K + i] = E[0, j] * (dn - r[j])
-            acc = cost_derivative(Fi[j], cm[2])
-            for l in range(D):
-                acc -= x[2 * DK + l * K + i] * E[0, l] * dF[l, j]
-            g[DK + j * K + i] = acc
-        # d/dP_k(i+s) of sum_j lam_j c_j(i) = wlam_k S[n, s] - sum_{j, m} wlam_j dr_j/dz_mk S[m, s], wlam = w lam
-        for k in range(D):
-            lam_k = x[2 * DK + k * K + i] * E[0, k]
-            for s in range(n + 1):
-                w = lam_k * S[n, s]
-                for m in range(s, n):
-                    Lm = 0.0
-                    for j in range(D):
-                        Lm += x[2 * DK + j * K + i] * E[0, j] * dz[j, m, k]
-                    w -= Lm * S[m, s]
-                gP[i + s, k] += w
-            if back and i > 0:  # the point before the window, through b_m
-                w = 0.0
-                for m in range(n):
-                    Lm = 0.0
-                    for j in range(D):
-                        Lm += x[2 * DK + j * K + i] * E[0, j] * dz[j, m, k]
-                    w -= Lm * E[2, m]
-                gP[i - 1, k] += w
-    for j in range(D):
-        for i in range(K):
-            e = qN[n + i, j] - P[n + i, j]
-            g[j * K + i] = gP[n + i, j] - cost_derivative(e, cm[0] if i < K - 1 else cm[1])
+        if replant is None or replant[i]:
+            state_into(H, P, i, z)
+            for j in range(D):
+                Fi[j] = x[DK + j * K + i]
+            f(z, Fi, p, R[i], GZ[i], GF[i])
+    for i in range(K):
+        if rows is None or rows[i]:
+            for j in range(D):
+                dn = 0.0
+                for s in range(n + 1):
+                    dn += S[n, s] * P[i + s, j]
+                g[2 * DK + j * K + i] = E[0, j] * (dn - R[i, j])
+                acc = cost_derivative(x[DK + j * K + i], cm[2])
+                for l in range(D):
+                    acc -= x[2 * DK + l * K + i] * E[0, l] * GF[i, l, j]
+                g[DK + j * K + i] = acc
+    for pt in range(n, N):
+        if points is None or points[pt]:
+            for k in range(D):
+                acc = 0.0
+                # constraint i reads P(i+s), s = pt - i: w = wlam_k S[n, s] - sum_{j, m} wlam_j dr_j/dz_mk S[m, s]
+                for i in range(max(0, pt - n), min(K - 1, pt) + 1):
+                    s = pt - i
+                    lam_k = x[2 * DK + k * K + i] * E[0, k]
+                    w = lam_k * S[n, s]
+                    for m in range(s, n):
+                        Lm = 0.0
+                        for j in range(D):
+                            Lm += x[2 * DK + j * K + i] * E[0, j] * GZ[i, j, m, k]
+                        w -= Lm * S[m, s]
+                    acc += w
+                i = pt + 1
+                if back and i < K:  # constraint pt + 1 reads pt as the point before its window, through b_m
+                    w = 0.0
+                    for m in range(n):
+                        Lm = 0.0
+                        for j in range(D):
+                            Lm += x[2 * DK + j * K + i] * E[0, j] * GZ[i, j, m, k]
+                        w -= Lm * E[2, m]
+                    acc += w
+                e = qN[pt, k] - P[pt, k]
+                g[k * K + pt - n] = acc - cost_derivative(e, cm[0] if pt - n < K - 1 else cm[1])
+
+
+@jit
+def grad_into(H, ws, x, g):
+    """grad Psi at x into g: the q block, the F block ``P'(F) - lambda^T dr/dF`` and the lambda block c
+    (:func:`_grad_parts`, every constraint and row)."""
+    _grad_parts(H, ws, x, g, None, None, None)
 
 
 @jit
@@ -347,17 +364,69 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
 
     Full (ncol = nx, colour the identity) or coloured (variables of one colour perturbed together, entries
     outside ``pattern`` zero). The step of each variable is :func:`fd_step`.
+
+    Column group c is ``(grad Psi(x + h) - g0) / h`` with grad Psi(x + h) as :func:`grad_into` computes it,
+    but only what the perturbation reaches is computed again: the plant at the constraints whose state or
+    force moved (a point P(pt) is in the state of constraints pt-n+1..pt, and of pt+1 through its previous
+    point; F(i) in constraint i's; lambda in none), the rows of the constraints any of whose inputs moved, and
+    the q rows of the points those constraints read. Every other row is grad Psi(x)'s, as it would be computed
+    again, so J is the same, number for number, as ncol full gradient evaluations.
     """
+    P, R, GZ, GF = ws[0], ws[1], ws[7], ws[8]
+    N, D = P.shape
+    K = R.shape[0]
+    n = N - K
+    DK = D * K
     nx = x.size
+    back = _has_previous(H[6], n)
     xp = np.empty(nx)
     gp = np.empty(nx)
+    R0, GZ0, GF0 = np.empty_like(R), np.empty_like(GZ), np.empty_like(GF)
+    gx = np.empty(nx)
+    grad_into(H, ws, x, gx)  # the rows no perturbation reaches (g0 is normally the same numbers; not assumed)
+    R0[:] = R
+    GZ0[:] = GZ
+    GF0[:] = GF
+    replant = np.zeros(K, np.bool_)
+    changed = np.zeros(K, np.bool_)
+    touched = np.zeros(N, np.bool_)
     J[:, :] = 0.0
     for c in range(ncol):
         xp[:] = x
+        replant[:] = False
+        changed[:] = False
         for mm in range(nx):
             if colour[mm] == c:
                 xp[mm] = x[mm] + fd_step(x[mm], dx)
-        grad_into(H, ws, xp, gp)
+                b, i = mm // DK, mm % K
+                if b == 2:
+                    changed[i] = True
+                elif b == 1:
+                    replant[i] = True
+                    changed[i] = True
+                else:
+                    pt = n + i
+                    for ii in range(max(0, pt - n), min(K - 1, pt) + 1):
+                        changed[ii] = True
+                        if ii + n > pt:  # pt is in the state, not only the newest point
+                            replant[ii] = True
+                    if back and pt + 1 < K:
+                        changed[pt + 1] = True
+                        replant[pt + 1] = True
+        gp[:] = gx
+        touched[:] = False
+        for i in range(K):
+            if changed[i]:
+                for s in range(n + 1):
+                    touched[i + s] = True
+                if back and i > 0:
+                    touched[i - 1] = True
+        _grad_parts(H, ws, xp, gp, replant, changed, touched)
+        for i in range(K):
+            if replant[i]:
+                R[i] = R0[i]
+                GZ[i] = GZ0[i]
+                GF[i] = GF0[i]
         for mm in range(nx):
             if colour[mm] == c:
                 h = xp[mm] - x[mm]
