@@ -20,7 +20,7 @@ import numpy as np
 from ._compile import jit, solve_small
 from .costs import cost_derivative, cost_value
 
-__all__ = ["workspace", "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into",
+__all__ = ["workspace", "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
            "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "fd_step", "jacobian_into"]
 
 
@@ -229,6 +229,16 @@ def rollout_into(H, ws, F, start):
             for s in range(n):
                 acc -= S[n, s] * P[i + s, j]
             P[i + n, j] = acc / S[n, n]
+
+
+@jit
+def rollout_points(H, F, out):
+    """The N points of :func:`rollout_into` from the fixed points, into out (N, D), in a workspace of its own
+    (called from Python, a workspace argument costs more to pass than the rollout of a short horizon)."""
+    fixed, qN = H[2], H[3]
+    ws = workspace(qN.shape[0], fixed.shape[1], fixed.shape[0])
+    rollout_into(H, ws, F, 0)
+    out[:, :] = ws[0]
 
 
 @jit

@@ -127,6 +127,8 @@ class ClosedLoop:
         tracker = AdaptiveTracker(self.model, dt, self.tracking)
         target, direct = self.tracking.target, self.tracking.mode == "direct"
         held = np.arange(step) // r  # the horizon step each plant step of a horizon falls in
+        on_grid = np.flatnonzero(held * r == np.arange(step))  # plant steps that are points of the horizon's grid
+        grid_points = held[on_grid]
         status, message, k = Status.OK, "", 0
         nan_DK = np.full((D, K), np.nan)
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
@@ -156,7 +158,7 @@ class ClosedLoop:
                     sol = self.optimizer.solve(hp, x0)
                     _, F_opt, lam = hp.split(sol.x)
                     q_opt = hp.points(sol.x)
-                    q_est = fine.estimate(np.repeat(F_opt, r, axis=1))  # zero-order hold at dt
+                    q_est = fine.estimate(F_opt if r == 1 else np.repeat(F_opt, r, axis=1))  # zero-order hold at dt
                     track = {"optimized": q_opt, "estimated": q_est}.get(target)
                     if target == "predicted":  # q(i+n) from the model's step at the qOpt points i..i+n-1
                         track = q_opt.copy()
@@ -176,8 +178,7 @@ class ClosedLoop:
                 # what the horizon fixes for its steps, recorded in bulk (rows past a divergence are cut below)
                 rows = slice(k0, k0 + step)
                 rec["r_est"][rows], rec["q_track"][rows], rec["q_est"][rows] = diffs[:, n], track[:step], q_est[:step]
-                on_grid = held * r == np.arange(step)  # plant steps that are points of the horizon's grid
-                rec["q_opt"][rows][on_grid] = q_opt[held[on_grid]]
+                rec["q_opt"][k0 + on_grid] = q_opt[grid_points]
                 rec["F_opt"][rows], rec["lam"][rows] = F_opt.T[held], lam.T[held]
                 if direct:  # classical RHC: the optimal forces, held for r plant steps, go to the plant
                     done, diverged = open_loop(self.exact.function, self.exact.p, z, as_c(F_opt.T[held]), dt,

@@ -78,6 +78,7 @@ _cost_of = Kernel(hk.cost_of)
 _cost_batch = Kernel(hk.cost_batch)
 _jacobian_into = Kernel(hk.jacobian_into)
 _rollout_into = Kernel(hk.rollout_into)
+_rollout_points = Kernel(hk.rollout_points)
 _multipliers_at = Kernel(hk.multipliers_at)
 _feasible_into = Kernel(hk.feasible_into)
 _reduced_cost = Kernel(hk.reduced_cost)
@@ -185,7 +186,7 @@ class HorizonProblem:
         self.fixed = as_c(_fixed_matrix(n, self.dt) @ self.z0)
         self.weights = constraint_weights(plant, constraint.scale, self.dt)
         """w_j: constraint j's residual is w_j times the printed one (``constraint.scale``)."""
-        self.reads_previous = bool(np.any(b))
+        self.reads_previous = bool(b.any())
         """True when the state reads the point before the window (backward or central velocity)."""
         self.band = n + int(self.reads_previous)
         """How many time indices J couples on either side (for the Jacobian's colouring)."""
@@ -340,5 +341,6 @@ class HorizonProblem:
 
         Returns the N points (N, D); they satisfy ``residuals == 0`` with these forces.
         """
-        _rollout_into(self.H, self.ws, as_c(np.asarray(F, float).ravel()), 0)
-        return self.ws[0].copy()
+        out = np.empty((self.N, self.D))
+        _rollout_points(self.H, as_c(np.asarray(F, float).ravel()), out)
+        return out
