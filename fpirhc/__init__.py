@@ -13,11 +13,25 @@ has three layers, and data flows one way through them (config -> simulate -> res
 """
 __version__ = "0.1.0"
 
-from .method.closed_loop import ClosedLoop  # noqa: E402
-from .method.result import Result, Status  # noqa: E402
-from .runs.config import ConfigError, SimulationConfig  # noqa: E402
-from .runs.scenarios import SCENARIOS, scenario_config  # noqa: E402
-from .runs.simulate import simulate, simulate_config  # noqa: E402
+_EXPORTS = {"ClosedLoop": "method.closed_loop", "Result": "method.result", "Status": "method.result",
+            "ConfigError": "runs.config", "SimulationConfig": "runs.config", "SCENARIOS": "runs.scenarios",
+            "scenario_config": "runs.scenarios", "simulate": "runs.simulate", "simulate_config": "runs.simulate"}
+"""The public names and the module each lives in, imported on first use (PEP 562): ``import fpirhc`` and a
+sweep's driver, which composes configs and reads the store, do not load numba or the compiled kernels."""
 
 __all__ = ["__version__", "simulate", "simulate_config", "ClosedLoop", "SimulationConfig", "ConfigError",
            "Result", "Status", "SCENARIOS", "scenario_config"]
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -26,32 +26,7 @@ import numpy as np
 __all__ = ["ENABLED", "CACHE_DIR", "jit", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky",
            "cho_solve", "solve_small", "as_c"]
 
-ENABLED = os.environ.get("FPIRHC_NUMBA", "1") != "0"
-"""True: the kernels are compiled by numba; False (``FPIRHC_NUMBA=0``): they run as plain Python."""
-
-
-def _cache_dir() -> str:
-    """Where numba keeps the compiled kernels: a folder named after a hash of this package's sources.
-
-    numba checks a cached function against its own file only, not against the helpers it inlines from other
-    files (ipow, the costs, the deformation, the Euler step): after an edit to one of those, a kernel of
-    another file would load stale machine code. A folder per source fingerprint makes any edit recompile.
-    ``NUMBA_CACHE_DIR``, if set, is the parent folder.
-    """
-    import hashlib
-    from pathlib import Path
-
-    here = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for f in sorted(here.glob("*.py")):
-        h.update(f.name.encode() + b"\0" + f.read_bytes())
-    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "fpirhc")
-    return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
-
-
-CACHE_DIR = _cache_dir() if ENABLED else None
-"""The folder of the compiled kernels of this version of the sources (None when not compiling)."""
+from ._cache import CACHE_DIR, ENABLED
 
 if ENABLED:
     if "numba" not in sys.modules:  # numba reads its cache folder once, when it is first imported

@@ -19,6 +19,7 @@ from .horizon import ConstraintSettings, HorizonProblem, difference_stencils
 from .optimizer import HorizonOptimizer, OptimizerSettings
 from .plant import free_motion, open_loop
 from .result import Result, Status
+from .settings import CHAINS
 from .tracking import AdaptiveTracker, TrackingSettings
 
 __all__ = ["ClosedLoop", "free_run"]
@@ -199,10 +200,6 @@ class ClosedLoop:
                             {"qN": qN[:n_rec], **{key: arr[:n_rec] for key, arr in rec.items()}})
         return Result(steps, pd.DataFrame(hrows, columns=_HORIZON_COLUMNS), status, message,
                       time.perf_counter() - t_wall, D, dt, config)
-
-
-CHAINS = ("plant", "estimated", "optimized")
-"""Where a horizon's first n points come from (``chain``)."""
 
 
 def _shifted(F, s):

@@ -27,7 +27,6 @@ shape ``(nx,)`` or a batch ``(..., nx)``; ``rollout``, ``multipliers`` and ``fea
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import lru_cache
 from math import comb
 
@@ -38,35 +37,10 @@ from ._compile import Kernel, as_c
 from .costs import HorizonCosts
 from .jacobian import coloured_columns
 from .plant import Plant
+from .settings import CONSTRAINT_SCALES, CONSTRAINT_VELOCITIES, ConstraintSettings
 
 __all__ = ["HorizonProblem", "ConstraintSettings", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES",
            "difference_stencils", "constraint_stencils", "MIN_HORIZON_MARGIN"]
-
-CONSTRAINT_SCALES = ("acceleration", "position", "force")
-CONSTRAINT_VELOCITIES = ("forward", "backward", "central")
-
-
-@dataclass(frozen=True)
-class ConstraintSettings:
-    """How the constraints discretise the model (paper Sec. 3: "The constraints within the horizon were
-    formulated by the approximation as (qH(i+2) - 2 qH(i+1) + qH(i)) / dt^2 - q''H(i) = 0")."""
-
-    scale: str = "acceleration"
-    """The residual's units: 'acceleration' (the printed form, today), 'position' (times dt^n: the second
-    difference itself) or 'force' (times the model's mass of each DoF). The optimum's q and F do not depend
-    on it (its multipliers are divided by the weight); the fixed-point iteration's path does."""
-    velocity: str = "forward"
-    """The difference that gives q''H(i) its velocity at point i: 'forward' (q(i+1) - q(i)) / dt (explicit Euler,
-    today), 'backward' (q(i) - q(i-1)) / dt or 'central' (q(i+1) - q(i-1)) / (2 dt). The paper blames "the
-    finite element approximation of the 2nd time-derivatives in the constraints" for Fig. 4's delay. Orders
-    other than 2 take 'forward' only."""
-
-    def __post_init__(self):
-        if self.scale not in CONSTRAINT_SCALES:
-            raise ValueError(f"constraint.scale={self.scale!r} unknown; allowed: {', '.join(CONSTRAINT_SCALES)}")
-        if self.velocity not in CONSTRAINT_VELOCITIES:
-            raise ValueError(f"constraint.velocity={self.velocity!r} unknown; allowed: "
-                             f"{', '.join(CONSTRAINT_VELOCITIES)}")
 
 MIN_HORIZON_MARGIN = 2
 """N must be at least order + 2, i.e. N >= 4 for a second-order plant (K >= 2 active points)."""

@@ -18,11 +18,11 @@ from math import comb
 import numpy as np
 
 from ._compile import as_c, jit
+from .settings import INTEGRAL_FROM
 
 __all__ = ["pd_gains", "pid_gains", "desired_response", "desired_into", "INTEGRAL_FROM"]
 
-INTEGRAL_FROM = ("switch", "start")
-"""When the PID integral starts: at the PD->PID switch or at the start of control."""
+
 
 
 @lru_cache(maxsize=32)

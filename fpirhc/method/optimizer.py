@@ -39,25 +39,13 @@ from . import _solver_kernels as sk
 from ._compile import Kernel, as_c
 from .deformation import Deformation
 from .horizon import HorizonProblem
-from .jacobian import JACOBIAN_MODES, coloured_columns, jtj_eigenvalues
+from .jacobian import coloured_columns, jtj_eigenvalues
+from .settings import CONVERGING_RULES, ITERATIVE_RULES, STEP_RULES, OptimizerSettings
 
 __all__ = ["STEP_RULES", "ITERATIVE_RULES", "CONVERGING_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
 
 _solve_rules = Kernel(sk.solve_rules)
 _solve_shooting = Kernel(sk.solve_shooting)
-
-ITERATIVE_RULES = ("transpose", "newton", "lm", "gradient", "newton_bounded")
-"""The rules that iterate with the finite-difference Jacobian (fpirhc's own solvers)."""
-CONVERGING_RULES = ("shooting", "ipopt")
-"""The rules that iterate to a tolerance: fpirhc's shooting Newton and the IPOPT reference."""
-STEP_RULES = ITERATIVE_RULES + CONVERGING_RULES
-"""Every allowed ``rule``."""
-
-BLOCKS = ("all", "qFl", "dof", "element")
-"""Scopes of the bounded (Dineva) step (``OptimizerSettings.block``)."""
-
-WARM_STARTS = ("none", "shift")
-"""Where a horizon's iteration starts (``OptimizerSettings.warm_start``)."""
 
 ARMIJO_C1 = 1e-4
 """Sufficient-decrease constant of the shooting rule's backtracking line search."""
@@ -74,8 +62,6 @@ EIGENVALUE_FLOOR = 1e-8
 """``hessian='exact'``: a stage's curvature block whose smallest Cholesky pivot^2 is below this times its largest
 diagonal entry (or that is indefinite) has its eigenvalues mu replaced by max(|mu|, EIGENVALUE_FLOOR max |mu|)."""
 SHOOTING_CONSTANTS = (EIGENVALUE_FLOOR, HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
-HESSIANS = ("exact", "fd")
-"""``optimizer.hessian`` of the shooting rule."""
 """The shooting rule's constants in the order the compiled kernel takes them."""
 
 
@@ -90,78 +76,6 @@ class HorizonStatus(str, enum.Enum):
     """The reference solver (ipopt) did not report success; its last iterate is returned."""
     NOT_CONVERGED = "not_converged"
     """The shooting rule stopped above ``tol`` (iteration limit or failed line search); last iterate returned."""
-
-
-@dataclass(frozen=True)
-class OptimizerSettings:
-    """Settings of the horizon optimisation."""
-
-    rule: str = "transpose"
-    """Step rule: 'transpose' (the paper as read: h = J^T grad Psi), 'newton' (Fig. 1 with J as the model),
-    'lm', 'gradient' (h = grad Psi, no J), 'newton_bounded' (h = lstsq(J, grad Psi) with the bounded step),
-    'shooting' or 'ipopt'. The paper: the deformation "that was used for the optimization of the horizon"."""
-    iterations: int = 21
-    """Internal steps per horizon (paper: 1, 100 or 21); for 'shooting' the most Newton steps."""
-    jacobian_every: int = 10
-    """Re-estimate J every this many steps (paper: 10)."""
-    dx: float = 1e-10
-    """Forward-difference step of the Jacobian (paper: 1e-10)."""
-    A: float = 1e-3
-    """Deformation gain (paper: 1e-3, 'very cautious')."""
-    D: float = 0.3
-    """Deformation offset D_ad (paper: 0.3)."""
-    sign: float = -1.0
-    """Deformation sign: -1 convergent (fpirhc), +1 as printed in the paper."""
-    jacobian: str = "auto"
-    """'full' (column by column, as the paper), 'coloured' (banded groups) or 'auto' (fewer evaluations)."""
-    lm_mu: float = 1e-3
-    """Initial LM damping relative to the largest diagonal entry of J^T J."""
-    record_eigenvalues: bool = True
-    """Compute the eigenvalues of J^T J of the last Jacobian of every horizon."""
-    tol: float = 1e-8
-    """'shooting': stop when |grad Psi| <= tol (the FPI rules always make ``iterations`` steps). The round-off
-    floor of |grad Psi| on the paper's grid is about 1e-10; IPOPT at its tol = 1e-8 stops at 1e-11 .. 3e-8."""
-    hessian_step: float = 1e-6
-    """'shooting' with hessian='fd': relative forward-difference step of the reduced Hessian, h = hessian_step max(1, |F|)."""
-    hessian: str = "exact"
-    """'shooting': the Newton step's Hessian, 'exact' (second-order, Riccati recursion, O(N)) or 'fd' (forward
-    differences of the reduced gradient, dense, shifted until Cholesky succeeds)."""
-    block: str = "all"
-    """Scope of the bounded step of 'transpose', 'gradient' and 'newton_bounded' (each scope moves by less than
-    F(inf) - x* = 0.29 per step): 'all' (one step on the whole vector), 'qFl' (the q, F and lambda blocks each
-    their own), 'dof' (per block and degree of freedom), 'element' (per variable). The paper's formula
-    "rDef_{n+1} = (F(x + Ac ||h_n||) - x) h_n / ||h_n|| + rDef_n" does not say which vector h_n is."""
-    warm_start: str = "none"
-    """Where each horizon's iteration starts: 'none' (the paper: "the Lagrange multipliers and the control forces
-    started from the 0 values, and the optimized trajectories were initiated with the nominal ones") or 'shift'
-    (F and lambda of the previous horizon shifted by the horizon steps elapsed, the last one repeated; q still
-    the nominal). 'ipopt' always starts from its own multiplier estimate."""
-
-    def __post_init__(self):
-        if self.rule not in STEP_RULES:
-            raise ValueError(f"optimizer.rule={self.rule!r} unknown; allowed: {', '.join(STEP_RULES)}")
-        if self.iterations < 0:
-            raise ValueError(f"optimizer.iterations={self.iterations!r} must be >= 0")
-        if self.jacobian_every < 1:
-            raise ValueError(f"optimizer.jacobian_every={self.jacobian_every!r} must be >= 1")
-        if not self.dx > 0:
-            raise ValueError(f"optimizer.dx={self.dx!r} must be > 0")
-        if self.jacobian not in JACOBIAN_MODES:
-            raise ValueError(f"optimizer.jacobian={self.jacobian!r} unknown; allowed: {', '.join(JACOBIAN_MODES)}")
-        if self.sign not in (-1.0, 1.0):
-            raise ValueError(f"optimizer.sign={self.sign!r}; allowed: -1, 1")
-        if not self.A > 0:
-            raise ValueError(f"optimizer.A={self.A!r} must be > 0")
-        if not self.tol >= 0:
-            raise ValueError(f"optimizer.tol={self.tol!r} must be >= 0")
-        if self.block not in BLOCKS:
-            raise ValueError(f"optimizer.block={self.block!r} unknown; allowed: {', '.join(BLOCKS)}")
-        if self.warm_start not in WARM_STARTS:
-            raise ValueError(f"optimizer.warm_start={self.warm_start!r} unknown; allowed: {', '.join(WARM_STARTS)}")
-        if not self.hessian_step > 0:
-            raise ValueError(f"optimizer.hessian_step={self.hessian_step!r} must be > 0")
-        if self.hessian not in HESSIANS:
-            raise ValueError(f"optimizer.hessian={self.hessian!r} unknown; allowed: {', '.join(HESSIANS)}")
 
 
 @dataclass

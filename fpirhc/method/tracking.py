@@ -7,75 +7,15 @@ approximate model is solved for the force that would give ``r_def``. Non-adaptiv
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ._compile import Kernel, as_c, jit, norm
 from .deformation import Deformation, step_scale
 from .kinematics import INTEGRAL_FROM, desired_into, pd_gains, pid_gains
 from .plant import Plant, euler_into, force_into, force_workspace, out_of_bound
+from .settings import INTEGRAL_REFS, TRACK_MODES, TRACK_TARGETS, TrackingSettings
 
 __all__ = ["TRACK_MODES", "TRACK_TARGETS", "INTEGRAL_REFS", "TrackingSettings", "AdaptiveTracker", "control_into", "track_steps"]
-
-TRACK_MODES = ("track", "direct")
-"""How the plant gets its force: 'track' (the paper: the tracking controller follows the horizon's trajectory)
-or 'direct' (classical receding horizon control: the horizon's optimal forces F_opt are applied as they are)."""
-
-TRACK_TARGETS = ("estimated", "optimized", "predicted", "nominal")
-"""What the controller tracks in each horizon: qRealEst (paper Figs. 5, 9), qOpt (Fig. 4), the one-step model
-prediction from consecutive qOpt points, or qN."""
-
-INTEGRAL_REFS = ("track", "nominal")
-"""What the PID integral integrates the plant's position against: the tracked trajectory, or the nominal."""
-
-
-@dataclass(frozen=True)
-class TrackingSettings:
-    """Settings of the tracking controller."""
-
-    target: str = "estimated"
-    """Tracked trajectory: 'estimated' (qRealEst: the model under the optimised forces from the horizon's start),
-    'optimized' (qOpt), 'predicted' (each point the model's one-step prediction from the qOpt points before it
-    under F_opt) or 'nominal'."""
-    adaptive: bool = True
-    """Deform the desired response (True) or apply it as is (False)."""
-    A: float = 1.0
-    """Deformation gain (paper: 1.0 for tracking)."""
-    D: float = 0.3
-    """Deformation offset D_ad (paper: 0.3)."""
-    sign: float = -1.0
-    """Deformation sign: -1 convergent (fpirhc), +1 as printed in the paper."""
-    Lambda: float = 6.0
-    """Lambda of the kinematic block [1/s] (paper: 6)."""
-    t_switch: float = 1.0
-    """Time of the PD -> PID switch [s]; 0 = PID from the start. The paper says only 'later'."""
-    integral_from: str = "switch"
-    """PID integral starts at the 'switch' or at the 'start' of control."""
-    integral_ref: str = "track"
-    """The PID integral's reference: 'track' (the tracked trajectory, so all of the kinematic block acts on one
-    error) or 'nominal', eq. (1a) as printed: "eInt(t) def= int_t0^t [qN(xi) - q(xi)] dxi"."""
-    mode: str = "track"
-    """'track': the tracking controller follows the horizon's trajectory (the paper's adaptive scheme); 'direct':
-    the horizon's optimal forces are applied to the plant with no tracking controller (classical RHC, the scheme
-    the paper's adaptive tracking replaces; on a coarse horizon grid each force is held for horizon_dt)."""
-
-    def __post_init__(self):
-        if self.target not in TRACK_TARGETS:
-            raise ValueError(f"tracking.target={self.target!r} unknown; allowed: {', '.join(TRACK_TARGETS)}")
-        if self.mode not in TRACK_MODES:
-            raise ValueError(f"tracking.mode={self.mode!r} unknown; allowed: {', '.join(TRACK_MODES)}")
-        if self.integral_ref not in INTEGRAL_REFS:
-            raise ValueError(f"tracking.integral_ref={self.integral_ref!r} unknown; allowed: {', '.join(INTEGRAL_REFS)}")
-        if self.integral_from not in INTEGRAL_FROM:
-            raise ValueError(f"tracking.integral_from={self.integral_from!r} unknown; allowed: {', '.join(INTEGRAL_FROM)}")
-        if not self.Lambda > 0:
-            raise ValueError(f"tracking.Lambda={self.Lambda!r} must be > 0")
-        if self.t_switch < 0:
-            raise ValueError(f"tracking.t_switch={self.t_switch!r} must be >= 0")
-        if self.sign not in (-1.0, 1.0):
-            raise ValueError(f"tracking.sign={self.sign!r}; allowed: -1, 1")
-
 
 @jit
 def control_into(mf, mp, tc, pd, pid, t, track, ref, z, state, F, rdes, rdef, ws):

@@ -17,10 +17,7 @@ import math
 from dataclasses import dataclass, field
 from typing import List
 
-from ..method.horizon import ConstraintSettings
-from ..method.optimizer import OptimizerSettings
-from ..method.closed_loop import CHAINS
-from ..method.tracking import TrackingSettings
+from ..method.settings import CHAINS, ConstraintSettings, OptimizerSettings, TrackingSettings
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig", "ConstraintConfig",
            "SimulationConfig", "PLANTS", "CONTROLLERS", "LATER_KEYS", "validate", "apply_overrides", "to_dict",

@@ -63,7 +63,6 @@ from .jobs import OUTCOME_FILE, JobSpec, job_key, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, prepare
 from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
 
-from ..method.warmup import warm_up as _warm_kernels
 
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
 
@@ -125,13 +124,21 @@ def _start_pool_early(args: list[str], specs: list[JobSpec]):
 
 
 _WARM: dict = {}
+
+
+def _warm_kernels() -> float:
+    """:func:`fpirhc.method.warmup.warm_up`, imported when called (the driver loads numba only to warm up)."""
+    from ..method.warmup import warm_up
+
+    return warm_up()
+
 _CACHED_MARK = "warmed-up"
 """A file in the kernel cache folder, written after a warm-up there succeeded (:func:`kernels_cached`)."""
 
 
 def kernels_cached() -> bool:
     """True when this version's kernels are compiled on this machine (or are not compiled at all)."""
-    from ..method._compile import CACHE_DIR
+    from ..method._cache import CACHE_DIR
 
     return CACHE_DIR is None or (Path(CACHE_DIR) / _CACHED_MARK).is_file()
 
@@ -152,7 +159,7 @@ def warm_kernels() -> Optional[float]:
         return None
     if secs > 0.05:
         print(f"[{PROG}] kernels compiled/loaded once before the workers start ({secs:.1f}s)", flush=True)
-    from ..method._compile import CACHE_DIR
+    from ..method._cache import CACHE_DIR
 
     if CACHE_DIR is not None:
         with contextlib.suppress(OSError):
