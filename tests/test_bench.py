@@ -157,7 +157,8 @@ def test_quick_run_ipopt_part(quick):
 def test_quick_run_issue11_keys(quick):
     """The issue-11 section: do-mpc per N, the shooting closed loop, the growth exponent, the targets."""
     data, stdout = quick
-    for key in ("dompc_ratio", "shooting_growth_exponent", "real_time_factor_shooting", "peer"):
+    for key in ("dompc_ratio", "shooting_growth_exponent", "real_time_factor_shooting", "real_time_factor_exact_jacobian",
+                "peer"):
         assert key in data, key
     assert set(data["dompc_ratio"]) == {"6", "10"}
     sec = data["peer"]
@@ -167,6 +168,8 @@ def test_quick_run_issue11_keys(quick):
     cl = sec["closed_loop"]
     assert cl["shooting"]["rule"] == "shooting" and cl["shooting"]["status"] == "ok"
     assert math.isclose(data["real_time_factor_shooting"], cl["shooting"]["T"] / cl["shooting"]["wall"], rel_tol=1e-9)
+    exact = cl["paper_exact_J"]
+    assert math.isclose(data["real_time_factor_exact_jacobian"], exact["T"] / exact["wall"], rel_tol=1e-9)
     for k in peer.TARGETS:
         assert k in data["targets"] and k in data["verdicts"]
     assert "targets (issue 11)" in stdout

@@ -138,3 +138,61 @@ def test_jacobian_is_the_full_gradients_number_for_number(plant, N, velocity):
         for mode in ("full", "coloured"):
             J, _ = hp.jacobian(x, 1e-10, mode=mode)
             np.testing.assert_array_equal(J, _jacobian_by_full_gradients(hp, x, mode))
+
+
+def _richardson_jacobian(hp, x):
+    """Central differences of the analytic gradient, Richardson-extrapolated (h, h/2); the q steps absolute
+    (1e-6: the paper's costs have their scale at A = 1e-3), the F and lambda steps relative."""
+    nq = hp.nx // 3
+    h = np.r_[np.full(nq, 1e-6), 1e-5 * np.maximum(1e-2, np.abs(x[nq:]))]
+
+    def central(step):
+        E = np.diag(step)
+        return ((hp.grad(x + E) - hp.grad(x - E)) / (2 * step)[:, None]).T  # row m: the step of variable m
+
+    return (4 * central(h / 2) - central(h)) / 3
+
+
+@pytest.mark.parametrize("plant", ["coupled", "chain3", "third_order"])
+@pytest.mark.parametrize("velocity", ["forward", "backward", "central"])
+def test_exact_jacobian_matches_extrapolated_central_differences(plant, velocity):
+    """``optimizer.jacobian=exact``: the analytic J (the KKT matrix) against Richardson-extrapolated central
+    differences of grad Psi, to 1e-7 of its largest entry (measured: 1e-9 .. 9e-9); symmetric exactly; and
+    the paper's forward differences at dx = 1e-10 within 1e-3 of it (measured: 3e-6 .. 3e-4)."""
+    from fpirhc.method.horizon import ConstraintSettings
+
+    if plant == "third_order" and velocity != "forward":
+        pytest.skip("backward and central velocities are for second-order models")
+    base = {"coupled": lambda: fig9_problem(8), "chain3": lambda: _chain3(9),
+            "third_order": lambda: HorizonProblem(ThirdOrderOscillator(), np.array([[0.1], [0.2], [0.3]]),
+                                                  np.linspace(0.0, 1.0, 9)[:, None], 1e-3, COSTS9)}[plant]()
+    hp = HorizonProblem(base.plant, base.z0, base.nominal, base.dt, base.costs,
+                        ConstraintSettings(velocity=velocity, scale="force" if velocity == "central" else "acceleration"))
+    rng = np.random.default_rng(7)
+    x = hp.initial_guess() + rng.normal(size=hp.nx) * np.repeat([1e-2, 5.0, 50.0], hp.nx // 3)
+    J, evals = hp.jacobian(x, mode="exact")
+    assert evals == 1
+    scale = np.abs(J).max()
+    assert np.abs(J - _richardson_jacobian(hp, x)).max() <= 1e-7 * scale
+    np.testing.assert_array_equal(J, J.T)
+    assert np.abs(J - hp.jacobian(x, 1e-10, mode="full")[0]).max() <= 1e-3 * scale
+
+
+@pytest.mark.parametrize("rule", ["transpose", "newton_bounded", "shooting"])
+def test_exact_jacobian_is_the_one_the_solvers_use_and_record(rule):
+    """The step rules take the exact J when asked, and its J^T J spectrum is what they record: one step of the
+    paper's rule from x0 records the spectrum of J(x0); shooting that of J at its solution."""
+    from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
+
+    hp = fig9_problem(6, offset=0.5)
+    settings = OptimizerSettings(rule=rule, jacobian="exact", iterations=1 if rule != "shooting" else 30)
+    sol = solve_horizon(hp, settings)
+    at = hp.initial_guess() if rule != "shooting" else sol.x
+    J, _ = hp.jacobian(at, mode="exact")
+    expected = np.linalg.eigvalsh(J.T @ J)
+    assert np.abs(sol.eigenvalues - expected).max() <= 1e-9 * expected.max()
+    if rule != "shooting":
+        assert sol.grad_evals == 1 + 1 + 1  # g(x0), the exact J, g(x1)
+        fd = solve_horizon(hp, OptimizerSettings(rule=rule, iterations=1))
+        assert fd.grad_evals == 1 + hp.nx + 1
+        assert not np.array_equal(fd.x, sol.x)  # the J differs, so the step does

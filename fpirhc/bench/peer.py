@@ -3,7 +3,8 @@ targets; the harness calls :func:`run` and renders :func:`tables` (and :func:`ve
 
 Keys it adds to the bench JSON: ``ipopt_ratio["100"]``, ``dompc_ratio`` per N, ``shooting_growth_exponent``
 (one converged shooting solve, N = 6 -> 100), ``real_time_factor_shooting`` (fig9 with
-``optimizer.rule=shooting``), and ``peer`` with everything measured.
+``optimizer.rule=shooting``), ``real_time_factor_exact_jacobian`` (fig9 with ``optimizer.jacobian=exact``, not
+the paper's settings) and ``peer`` with everything measured.
 """
 from __future__ import annotations
 
@@ -22,8 +23,10 @@ def _fpirhc_closed_loop(T, repeats, **overrides):
 
 
 def bench_closed_loops(T, repeats, dompc_T, with_dompc=True):
-    """fig9 at the paper's settings and with rule=shooting (``T`` simulated s), and do-mpc's loop (``dompc_T``)."""
+    """fig9 at the paper's settings, with the exact J instead of its forward differences (not the paper's
+    settings: for comparison) and with rule=shooting (``T`` simulated s), and do-mpc's loop (``dompc_T``)."""
     out = dict(paper=_fpirhc_closed_loop(T, repeats),
+               paper_exact_J=_fpirhc_closed_loop(T, repeats, **{"optimizer.jacobian": "exact"}),
                shooting=_fpirhc_closed_loop(T, repeats, **{"optimizer.rule": "shooting"}))
     if with_dompc:
         out["dompc"] = dompc_closed_loop(dompc_T, 6)
@@ -95,11 +98,12 @@ def run(out, captured, quick, repeats, solve, solve_timed, capture, ipopt_cache,
             fp = out["horizon"].get(str(N)) or dict(rules=dict(shooting=sec["long"][str(N)]["shooting"]))
             sec["dompc"][str(N)] = bench_dompc(N, captured[N], fp, repeats, solve)
             out["dompc_ratio"][str(N)] = sec["dompc"][str(N)]["ratio"]
-    log("closed loops: fig9 paper settings and rule=shooting" + (", do-mpc" if have_dompc else ""))
+    log("closed loops: fig9 paper settings, with the exact J, rule=shooting" + (", do-mpc" if have_dompc else ""))
     sec["closed_loop"] = bench_closed_loops(p["closed_loop_T"], repeats if not quick else 1, p["dompc_closed_loop_T"],
                                             with_dompc=have_dompc)
     out["real_time_factor_shooting"] = sec["closed_loop"]["shooting"]["real_time_factor"]
     out["real_time_factor_paper_direct"] = sec["closed_loop"]["paper"]["real_time_factor"]
+    out["real_time_factor_exact_jacobian"] = sec["closed_loop"]["paper_exact_J"]["real_time_factor"]
     times = {N: (out["horizon"][str(N)]["rules"]["shooting"]["time"] if str(N) in out["horizon"]
                  else sec["long"][str(N)]["shooting"]["time"]) for N in Ns}
     lo, hi = min(Ns), max(Ns)
@@ -162,9 +166,10 @@ def tables(out) -> list:
                       "max |F diff| [N] (same; at 1e-8 in brackets)", "cost gap (other)", "shooting matched", "dompc_ratio"]
                      + [f"vs {r}" for r in rules], rows))
     cl = sec["closed_loop"]
-    rows = [[f"fpirhc {cl[k]['rule']} x {cl[k]['iterations']} (adaptive)", _f(cl[k]["T"], unit=" s"),
+    label = dict(paper_exact_J=", optimizer.jacobian=exact")
+    rows = [[f"fpirhc {cl[k]['rule']} x {cl[k]['iterations']} (adaptive{label.get(k, '')})", _f(cl[k]["T"], unit=" s"),
              _f(cl[k]["wall_per_simulated_second"]), _f(cl[k]["real_time_factor"]), _f(cl[k]["max_tracking_error"])]
-            for k in ("paper", "shooting", "shooting_short") if k in cl]
+            for k in ("paper", "paper_exact_J", "shooting", "shooting_short") if k in cl]
     if "dompc" in cl:
         d = cl["dompc"]
         rows.append(["do-mpc (its forces applied)", _f(d["T"], unit=" s"), _f(d["wall_per_simulated_second"]),

@@ -21,7 +21,7 @@ from ._compile import jit, solve_small
 from .costs import cost_derivative, cost_value
 
 __all__ = ["workspace", "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
-           "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "fd_step", "jacobian_into"]
+           "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "grad_parts"]
 
 
 @jit
@@ -83,12 +83,13 @@ def _load_points(H, x, P):
 
 
 @jit
-def _grad_parts(H, ws, x, g, replant, rows, points):
+def grad_parts(H, ws, x, g, replant, rows, points):
     """grad Psi at x into g, in two passes: the plant at each constraint (kept in ws: R, DZ, DF), then each
     row from the constraints it reads. The masks (None: all) say which constraints' plant is evaluated again
     (``replant``; the others keep ws's partials), which constraints' rows (``rows``: the lambda block c(i) and
     the F block ``P'(F(i)) - lambda(i)^T dr/dF``) and which free points' q rows (``points``) are assembled;
-    what :func:`jacobian_into` needs to compute only what a perturbation reaches, with the same numbers."""
+    what :func:`fpirhc.method._jacobian_kernels.jacobian_into` needs to compute only what a perturbation
+    reaches, with the same numbers."""
     f, p, fixed, qN, S, cm, E = H
     P, R, z, Fi, GZ, GF = ws[0], ws[1], ws[2], ws[3], ws[7], ws[8]
     n, D = fixed.shape
@@ -145,8 +146,8 @@ def _grad_parts(H, ws, x, g, replant, rows, points):
 @jit
 def grad_into(H, ws, x, g):
     """grad Psi at x into g: the q block, the F block ``P'(F) - lambda^T dr/dF`` and the lambda block c
-    (:func:`_grad_parts`, every constraint and row)."""
-    _grad_parts(H, ws, x, g, None, None, None)
+    (:func:`grad_parts`, every constraint and row)."""
+    grad_parts(H, ws, x, g, None, None, None)
 
 
 @jit
@@ -356,90 +357,3 @@ def force_grad_into(H, ws, F, lam, out):
             for l in range(D):
                 acc -= lam[l * K + i] * E[0, l] * DF[i, l, j]
             out[j * K + i] = acc
-
-
-@jit
-def fd_step(x, dx):
-    """The forward-difference step at x: ``(x + dx) - x`` as represented, or, where dx is below the resolution
-    of x (|x| above about 1e6 for dx = 1e-10), the smallest step that changes x."""
-    h = (x + dx) - x
-    if h == 0.0:
-        h = np.nextafter(x, np.inf) - x
-    return h
-
-
-@jit
-def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
-    """Forward-difference Jacobian of grad Psi at x (grad g0 there) into J; ncol perturbation groups.
-
-    Full (ncol = nx, colour the identity) or coloured (variables of one colour perturbed together, entries
-    outside ``pattern`` zero). The step of each variable is :func:`fd_step`.
-
-    Column group c is ``(grad Psi(x + h) - g0) / h`` with grad Psi(x + h) as :func:`grad_into` computes it,
-    but only what the perturbation reaches is computed again: the plant at the constraints whose state or
-    force moved (a point P(pt) is in the state of constraints pt-n+1..pt, and of pt+1 through its previous
-    point; F(i) in constraint i's; lambda in none), the rows of the constraints any of whose inputs moved, and
-    the q rows of the points those constraints read. Every other row is grad Psi(x)'s, as it would be computed
-    again, so J is the same, number for number, as ncol full gradient evaluations.
-    """
-    P, R, GZ, GF = ws[0], ws[1], ws[7], ws[8]
-    N, D = P.shape
-    K = R.shape[0]
-    n = N - K
-    DK = D * K
-    nx = x.size
-    back = _has_previous(H[6], n)
-    xp = np.empty(nx)
-    gp = np.empty(nx)
-    R0, GZ0, GF0 = np.empty_like(R), np.empty_like(GZ), np.empty_like(GF)
-    gx = np.empty(nx)
-    grad_into(H, ws, x, gx)  # the rows no perturbation reaches (g0 is normally the same numbers; not assumed)
-    R0[:] = R
-    GZ0[:] = GZ
-    GF0[:] = GF
-    replant = np.zeros(K, np.bool_)
-    changed = np.zeros(K, np.bool_)
-    touched = np.zeros(N, np.bool_)
-    J[:, :] = 0.0
-    for c in range(ncol):
-        xp[:] = x
-        replant[:] = False
-        changed[:] = False
-        for mm in range(nx):
-            if colour[mm] == c:
-                xp[mm] = x[mm] + fd_step(x[mm], dx)
-                b, i = mm // DK, mm % K
-                if b == 2:
-                    changed[i] = True
-                elif b == 1:
-                    replant[i] = True
-                    changed[i] = True
-                else:
-                    pt = n + i
-                    for ii in range(max(0, pt - n), min(K - 1, pt) + 1):
-                        changed[ii] = True
-                        if ii + n > pt:  # pt is in the state, not only the newest point
-                            replant[ii] = True
-                    if back and pt + 1 < K:
-                        changed[pt + 1] = True
-                        replant[pt + 1] = True
-        gp[:] = gx
-        touched[:] = False
-        for i in range(K):
-            if changed[i]:
-                for s in range(n + 1):
-                    touched[i + s] = True
-                if back and i > 0:
-                    touched[i - 1] = True
-        _grad_parts(H, ws, xp, gp, replant, changed, touched)
-        for i in range(K):
-            if replant[i]:
-                R[i] = R0[i]
-                GZ[i] = GZ0[i]
-                GF[i] = GF0[i]
-        for mm in range(nx):
-            if colour[mm] == c:
-                h = xp[mm] - x[mm]
-                for rr in range(nx):
-                    if pattern[rr, mm]:
-                        J[rr, mm] = (gp[rr] - g0[rr]) / h

@@ -10,6 +10,7 @@ import numpy as np
 
 from . import _hessian_kernels as hx
 from . import _horizon_kernels as hk
+from . import _jacobian_kernels as jk
 from ._compile import cho_solve, cholesky, jit, norm, symmetrise
 from .deformation import step_scale
 
@@ -48,8 +49,8 @@ def bounded_step(x, h, blocks, nblocks, deform, out):
 
 
 @jit
-def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, pattern, ncol, blocks, nblocks,
-                record):
+def solve_rules(H, f2, x0, rule, iterations, jac_every, dx, exact_J, deform, lm_mu, colour, pattern, ncol, blocks,
+                nblocks, record):
     """``iterations`` steps of one rule from x0; ``deform = (kind, A, D, x_star, sign, eps)`` of the tanh map.
 
     - transpose (0): ``h = J^T g``, ``x <- x + sign s(|h|) h`` (:func:`bounded_step`, per block);
@@ -59,7 +60,9 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
     - gradient (3): ``h = g`` (no J), the bounded step;
     - newton_bounded (4): ``h = lstsq(J, g)``, the bounded step.
 
-    J is re-estimated every ``jac_every`` steps from step 0. A step with a non-finite gradient is not taken.
+    J is re-estimated every ``jac_every`` steps from step 0: forward differences (``dx``, the colouring), or with
+    ``exact_J`` the analytic J (:func:`_jacobian_kernels.jacobian_exact_into`, the second plant function
+    ``f2``; one evaluation). A step with a non-finite gradient is not taken.
     Returns (x, g, |g| before, |g| after, steps, status, J, J estimated, gradient evaluations, eigenvalues of
     J^T J (ascending; empty unless ``record`` and J was estimated), C + T + P at x, |c| at x): what the
     solution records, computed here rather than by further calls from Python.
@@ -85,9 +88,13 @@ def solve_rules(H, x0, rule, iterations, jac_every, dx, deform, lm_mu, colour, p
     rcond = 2.220446049250313e-16 * nx  # numpy's rcond=None
     for it in range(iterations):
         if it % jac_every == 0 and rule != 3:
-            hk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
+            if exact_J:
+                jk.jacobian_exact_into(H, f2, ws, x, J)
+                evals += 1
+            else:
+                jk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
+                evals += ncol
             have_J = True
-            evals += ncol
             if rule == 2:
                 JtJ = J.T @ J
                 if mu < 0.0:
@@ -144,8 +151,8 @@ def _record(H, ws, x, g, J, eigenvalues):
 
 
 @jit
-def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour, pattern, ncol, tau, shift0, c1,
-                   backtrack, min_step, flat_slope):
+def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J, colour, pattern, ncol, tau, shift0,
+                   c1, backtrack, min_step, flat_slope):
     """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from the forces F0 of x0 (|grad Psi| at x0
     is the record's 'before').
 
@@ -164,7 +171,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour,
 
     and Armijo backtracking on the reduced cost, or the full step when the predicted decrease is below the
     cost's round-off. With ``record``, the forward-difference Jacobian of grad Psi at the last x (``dx``,
-    colouring as :func:`_horizon_kernels.jacobian_into`) for the eigenvalue record. Returns (x, g, |g| at x0,
+    colouring as :func:`_jacobian_kernels.jacobian_into`; the exact J with ``exact_J``) for the eigenvalue record. Returns (x, g, |g| at x0,
     |g|, Newton steps, status, gradient evaluations (the exact Hessian counts as one), J, J estimated,
     eigenvalues of J^T J, C + T + P, |c|).
     """
@@ -320,8 +327,12 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, colour,
                 mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
     J = np.zeros((nx, nx) if record else (1, 1))
     if record:
-        hk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
-        evals += ncol
+        if exact_J:
+            jk.jacobian_exact_into(H, f2, ws, x, J)
+            evals += 1
+        else:
+            jk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
+            evals += ncol
     eig, cost, rnorm = _record(H, ws, x, g, J, record)
     return x, g, gnorm0, gn, done, status, evals, J, record, eig, cost, rnorm
 

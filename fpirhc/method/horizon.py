@@ -33,6 +33,7 @@ from math import comb
 import numpy as np
 
 from . import _horizon_kernels as hk
+from . import _jacobian_kernels as jk
 from ._compile import Kernel, as_c
 from .costs import HorizonCosts
 from .jacobian import coloured_columns
@@ -50,7 +51,8 @@ _grad_into = Kernel(hk.grad_into)
 _grad_batch = Kernel(hk.grad_batch)
 _cost_of = Kernel(hk.cost_of)
 _cost_batch = Kernel(hk.cost_batch)
-_jacobian_into = Kernel(hk.jacobian_into)
+_jacobian_into = Kernel(jk.jacobian_into)
+_jacobian_exact_into = Kernel(jk.jacobian_exact_into)
 _rollout_into = Kernel(hk.rollout_into)
 _rollout_points = Kernel(hk.rollout_points)
 _multipliers_at = Kernel(hk.multipliers_at)
@@ -237,15 +239,20 @@ class HorizonProblem:
         return self.cost(x) + (self.split(x)[2] * self.residuals(x)).sum((-1, -2))
 
     def jacobian(self, x, dx: float = 1e-10, mode: str = "auto", g=None):
-        """Forward-difference Jacobian of grad Psi at x: (J (nx, nx), gradient evaluations).
+        """The Jacobian of grad Psi at x: (J (nx, nx), gradient evaluations).
 
-        ``mode``: 'full' (one column at a time, as the paper), 'coloured' (banded groups) or 'auto' (fewer
-        evaluations); see :mod:`fpirhc.method.jacobian`. ``g``: grad Psi at x if already known.
+        ``mode``: forward differences 'full' (one column at a time, as the paper), 'coloured' (banded groups)
+        or 'auto' (fewer evaluations); see :mod:`fpirhc.method.jacobian`. 'exact': the analytic second
+        derivatives (the plant's second plant function; counted as one evaluation). ``g``: grad Psi at x if
+        already known (forward differences only).
         """
         x = as_c(x)
+        J = np.empty((self.nx, self.nx))
+        if mode == "exact":
+            _jacobian_exact_into(self.H, self.plant.second, self.ws, x, J)
+            return J, 1
         g0 = self.grad(x) if g is None else as_c(g)
         colour, pattern, ncol = coloured_columns(self.D, self.K, self.band, mode)
-        J = np.empty((self.nx, self.nx))
         _jacobian_into(self.H, self.ws, x, g0, float(dx), colour, pattern, ncol, J)
         return J, ncol
 

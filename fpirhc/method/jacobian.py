@@ -22,7 +22,8 @@ import numpy as np
 
 __all__ = ["JACOBIAN_MODES", "coloring", "coloured_columns", "jtj_eigenvalues"]
 
-JACOBIAN_MODES = ("full", "coloured", "auto")
+JACOBIAN_MODES = ("full", "coloured", "auto", "exact")
+"""``optimizer.jacobian``: the paper's forward differences (full, coloured, whichever is cheaper) or the exact J."""
 
 
 @lru_cache(maxsize=64)
@@ -54,7 +55,7 @@ def coloured_columns(D: int, K: int, n: int, mode: str = "auto") -> tuple[np.nda
     nx = 3 * D * K
     colour, pattern = coloring(D, K, n)
     ncol = int(colour.max()) + 1
-    if mode == "full" or (mode == "auto" and ncol >= nx):
+    if mode in ("full", "exact") or (mode == "auto" and ncol >= nx):  # exact: not read
         return np.arange(nx), np.ones((nx, nx), dtype=np.bool_), nx
     return np.array(colour, dtype=np.int64), np.array(pattern, dtype=np.bool_), ncol  # writable: one kernel type
 

@@ -19,8 +19,8 @@
 - ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
   (:mod:`fpirhc.method._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
 
-J is a forward difference of the analytic gradient, re-estimated every ``jacobian_every`` steps
-(paper: 10), starting at step 0. A step that produces a non-finite gradient is not taken: the solver
+J is a forward difference of the analytic gradient (``jacobian='exact'``: the analytic second derivatives,
+not the paper's), re-estimated every ``jacobian_every`` steps (paper: 10), starting at step 0. A step that produces a non-finite gradient is not taken: the solver
 stops with status ``nonfinite`` and returns the last finite iterate.
 
 The loops themselves are in :mod:`fpirhc.method._solver_kernels`, written once for every plant and compiled;
@@ -136,8 +136,9 @@ class HorizonOptimizer:
         x0 = as_c(problem.initial_guess() if x0 is None else x0)
         blocks, nblocks = _blocks(problem.D, problem.K, s.block)
         x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm = _solve_rules(
-            problem.H, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every), float(s.dx),
-            self._deform, float(s.lm_mu), colour, pattern, int(ncol), blocks, nblocks, bool(s.record_eigenvalues))
+            problem.H, problem.plant.second, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every),
+            float(s.dx), s.jacobian == "exact", self._deform, float(s.lm_mu), colour, pattern, int(ncol), blocks,
+            nblocks, bool(s.record_eigenvalues))
         return self._solution(problem, x, g, gnorm0, gnorm, done,
                               HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals,
                               eig=eig if (have_J and s.record_eigenvalues) else None, cost=cost, rnorm=rnorm)
@@ -182,8 +183,8 @@ class HorizonOptimizer:
         colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.band, s.jacobian)
         x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(
             problem.H, problem.plant.second, start, int(s.iterations), float(s.tol), s.hessian == "exact",
-            float(s.hessian_step), bool(s.record_eigenvalues), float(s.dx), colour, pattern, int(ncol),
-            *SHOOTING_CONSTANTS)
+            float(s.hessian_step), bool(s.record_eigenvalues), float(s.dx), s.jacobian == "exact", colour, pattern,
+            int(ncol), *SHOOTING_CONSTANTS)
         status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
                   HorizonStatus.NOT_CONVERGED)[code]
         message = ("", f"non-finite gradient or Hessian at Newton step {done}",

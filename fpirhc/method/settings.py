@@ -53,7 +53,10 @@ class OptimizerSettings:
     sign: float = -1.0
     """Deformation sign: -1 convergent (fpirhc), +1 as printed in the paper."""
     jacobian: str = "auto"
-    """'full' (column by column, as the paper), 'coloured' (banded groups) or 'auto' (fewer evaluations)."""
+    """J by the paper's forward differences, 'full' (column by column), 'coloured' (banded groups, the same
+    entries) or 'auto' (fewer evaluations); or 'exact' (not the paper's: the analytic second derivatives, the
+    horizon NLP's KKT matrix; the forward differences at dx = 1e-10 differ from it by about 1e-5 of its largest
+    entry, and the smallest eigenvalues of J^T J are where that shows)."""
     lm_mu: float = 1e-3
     """Initial LM damping relative to the largest diagonal entry of J^T J."""
     record_eigenvalues: bool = True
