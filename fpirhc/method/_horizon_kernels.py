@@ -234,8 +234,8 @@ def rollout_into(H, ws, F, start):
 
 @jit
 def rollout_points(H, F, out):
-    """The N points of :func:`rollout_into` from the fixed points, into out (N, D), in a workspace of its own
-    (called from Python, a workspace argument costs more to pass than the rollout of a short horizon)."""
+    """The N points of :func:`rollout_into` from the fixed points, into out (N, D), in a workspace of its own:
+    a workspace made in Python (13 arrays returned from a kernel) costs more than a short horizon's rollout."""
     fixed, qN = H[2], H[3]
     ws = workspace(qN.shape[0], fixed.shape[1], fixed.shape[0])
     rollout_into(H, ws, F, 0)

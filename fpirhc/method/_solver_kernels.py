@@ -171,9 +171,9 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
 
     and Armijo backtracking on the reduced cost, or the full step when the predicted decrease is below the
     cost's round-off. With ``record``, the forward-difference Jacobian of grad Psi at the last x (``dx``,
-    colouring as :func:`_jacobian_kernels.jacobian_into`; the exact J with ``exact_J``) for the eigenvalue record. Returns (x, g, |g| at x0,
-    |g|, Newton steps, status, gradient evaluations (the exact Hessian counts as one), J, J estimated,
-    eigenvalues of J^T J, C + T + P, |c|).
+    colouring as :func:`_jacobian_kernels.jacobian_into`; the exact J with ``exact_J``) for the eigenvalue
+    record. Returns (x, g, |g| at x0, |g|, Newton steps, status, gradient evaluations (the exact Hessian and
+    the exact J count as one each), J, J estimated, eigenvalues of J^T J, C + T + P, |c|).
     """
     fixed, qN = H[2], H[3]
     n, D = fixed.shape

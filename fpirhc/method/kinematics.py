@@ -23,8 +23,6 @@ from .settings import INTEGRAL_FROM
 __all__ = ["pd_gains", "pid_gains", "desired_response", "desired_into", "INTEGRAL_FROM"]
 
 
-
-
 @lru_cache(maxsize=32)
 def pd_gains(n: int, Lam: float) -> np.ndarray:
     """Gains on ``[e, e', ..., e^(n-1)]`` of the PD-type law: ``gain[m] = C(n, n-m) Lambda^(n-m)``."""

@@ -20,8 +20,9 @@
   (:mod:`fpirhc.method._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
 
 J is a forward difference of the analytic gradient (``jacobian='exact'``: the analytic second derivatives,
-not the paper's), re-estimated every ``jacobian_every`` steps (paper: 10), starting at step 0. A step that produces a non-finite gradient is not taken: the solver
-stops with status ``nonfinite`` and returns the last finite iterate.
+not the paper's), re-estimated every ``jacobian_every`` steps (paper: 10), starting at step 0. A step that
+produces a non-finite gradient is not taken: the solver stops with status ``nonfinite`` and returns the last
+finite iterate.
 
 The loops themselves are in :mod:`fpirhc.method._solver_kernels`, written once for every plant and compiled;
 this module holds the settings, the statuses, the result record and the dispatch.

@@ -11,7 +11,7 @@ import numpy as np
 
 from ._compile import Kernel, as_c, jit, norm
 from .deformation import Deformation, step_scale
-from .kinematics import INTEGRAL_FROM, desired_into, pd_gains, pid_gains
+from .kinematics import desired_into, pd_gains, pid_gains
 from .plant import Plant, euler_into, force_into, force_workspace, out_of_bound
 from .settings import INTEGRAL_REFS, TRACK_MODES, TRACK_TARGETS, TrackingSettings
 

@@ -63,7 +63,6 @@ from .jobs import OUTCOME_FILE, JobSpec, job_key, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, prepare
 from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
 
-
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
 
 _PROGRESS_ENV = "FPIRHC_PROGRESS"
@@ -131,6 +130,7 @@ def _warm_kernels() -> float:
     from ..method.warmup import warm_up
 
     return warm_up()
+
 
 _CACHED_MARK = "warmed-up"
 """A file in the kernel cache folder, written after a warm-up there succeeded (:func:`kernels_cached`)."""
