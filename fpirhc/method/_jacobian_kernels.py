@@ -17,7 +17,7 @@ from . import _horizon_kernels as hk
 from ._compile import jit
 from ._hessian_kernels import cost_second
 
-__all__ = ["fd_step", "jacobian_into", "jacobian_exact_into"]
+__all__ = ["fd_step", "jacobian_into", "jacobian_exact_into", "estimate_jacobian"]
 
 
 @jit
@@ -190,3 +190,14 @@ def jacobian_exact_into(H, f2, ws, x, J):
     for k in range(D):
         for i in range(K):
             J[k * K + i, k * K + i] += cost_second(qN[n + i, k] - P[n + i, k], cm[0] if i < K - 1 else cm[1], False)
+
+
+@jit
+def estimate_jacobian(H, f2, ws, x, g, dx, exact, colour, pattern, ncol, J):
+    """J at x (grad g there) into J, as ``optimizer.jacobian`` says: the analytic J (``exact``) or the paper's
+    forward differences; returns the gradient evaluations it counts (1, or the ncol perturbation groups)."""
+    if exact:
+        jacobian_exact_into(H, f2, ws, x, J)
+        return 1
+    jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
+    return ncol

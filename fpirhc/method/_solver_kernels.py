@@ -88,12 +88,7 @@ def solve_rules(H, f2, x0, rule, iterations, jac_every, dx, exact_J, deform, lm_
     rcond = 2.220446049250313e-16 * nx  # numpy's rcond=None
     for it in range(iterations):
         if it % jac_every == 0 and rule != 3:
-            if exact_J:
-                jk.jacobian_exact_into(H, f2, ws, x, J)
-                evals += 1
-            else:
-                jk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
-                evals += ncol
+            evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J)
             have_J = True
             if rule == 2:
                 JtJ = J.T @ J
@@ -327,12 +322,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
                 mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
     J = np.zeros((nx, nx) if record else (1, 1))
     if record:
-        if exact_J:
-            jk.jacobian_exact_into(H, f2, ws, x, J)
-            evals += 1
-        else:
-            jk.jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
-            evals += ncol
+        evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J)
     eig, cost, rnorm = _record(H, ws, x, g, J, record)
     return x, g, gnorm0, gn, done, status, evals, J, record, eig, cost, rnorm
 
