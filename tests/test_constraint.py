@@ -167,6 +167,24 @@ def test_keys_are_checked_before_anything_runs():
                        ConstraintSettings(velocity="backward"))
 
 
+def test_the_exact_hessian_with_another_velocity_is_refused_by_the_library_too():
+    """The configuration's rule holds where the method is used directly: the closed loop refuses it before it
+    runs, the shooting solver on a problem built by hand; with the forward-difference Hessian both run."""
+    from fpirhc.method.closed_loop import ClosedLoop
+    from fpirhc.method.tracking import TrackingSettings
+
+    central = ConstraintSettings(velocity="central")
+    shooting = OptimizerSettings(rule="shooting")
+    with pytest.raises(ValueError, match="needs optimizer.hessian=fd"):
+        ClosedLoop(MODEL, MODEL, COSTS_MID, shooting, TrackingSettings(), constraint=central)
+    hp, _ = _problem(central)
+    with pytest.raises(ValueError, match="needs optimizer.hessian=fd"):
+        solve_horizon(hp, shooting)
+    ClosedLoop(MODEL, MODEL, COSTS_MID, OptimizerSettings(rule="shooting", hessian="fd"), TrackingSettings(),
+               constraint=central)
+    assert solve_horizon(hp, OptimizerSettings(rule="shooting", hessian="fd")).iterations > 0
+
+
 def test_defaults_keep_the_run_id_and_a_reading_gets_its_own():
     from fpirhc.runs.store import run_id
 

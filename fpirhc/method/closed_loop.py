@@ -19,7 +19,7 @@ from .horizon import ConstraintSettings, HorizonProblem, difference_stencils
 from .optimizer import HorizonOptimizer, OptimizerSettings
 from .plant import free_motion, open_loop
 from .result import Result, Status
-from .settings import CHAINS
+from .settings import CHAINS, constraint_conflict
 from .tracking import AdaptiveTracker, TrackingSettings
 
 __all__ = ["ClosedLoop", "free_run"]
@@ -100,8 +100,8 @@ class ClosedLoop:
         self.chain = chain
         if constraint.velocity != "forward" and model.order != 2:
             raise ValueError(f"constraint.velocity={constraint.velocity} needs a second-order model (order {model.order})")
-        if constraint.velocity != "forward" and optimizer.rule == "shooting" and optimizer.hessian == "exact":
-            raise ValueError(f"optimizer.hessian=exact takes constraint.velocity=forward only; use optimizer.hessian=fd")
+        if constraint_conflict(optimizer, constraint):
+            raise ValueError(constraint_conflict(optimizer, constraint))
         self.constraint = constraint
 
     def nominal_steps(self, T: float) -> int:

@@ -41,7 +41,7 @@ from ._compile import Kernel, as_c
 from .deformation import Deformation
 from .horizon import HorizonProblem
 from .jacobian import coloured_columns, jtj_eigenvalues
-from .settings import CONVERGING_RULES, ITERATIVE_RULES, STEP_RULES, OptimizerSettings
+from .settings import CONVERGING_RULES, ITERATIVE_RULES, STEP_RULES, OptimizerSettings, constraint_conflict
 
 __all__ = ["STEP_RULES", "ITERATIVE_RULES", "CONVERGING_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
 
@@ -177,9 +177,8 @@ class HorizonOptimizer:
     def _solve_shooting(self, problem: HorizonProblem, x0) -> HorizonSolution:
         """Damped Newton on the reduced cost in F (see the module docstring)."""
         s = self.settings
-        if s.hessian == "exact" and problem.reads_previous:
-            raise ValueError(f"optimizer.hessian=exact takes forward differences only (constraint.velocity="
-                             f"{problem.constraint.velocity}); use optimizer.hessian=fd")
+        if constraint_conflict(s, problem.constraint):
+            raise ValueError(constraint_conflict(s, problem.constraint))
         start = as_c(problem.initial_guess() if x0 is None else x0)
         colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.band, s.jacobian)
         x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(

@@ -12,7 +12,7 @@ from .jacobian import JACOBIAN_MODES
 
 __all__ = ["OptimizerSettings", "TrackingSettings", "ConstraintSettings", "STEP_RULES", "ITERATIVE_RULES",
            "CONVERGING_RULES", "BLOCKS", "WARM_STARTS", "HESSIANS", "TRACK_MODES", "TRACK_TARGETS", "INTEGRAL_REFS",
-           "INTEGRAL_FROM", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES", "CHAINS"]
+           "INTEGRAL_FROM", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES", "CHAINS", "constraint_conflict"]
 
 # ---- the horizon optimisation (fpirhc.method.optimizer) ---------------------------------------------------
 ITERATIVE_RULES = ("transpose", "newton", "lm", "gradient", "newton_bounded")
@@ -198,6 +198,15 @@ class ConstraintSettings:
         if self.velocity not in CONSTRAINT_VELOCITIES:
             raise ValueError(f"constraint.velocity={self.velocity!r} unknown; allowed: "
                              f"{', '.join(CONSTRAINT_VELOCITIES)}")
+
+
+def constraint_conflict(optimizer: OptimizerSettings, constraint: ConstraintSettings) -> str:
+    """Why these optimizer and constraint settings cannot run together, or ''. One rule, checked by the
+    configuration (exit 2 before anything runs), the closed loop and the shooting solver."""
+    if constraint.velocity != "forward" and optimizer.rule == "shooting" and optimizer.hessian == "exact":
+        return (f"constraint.velocity={constraint.velocity} with optimizer.rule=shooting needs optimizer.hessian=fd "
+                f"(the exact Hessian takes forward differences only)")
+    return ""
 
 
 # ---- the closed loop (fpirhc.method.closed_loop) ---------------------------------------------------------

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from typing import List
 
-from ..method.settings import CHAINS, ConstraintSettings, OptimizerSettings, TrackingSettings
+from ..method.settings import CHAINS, ConstraintSettings, OptimizerSettings, TrackingSettings, constraint_conflict
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig", "ConstraintConfig",
            "SimulationConfig", "PLANTS", "CONTROLLERS", "LATER_KEYS", "validate", "apply_overrides", "to_dict",
@@ -342,10 +342,8 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     _check(c.optimizer.lm_mu >= 0, f"optimizer.lm_mu={c.optimizer.lm_mu!r} must be >= 0")
     _check_grid(c)
     # optimizer, tracking and constraint values are checked when their settings objects are constructed
-    o = c.optimizer
-    _check(c.constraint.velocity == "forward" or o.rule != "shooting" or o.hessian != "exact",
-           f"constraint.velocity={c.constraint.velocity} with optimizer.rule=shooting needs optimizer.hessian=fd "
-           f"(the exact Hessian takes forward differences only)")
+    conflict = constraint_conflict(c.optimizer, c.constraint)
+    _check(not conflict, conflict)
     if c.optimizer.rule == "ipopt":
         from ..method import _ipopt
 
