@@ -4,6 +4,11 @@ Horizon h starts at the plant's state at t_h. After optimising it, the plant (th
 Euler) runs K = N - n steps under the tracking controller, which tracks points 1..K+n of the horizon's
 trajectory, so the last n points of one horizon are the first n of the next and t advances K dt.
 :func:`fpirhc.runs.simulate.build` makes the objects this module needs from a configuration.
+
+The loop itself is compiled (:mod:`fpirhc.method._loop_kernels`): :meth:`ClosedLoop.run` packs the settings into
+codes once, allocates the records and calls it for chunks of horizons (all at once without a progress callback),
+then turns the records into a :class:`~fpirhc.method.result.Result`. Only ``optimizer.rule=ipopt`` solves in
+Python, between the same compiled first and last steps of each horizon.
 """
 from __future__ import annotations
 
@@ -13,11 +18,15 @@ from typing import Callable, Optional
 import numpy as np
 import pandas as pd
 
+from . import _loop_kernels as lk
+from ._compile import Kernel, as_c
+from ._solver_kernels import RULE_CODES
 from .costs import HorizonCosts
-from ._compile import as_c
-from .horizon import ConstraintSettings, HorizonProblem, difference_stencils
-from .optimizer import HorizonOptimizer, OptimizerSettings
-from .plant import free_motion, open_loop
+from .horizon import (ConstraintSettings, HorizonProblem, constraint_stencils, constraint_weights, difference_stencils,
+                      fixed_matrix)
+from .jacobian import coloured_columns
+from .optimizer import SHOOTING_CONSTANTS, HorizonOptimizer, OptimizerSettings, _blocks
+from .plant import free_motion
 from .result import Result, Status
 from .settings import CHAINS, constraint_conflict
 from .tracking import AdaptiveTracker, TrackingSettings
@@ -113,99 +122,111 @@ class ClosedLoop:
             config=None) -> Result:
         """Simulate ``T`` seconds tracking ``nominal`` (states (S, n, D) at dt, S >= :meth:`nominal_steps`)."""
         t_wall = time.perf_counter()
-        n, D, N, dt, r = self.model.order, self.model.dof, self.N, self.dt, self.ratio
-        K, step = N - n, self.replan_every
+        n, D, N, dt = self.model.order, self.model.dof, self.N, self.dt
+        K, step, span = N - n, self.replan_every, self.span
         n_h = int(round(T / dt)) // step
         if nominal.shape[0] < self.nominal_steps(T):
             raise ValueError(f"nominal has {nominal.shape[0]} points; needs {self.nominal_steps(T)}")
         qN = as_c(nominal[:, 0, :])
         z = as_c(np.array(nominal[0] if z0 is None else z0, float))  # advanced in place by the tracker
         S = n_h * step
-        rec = {k: np.full((S, D), np.nan) for k in
-               ("r", "r_des", "r_def", "r_est", "q_track", "q_opt", "q_est", "F", "F_opt", "lam")}
+        rec = tuple(np.full((S, D), np.nan) for _ in _STEP_RECORDS)
         Zrec = np.full((S, n, D), np.nan)
-        hrows = []
+        hrec = (np.full((n_h, lk.N_STATS), np.nan), np.full((n_h, D * K), np.nan), np.full((n_h, D * K), np.nan),
+                np.zeros((n_h, 3 * D * K)), np.zeros(n_h, np.int64))
+        prev = (np.full((N, D), np.nan), np.full((span + n, D), np.nan), np.zeros(D * K), np.zeros(D * K), np.zeros(1))
         tracker = AdaptiveTracker(self.model, dt, self.tracking)
-        target, direct = self.tracking.target, self.tracking.mode == "direct"
-        held = np.arange(step) // r  # the horizon step each plant step of a horizon falls in
-        on_grid = np.flatnonzero(held * r == np.arange(step))  # plant steps that are points of the horizon's grid
-        grid_points = held[on_grid]
-        status, message, k = Status.OK, "", 0
-        nan_DK = np.full((D, K), np.nan)
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            S_dt = difference_stencils(n, dt)
-            warm = self.optimizer.settings.warm_start == "shift"
-            prev = None  # the previous horizon's (q_opt, q_est, F_opt, lam)
-            for h in range(n_h):
-                k0 = h * step
-                start = z  # the horizon's state: the plant's, or the previous plan's at this time (chain)
-                if self.chain != "plant" and prev is not None:
-                    pts = prev[1][step:step + n] if self.chain == "estimated" else prev[0][step:step + n]
-                    start = as_c(S_dt[:n, :n] @ pts)
-                hp = HorizonProblem(self.model, start, qN[k0:k0 + (N - 1) * r + 1:r], dt * r, self.costs, self.constraint)
-                # the same start on the plant's grid: where the trajectory tracked at plant steps lives
-                fine = hp if r == 1 else HorizonProblem(self.model, start, qN[k0:k0 + self.span + n], dt, self.costs,
-                                                        self.constraint)
-                sol = None
-                if target == "nominal":
-                    track = qN[k0:k0 + self.span + n]
-                    F_opt = lam = nan_DK
-                    q_opt = q_est = np.full((N, D), np.nan)
-                else:
-                    x0 = None
-                    if warm and prev is not None:
-                        q0, _, _ = hp.split(hp.initial_guess())
-                        x0 = hp.join(q0, _shifted(prev[2], step // r), _shifted(prev[3], step // r))
-                    sol = self.optimizer.solve(hp, x0)
-                    _, F_opt, lam = hp.split(sol.x)
-                    q_opt = hp.points(sol.x)
-                    q_est = fine.estimate(F_opt if r == 1 else np.repeat(F_opt, r, axis=1))  # zero-order hold at dt
-                    track = {"optimized": q_opt, "estimated": q_est}.get(target)
-                    if target == "predicted":  # q(i+n) from the model's step at the qOpt points i..i+n-1
-                        track = q_opt.copy()
-                        track[n:] -= hp.residuals(sol.x).T / (hp.S[n, n] * hp.weights)
-                    prev = (q_opt, q_est, F_opt, lam)
-                diffs = fine.differences(track)[:step]  # (step, n+1, D) at dt
-                refs = qN[k0:k0 + step] if self.tracking.integral_ref == "nominal" else diffs[:, 0]
-                hrows.append(dict(
-                    horizon=h, t=k0 * dt,
-                    grad_before=sol.grad_before if sol else np.nan, grad_after=sol.grad_after if sol else np.nan,
-                    iterations=sol.iterations if sol else 0, residual_norm=sol.residual_norm if sol else np.nan,
-                    cost=sol.cost if sol else np.nan, opt_status=sol.status.value if sol else "skipped",
-                    grad_evals=sol.grad_evals if sol else 0,
-                    F_opt=np.asarray(F_opt, float).ravel().copy(), lambda_opt=np.asarray(lam, float).ravel().copy(),
-                    eigenvalues=(sol.eigenvalues.copy() if sol is not None and sol.eigenvalues is not None
-                                 else np.zeros(0))))
-                # what the horizon fixes for its steps, recorded in bulk (rows past a divergence are cut below)
-                rows = slice(k0, k0 + step)
-                rec["r_est"][rows], rec["q_track"][rows], rec["q_est"][rows] = diffs[:, n], track[:step], q_est[:step]
-                rec["q_opt"][k0 + on_grid] = q_opt[grid_points]
-                rec["F_opt"][rows], rec["lam"][rows] = F_opt.T[held], lam.T[held]
-                if direct:  # classical RHC: the optimal forces, held for r plant steps, go to the plant
-                    done, diverged = open_loop(self.exact.function, self.exact.p, z, as_c(F_opt.T[held]), dt,
-                                               self.bound, Zrec[rows], rec["r"][rows], rec["F"][rows])
-                else:
-                    done, diverged = tracker.run(self.exact, z, as_c(diffs), as_c(refs), k0, self.bound, Zrec[rows],
-                                                 rec["r"][rows], rec["r_des"][rows], rec["r_def"][rows],
-                                                 rec["F"][rows])
-                k = k0 + done - 1
-                if diverged:
-                    status = Status.DIVERGED
-                    message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h})"
-                    break
-                if progress is not None:
-                    progress(h + 1, n_h)
+        tr = (tracker.constants, *tracker.gains, tracker.state, float(self.bound))
+        plants = (self.model.function, self.model.p, self.exact.function, self.exact.p, self.model.second)
+        plan, solver = self._plan(step), self._solver(K)
+        consts = self._consts()
+        status, message, h, k = Status.OK, "", 0, -1
+        external = plan[lk.PLAN_FIELDS.index("rule")] == lk.RULE_EXTERNAL
+        chunk = n_h if progress is None else max(1, min(n_h, _PROGRESS_CHUNK))
+        diverged = False
+        while h < n_h and not diverged:
+            if external:
+                h, k, diverged = self._external_horizon(plants, consts, plan, tr, qN, z, prev, rec, Zrec, hrec, h)
+            else:
+                h, k, diverged = _run_horizons(plants, consts, plan, solver, tr, qN, z, prev, rec, Zrec, hrec, h,
+                                               min(n_h, h + chunk))
+            if diverged:
+                status = Status.DIVERGED
+                message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h - 1})"
+            elif progress is not None:
+                progress(h, n_h)
         n_rec = (k + 1) if S else 0
         steps = _step_table(np.arange(n_rec) * dt, np.arange(n_rec) // step, Zrec[:n_rec],
-                            {"qN": qN[:n_rec], **{key: arr[:n_rec] for key, arr in rec.items()}})
-        return Result(steps, pd.DataFrame(hrows, columns=_HORIZON_COLUMNS), status, message,
-                      time.perf_counter() - t_wall, D, dt, config)
+                            {"qN": qN[:n_rec], **{key: arr[:n_rec] for key, arr in zip(_STEP_RECORDS, rec)}})
+        return Result(steps, _horizon_table(hrec, h, step, dt), status, message, time.perf_counter() - t_wall, D, dt,
+                      config)
+
+    def _plan(self, step: int) -> np.ndarray:
+        """The loop's int64 codes in the order of :data:`fpirhc.method._loop_kernels.PLAN_FIELDS`."""
+        rule = self.optimizer.settings.rule
+        code = (lk.RULE_NONE if self.tracking.target == "nominal" else lk.RULE_SHOOTING if rule == "shooting"
+                else lk.RULE_EXTERNAL if rule == "ipopt" else RULE_CODES[rule])
+        values = dict(chain=lk.CHAIN_CODES[self.chain], target=lk.TARGET_CODES[self.tracking.target],
+                      direct=self.tracking.mode == "direct", integral_nominal=self.tracking.integral_ref == "nominal",
+                      warm=self.optimizer.settings.warm_start == "shift", r=self.ratio, step=step, N=self.N, rule=code)
+        return np.array([int(values[f]) for f in lk.PLAN_FIELDS], np.int64)
+
+    def _solver(self, K: int) -> tuple:
+        """The step rules' and shooting's settings as :func:`fpirhc.method._loop_kernels.run_horizons` takes them."""
+        s, D = self.optimizer.settings, self.model.dof
+        band = self.model.order + int(self.constraint.velocity != "forward")
+        colour, pattern, ncol = coloured_columns(D, K, band, s.jacobian)
+        blocks, nblocks = _blocks(D, K, s.block)
+        return (int(s.iterations), int(s.jacobian_every), float(s.dx), s.jacobian == "exact", self.optimizer.deform_constants,
+                float(s.lm_mu), colour, pattern, int(ncol), blocks, nblocks, bool(s.record_eigenvalues), float(s.tol),
+                s.hessian == "exact", float(s.hessian_step), SHOOTING_CONSTANTS)
+
+    def _consts(self) -> tuple:
+        """(S_c, Fm_c, E_c, S_f, Fm_f, E_f, S_dt, cm): the horizon's grid and the plant's (see
+        :mod:`fpirhc.method._loop_kernels`)."""
+        out = []
+        n, D = self.model.order, self.model.dof
+        for hdt in (self.dt * self.ratio, self.dt):
+            S, b = constraint_stencils(n, hdt, self.constraint.velocity)
+            E = np.zeros((3, max(D, n + 1)))
+            E[0, :D] = constraint_weights(self.model, self.constraint.scale, hdt)
+            E[2, :n + 1] = b
+            out += [S, fixed_matrix(n, hdt), E]
+        out += [difference_stencils(n, self.dt), self.costs.matrix]
+        return tuple(np.array(a, dtype=np.float64, order="C") for a in out)  # writable copies: one kernel type
+
+    def _external_horizon(self, plants, consts, plan, tr, qN, z, prev, rec, Zrec, hrec, h):
+        """One horizon solved by IPOPT (not compiled) between the loop's compiled first and last steps."""
+        n, D, N, r = self.model.order, self.model.dof, self.N, self.ratio
+        start, nom, x0 = np.empty((n, D)), np.empty((N, D)), np.empty(3 * D * (N - n))
+        _begin(plan, consts, qN, z, prev, h, start, nom, x0)
+        hp = HorizonProblem(self.model, start, nom, self.dt * r, self.costs, self.constraint)
+        sol = self.optimizer.solve(hp, x0)
+        eig = np.zeros(0) if sol.eigenvalues is None else as_c(sol.eigenvalues)
+        stats = np.array([sol.grad_before, sol.grad_after, sol.iterations, sol.residual_norm, sol.cost,
+                          _STATUS_CODES[sol.status.value], sol.grad_evals], float)
+        made, diverged = _end(plants, consts, plan, tr, qN, z, prev, rec, Zrec, hrec, h, start, as_c(sol.x), stats,
+                              eig, int(eig.size))
+        return h + 1, h * plan[lk.PLAN_FIELDS.index("step")] + made - 1, bool(diverged)
 
 
-def _shifted(F, s):
-    """F (D, K) shifted left by s horizon steps, the last column repeated."""
-    K = F.shape[1]
-    return F[:, np.minimum(np.arange(K) + s, K - 1)]
+def _horizon_table(hrec, n_rec: int, step: int, dt: float) -> pd.DataFrame:
+    """The horizons table from the compiled loop's records (the first ``n_rec`` horizons)."""
+    stats, F, lam, eig, neig = (a[:n_rec] for a in hrec)
+    cols = dict(horizon=np.arange(n_rec), t=np.arange(n_rec) * step * dt, grad_before=stats[:, 0], grad_after=stats[:, 1],
+                iterations=stats[:, 2].astype(np.int64), residual_norm=stats[:, 3], cost=stats[:, 4],
+                opt_status=[lk.STATUS_NAMES[int(c)] for c in stats[:, 5]], grad_evals=stats[:, 6].astype(np.int64),
+                F_opt=list(F.copy()), lambda_opt=list(lam.copy()),
+                eigenvalues=[eig[i, :neig[i]].copy() for i in range(n_rec)])
+    return pd.DataFrame(cols, columns=_HORIZON_COLUMNS)
+
+
+_STEP_RECORDS = ("r", "r_des", "r_def", "r_est", "q_track", "q_opt", "q_est", "F", "F_opt", "lam")
+"""The per-step records of the loop, in the order the compiled loop takes them."""
+_STATUS_CODES = {name: code for code, name in lk.STATUS_NAMES.items()}
+_PROGRESS_CHUNK = 25
+"""Horizons per compiled call when progress is reported (one report per call)."""
+_run_horizons, _begin, _end = Kernel(lk.run_horizons), Kernel(lk.horizon_begin), Kernel(lk.horizon_end)
 
 
 _HORIZON_COLUMNS = ["horizon", "t", "grad_before", "grad_after", "iterations", "residual_norm", "cost",

@@ -41,12 +41,13 @@ from .plant import Plant
 from .settings import CONSTRAINT_SCALES, CONSTRAINT_VELOCITIES, ConstraintSettings
 
 __all__ = ["HorizonProblem", "ConstraintSettings", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES",
-           "difference_stencils", "constraint_stencils", "MIN_HORIZON_MARGIN"]
+           "difference_stencils", "constraint_stencils", "constraint_weights", "fixed_matrix", "MIN_HORIZON_MARGIN"]
 
 MIN_HORIZON_MARGIN = 2
 """N must be at least order + 2, i.e. N >= 4 for a second-order plant (K >= 2 active points)."""
 
 _workspace = Kernel(hk.workspace)
+_fixed_into = Kernel(hk.fixed_into)
 _grad_into = Kernel(hk.grad_into)
 _grad_batch = Kernel(hk.grad_batch)
 _cost_of = Kernel(hk.cost_of)
@@ -62,7 +63,7 @@ _differences_into = Kernel(hk.differences_into)
 
 
 @lru_cache(maxsize=64)
-def _fixed_matrix(n: int, dt: float) -> np.ndarray:
+def fixed_matrix(n: int, dt: float) -> np.ndarray:
     """``P(1+s) = sum_m C(s, m) dt^m z_m``: the first n points from the state (the Euler chain)."""
     Cm = np.array([[comb(s, m) * dt ** m if m <= s else 0.0 for m in range(n)] for s in range(n)])
     Cm.flags.writeable = False
@@ -158,8 +159,9 @@ class HorizonProblem:
         self.constraint = constraint
         self.S, b = constraint_stencils(n, self.dt, constraint.velocity)
         self.z0 = as_c(z0).reshape(n, D)
-        # fixed points from the state: P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain)
-        self.fixed = as_c(_fixed_matrix(n, self.dt) @ self.z0)
+        # fixed points from the state: P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain), as the closed loop's kernel
+        self.fixed = np.empty((n, D))
+        _fixed_into(fixed_matrix(n, self.dt), self.z0, self.fixed)
         self.weights = constraint_weights(plant, constraint.scale, self.dt)
         """w_j: constraint j's residual is w_j times the printed one (``constraint.scale``)."""
         self.reads_previous = bool(b.any())

@@ -115,7 +115,7 @@ class HorizonOptimizer:
     def __init__(self, settings: OptimizerSettings = OptimizerSettings()):
         self.settings = settings
         self.deformation = d = Deformation("tanh", settings.A, settings.D, sign=settings.sign)
-        self._deform = (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps))
+        self.deform_constants = (int(d.code), float(d.A), float(d.D), float(d.x_star), float(d.sign), float(d.eps))
         """The deformation as the compiled step rules take it."""
 
     def solve(self, problem: HorizonProblem, x0=None) -> HorizonSolution:
@@ -138,7 +138,7 @@ class HorizonOptimizer:
         blocks, nblocks = _blocks(problem.D, problem.K, s.block)
         x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm = _solve_rules(
             problem.H, problem.plant.second, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every),
-            float(s.dx), s.jacobian == "exact", self._deform, float(s.lm_mu), colour, pattern, int(ncol), blocks,
+            float(s.dx), s.jacobian == "exact", self.deform_constants, float(s.lm_mu), colour, pattern, int(ncol), blocks,
             nblocks, bool(s.record_eigenvalues))
         return self._solution(problem, x, g, gnorm0, gnorm, done,
                               HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals,
