@@ -279,10 +279,11 @@ def test_uncompiled_mode_runs_the_same_code(tmp_path):
 
 _WARM_CHECK = """
 import json, fpirhc
-from fpirhc.method import _hessian_kernels, _horizon_kernels, _solver_kernels, costs, deformation, kinematics
-from fpirhc.method import plant, tracking
+from fpirhc.method import _hessian_kernels, _horizon_kernels, _loop_kernels, _solver_kernels, costs, deformation
+from fpirhc.method import kinematics, plant, tracking
 from fpirhc.method.warmup import warm_up
-mods = (_horizon_kernels, _solver_kernels, _hessian_kernels, costs, deformation, kinematics, plant, tracking)
+mods = (_horizon_kernels, _solver_kernels, _hessian_kernels, _loop_kernels, costs, deformation, kinematics, plant,
+        tracking)
 disp = {m.__name__ + '.' + n: f for m in mods for n, f in vars(m).items() if hasattr(f, 'overloads')}
 seconds = warm_up()
 before = {k: len(f.overloads) for k, f in disp.items()}
@@ -291,7 +292,8 @@ for rule in ('transpose', 'newton', 'lm', 'gradient', 'newton_bounded', 'shootin
         fpirhc.simulate('fig9', T=0.02, **{'optimizer.rule': rule, 'tracking.mode': mode})
 fpirhc.simulate('fig9', T=0.02, **{'tracking.target': 'nominal'})
 after = {k: len(f.overloads) for k, f in disp.items()}
-print(json.dumps([seconds, len(disp), sum(before.values()), {k: [before[k], after[k]] for k in disp if before[k] != after[k]}]))
+print(json.dumps([seconds, len(disp), before['fpirhc.method._loop_kernels.run_horizons'],
+                  {k: [before[k], after[k]] for k in disp if before[k] != after[k]}]))
 """
 
 
@@ -304,7 +306,8 @@ def test_warm_up_compiles_every_kernel_a_run_reaches():
 
     out = subprocess.run([sys.executable, "-c", _WARM_CHECK], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
-    seconds, n, loaded, missed = json.loads(out.stdout.strip().splitlines()[-1])
-    # from the cache only the kernels called from Python load (their callees are inside them)
-    assert seconds > 0 and n > 20 and loaded >= 10
+    seconds, n, loop_overloads, missed = json.loads(out.stdout.strip().splitlines()[-1])
+    # from the cache only the kernels called from Python load (their callees are inside them): above all the
+    # compiled closed loop, in its one overload
+    assert seconds > 0 and n > 20 and loop_overloads == 1
     assert missed == {}, missed
