@@ -2,8 +2,10 @@
 import numpy as np
 import pytest
 
+from fpirhc.method import _horizon_kernels as hk
+from fpirhc.method import _jacobian_kernels as jk
 from fpirhc.method.horizon import HorizonProblem
-from fpirhc.method.jacobian import coloring, jtj_eigenvalues
+from fpirhc.method.jacobian import coloring, coloured_columns, jtj_eigenvalues
 from fpirhc.method.plant import ThirdOrderOscillator
 
 from fig9_horizon import COSTS9
@@ -137,7 +139,14 @@ def test_jacobian_is_the_full_gradients_number_for_number(plant, N, velocity):
     for x in (hp.initial_guess(), hp.initial_guess() + rng.normal(size=hp.nx) * np.repeat([1e-2, 5.0, 1e3], nq)):
         for mode in ("full", "coloured"):
             J, _ = hp.jacobian(x, 1e-10, mode=mode)
-            np.testing.assert_array_equal(J, _jacobian_by_full_gradients(hp, x, mode))
+            want = _jacobian_by_full_gradients(hp, x, mode)
+            np.testing.assert_array_equal(J, want)
+            # fresh: the solvers' call straight after grad Psi at x, reusing its rows and the plant's partials
+            colour, pattern, ncol = coloured_columns(hp.D, hp.K, hp.band, mode)
+            g = np.empty(hp.nx)
+            hk.grad_into(hp.H, hp.ws, x, g)
+            jk.jacobian_into(hp.H, hp.ws, x, g, 1e-10, colour, pattern, ncol, J, True)
+            np.testing.assert_array_equal(J, want)
 
 
 def _richardson_jacobian(hp, x):
@@ -196,3 +205,26 @@ def test_exact_jacobian_is_the_one_the_solvers_use_and_record(rule):
         fd = solve_horizon(hp, OptimizerSettings(rule=rule, iterations=1))
         assert fd.grad_evals == 1 + hp.nx + 1
         assert not np.array_equal(fd.x, sol.x)  # the J differs, so the step does
+
+
+@pytest.mark.parametrize("rule", ["transpose", "lm", "shooting"])
+def test_recorded_forward_difference_jacobian_is_the_one_at_its_point(rule):
+    """The solvers estimate the paper's J straight after grad Psi at the same point, reusing its rows and the
+    plant's partials (``fresh``), except after a rejected lm step (whose trial point the workspace then holds):
+    what they return is J at that point, number for number. The step rules re-estimate it every step here, so
+    the J of an n-step solve is J(x_{n-1}), x_{n-1} the same rule's (n-1)-step iterate; shooting's is J at its
+    solution."""
+    from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
+
+    hp = fig9_problem(6, offset=0.5)
+    if rule == "shooting":
+        sol = solve_horizon(hp, OptimizerSettings(rule=rule, iterations=30, jacobian="full"))
+        np.testing.assert_array_equal(sol.jacobian, hp.jacobian(sol.x, mode="full")[0])
+        return
+    settings = dict(rule=rule, jacobian="full", jacobian_every=1, lm_mu=1e-9)
+    xs = [hp.initial_guess()] + [solve_horizon(hp, OptimizerSettings(iterations=n, **settings)).x for n in range(1, 9)]
+    if rule == "lm":  # the case the test is for: rejected steps (x unchanged) followed by a Jacobian
+        assert any(np.array_equal(a, b) for a, b in zip(xs, xs[1:]))
+    for n in range(1, 9):
+        sol = solve_horizon(hp, OptimizerSettings(iterations=n, **settings))
+        np.testing.assert_array_equal(sol.jacobian, hp.jacobian(xs[n - 1], mode="full")[0], err_msg=f"step {n}")

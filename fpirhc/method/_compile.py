@@ -23,7 +23,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["ENABLED", "CACHE_DIR", "jit", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky",
+__all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky",
            "cho_solve", "solve_small", "as_c"]
 
 from ._cache import CACHE_DIR, ENABLED
@@ -41,6 +41,9 @@ if ENABLED:
     PLANT_SIGNATURE = _t.void(_a2, _a1, _a1, _a1, _a3, _a2)
     # error_model="numpy": a float division by zero gives inf or nan (as numpy and the oracle do), not an exception
     jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+    # a function that calls a plant function costs ~85 ns per call even where the call is skipped (numba's
+    # first-class function call); inlined into its callers (numba IR, so the same operations), it costs nothing
+    jit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
     def plant_function(fn):
         """``fn`` as a plant function of :data:`PLANT_SIGNATURE`: a cached numba cfunc, made on first use."""
@@ -50,6 +53,8 @@ else:  # pragma: no cover - the debugging mode
 
     def jit(fn):
         return fn
+
+    jit_inline = jit
 
     def plant_function(fn):
         return LazyFunction(fn, lambda f: f)

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _horizon_kernels as hk
-from ._compile import cho_solve, cholesky, ipow, jit, symmetrise
+from ._compile import cho_solve, cholesky, ipow, jit, jit_inline, symmetrise
 from .costs import cost_derivative
 
 __all__ = ["cost_second", "hessian_workspace", "stage_into", "newton_step", "hessian_vector",
@@ -82,7 +82,7 @@ def hessian_workspace(N, D, n):
             np.empty((D, D)))                                                           # 25 Quu - floor I
 
 
-@jit
+@jit_inline
 def stage_into(H, f2, ws, hws, F, lam, i, convex):
     """The blocks of stage i at the points ws[0] (partials ws[7], ws[8]) into hws: Lxx, Lxu and A_i, B_i (kept
     per stage for the forward pass).

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._compile import jit, solve_small
+from ._compile import jit, jit_inline, solve_small
 from .costs import cost_derivative, cost_value
 
 __all__ = ["workspace", "fixed_into", "horizon_tuple", "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
@@ -107,7 +107,7 @@ def _load_points(H, x, P):
             P[n + i, j] = x[j * K + i]
 
 
-@jit
+@jit_inline
 def grad_parts(H, ws, x, g, replant, rows, points):
     """grad Psi at x into g, in two passes: the plant at each constraint (kept in ws: R, DZ, DF), then each
     row from the constraints it reads. The masks (None: all) say which constraints' plant is evaluated again
@@ -229,7 +229,7 @@ def differences_into(P, S, out):
                 out[i, m, j] = acc
 
 
-@jit
+@jit_inline
 def rollout_into(H, ws, F, start):
     """The points P (ws[0]) on which every constraint holds for the forces F (D K): the model's Euler recursion.
 
@@ -309,7 +309,7 @@ def _pack(H, P, F, x):
     x[D * K:2 * D * K] = F
 
 
-@jit
+@jit_inline
 def _repartials(H, ws, x):
     """The partials DZ, DF at the points ws[0] and the forces of x (after the forces moved)."""
     f, p, fixed, qN = H[0], H[1], H[2], H[3]

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _horizon_kernels as hk
-from ._compile import jit
+from ._compile import jit, jit_inline
 from ._hessian_kernels import cost_second
 
 __all__ = ["fd_step", "jacobian_into", "jacobian_exact_into", "estimate_jacobian"]
@@ -31,8 +31,12 @@ def fd_step(x, dx):
 
 
 @jit
-def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
+def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J, fresh=False):
     """Forward-difference Jacobian of grad Psi at x (grad g0 there) into J; ncol perturbation groups.
+
+    ``fresh``: the caller's last :func:`grad_into` was at x, into g0, with this ws (so ws holds the plant's
+    partials at x); the rows and partials at x are then taken from there instead of being computed again
+    (the same numbers: the gradient is deterministic).
 
     Full (ncol = nx, colour the identity) or coloured (variables of one colour perturbed together, entries
     outside ``pattern`` zero). The step of each variable is :func:`fd_step`.
@@ -55,7 +59,10 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
     gp = np.empty(nx)
     R0, GZ0, GF0 = np.empty_like(R), np.empty_like(GZ), np.empty_like(GF)
     gx = np.empty(nx)
-    hk.grad_into(H, ws, x, gx)  # the rows no perturbation reaches (g0 is normally the same numbers; not assumed)
+    if fresh:
+        gx[:] = g0
+    else:  # the rows no perturbation reaches (g0 is normally the same numbers; not assumed)
+        hk.grad_into(H, ws, x, gx)
     R0[:] = R
     GZ0[:] = GZ
     GF0[:] = GF
@@ -107,7 +114,7 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J):
                         J[rr, mm] = (gp[rr] - g0[rr]) / h
 
 
-@jit
+@jit_inline
 def jacobian_exact_into(H, f2, ws, x, J):
     """The exact J at x into J (nx, nx), symmetric: the Hessian of Psi in the layout of x.
 
@@ -193,11 +200,12 @@ def jacobian_exact_into(H, f2, ws, x, J):
 
 
 @jit
-def estimate_jacobian(H, f2, ws, x, g, dx, exact, colour, pattern, ncol, J):
+def estimate_jacobian(H, f2, ws, x, g, dx, exact, colour, pattern, ncol, J, fresh):
     """J at x (grad g there) into J, as ``optimizer.jacobian`` says: the analytic J (``exact``) or the paper's
-    forward differences; returns the gradient evaluations it counts (1, or the ncol perturbation groups)."""
+    forward differences (``fresh`` as :func:`jacobian_into`'s); returns the gradient evaluations it counts (1, or
+    the ncol perturbation groups)."""
     if exact:
         jacobian_exact_into(H, f2, ws, x, J)
         return 1
-    jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J)
+    jacobian_into(H, ws, x, g, dx, colour, pattern, ncol, J, fresh)
     return ncol

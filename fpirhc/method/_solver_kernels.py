@@ -35,6 +35,17 @@ to ~1e48 in 21 steps without ever overflowing."""
 
 
 @jit
+def transposed_times(J, g, out):
+    """``out = J^T g`` for a square J, summed over the rows of J in order."""
+    n = g.size
+    out[:] = 0.0
+    for r in range(n):
+        gr = g[r]
+        for c in range(n):
+            out[c] += J[r, c] * gr
+
+
+@jit
 def bounded_step(x, h, blocks, nblocks, deform, out):
     """``out = x + sign s(|h_b|) h_b`` per block b of the variables (``blocks[m]`` = the block of variable m):
     Dineva's deformation of each block by its own norm, so each block moves by less than F(inf) - x*."""
@@ -86,9 +97,12 @@ def solve_rules(H, f2, x0, rule, iterations, jac_every, dx, exact_J, deform, lm_
     done = 0
     have_J = False
     rcond = 2.220446049250313e-16 * nx  # numpy's rcond=None
+    h = np.empty(nx)
+    x_spare = np.empty(nx)
+    fresh = True  # ws holds the plant's partials at x and g is grad Psi there (what jacobian_into may reuse)
     for it in range(iterations):
         if it % jac_every == 0 and rule != 3:
-            evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J)
+            evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J, fresh)
             have_J = True
             if rule == 2:
                 JtJ = J.T @ J
@@ -96,12 +110,12 @@ def solve_rules(H, f2, x0, rule, iterations, jac_every, dx, exact_J, deform, lm_
                     mu = lm_mu * max(np.max(np.diag(JtJ)), 1.0)
         if rule == 0 or rule == 3 or rule == 4:
             if rule == 0:
-                h = J.T @ g
+                transposed_times(J, g, h)
             elif rule == 3:
-                h = g.copy()
+                h[:] = g
             else:
-                h = np.linalg.lstsq(J, g, rcond)[0]
-            x_new = np.empty(nx)
+                h[:] = np.linalg.lstsq(J, g, rcond)[0]
+            x_new = x_spare
             bounded_step(x, h, blocks, nblocks, deform, x_new)
         elif rule == 1:
             r_def = r_def + sign * step_scale(kind, A, Dd, x_star, eps, norm(g)) * g
@@ -112,6 +126,7 @@ def solve_rules(H, f2, x0, rule, iterations, jac_every, dx, exact_J, deform, lm_
                 M[i, i] += mu
             x_new = x - np.linalg.solve(M, J.T @ g)
         hk.grad_into(H, ws, x_new, g_new)
+        fresh = False  # ws holds x_new's partials until x_new is accepted
         evals += 1
         done = it + 1
         gnorm_new = norm(g_new)
@@ -124,9 +139,11 @@ def solve_rules(H, f2, x0, rule, iterations, jac_every, dx, exact_J, deform, lm_
             else:
                 mu *= 4.0
                 continue
+        x_spare = x  # the previous iterate's buffer takes the next trial
         x = x_new
         g[:] = g_new
         gnorm = gnorm_new
+        fresh = True
     eig, cost, rnorm = _record(H, ws, x, g, J, record and have_J)
     return x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm
 
@@ -322,7 +339,8 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
                 mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
     J = np.zeros((nx, nx) if record else (1, 1))
     if record:
-        evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J)
+        # converged or out of steps: the loop ended straight after grad Psi at x, so ws holds x's partials
+        evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J, status == 0 or status == 2)
     eig, cost, rnorm = _record(H, ws, x, g, J, record)
     return x, g, gnorm0, gn, done, status, evals, J, record, eig, cost, rnorm
 

@@ -255,7 +255,7 @@ class HorizonProblem:
             return J, 1
         g0 = self.grad(x) if g is None else as_c(g)
         colour, pattern, ncol = coloured_columns(self.D, self.K, self.band, mode)
-        _jacobian_into(self.H, self.ws, x, g0, float(dx), colour, pattern, ncol, J)
+        _jacobian_into(self.H, self.ws, x, g0, float(dx), colour, pattern, ncol, J, False)
         return J, ncol
 
     # ---- the constraints solved for q (single shooting) -----------------------------------------

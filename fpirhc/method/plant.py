@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._compile import ENABLED, Kernel, LazyFunction, as_c, ipow, jit, plant_function, solve_small
+from ._compile import ENABLED, Kernel, LazyFunction, as_c, ipow, jit, jit_inline, plant_function, solve_small
 
 __all__ = ["PLANT2_SIGNATURE", "second_plant_function", "Plant", "VanDerPolParams", "VanDerPolChain", "CoupledVanDerPol", "VanDerPol", "ThirdOrderOscillator",
            "TABLE1_EXACT", "TABLE1_FACTORS", "approximate_params", "euler_step", "free_motion",
@@ -172,7 +172,7 @@ def force_workspace(n, D):
     return np.empty(D), np.empty((D, n, D)), np.empty((D, D)), np.zeros(D), np.empty(D)
 
 
-@jit
+@jit_inline
 def force_into(f, p, z, r_target, F, ws):
     """F (D,) with f(z, F) = r_target for a control-affine plant: B(z) F = r_target - a(z), both at F = 0."""
     r, dz, dF, F0, rhs = ws
