@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._compile import Kernel, as_c, jit, norm
+from ._compile import Kernel, as_c, jit, jit_inline, norm
 from .deformation import Deformation, step_scale
 from .kinematics import desired_into, pd_gains, pid_gains
 from .plant import Plant, euler_into, force_into, force_workspace, out_of_bound
@@ -17,7 +17,7 @@ from .settings import INTEGRAL_REFS, TRACK_MODES, TRACK_TARGETS, TrackingSetting
 
 __all__ = ["TRACK_MODES", "TRACK_TARGETS", "INTEGRAL_REFS", "TrackingSettings", "AdaptiveTracker", "control_into", "track_steps"]
 
-@jit
+@jit_inline
 def control_into(mf, mp, tc, pd, pid, t, track, ref, z, state, F, rdes, rdef, ws):
     """One control cycle of the tracker: the force F (D,) for the tracked ``[q, ..., q^(n)]`` (n+1, D) at state z.
 
