@@ -340,7 +340,8 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
     J = np.zeros((nx, nx) if record else (1, 1))
     if record:
         # converged or out of steps: the loop ended straight after grad Psi at x, so ws holds x's partials
-        evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J, status == 0 or status == 2)
+        at_x = status == 0 or status == 2
+        evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J, at_x)
     eig, cost, rnorm = _record(H, ws, x, g, J, record)
     return x, g, gnorm0, gn, done, status, evals, J, record, eig, cost, rnorm
 

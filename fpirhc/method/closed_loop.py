@@ -24,8 +24,7 @@ from ._solver_kernels import RULE_CODES
 from .costs import HorizonCosts
 from .horizon import (ConstraintSettings, HorizonProblem, constraint_stencils, constraint_weights, difference_stencils,
                       fixed_matrix)
-from .jacobian import coloured_columns
-from .optimizer import SHOOTING_CONSTANTS, HorizonOptimizer, OptimizerSettings, _blocks
+from .optimizer import HorizonOptimizer, OptimizerSettings
 from .plant import free_motion
 from .result import Result, Status
 from .settings import CHAINS, constraint_conflict
@@ -173,13 +172,9 @@ class ClosedLoop:
 
     def _solver(self, K: int) -> tuple:
         """The step rules' and shooting's settings as :func:`fpirhc.method._loop_kernels.run_horizons` takes them."""
-        s, D = self.optimizer.settings, self.model.dof
-        band = self.model.order + int(self.constraint.velocity != "forward")
-        colour, pattern, ncol = coloured_columns(D, K, band, s.jacobian)
-        blocks, nblocks = _blocks(D, K, s.block)
-        return (int(s.iterations), int(s.jacobian_every), float(s.dx), s.jacobian == "exact", self.optimizer.deform_constants,
-                float(s.lm_mu), colour, pattern, int(ncol), blocks, nblocks, bool(s.record_eigenvalues), float(s.tol),
-                s.hessian == "exact", float(s.hessian_step), SHOOTING_CONSTANTS)
+        n = self.model.order
+        band = n + int(bool(constraint_stencils(n, self.dt * self.ratio, self.constraint.velocity)[1].any()))
+        return self.optimizer.kernel_settings(self.model.dof, K, band)  # band: as HorizonProblem.band
 
     def _consts(self) -> tuple:
         """(S_c, Fm_c, E_c, S_f, Fm_f, E_f, S_dt, cm): the horizon's grid and the plant's (see
@@ -213,8 +208,8 @@ class ClosedLoop:
 def _horizon_table(hrec, n_rec: int, step: int, dt: float) -> pd.DataFrame:
     """The horizons table from the compiled loop's records (the first ``n_rec`` horizons)."""
     stats, F, lam, eig, neig = (a[:n_rec] for a in hrec)
-    cols = dict(horizon=np.arange(n_rec), t=np.arange(n_rec) * step * dt, grad_before=stats[:, 0], grad_after=stats[:, 1],
-                iterations=stats[:, 2].astype(np.int64), residual_norm=stats[:, 3], cost=stats[:, 4],
+    cols = dict(horizon=np.arange(n_rec), t=np.arange(n_rec) * step * dt, grad_before=stats[:, 0],
+                grad_after=stats[:, 1], iterations=stats[:, 2].astype(np.int64), residual_norm=stats[:, 3], cost=stats[:, 4],
                 opt_status=[lk.STATUS_NAMES[int(c)] for c in stats[:, 5]], grad_evals=stats[:, 6].astype(np.int64),
                 F_opt=list(F.copy()), lambda_opt=list(lam.copy()),
                 eigenvalues=[eig[i, :neig[i]].copy() for i in range(n_rec)])

@@ -131,18 +131,28 @@ class HorizonOptimizer:
                 return self._solve_shooting(problem, x0)
             return self._solve_rule(problem, x0)
 
+    def kernel_settings(self, D: int, K: int, band: int) -> tuple:
+        """The settings as the compiled solvers take them, for D degrees of freedom, K active points and a
+        Jacobian coupling ``band`` time indices: (iterations, jacobian_every, dx, exact J, the deformation, lm_mu,
+        colour, pattern, ncol, blocks, nblocks, record, tol, exact Hessian, hessian_step, shooting constants)."""
+        s = self.settings
+        colour, pattern, ncol = coloured_columns(D, K, band, s.jacobian)
+        blocks, nblocks = _blocks(D, K, s.block)
+        return (int(s.iterations), int(s.jacobian_every), float(s.dx), s.jacobian == "exact", self.deform_constants,
+                float(s.lm_mu), colour, pattern, int(ncol), blocks, nblocks, bool(s.record_eigenvalues), float(s.tol),
+                s.hessian == "exact", float(s.hessian_step), SHOOTING_CONSTANTS)
+
     def _solve_rule(self, problem: HorizonProblem, x0) -> HorizonSolution:
         s = self.settings
-        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.band, s.jacobian)
+        it, je, dx, exact_J, deform, lm_mu, colour, pattern, ncol, blocks, nblocks, record = \
+            self.kernel_settings(problem.D, problem.K, problem.band)[:12]
         x0 = as_c(problem.initial_guess() if x0 is None else x0)
-        blocks, nblocks = _blocks(problem.D, problem.K, s.block)
         x, g, gnorm0, gnorm, done, status, J, have_J, evals, eig, cost, rnorm = _solve_rules(
-            problem.H, problem.plant.second, x0, sk.RULE_CODES[s.rule], int(s.iterations), int(s.jacobian_every),
-            float(s.dx), s.jacobian == "exact", self.deform_constants, float(s.lm_mu), colour, pattern, int(ncol), blocks,
-            nblocks, bool(s.record_eigenvalues))
+            problem.H, problem.plant.second, x0, sk.RULE_CODES[s.rule], it, je, dx, exact_J, deform, lm_mu, colour,
+            pattern, ncol, blocks, nblocks, record)
         return self._solution(problem, x, g, gnorm0, gnorm, done,
                               HorizonStatus.NONFINITE if status else HorizonStatus.DONE, J if have_J else None, evals,
-                              eig=eig if (have_J and s.record_eigenvalues) else None, cost=cost, rnorm=rnorm)
+                              eig=eig if (have_J and record) else None, cost=cost, rnorm=rnorm)
 
     def _solve_ipopt(self, problem: HorizonProblem) -> HorizonSolution:
         """The horizon solved to convergence by IPOPT (one solver per model, costs, N and dt, reused)."""
@@ -180,11 +190,11 @@ class HorizonOptimizer:
         if constraint_conflict(s, problem.constraint):
             raise ValueError(constraint_conflict(s, problem.constraint))
         start = as_c(problem.initial_guess() if x0 is None else x0)
-        colour, pattern, ncol = coloured_columns(problem.D, problem.K, problem.band, s.jacobian)
+        it, _, dx, exact_J, _, _, colour, pattern, ncol, _, _, record, tol, exact_H, hstep, constants = \
+            self.kernel_settings(problem.D, problem.K, problem.band)
         x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(
-            problem.H, problem.plant.second, start, int(s.iterations), float(s.tol), s.hessian == "exact",
-            float(s.hessian_step), bool(s.record_eigenvalues), float(s.dx), s.jacobian == "exact", colour, pattern,
-            int(ncol), *SHOOTING_CONSTANTS)
+            problem.H, problem.plant.second, start, it, tol, exact_H, hstep, record, dx, exact_J, colour, pattern,
+            ncol, *constants)
         status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
                   HorizonStatus.NOT_CONVERGED)[code]
         message = ("", f"non-finite gradient or Hessian at Newton step {done}",
