@@ -168,7 +168,7 @@ def grad_parts(H, ws, x, g, replant, rows, points):
                 g[k * K + pt - n] = acc - cost_derivative(e, cm[0] if pt - n < K - 1 else cm[1])
 
 
-@jit_inline
+@jit
 def grad_into(H, ws, x, g):
     """grad Psi at x into g: the q block, the F block ``P'(F) - lambda^T dr/dF`` and the lambda block c
     (:func:`grad_parts`, every constraint and row)."""
