@@ -36,10 +36,20 @@ from fpirhc import __version__
 from fpirhc import analysis as A
 from fpirhc.method.result import tracking_delay
 from fpirhc.results.leverage import leverage_table
+from fpirhc.runs.store import code_fingerprint
 from fpirhc.store import Store, resolve_store
 
 WINDOW_S = 1.0
 """Length [s] of the windows the accumulated delay is measured on (a 6 s run gives six)."""
+
+
+def current(runs):
+    """The runs computed by this code: a run stored by other code (the store's ``code`` column differs from
+    :func:`fpirhc.store.code_fingerprint`) counts as missing, so the sweep computes it again (it does the same
+    for stale runs) instead of the study reading numbers the code would no longer give."""
+    if runs is None or not len(runs) or "code" not in runs.columns:
+        return runs
+    return runs[runs["code"] == code_fingerprint()]
 
 
 def missing_runs(runs, scenarios, horizons, T):
@@ -252,10 +262,15 @@ def main(argv=None):
     scenarios = [s for s in a.scenarios.split(",") if s]
     horizons = [int(n) for n in a.horizons.split(",") if n]
     Tsel = "preset" if a.T is None else a.T
-    missing = missing_runs(Store(store).runs(), scenarios, horizons, Tsel)
+    runs = Store(store).runs()
+    missing = missing_runs(current(runs), scenarios, horizons, Tsel)
     if missing and not a.no_run:
-        print(f"missing {len(missing)} runs: {missing}; running them")
+        print(f"missing or computed by other code: {len(missing)} runs: {missing}; running them")
         run_missing(store, scenarios, horizons, a.T)
+    elif missing:
+        stale = [m for m in missing if m not in missing_runs(runs, scenarios, horizons, Tsel)]
+        if stale:
+            print(f"warning: --no-run reads {len(stale)} runs computed by other code: {stale}", file=sys.stderr)
     table, series = study(store, scenarios, horizons, Tsel)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -277,8 +292,10 @@ def main(argv=None):
     print(f"wrote {out}/horizon_study.png, .csv, .md")
     if not a.no_leverage:
         lev = leverage_table(Store(store).runs())
-        if (lev["status"] == "missing").any() and not a.no_run:
-            print(f"missing {(lev['status'] == 'missing').sum()} leverage runs; running sweep=horizon_leverage")
+        fresh = leverage_table(current(Store(store).runs()))
+        if (fresh["status"] == "missing").any() and not a.no_run:
+            print(f"missing or computed by other code: {(fresh['status'] == 'missing').sum()} leverage runs; "
+                  "running sweep=horizon_leverage")
             run_leverage(store)
             lev = leverage_table(Store(store).runs())
         lev.to_csv(out / "horizon_leverage.csv", index=False, lineterminator="\n")

@@ -173,6 +173,29 @@ def test_reproduction_section_is_regenerated(paper_run, tmp_path):
     assert doc.read_text() == text
 
 
+def test_horizon_study_counts_runs_of_other_code_as_missing(paper_run):
+    """The study runs what is missing before it reads the store; a run stored by other code (its ``code``
+    column not this code's fingerprint) must count as missing, so it is computed again and not read."""
+    import importlib.util
+
+    import numpy as np
+
+    from fpirhc.runs.store import code_fingerprint
+
+    root, store, *_ = paper_run
+    path = Path(__file__).resolve().parent.parent / "analysis" / "horizon_study.py"
+    spec = importlib.util.spec_from_file_location("horizon_study", path)
+    hs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hs)
+    runs = Store(store).runs()
+    assert (runs["code"] == code_fingerprint()).all()
+    assert hs.missing_runs(hs.current(runs), ["fig4", "fig9"], [6, 10, 20], T) == []
+    row = A.select_run(runs, "fig9", T, horizon=10)
+    stale = runs.assign(code=np.where(runs["run_id"] == row["run_id"], "0123456789abcdef", runs["code"]))
+    assert hs.missing_runs(hs.current(stale), ["fig4", "fig9"], [6, 10, 20], T) == [("fig9", 10)]
+    assert hs.missing_runs(stale, ["fig4", "fig9"], [6, 10, 20], T) == []  # what the study used to look at
+
+
 def test_horizon_study_script(paper_run, tmp_path):
     root, store, *_ = paper_run
     script = Path(__file__).resolve().parent.parent / "analysis" / "horizon_study.py"
