@@ -19,7 +19,7 @@ Arguments shared by the three (built once per run by the closed loop):
 - ``consts = (S_c, Fm_c, E_c, S_f, Fm_f, E_f, S_dt, cm)``: on the horizon's grid (spacing r dt) and on the plant's
   (dt), the constraint's stencils, :func:`fpirhc.method._horizon_kernels.fixed_into`'s matrix and the extras E of
   :mod:`fpirhc.method._horizon_kernels` (row 1 is filled per horizon); the difference stencils at dt; the costs;
-- ``plan``: int64 codes, indexed by the ``PLAN_*`` constants below;
+- ``plan``: int64 codes in the order of :data:`PLAN_FIELDS`;
 - ``prev = (q_opt (N, D), q_est (span + n, D), F (D K), lam (D K), have (1,))``: the last solved horizon.
 """
 from __future__ import annotations
