@@ -2,8 +2,8 @@
 
 :class:`fpirhc.method.closed_loop.ClosedLoop` calls :func:`run_horizons` for a chunk of horizons at a time (one
 call per chunk, not several per horizon: from Python, each kernel call costs a few microseconds and numba
-types the plant function again on every one, which at the paper's N = 6 cost as much as the horizon's
-arithmetic). A horizon is three steps:
+types the plant function again on every one, which at the paper's N = 6 added about half again to the
+horizon's arithmetic). A horizon is three steps:
 
 1. :func:`horizon_begin`: its state (the plant's, or the previous plan's at this time, ``chain``), the nominal at
    its grid points and its start point x0 (the paper's, or the previous solution shifted, ``warm_start``);
