@@ -285,3 +285,19 @@ def test_a_verified_run_is_not_hashed_again_but_a_damaged_one_is_caught(tmp_path
     p.write_bytes(bytes(data))
     ok, why = store.check(rid, code)
     assert not ok and "steps file damaged" in why and hashed
+
+
+def test_git_commit_is_the_checkouts_head(monkeypatch):
+    """Run from a git checkout, a run's provenance names the checkout's commit. It was always None: the
+    checkout was looked for one folder too low (in the package, not the repository)."""
+    from pathlib import Path
+
+    from fpirhc.runs import provenance
+
+    root = Path(provenance.__file__).resolve().parents[2]
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if not (root / ".git").exists() or head.returncode != 0:
+        pytest.skip("not run from a git checkout")
+    monkeypatch.delenv("FPIRHC_GIT_COMMIT", raising=False)
+    monkeypatch.setattr(provenance, "_GIT", {})
+    assert provenance.git_commit() in (head.stdout.strip(), head.stdout.strip() + "-dirty")

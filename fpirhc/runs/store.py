@@ -37,24 +37,20 @@ selected runs are read in one ``pyarrow.dataset`` scan of their files.
 from __future__ import annotations
 
 import contextlib
-import functools
 import datetime as _dt
-import hashlib
-import json
 import os
 import socket
-import subprocess
 import warnings
 from pathlib import Path
 from typing import Iterable, Optional
 
-import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
 from . import tables as _tables
 from .index import read_runs_table
 from .locks import LockHeld, hold as _hold_lock
+from .provenance import SIMULATION_MODULES, code_fingerprint, git_commit, run_id, source_fingerprint  # noqa: F401
 
 __all__ = ["DATASETS", "STORE_ENV", "resolve_store", "run_id", "Store", "read_runs", "read_steps",
            "read_horizons", "git_commit", "LockHeld", "check_writable"]
@@ -103,87 +99,8 @@ def _read_only_fs(d: Path) -> bool:
         return False
 
 
-def run_id(config) -> str:
-    """Stable 16-hex-digit id of a :class:`~fpirhc.runs.config.SimulationConfig` (or of its flat dict).
-
-    SHA-256 of the sorted JSON of :func:`fpirhc.runs.config.flatten`: independent of paths, times and the
-    order keys were given in; ``horizon=6`` and ``horizon=6.0`` give the same id (typed config). A key of
-    :data:`fpirhc.runs.config.LATER_KEYS` is left out while it holds the value that gives the earlier behaviour.
-    """
-    from .config import LATER_KEYS, flatten
-
-    flat = config if isinstance(config, dict) else flatten(config)
-    flat = {k: v for k, v in flat.items() if not (k in LATER_KEYS and v == LATER_KEYS[k])}
-    text = json.dumps(flat, sort_keys=True, separators=(",", ":"), default=_json_default)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _json_default(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, (np.ndarray, tuple)):
-        return list(v)
-    raise TypeError(f"not JSON serialisable: {v!r}")
-
-
-_GIT: dict = {}
 _VERIFIED: dict = {}
 """{(runs file, code): the files' signature when they last verified complete} (:meth:`Store.check`)."""
-
-
-SIMULATION_MODULES = ("method/*.py", "runs/config.py", "runs/scenarios.py", "runs/simulate.py")
-"""The sources whose code decides a run's numbers (globs under the package; the store, sweep and analysis code
-does not)."""
-
-
-def source_fingerprint(patterns=None) -> str:
-    """Hash of the package's sources matching ``patterns`` (globs under the package; None = every .py file)."""
-    pkg = Path(__file__).resolve().parent.parent
-    patterns = ("**/*.py",) if patterns is None else patterns
-    files = sorted({f for pat in patterns for f in pkg.glob(pat) if "__pycache__" not in f.parts})
-    h = hashlib.sha256()
-    for f in files:
-        h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes())
-    return h.hexdigest()[:16]
-
-
-@functools.lru_cache(maxsize=1)
-def code_fingerprint() -> str:
-    """Hash of the simulation modules' source: a stored result computed by other code is not reused.
-
-    The run id stays the hash of the config (so the same run keeps its files); the fingerprint is stored
-    in the runs row (column ``code``) and :meth:`Store.is_complete` compares it.
-    """
-    return source_fingerprint(SIMULATION_MODULES)
-
-
-def git_commit() -> Optional[str]:
-    """``git rev-parse HEAD`` of the source checkout fpirhc runs from (``-dirty`` if modified), else None.
-
-    Env ``FPIRHC_GIT_COMMIT`` wins (the sweep driver sets it once for all its jobs).
-    """
-    env = os.environ.get("FPIRHC_GIT_COMMIT")
-    if env is not None:
-        return env or None
-    if "commit" not in _GIT:
-        src = Path(__file__).resolve().parent.parent
-        commit = None
-        if not (src / ".git").exists():  # an installed wheel: no checkout to ask
-            _GIT["commit"] = None
-            return None
-        try:
-            out = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
-                                 timeout=10)
-            if out.returncode == 0:
-                commit = out.stdout.strip()
-                dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
-                                       capture_output=True, text=True, timeout=10)
-                if dirty.returncode == 0 and dirty.stdout.strip():
-                    commit += "-dirty"
-        except (OSError, subprocess.SubprocessError):
-            commit = None
-        _GIT["commit"] = commit
-    return _GIT["commit"]
 
 
 def _now() -> pd.Timestamp:
