@@ -268,7 +268,8 @@ def main(argv=None):
         print(f"missing or computed by other code: {len(missing)} runs: {missing}; running them")
         run_missing(store, scenarios, horizons, a.T)
     elif missing:
-        stale = [m for m in missing if m not in missing_runs(runs, scenarios, horizons, Tsel)]
+        absent = missing_runs(runs, scenarios, horizons, Tsel)
+        stale = [m for m in missing if m not in absent]
         if stale:
             print(f"warning: --no-run reads {len(stale)} runs computed by other code: {stale}", file=sys.stderr)
     table, series = study(store, scenarios, horizons, Tsel)
@@ -291,16 +292,17 @@ def main(argv=None):
     print("\n".join(lines))
     print(f"wrote {out}/horizon_study.png, .csv, .md")
     if not a.no_leverage:
-        lev = leverage_table(Store(store).runs())
-        fresh = leverage_table(current(Store(store).runs()))
+        runs = Store(store).runs()
+        fresh = leverage_table(current(runs))
         if (fresh["status"] == "missing").any() and not a.no_run:
             print(f"missing or computed by other code: {(fresh['status'] == 'missing').sum()} leverage runs; "
                   "running sweep=horizon_leverage")
             run_leverage(store)
-            lev = leverage_table(Store(store).runs())
+            runs = Store(store).runs()
+        lev = leverage_table(runs)
         lev.to_csv(out / "horizon_leverage.csv", index=False, lineterminator="\n")
         plot_leverage(lev, out / "horizon_leverage.png")
-        claims = A.evaluate_claims(Store(store).runs())
+        claims = A.evaluate_claims(runs)
         mine = claims[claims["claim"].str.contains("horizon span|beats applying|reduces the delay, with")]
         (out / "horizon_leverage.md").write_text("\n".join([
             "# Does the horizon have leverage?\n",

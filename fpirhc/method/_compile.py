@@ -24,7 +24,7 @@ import warnings
 import numpy as np
 
 __all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky",
-           "cho_solve", "solve_small", "as_c"]
+           "cho_solve", "solve_small", "matmul_into", "as_c"]
 
 from ._cache import CACHE_DIR, ENABLED
 
@@ -226,6 +226,18 @@ def solve_small(B, rhs, out):
         for j in range(i + 1, n):
             s -= A[i, j] * out[j]
         out[i] = s / A[i, i]
+
+
+@jit
+def matmul_into(A, B, out):
+    """``out = A B`` for small matrices, each entry summed from 0 in order. numpy's matmul may use fused
+    multiply-adds (BLAS) and so differs from a loop in the last bit; every such product of the method is this."""
+    for r in range(out.shape[0]):
+        for c in range(out.shape[1]):
+            acc = 0.0
+            for t in range(A.shape[1]):
+                acc += A[r, t] * B[t, c]
+            out[r, c] = acc
 
 
 def as_c(a) -> np.ndarray:

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._compile import jit, jit_inline, solve_small
+from ._compile import jit, jit_inline, matmul_into, solve_small
 from .costs import cost_derivative, cost_value
 
-__all__ = ["workspace", "fixed_into", "horizon_tuple", "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
+__all__ = ["workspace", "horizon_state_into", "horizon_tuple",
+           "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
            "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "grad_parts"]
 
 
@@ -36,27 +37,21 @@ def workspace(N, D, n):
 
 
 @jit
-def fixed_into(Fm, z, out):
-    """The n fixed points of a horizon from its state z (n, D): ``P(1+s) = sum_m Fm[s, m] z_m``."""
-    n, D = z.shape
-    for s in range(n):
-        for j in range(D):
-            acc = 0.0
-            for m in range(n):
-                acc += Fm[s, m] * z[m, j]
-            out[s, j] = acc
+def horizon_state_into(Fm, Etpl, start, hdt, fixed, E):
+    """What a horizon's state ``start`` (n, D) fixes on a grid of spacing ``hdt``: the n fixed points
+    ``P(1+s) = sum_m Fm[s, m] z_m`` into ``fixed``, and the extras E: ``Etpl`` with row 1 the point before the
+    window, ``q(t) - hdt q'(t)`` (q(t) for a first-order plant)."""
+    n, D = start.shape
+    matmul_into(Fm, start, fixed)
+    E[:, :] = Etpl
+    for j in range(D):
+        E[1, j] = start[0, j] - hdt * start[1, j] if n >= 2 else start[0, j]
 
 
 @jit
 def horizon_tuple(f, p, cm, S, Fm, Etpl, start, hdt, nominal, fixed, E):
-    """The horizon H of :mod:`fpirhc.method._horizon_kernels` at state ``start`` on a grid of spacing ``hdt``:
-    the fixed points into ``fixed``, the extras E from ``Etpl`` with row 1 the point before the window,
-    ``q(t) - hdt q'(t)`` (q(t) for a first-order plant)."""
-    n, D = start.shape
-    fixed_into(Fm, start, fixed)
-    E[:, :] = Etpl
-    for j in range(D):
-        E[1, j] = start[0, j] - hdt * start[1, j] if n >= 2 else start[0, j]
+    """The horizon H at state ``start`` on a grid of spacing ``hdt`` (:func:`horizon_state_into`)."""
+    horizon_state_into(Fm, Etpl, start, hdt, fixed, E)
     return (f, p, fixed, nominal, S, cm, E)
 
 

@@ -17,8 +17,9 @@ Arguments shared by the three (built once per run by the closed loop):
 - ``plants = (mf, mp, xf, xp, f2)``: the model's plant function and parameters, the exact plant's, and the
   model's second plant function;
 - ``consts = (S_c, Fm_c, E_c, S_f, Fm_f, E_f, S_dt, cm)``: on the horizon's grid (spacing r dt) and on the plant's
-  (dt), the constraint's stencils, :func:`fpirhc.method._horizon_kernels.fixed_into`'s matrix and the extras E of
-  :mod:`fpirhc.method._horizon_kernels` (row 1 is filled per horizon); the difference stencils at dt; the costs;
+  (dt), the constraint's stencils, the fixed points' matrix and the extras E
+  (:func:`fpirhc.method._horizon_kernels.horizon_state_into` fills row 1 per horizon); the difference stencils at
+  dt; the costs;
 - ``plan``: int64 codes in the order of :data:`PLAN_FIELDS`;
 - ``prev = (q_opt (N, D), q_est (span + n, D), F (D K), lam (D K), have (1,))``: the last solved horizon.
 """
@@ -28,7 +29,7 @@ import numpy as np
 
 from . import _horizon_kernels as hk
 from . import _solver_kernels as sk
-from ._compile import jit
+from ._compile import jit, matmul_into
 from .plant import open_loop_into
 from .tracking import track_steps
 
@@ -53,18 +54,13 @@ N_STATS = 7
 def _start_into(plan, S_dt, z, prev, start):
     """The horizon's state: the plant's, or (``chain``) the previous plan's estimated or optimised points at
     this time turned into a state by the difference stencils at dt."""
-    n, D = z.shape
+    n = z.shape[0]
     step = plan[STEP]
     if plan[CHAIN] == 0 or prev[4][0] == 0.0:
         start[:, :] = z
         return
     pts = prev[1] if plan[CHAIN] == 1 else prev[0]
-    for m in range(n):
-        for j in range(D):
-            acc = 0.0
-            for s in range(n):
-                acc += S_dt[m, s] * pts[step + s, j]
-            start[m, j] = acc
+    matmul_into(S_dt[:n, :n], pts[step:step + n], start)
 
 
 @jit
@@ -94,8 +90,9 @@ def horizon_begin(plan, consts, qN, z, prev, h, start, nominal, x0):
 
 
 @jit
-def horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, start, x, stats, eig, neig):
-    """Step 3 of horizon h, solved at x (``plan[RULE]`` = :data:`RULE_NONE`: not solved, the nominal tracked):
+def horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, start, nominal, x, stats, eig, neig):
+    """Step 3 of horizon h (``start`` and ``nominal`` as :func:`horizon_begin` left them), solved at x
+    (``plan[RULE]`` = :data:`RULE_NONE`: not solved, the nominal tracked):
     its record (``stats`` as :data:`N_STATS`, the first ``neig`` of ``eig``), the trajectory to track, and the
     horizon's plant steps. Returns (steps made, diverged)."""
     mf, mp, xf, xp = plants[0], plants[1], plants[2], plants[3]
@@ -121,10 +118,8 @@ def horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, 
     else:
         F_rec[h, :] = x[DK:2 * DK]
         lam_rec[h, :] = x[2 * DK:]
-        nom = np.empty((N, D))
-        for i in range(N):
-            nom[i] = qN[k0 + i * r]
-        Hc = hk.horizon_tuple(mf, mp, cm, S_c, Fm_c, E_c, start, dt * r, nom, np.empty((n, D)), np.empty(E_c.shape))
+        Hc = hk.horizon_tuple(mf, mp, cm, S_c, Fm_c, E_c, start, dt * r, nominal, np.empty((n, D)),
+                              np.empty(E_c.shape))
         Hf = hk.horizon_tuple(mf, mp, cm, S_f, Fm_f, E_f, start, dt, np.ascontiguousarray(qN[k0:k0 + span + n]),
                            np.empty((n, D)), np.empty(E_f.shape))
         q_opt, q_est = prev[0], prev[1]
@@ -213,8 +208,8 @@ def run_horizons(plants, consts, plan, solver, tracker, qN, z, prev, rec, Zrec, 
             neig = eig.size if (have_J and record) else 0
             stats[0], stats[1], stats[2], stats[3], stats[4] = gnorm0, gnorm, done, rnorm, cost
             stats[5], stats[6] = code, evals
-        made, diverged = horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, start, x,
-                                     stats, eig, neig)
+        made, diverged = horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, start,
+                                     nominal, x, stats, eig, neig)
         k = h * step + made - 1
         if diverged:
             return h + 1, k, True

@@ -22,8 +22,7 @@ from . import _loop_kernels as lk
 from ._compile import Kernel, as_c
 from ._solver_kernels import RULE_CODES
 from .costs import HorizonCosts
-from .horizon import (ConstraintSettings, HorizonProblem, constraint_stencils, constraint_weights, difference_stencils,
-                      fixed_matrix)
+from .horizon import ConstraintSettings, HorizonProblem, constraint_extras, difference_stencils, fixed_matrix
 from .optimizer import HorizonOptimizer, OptimizerSettings
 from .plant import free_motion
 from .result import Result, Status
@@ -137,8 +136,8 @@ class ClosedLoop:
         tracker = AdaptiveTracker(self.model, dt, self.tracking)
         tr = (tracker.constants, *tracker.gains, tracker.state, float(self.bound))
         plants = (self.model.function, self.model.p, self.exact.function, self.exact.p, self.model.second)
-        plan, solver = self._plan(step), self._solver(K)
-        consts = self._consts()
+        consts, band = self._consts()
+        plan, solver = self._plan(step), self.optimizer.kernel_settings(D, K, band)
         status, message, h, k = Status.OK, "", 0, -1
         external = plan[lk.PLAN_FIELDS.index("rule")] == lk.RULE_EXTERNAL
         chunk = n_h if progress is None else max(1, min(n_h, _PROGRESS_CHUNK))
@@ -170,25 +169,16 @@ class ClosedLoop:
                       warm=self.optimizer.settings.warm_start == "shift", r=self.ratio, step=step, N=self.N, rule=code)
         return np.array([int(values[f]) for f in lk.PLAN_FIELDS], np.int64)
 
-    def _solver(self, K: int) -> tuple:
-        """The step rules' and shooting's settings as :func:`fpirhc.method._loop_kernels.run_horizons` takes them."""
-        n = self.model.order
-        band = n + int(bool(constraint_stencils(n, self.dt * self.ratio, self.constraint.velocity)[1].any()))
-        return self.optimizer.kernel_settings(self.model.dof, K, band)  # band: as HorizonProblem.band
-
-    def _consts(self) -> tuple:
-        """(S_c, Fm_c, E_c, S_f, Fm_f, E_f, S_dt, cm): the horizon's grid and the plant's (see
-        :mod:`fpirhc.method._loop_kernels`)."""
-        out = []
-        n, D = self.model.order, self.model.dof
+    def _consts(self) -> tuple[tuple, int]:
+        """((S_c, Fm_c, E_c, S_f, Fm_f, E_f, S_dt, cm), band): the horizon's grid and the plant's (see
+        :mod:`fpirhc.method._loop_kernels`), and the Jacobian's band on the horizon's grid."""
+        out, bands = [], []
         for hdt in (self.dt * self.ratio, self.dt):
-            S, b = constraint_stencils(n, hdt, self.constraint.velocity)
-            E = np.zeros((3, max(D, n + 1)))
-            E[0, :D] = constraint_weights(self.model, self.constraint.scale, hdt)
-            E[2, :n + 1] = b
-            out += [S, fixed_matrix(n, hdt), E]
-        out += [difference_stencils(n, self.dt), self.costs.matrix]
-        return tuple(np.array(a, dtype=np.float64, order="C") for a in out)  # writable copies: one kernel type
+            S, E, band = constraint_extras(self.model, self.constraint, hdt)
+            out += [S, fixed_matrix(self.model.order, hdt), E]
+            bands.append(band)
+        out += [difference_stencils(self.model.order, self.dt), self.costs.matrix]
+        return tuple(np.array(a, dtype=np.float64, order="C") for a in out), bands[0]  # writable copies: one type
 
     def _external_horizon(self, plants, consts, plan, tr, qN, z, prev, rec, Zrec, hrec, h):
         """One horizon solved by IPOPT (not compiled) between the loop's compiled first and last steps."""
@@ -200,16 +190,17 @@ class ClosedLoop:
         eig = np.zeros(0) if sol.eigenvalues is None else as_c(sol.eigenvalues)
         stats = np.array([sol.grad_before, sol.grad_after, sol.iterations, sol.residual_norm, sol.cost,
                           _STATUS_CODES[sol.status.value], sol.grad_evals], float)
-        made, diverged = _end(plants, consts, plan, tr, qN, z, prev, rec, Zrec, hrec, h, start, as_c(sol.x), stats,
-                              eig, int(eig.size))
-        return h + 1, h * plan[lk.PLAN_FIELDS.index("step")] + made - 1, bool(diverged)
+        made, diverged = _end(plants, consts, plan, tr, qN, z, prev, rec, Zrec, hrec, h, start, nom, as_c(sol.x),
+                              stats, eig, int(eig.size))
+        return h + 1, h * self.replan_every + made - 1, bool(diverged)
 
 
 def _horizon_table(hrec, n_rec: int, step: int, dt: float) -> pd.DataFrame:
     """The horizons table from the compiled loop's records (the first ``n_rec`` horizons)."""
     stats, F, lam, eig, neig = (a[:n_rec] for a in hrec)
     cols = dict(horizon=np.arange(n_rec), t=np.arange(n_rec) * step * dt, grad_before=stats[:, 0],
-                grad_after=stats[:, 1], iterations=stats[:, 2].astype(np.int64), residual_norm=stats[:, 3], cost=stats[:, 4],
+                grad_after=stats[:, 1], iterations=stats[:, 2].astype(np.int64), residual_norm=stats[:, 3],
+                cost=stats[:, 4],
                 opt_status=[lk.STATUS_NAMES[int(c)] for c in stats[:, 5]], grad_evals=stats[:, 6].astype(np.int64),
                 F_opt=list(F.copy()), lambda_opt=list(lam.copy()),
                 eigenvalues=[eig[i, :neig[i]].copy() for i in range(n_rec)])

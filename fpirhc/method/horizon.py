@@ -41,13 +41,14 @@ from .plant import Plant
 from .settings import CONSTRAINT_SCALES, CONSTRAINT_VELOCITIES, ConstraintSettings
 
 __all__ = ["HorizonProblem", "ConstraintSettings", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES",
-           "difference_stencils", "constraint_stencils", "constraint_weights", "fixed_matrix", "MIN_HORIZON_MARGIN"]
+           "difference_stencils", "constraint_stencils", "constraint_weights", "constraint_extras", "fixed_matrix",
+           "MIN_HORIZON_MARGIN"]
 
 MIN_HORIZON_MARGIN = 2
 """N must be at least order + 2, i.e. N >= 4 for a second-order plant (K >= 2 active points)."""
 
 _workspace = Kernel(hk.workspace)
-_fixed_into = Kernel(hk.fixed_into)
+_horizon_state_into = Kernel(hk.horizon_state_into)
 _grad_into = Kernel(hk.grad_into)
 _grad_batch = Kernel(hk.grad_batch)
 _cost_of = Kernel(hk.cost_of)
@@ -113,6 +114,19 @@ def constraint_weights(plant: Plant, scale: str, dt: float) -> np.ndarray:
     return 1.0 / np.diag(DF)
 
 
+def constraint_extras(plant: Plant, constraint: ConstraintSettings, dt: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(S, E, band) of ``constraint`` on a grid of spacing dt: the constraint's stencils
+    (:func:`constraint_stencils`), the extras E of :mod:`fpirhc.method._horizon_kernels` with row 0 the weights
+    (:func:`constraint_weights`), row 2 the previous point's weights b and row 1 (the point before the window,
+    set per horizon) zero, and how many time indices J couples on either side (n, or n + 1 when b is not zero)."""
+    n, D = plant.order, plant.dof
+    S, b = constraint_stencils(n, dt, constraint.velocity)
+    E = np.zeros((3, max(D, n + 1)))
+    E[0, :D] = constraint_weights(plant, constraint.scale, dt)
+    E[2, :n + 1] = b
+    return S, E, n + int(bool(b.any()))
+
+
 def _rows(a, width):
     """``a`` as C-contiguous rows of ``width`` and a function restoring the leading shape."""
     a = np.asarray(a, float)
@@ -157,21 +171,17 @@ class HorizonProblem:
         self.K = K = N - n
         self.nx = 3 * D * K
         self.constraint = constraint
-        self.S, b = constraint_stencils(n, self.dt, constraint.velocity)
+        self.S, Etpl, self.band = constraint_extras(plant, constraint, self.dt)
+        """S: the constraint's stencils; band: how many time indices J couples on either side (its colouring)."""
         self.z0 = as_c(z0).reshape(n, D)
-        # fixed points from the state: P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain), as the closed loop's kernel
-        self.fixed = np.empty((n, D))
-        _fixed_into(fixed_matrix(n, self.dt), self.z0, self.fixed)
-        self.weights = constraint_weights(plant, constraint.scale, self.dt)
+        self.weights = Etpl[0, :D].copy()
         """w_j: constraint j's residual is w_j times the printed one (``constraint.scale``)."""
-        self.reads_previous = bool(b.any())
+        self.reads_previous = self.band > n
         """True when the state reads the point before the window (backward or central velocity)."""
-        self.band = n + int(self.reads_previous)
-        """How many time indices J couples on either side (for the Jacobian's colouring)."""
-        E = np.zeros((3, max(D, n + 1)))
-        E[0, :D] = self.weights
-        E[1, :D] = self.z0[0] - self.dt * self.z0[1] if n >= 2 else self.z0[0]  # q(t) - dt q'(t)
-        E[2, :n + 1] = b
+        # the fixed points from the state, P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain), and the point before
+        # the window, by the closed loop's kernel
+        self.fixed, E = np.empty((n, D)), np.empty_like(Etpl)
+        _horizon_state_into(fixed_matrix(n, self.dt), Etpl, self.z0, self.dt, self.fixed, E)
         self.H = (plant.function, plant.p, self.fixed, self.nominal, self.S, costs.matrix, E)
         """The horizon as the compiled kernels take it."""
         self._ws = None
