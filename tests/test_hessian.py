@@ -79,8 +79,7 @@ def test_second_plant_function_is_the_derivative_of_the_partials(plant):
     z = as_c(rng.normal(size=(n, D)) + (np.arange(D) * 8.0 - 5.0 if D > 1 else 0.0))  # coupling d away from 0
     F = as_c(rng.normal(size=D))
     w = as_c(rng.normal(size=D))
-    hzz, hzF = np.empty((n, D, n, D)), np.empty((n, D, D))
-    plant.second(z, F, plant.p, w, hzz, hzF)
+    hzz, hzF = plant.second_derivatives(z, F, w)  # the compiled second plant function
 
     def wdz(zz, FF):  # sum_j w_j dr_j/dz (n, D) and dr_j/dF (D,)
         _, DZ, DF = plant._eval(zz, FF)

@@ -11,6 +11,12 @@ the state ``z = [q, q', ..., q^(n-1)]``, the force F and the plant's parameter v
 numba ``cfunc``: a first-class function whose type depends only on the signature, so each generic kernel is
 compiled once for every plant and cached on disk (``cache=True``: once per machine, not per process).
 
+The cfunc's C signature passes the arrays as data pointers with the sizes ``n, D, P``
+(:data:`PLANT_SIGNATURE`), not as numba arrays: a cfunc of array arguments rebuilds and reference-counts six
+array structures on every call, ~50 ns of a ~100 ns plant call (measured). :func:`plant_function` wraps the plant's
+array code in that C signature, and the kernels call it through :func:`call_plant`, which passes the
+pointers; the plant's author writes arrays.
+
 With ``FPIRHC_NUMBA=0`` (read at import) the decorators return the Python functions unchanged: the same
 code runs interpreted (slow; for stepping through with a debugger), not a second implementation.
 """
@@ -19,12 +25,14 @@ from __future__ import annotations
 import math
 import os
 import sys
+import types
 import warnings
 
 import numpy as np
 
-__all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "LazyFunction", "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky",
-           "cho_solve", "solve_small", "matmul_into", "as_c"]
+__all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "c_function", "call_plant", "LazyFunction",
+           "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky", "cho_solve", "solve_small",
+           "matmul_into", "as_c"]
 
 from ._cache import CACHE_DIR, ENABLED
 
@@ -32,22 +40,58 @@ if ENABLED:
     if "numba" not in sys.modules:  # numba reads its cache folder once, when it is first imported
         os.environ["NUMBA_CACHE_DIR"] = CACHE_DIR
     import numba
+    import numba.core.errors
+    import numba.extending
     from numba import types as _t
 
     # plants are passed to the kernels as first-class functions, which numba labels experimental
     warnings.filterwarnings("ignore", category=numba.NumbaExperimentalFeatureWarning)
     warnings.filterwarnings("ignore", message="First-class function type feature is experimental")
-    _a1, _a2, _a3 = _t.float64[::1], _t.float64[:, ::1], _t.float64[:, :, ::1]
-    PLANT_SIGNATURE = _t.void(_a2, _a1, _a1, _a1, _a3, _a2)
+    _ptr = _t.CPointer(_t.float64)
+    PLANT_SIGNATURE = _t.void(_ptr, _ptr, _ptr, _ptr, _ptr, _ptr, _t.intp, _t.intp, _t.intp)
+    """The C signature of a compiled plant function: the data of z, F, p, r, dz, dF, then n, D and P."""
     # error_model="numpy": a float division by zero gives inf or nan (as numpy and the oracle do), not an exception
     jit = numba.njit(cache=True, nogil=True, error_model="numpy")
     # a function that calls a plant function costs ~85 ns per call even where the call is skipped (numba's
     # first-class function call); inlined into its callers (numba IR, so the same operations), it costs nothing
     jit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
+    @numba.extending.intrinsic
+    def data_pointer(typingctx, arr):
+        """The data pointer of a C-contiguous float64 array (what a plant function's C signature takes)."""
+        if not (isinstance(arr, _t.Array) and arr.layout == "C" and arr.dtype == _t.float64):
+            raise numba.core.errors.TypingError(f"a plant function takes C-contiguous float64 arrays, not {arr}")
+
+        def codegen(context, builder, sig, args):
+            return context.make_array(sig.args[0])(context, builder, args[0]).data
+        return _ptr(arr), codegen
+
+    def c_function(fn, template, signature):
+        """A cached cfunc of ``signature`` that calls ``fn`` (inlined) as ``template`` does.
+
+        ``template`` reads the global ``__plant__``; the cfunc is the template's code under ``fn``'s name, file
+        and line, with ``__plant__`` bound to ``fn`` compiled. Its cache entry is therefore ``fn``'s, renewed when
+        ``fn``'s file changes (a closure would be cached under a key that differs in every process).
+        """
+        name = fn.__name__ + "__c"
+        code = template.__code__.replace(co_name=name, co_qualname=fn.__qualname__ + "__c",
+                                         co_filename=fn.__code__.co_filename,
+                                         co_firstlineno=fn.__code__.co_firstlineno)
+        scope = {"__name__": fn.__module__, "__plant__": jit_inline(fn), "carray": numba.carray}
+        return numba.cfunc(signature, cache=True, nopython=True)(types.FunctionType(code, scope, name))
+
+    def _plant_template(z, F, p, r, dz, dF, n, D, P):  # the body of every compiled plant function
+        __plant__(carray(z, (n, D)), carray(F, (D,)), carray(p, (P,)), carray(r, (D,)),  # noqa: F821
+                  carray(dz, (D, n, D)), carray(dF, (D, D)))  # noqa: F821
+
     def plant_function(fn):
         """``fn`` as a plant function of :data:`PLANT_SIGNATURE`: a cached numba cfunc, made on first use."""
-        return LazyFunction(fn, lambda f: numba.cfunc(PLANT_SIGNATURE, cache=True, nopython=True)(f))
+        return LazyFunction(fn, lambda f: c_function(f, _plant_template, PLANT_SIGNATURE))
+
+    @jit_inline
+    def call_plant(f, z, F, p, r, dz, dF):
+        """``f(z, F, p, r, dz, dF)`` for a compiled plant function: its arrays as pointers with their sizes."""
+        f(data_pointer(z), data_pointer(F), data_pointer(p), data_pointer(r), data_pointer(dz), data_pointer(dF), z.shape[0], z.shape[1], p.size)
 else:  # pragma: no cover - the debugging mode
     PLANT_SIGNATURE = None
 
@@ -56,8 +100,14 @@ else:  # pragma: no cover - the debugging mode
 
     jit_inline = jit
 
+    def c_function(fn, template, signature):
+        return fn
+
     def plant_function(fn):
         return LazyFunction(fn, lambda f: f)
+
+    def call_plant(f, z, F, p, r, dz, dF):
+        f(z, F, p, r, dz, dF)
 
 
 class LazyFunction:

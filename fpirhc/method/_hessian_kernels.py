@@ -36,6 +36,7 @@ import numpy as np
 
 from . import _horizon_kernels as hk
 from ._compile import cho_solve, cholesky, ipow, jit, jit_inline, symmetrise
+from ._plant_functions import call_second
 from .costs import cost_derivative
 
 __all__ = ["cost_second", "hessian_workspace", "stage_into", "newton_step", "hessian_vector",
@@ -105,7 +106,7 @@ def stage_into(H, f2, ws, hws, F, lam, i, convex):
         Lxx[:, :] = 0.0
         Lxu[:, :] = 0.0
     else:
-        f2(z, Fi, p, lam_i, hzz, hzF)
+        call_second(f2, z, Fi, p, lam_i, hzz, hzF)
     # Lxx[(s,k),(t,l)] = -sum_{m,o} S[m,s] hzz[m,k,o,l] S[o,t] (S[m, s] = 0 for s > m)
     for s in range(n if not convex else 0):
         for k in range(D):

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._compile import jit, jit_inline, matmul_into, solve_small
+from ._compile import call_plant, jit, jit_inline, matmul_into, solve_small
 from .costs import cost_derivative, cost_value
 
 __all__ = ["workspace", "horizon_state_into", "horizon_tuple",
@@ -55,7 +55,7 @@ def horizon_tuple(f, p, cm, S, Fm, Etpl, start, hdt, nominal, fixed, E):
     return (f, p, fixed, nominal, S, cm, E)
 
 
-@jit
+@jit_inline
 def _state_at(P, S, i, z):
     """z_m(i) = sum_{s <= m} S[m, s] P(i+s), m < n."""
     n, D = z.shape
@@ -67,7 +67,7 @@ def _state_at(P, S, i, z):
             z[m, j] = acc
 
 
-@jit
+@jit_inline
 def _has_previous(E, n):
     """True when the state reads the point before the constraint's window (b not all zero)."""
     for m in range(n):
@@ -76,7 +76,7 @@ def _has_previous(E, n):
     return False
 
 
-@jit
+@jit_inline
 def state_into(H, P, i, z):
     """z(i) of constraint i at the points P: :func:`_state_at` plus ``b_m P(i-1)`` (E[1] for i = 0)."""
     S, E = H[4], H[6]
@@ -90,7 +90,7 @@ def state_into(H, P, i, z):
                     z[m, j] += b * (P[i - 1, j] if i > 0 else E[1, j])
 
 
-@jit
+@jit_inline
 def _load_points(H, x, P):
     fixed, qN = H[2], H[3]
     n, D = fixed.shape
@@ -123,7 +123,7 @@ def grad_parts(H, ws, x, g, replant, rows, points):
             state_into(H, P, i, z)
             for j in range(D):
                 Fi[j] = x[DK + j * K + i]
-            f(z, Fi, p, R[i], GZ[i], GF[i])
+            call_plant(f, z, Fi, p, R[i], GZ[i], GF[i])
     for i in range(K):
         if rows is None or rows[i]:
             for j in range(D):
@@ -242,7 +242,7 @@ def rollout_into(H, ws, F, start):
         state_into(H, P, i, z)
         for j in range(D):
             Fi[j] = F[j * K + i]
-        f(z, Fi, p, r, dz, dF)
+        call_plant(f, z, Fi, p, r, dz, dF)
         DZ[i] = dz
         DF[i] = dF
         for j in range(D):
@@ -315,7 +315,7 @@ def _repartials(H, ws, x):
         state_into(H, P, i, z)
         for j in range(D):
             Fi[j] = x[D * K + j * K + i]
-        f(z, Fi, p, r, dz, dF)
+        call_plant(f, z, Fi, p, r, dz, dF)
         DZ[i] = dz
         DF[i] = dF
 

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import _horizon_kernels as hk
-from ._compile import jit, jit_inline
+from ._compile import call_plant, jit, jit_inline
+from ._plant_functions import call_second
 from ._hessian_kernels import cost_second
 
 __all__ = ["fd_step", "jacobian_into", "jacobian_exact_into", "estimate_jacobian"]
@@ -152,8 +153,8 @@ def jacobian_exact_into(H, f2, ws, x, J):
         for j in range(D):
             Fi[j] = x[DK + j * K + i]
             w[j] = x[2 * DK + j * K + i] * E[0, j]
-        f(z, Fi, p, r, dz, dF)
-        f2(z, Fi, p, w, hzz, hzF)
+        call_plant(f, z, Fi, p, r, dz, dF)
+        call_second(f2, z, Fi, p, w, hzz, hzF)
         for j in range(D):
             lj, fj = 2 * DK + j * K + i, DK + j * K + i
             for k in range(D):  # dc_j(i)/dF_k(i)

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._compile import ENABLED, LazyFunction, ipow, plant_function
+from ._compile import ENABLED, LazyFunction, c_function, ipow, jit_inline, plant_function
 
-__all__ = ["PLANT2_SIGNATURE", "second_plant_function", "vdp_chain_function", "third_order_function",
+__all__ = ["PLANT2_SIGNATURE", "second_plant_function", "call_second", "vdp_chain_function", "third_order_function",
            "vdp_chain_second", "third_order_second"]
 
 
@@ -73,23 +73,37 @@ def third_order_function(z, F, p, r, dz, dF):
 
 # ---- second plant functions: the second derivatives, contracted ----------------------------------------------
 if ENABLED:
-    import numba
     from numba import types as _t
 
-    PLANT2_SIGNATURE = _t.void(_t.float64[:, ::1], _t.float64[::1], _t.float64[::1], _t.float64[::1],
-                               _t.float64[:, :, :, ::1], _t.float64[:, :, ::1])
+    from ._compile import data_pointer
+
+    _ptr = _t.CPointer(_t.float64)
+    PLANT2_SIGNATURE = _t.void(_ptr, _ptr, _ptr, _ptr, _ptr, _ptr, _t.intp, _t.intp, _t.intp)
     """``f2(z (n, D), F (D,), p, w (D,), hzz (n, D, n, D), hzF (n, D, D))``: writes
     ``hzz[m, k, o, l] = sum_j w_j d2r_j / dz_mk dz_ol`` and ``hzF[m, k, l] = sum_j w_j d2r_j / dz_mk dF_l``
-    (the plant is control-affine: no d2r/dF2). The exact Hessian of the shooting rule reads it."""
+    (the plant is control-affine: no d2r/dF2). The exact Hessian of the shooting rule reads it. Compiled, its
+    C signature passes the arrays' data with n, D and P, as :data:`fpirhc.method._compile.PLANT_SIGNATURE` does."""
+
+    def _second_template(z, F, p, w, hzz, hzF, n, D, P):  # the body of every compiled second plant function
+        __plant__(carray(z, (n, D)), carray(F, (D,)), carray(p, (P,)), carray(w, (D,)),  # noqa: F821
+                  carray(hzz, (n, D, n, D)), carray(hzF, (n, D, D)))  # noqa: F821
 
     def second_plant_function(fn):
         """``fn`` as a second plant function of :data:`PLANT2_SIGNATURE`: a cached numba cfunc, made on first use."""
-        return LazyFunction(fn, lambda f: numba.cfunc(PLANT2_SIGNATURE, cache=True, nopython=True)(f))
+        return LazyFunction(fn, lambda f: c_function(f, _second_template, PLANT2_SIGNATURE))
+
+    @jit_inline
+    def call_second(f2, z, F, p, w, hzz, hzF):
+        """``f2(z, F, p, w, hzz, hzF)`` for a compiled second plant function (pointers and sizes)."""
+        f2(data_pointer(z), data_pointer(F), data_pointer(p), data_pointer(w), data_pointer(hzz), data_pointer(hzF), z.shape[0], z.shape[1], p.size)
 else:  # pragma: no cover - the debugging mode
     PLANT2_SIGNATURE = None
 
     def second_plant_function(fn):
         return LazyFunction(fn, lambda f: f)
+
+    def call_second(f2, z, F, p, w, hzz, hzF):
+        f2(z, F, p, w, hzz, hzF)
 
 
 @second_plant_function

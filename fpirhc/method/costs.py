@@ -12,12 +12,12 @@ from functools import cached_property
 
 import numpy as np
 
-from ._compile import as_c, ipow, jit
+from ._compile import as_c, ipow, jit, jit_inline
 
 __all__ = ["PowerCost", "HorizonCosts", "cost_value", "cost_derivative"]
 
 
-@jit
+@jit_inline
 def cost_value(e, row):
     """``w log(1 + M |e/A|^alpha)`` (or ``w |e/A|^alpha`` untamed) with ``row = [A, alpha, M, w, tamed]``."""
     u = ipow(abs(e) / row[0], row[1])
@@ -26,7 +26,7 @@ def cost_value(e, row):
     return row[3] * u
 
 
-@jit
+@jit_inline
 def cost_derivative(e, row):
     """d/de of :func:`cost_value`."""
     u = abs(e) / row[0]

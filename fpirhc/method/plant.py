@@ -19,8 +19,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._compile import Kernel, as_c, jit, jit_inline, solve_small
-from ._plant_functions import (PLANT2_SIGNATURE, second_plant_function, third_order_function, third_order_second,
+from ._compile import Kernel, as_c, call_plant, jit, jit_inline, solve_small
+from ._plant_functions import (PLANT2_SIGNATURE, call_second, second_plant_function, third_order_function, third_order_second,
                                vdp_chain_function, vdp_chain_second)
 
 __all__ = ["PLANT2_SIGNATURE", "second_plant_function", "Plant", "VanDerPolParams", "VanDerPolChain", "CoupledVanDerPol", "VanDerPol", "ThirdOrderOscillator",
@@ -40,10 +40,16 @@ def evaluate(f, p, Z, FF, R, DZ, DF):
     for b in range(Z.shape[0]):
         z[:, :] = Z[b]
         F[:] = FF[b]
-        f(z, F, p, r, dz, dF)
+        call_plant(f, z, F, p, r, dz, dF)
         R[b] = r
         DZ[b] = dz
         DF[b] = dF
+
+
+@jit
+def evaluate_second(f2, p, z, F, w, hzz, hzF):
+    """The second plant function at one state z (n, D) and force F (D,), contracted with w (D,), into hzz, hzF."""
+    call_second(f2, z, F, p, w, hzz, hzF)
 
 
 @jit
@@ -57,7 +63,7 @@ def force_into(f, p, z, r_target, F, ws):
     """F (D,) with f(z, F) = r_target for a control-affine plant: B(z) F = r_target - a(z), both at F = 0."""
     r, dz, dF, F0, rhs = ws
     F0[:] = 0.0
-    f(z, F0, p, r, dz, dF)
+    call_plant(f, z, F0, p, r, dz, dF)
     for j in range(rhs.size):
         rhs[j] = r_target[j] - r[j]
     solve_small(dF, rhs, F)
@@ -98,7 +104,7 @@ def open_loop_into(f, p, z, Fseq, dt, bound, Zrec, Rrec, Frec):
     dF = np.empty((D, D))
     for s in range(Fseq.shape[0]):
         F[:] = Fseq[s]
-        f(z, F, p, r, dz, dF)
+        call_plant(f, z, F, p, r, dz, dF)
         Zrec[s] = z
         Rrec[s] = r
         Frec[s] = F
@@ -119,14 +125,14 @@ def free_motion_into(f, p, z0, steps, dt, Z, R):
     dF = np.empty((D, D))
     for s in range(steps + 1):
         Z[s] = z
-        f(z, F0, p, r, dz, dF)
+        call_plant(f, z, F0, p, r, dz, dF)
         R[s] = r
         if s < steps:
             euler_into(z, r, dt)
 
 
 _evaluate, _force, _force_ws = Kernel(evaluate), Kernel(force_into), Kernel(force_workspace)
-_free_motion = Kernel(free_motion_into)
+_free_motion, _evaluate_second = Kernel(free_motion_into), Kernel(evaluate_second)
 open_loop = Kernel(open_loop_into)
 """Compiled :func:`open_loop_into` as the closed loop calls it (direct mode)."""
 
@@ -164,6 +170,14 @@ class Plant:
         """(dr/dz of shape (..., D, n, D), dr/dF of shape (..., D, D))."""
         _, DZ, DF = self._eval(z, F)
         return DZ, DF
+
+    def second_derivatives(self, z, F, w) -> tuple[np.ndarray, np.ndarray]:
+        """The second derivatives ``sum_j w_j d2r_j/dz dz`` (n, D, n, D) and ``.. /dz dF`` (n, D, D) in one state
+        ``z`` (n, D) and force ``F`` (D,), contracted with ``w`` (D,): the compiled :attr:`second`."""
+        n, D = self.order, self.dof
+        hzz, hzF = np.empty((n, D, n, D)), np.empty((n, D, D))
+        _evaluate_second(self.second, self.p, as_c(z), as_c(F), as_c(w), hzz, hzF)
+        return hzz, hzF
 
     def force(self, z, r) -> np.ndarray:
         """The force F (D,) giving response ``r`` (D,) in one state ``z`` (n, D)."""

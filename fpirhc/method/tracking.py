@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._compile import Kernel, as_c, jit, jit_inline, norm
+from ._compile import Kernel, as_c, call_plant, jit, jit_inline, norm
 from .deformation import Deformation, step_scale
 from .kinematics import desired_into, pd_gains, pid_gains
 from .plant import Plant, euler_into, force_into, force_workspace, out_of_bound
@@ -65,7 +65,7 @@ def track_steps(mf, mp, xf, xp, tc, pd, pid, z, diffs, refs, k0, state, bound, Z
     r_prev, flags = state[2], state[3]
     for s in range(K):
         control_into(mf, mp, tc, pd, pid, (k0 + s) * dt, diffs[s], refs[s], z, state, F, rd, rdf, ws)
-        xf(z, F, xp, r, dz, dF)
+        call_plant(xf, z, F, xp, r, dz, dF)
         Zrec[s] = z
         Rrec[s] = r
         Rdes[s] = rd
