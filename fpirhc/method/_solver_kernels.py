@@ -12,6 +12,7 @@ from . import _hessian_kernels as hx
 from . import _horizon_kernels as hk
 from . import _jacobian_kernels as jk
 from ._compile import cho_solve, cholesky, jit, norm, symmetrise
+from ._eigen_kernels import gram_eigenvalues
 from .deformation import step_scale
 
 __all__ = ["solve_rules", "solve_shooting"]
@@ -153,11 +154,7 @@ def _record(H, ws, x, g, J, eigenvalues):
     """What a solution records besides x and g: the eigenvalues of J^T J (ascending; empty unless
     ``eigenvalues``; all nan when J is not finite: an overflowing iterate has no spectrum), C + T + P at x and
     |c| (the lambda block of g)."""
-    if not eigenvalues:
-        eig = np.zeros(0)
-    else:
-        JtJ = J.T @ J
-        eig = np.linalg.eigvalsh(JtJ) if np.all(np.isfinite(JtJ)) else np.full(JtJ.shape[0], np.nan)
+    eig = gram_eigenvalues(J) if eigenvalues else np.zeros(0)
     DK = x.size // 3
     return eig, hk.cost_of(H, ws, x), norm(g[2 * DK:])
 

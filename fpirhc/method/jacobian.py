@@ -20,7 +20,12 @@ from functools import lru_cache
 
 import numpy as np
 
+from ._compile import Kernel, as_c
+from ._eigen_kernels import gram_eigenvalues
+
 __all__ = ["JACOBIAN_MODES", "coloring", "coloured_columns", "jtj_eigenvalues"]
+
+_gram_eigenvalues = Kernel(gram_eigenvalues)
 
 JACOBIAN_MODES = ("full", "coloured", "auto", "exact")
 """``optimizer.jacobian``: the paper's forward differences (full, coloured, whichever is cheaper) or the exact J."""
@@ -61,9 +66,7 @@ def coloured_columns(D: int, K: int, n: int, mode: str = "auto") -> tuple[np.nda
 
 
 def jtj_eigenvalues(J) -> np.ndarray:
-    """Eigenvalues of J^T J in ascending order (symmetric solver; tiny negatives are round-off); all nan when
-    J is not finite (an overflowing iterate has no spectrum to record)."""
-    JtJ = J.T @ J
-    if not np.all(np.isfinite(JtJ)):
-        return np.full(JtJ.shape[0], np.nan)
-    return np.linalg.eigvalsh(JtJ)
+    """Eigenvalues of J^T J in ascending order (tiny negatives are round-off); all nan when J is not finite (an
+    overflowing iterate has no spectrum to record). The compiled solvers' record
+    (:func:`fpirhc.method._eigen_kernels.gram_eigenvalues`), for a J computed outside them (IPOPT's)."""
+    return _gram_eigenvalues(as_c(J))
