@@ -140,30 +140,50 @@ def tridiagonal_eigenvalues(d, e):
 
 
 @jit
+def _eigenvalues_in_place(T, big):
+    """The eigenvalues of the symmetric T (lower triangle; ``big`` its largest |entry|, finite and > 0),
+    ascending; T is overwritten. None if the iteration did not converge."""
+    n = T.shape[0]
+    exponent = math.frexp(big)[1]
+    down, up = math.ldexp(1.0, -exponent), math.ldexp(1.0, exponent)  # powers of two: exact scalings
+    for i in range(n):
+        for j in range(i + 1):
+            T[i, j] *= down
+    out, e, v, p = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    tridiagonalise(T, out, e, v, p)
+    if not tridiagonal_eigenvalues(out, e):
+        return None
+    for i in range(n):
+        out[i] *= up
+    return out
+
+
+@jit
+def _largest(A):
+    """max |A_ij| over the lower triangle; inf if an entry there is not finite."""
+    big = 0.0
+    for i in range(A.shape[0]):
+        for j in range(i + 1):
+            a = abs(A[i, j])
+            if not a < np.inf:
+                return np.inf
+            big = max(big, a)
+    return big
+
+
+@jit
 def symmetric_eigenvalues(A):
     """The eigenvalues of the symmetric matrix A (n, n; its lower triangle is read), ascending, as a new array;
     A is not changed."""
     n = A.shape[0]
-    big = 0.0
-    for i in range(n):
-        for j in range(i + 1):
-            big = max(big, abs(A[i, j]))
-    out = np.zeros(n)
+    big = _largest(A)
     if big == 0.0:
-        return out
-    exponent = math.frexp(big)[1]
-    down, up = math.ldexp(1.0, -exponent), math.ldexp(1.0, exponent)  # powers of two: exact scalings
-    T = np.empty((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            T[i, j] = A[i, j] * down
-    e, v, p = np.empty(n), np.empty(n), np.empty(n)
-    tridiagonalise(T, out, e, v, p)
-    if not tridiagonal_eigenvalues(out, e):
-        return np.linalg.eigvalsh(A)
-    for i in range(n):
-        out[i] *= up
-    return out
+        return np.zeros(n)
+    if big < np.inf:
+        out = _eigenvalues_in_place(A.copy(), big)
+        if out is not None:
+            return out
+    return np.linalg.eigvalsh(A)
 
 
 @jit
@@ -171,6 +191,11 @@ def gram_eigenvalues(J):
     """The eigenvalues of J^T J, ascending (tiny negatives are round-off); all nan when J^T J is not finite (an
     overflowing iterate has no spectrum to record)."""
     JtJ = J.T @ J
-    if not np.all(np.isfinite(JtJ)):
-        return np.full(JtJ.shape[0], np.nan)
-    return symmetric_eigenvalues(JtJ)
+    n = JtJ.shape[0]
+    big = _largest(JtJ)  # J^T J is symmetric: its lower triangle has every value
+    if not big < np.inf:
+        return np.full(n, np.nan)
+    if big == 0.0:
+        return np.zeros(n)
+    out = _eigenvalues_in_place(JtJ, big)
+    return np.linalg.eigvalsh(J.T @ J) if out is None else out

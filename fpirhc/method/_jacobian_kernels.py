@@ -47,7 +47,9 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J, fresh=False):
     force moved (a point P(pt) is in the state of constraints pt-n+1..pt, and of pt+1 through its previous
     point; F(i) in constraint i's; lambda in none), the rows of the constraints any of whose inputs moved, and
     the q rows of the points those constraints read. Every other row is grad Psi(x)'s, as it would be computed
-    again, so J is the same, number for number, as ncol full gradient evaluations.
+    again, so J is the same, number for number, as ncol full gradient evaluations. With ``fresh``, one
+    variable per group and a finite g0, a row no perturbation reaches is (g0 - g0) / h = 0 exactly and is not
+    divided out; the perturbed point and the rows written are put back after each group, not copied whole.
     """
     P, R, GZ, GF = ws[0], ws[1], ws[7], ws[8]
     N, D = P.shape
@@ -56,7 +58,7 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J, fresh=False):
     DK = D * K
     nx = x.size
     back = hk._has_previous(H[6], n)
-    xp = np.empty(nx)
+    xp = x.copy()
     gp = np.empty(nx)
     R0, GZ0, GF0 = np.empty_like(R), np.empty_like(GZ), np.empty_like(GF)
     gx = np.empty(nx)
@@ -64,36 +66,52 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J, fresh=False):
         gx[:] = g0
     else:  # the rows no perturbation reaches (g0 is normally the same numbers; not assumed)
         hk.grad_into(H, ws, x, gx)
+    gp[:] = gx
     R0[:] = R
     GZ0[:] = GZ
     GF0[:] = GF
+    identity = ncol == nx  # one variable per group, group c = variable c: no scan for the group's members
+    for mm in range(nx):
+        identity = identity and colour[mm] == mm
+    # where g0 is grad Psi(x) (fresh) and finite, a row the perturbation does not reach is exactly
+    # (gx - g0) / h = 0: only the reached rows are filled
+    sparse = fresh and identity and np.all(np.isfinite(g0))
+    members = np.empty(nx, np.int64)
+    reached = np.empty(nx, np.int64)
     replant = np.zeros(K, np.bool_)
     changed = np.zeros(K, np.bool_)
     touched = np.zeros(N, np.bool_)
     J[:, :] = 0.0
     for c in range(ncol):
-        xp[:] = x
         replant[:] = False
         changed[:] = False
-        for mm in range(nx):
-            if colour[mm] == c:
-                xp[mm] = x[mm] + fd_step(x[mm], dx)
-                b, i = mm // DK, mm % K
-                if b == 2:
-                    changed[i] = True
-                elif b == 1:
-                    replant[i] = True
-                    changed[i] = True
-                else:
-                    pt = n + i
-                    for ii in range(max(0, pt - n), min(K - 1, pt) + 1):
-                        changed[ii] = True
-                        if ii + n > pt:  # pt is in the state, not only the newest point
-                            replant[ii] = True
-                    if back and pt + 1 < K:
-                        changed[pt + 1] = True
-                        replant[pt + 1] = True
-        gp[:] = gx
+        nm = 0
+        if identity:
+            members[0] = c
+            nm = 1
+        else:
+            for mm in range(nx):
+                if colour[mm] == c:
+                    members[nm] = mm
+                    nm += 1
+        for t in range(nm):
+            mm = members[t]
+            xp[mm] = x[mm] + fd_step(x[mm], dx)
+            b, i = mm // DK, mm % K
+            if b == 2:
+                changed[i] = True
+            elif b == 1:
+                replant[i] = True
+                changed[i] = True
+            else:
+                pt = n + i
+                for ii in range(max(0, pt - n), min(K - 1, pt) + 1):
+                    changed[ii] = True
+                    if ii + n > pt:  # pt is in the state, not only the newest point
+                        replant[ii] = True
+                if back and pt + 1 < K:
+                    changed[pt + 1] = True
+                    replant[pt + 1] = True
         touched[:] = False
         for i in range(K):
             if changed[i]:
@@ -102,17 +120,40 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J, fresh=False):
                 if back and i > 0:
                     touched[i - 1] = True
         hk.grad_parts(H, ws, xp, gp, replant, changed, touched)
+        # the rows grad_parts wrote: both rows of each changed constraint, the q rows of the touched free points
+        nr = 0
+        for i in range(K):
+            if changed[i]:
+                for j in range(D):
+                    reached[nr] = DK + j * K + i
+                    reached[nr + 1] = 2 * DK + j * K + i
+                    nr += 2
+        for pt in range(n, N):
+            if touched[pt]:
+                for k in range(D):
+                    reached[nr] = k * K + pt - n
+                    nr += 1
         for i in range(K):
             if replant[i]:
                 R[i] = R0[i]
                 GZ[i] = GZ0[i]
                 GF[i] = GF0[i]
-        for mm in range(nx):
-            if colour[mm] == c:
-                h = xp[mm] - x[mm]
+        for t in range(nm):
+            mm = members[t]
+            h = xp[mm] - x[mm]
+            if sparse:
+                for u in range(nr):
+                    rr = reached[u]
+                    if pattern[rr, mm]:
+                        J[rr, mm] = (gp[rr] - g0[rr]) / h
+            else:
                 for rr in range(nx):
                     if pattern[rr, mm]:
                         J[rr, mm] = (gp[rr] - g0[rr]) / h
+        for t in range(nm):  # back to x and grad Psi(x) for the next group
+            xp[members[t]] = x[members[t]]
+        for u in range(nr):
+            gp[reached[u]] = gx[reached[u]]
 
 
 @jit_inline

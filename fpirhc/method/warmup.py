@@ -1,7 +1,7 @@
 """Compile the method's kernels once, before parallel workers start.
 
 numba caches compiled kernels on disk (``fpirhc.method._compile.CACHE_DIR``), but workers started before
-the cache is written each compile everything again (about 85 s each on this project's 2-core machines). A
+the cache is written each compile everything again (about 110 s each on this project's 2-core machines). A
 sweep therefore calls :func:`warm_up` in its driver first: the first time on a machine (or after an edit to
 the method's sources) it compiles, afterwards it loads the cache in about a second.
 """
