@@ -30,7 +30,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "c_function", "call_plant", "LazyFunction",
+__all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "c_function", "call_plant", "call_plant_at", "LazyFunction",
            "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky", "cho_solve", "solve_small",
            "matmul_into", "as_c"]
 
@@ -66,6 +66,25 @@ if ENABLED:
             return context.make_array(sig.args[0])(context, builder, args[0]).data
         return _ptr(arr), codegen
 
+    @numba.extending.intrinsic
+    def row_pointer(typingctx, arr, i):
+        """The pointer to ``arr[i, 0, ..]`` of a C-contiguous float64 array: a row's data without the view
+        ``arr[i]``, whose reference count numba would update (atomically) on creation and release."""
+        if not (isinstance(arr, _t.Array) and arr.layout == "C" and arr.dtype == _t.float64 and arr.ndim >= 2):
+            raise numba.core.errors.TypingError(f"row_pointer takes a C-contiguous float64 array of ndim >= 2, not {arr}")
+        if not isinstance(i, _t.Integer):
+            raise numba.core.errors.TypingError(f"row_pointer takes an integer row, not {i}")
+
+        def codegen(context, builder, sig, args):
+            from numba.core import cgutils
+
+            ary = context.make_array(sig.args[0])(context, builder, args[0])
+            row = context.cast(builder, args[1], sig.args[1], _t.intp)
+            zero = context.get_constant(_t.intp, 0)
+            return cgutils.get_item_pointer(context, builder, sig.args[0], ary, [row] + [zero] * (sig.args[0].ndim - 1),
+                                            wraparound=False)
+        return _ptr(arr, i), codegen
+
     def c_function(fn, template, signature):
         """A cached cfunc of ``signature`` that calls ``fn`` (inlined) as ``template`` does.
 
@@ -92,6 +111,12 @@ if ENABLED:
     def call_plant(f, z, F, p, r, dz, dF):
         """``f(z, F, p, r, dz, dF)`` for a compiled plant function: its arrays as pointers with their sizes."""
         f(data_pointer(z), data_pointer(F), data_pointer(p), data_pointer(r), data_pointer(dz), data_pointer(dF), z.shape[0], z.shape[1], p.size)
+
+    @jit_inline
+    def call_plant_at(f, z, F, p, R, DZ, DF, i):
+        """``f(z, F, p, R[i], DZ[i], DF[i])``: the results into row i of R (K, D), DZ (K, D, n, D), DF (K, D, D)."""
+        f(data_pointer(z), data_pointer(F), data_pointer(p), row_pointer(R, i), row_pointer(DZ, i), row_pointer(DF, i),
+          z.shape[0], z.shape[1], p.size)
 else:  # pragma: no cover - the debugging mode
     PLANT_SIGNATURE = None
 
@@ -108,6 +133,9 @@ else:  # pragma: no cover - the debugging mode
 
     def call_plant(f, z, F, p, r, dz, dF):
         f(z, F, p, r, dz, dF)
+
+    def call_plant_at(f, z, F, p, R, DZ, DF, i):
+        f(z, F, p, R[i], DZ[i], DF[i])
 
 
 class LazyFunction:

@@ -44,21 +44,21 @@ __all__ = ["cost_second", "hessian_workspace", "stage_into", "newton_step", "hes
 
 
 @jit
-def cost_second(e, row, convex):
-    """d2/de2 of :func:`fpirhc.method.costs.cost_value` (``row = [A, alpha, M, w, tamed]``); ``convex``: its
+def cost_second(e, cm, k, convex):
+    """d2/de2 of :func:`fpirhc.method.costs.cost_value` (``cm[k] = [A, alpha, M, w, tamed]``, read in place); ``convex``: its
     non-negative part.
 
     With ``p = |e/A|^alpha``: ``w p''`` untamed, ``w (M p'' / (1 + M p) - (M p')^2 / (1 + M p)^2)`` tamed (the
     convex part drops the second term). For 1 <= alpha < 2 the curvature at e = 0 is infinite (alpha > 1)
     or a kink (alpha = 1); 0 is used there.
     """
-    A, alpha, M, w = row[0], row[1], row[2], row[3]
+    A, alpha, M, w = cm[k, 0], cm[k, 1], cm[k, 2], cm[k, 3]
     u = abs(e) / A
     if alpha < 2.0 and u == 0.0:
         p2 = 0.0
     else:
         p2 = alpha * (alpha - 1.0) * ipow(u, alpha - 2.0) / (A * A)
-    if row[4] == 0.0:
+    if cm[k, 4] == 0.0:
         return w * p2
     um1 = ipow(u, alpha - 1.0)
     den = 1.0 + M * um1 * u
@@ -92,16 +92,21 @@ def stage_into(H, f2, ws, hws, F, lam, i, convex):
     the newest point is the linearised solution of c(i) = 0 (B is zero but in the newest point's D rows).
     ``convex``: Lxx = Lxu = 0 (f2 not called).
     """
-    p, fixed, qN, S = H[1], H[2], H[3], H[4]
-    P, z, Fi, DZ, DF = ws[0], ws[2], ws[3], ws[7], ws[8]
-    hzz, hzF, Lxx, Lxu, A, B = hws[0], hws[1], hws[2], hws[3], hws[6][i], hws[7][i]
+    stage_arrays(H[1], H[2], H[4], H[6], f2, ws[0], ws[2], ws[3], ws[7], ws[8], hws[0], hws[1], hws[2], hws[3],
+                 hws[6], hws[7], hws[19], F, lam, i, convex)
+
+
+@jit_inline
+def stage_arrays(p, fixed, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_i, F, lam, i, convex):
+    """:func:`stage_into` with the arrays passed one by one (A_i, B_i as As[i], Bs[i]): the recursions over the
+    stages take them out of their tuples once, not per stage (each array taken out of a tuple, or a view such
+    as As[i], costs two atomic reference-count updates)."""
     n, D = fixed.shape
-    K = qN.shape[0] - n
-    hk.state_into(H, P, i, z)  # forward differences only (the optimizer refuses b != 0 for this Hessian)
-    lam_i = hws[19]
+    K = F.size // D
+    hk.state_from(S, E, hk._has_previous(E, n), P, i, z)  # forward differences only (b = 0: the optimizer refuses others here)
     for j in range(D):
         Fi[j] = F[j * K + i]
-        lam_i[j] = lam[j * K + i] * H[6][0, j]  # the multiplier of the unweighted constraint
+        lam_i[j] = lam[j * K + i] * E[0, j]  # the multiplier of the unweighted constraint
     if convex:
         Lxx[:, :] = 0.0
         Lxu[:, :] = 0.0
@@ -122,11 +127,14 @@ def stage_into(H, f2, ws, hws, F, lam, i, convex):
                 for m in range(s, n):
                     acc += S[m, s] * hzF[m, k, l]
                 Lxu[s * D + k, l] = -acc
-    A[:, :] = 0.0
-    B[:, :] = 0.0
+    for r in range(n * D):  # element by element: a slice assignment takes a view of the stage's block
+        for c in range(n * D):
+            As[i, r, c] = 0.0
+        for c in range(D):
+            Bs[i, r, c] = 0.0
     for s in range(n - 1):
         for k in range(D):
-            A[s * D + k, (s + 1) * D + k] = 1.0
+            As[i, s * D + k, (s + 1) * D + k] = 1.0
     inv = 1.0 / S[n, n]
     for j in range(D):
         row = (n - 1) * D + j
@@ -137,17 +145,17 @@ def stage_into(H, f2, ws, hws, F, lam, i, convex):
                     acc += DZ[i, j, m, k] * S[m, s]
                 if k == j:
                     acc -= S[n, s]
-                A[row, s * D + k] = acc * inv
+                As[i, row, s * D + k] = acc * inv
         for k in range(D):
-            B[row, k] = DF[i, j, k] * inv
+            Bs[i, row, k] = DF[i, j, k] * inv
 
 
 @jit
 def _point_curvature(cm, qN, n, P, pt, K, j, convex):
     """(d/dq, d2/dq2) of the cost (C, or T at the last point) of point pt, DoF j (d/dq = -d/de)."""
-    row = cm[0] if pt - n < K - 1 else cm[1]
+    row = 0 if pt - n < K - 1 else 1
     e = qN[pt, j] - P[pt, j]
-    return -cost_derivative(e, row), cost_second(e, row, convex)
+    return -cost_derivative(e, cm, row), cost_second(e, cm, row, convex)
 
 
 @jit
@@ -176,45 +184,46 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
         g1, g2 = _point_curvature(cm, qN, n, P, n + K - 1, K, j, convex)
         Pm[last + j, last + j] = g2
         pv[last + j] = g1
+    p, S, E = H[1], H[4], H[6]
+    z, Fi, DZ, DF, hzz, hzF, lam_i = ws[2], ws[3], ws[7], ws[8], hws[0], hws[1], hws[19]
     for i in range(K - 1, -1, -1):
-        stage_into(H, f2, ws, hws, F, lam, i, convex)
-        A, B = As[i], Bs[i]
+        stage_arrays(p, fixed, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_i, F, lam, i, convex)
         # PA = P A; Qxx = A^T P A + Lxx (into Lxx); Qux = B^T P A + Lxu^T; Quu = B^T P B + Ruu; qx, qu (B: rows
         # of the newest point only)
         for r in range(W):
             for c in range(W):
                 acc = 0.0
                 for t in range(W):
-                    acc += Pm[r, t] * A[t, c]
+                    acc += Pm[r, t] * As[i, t, c]
                 PA[r, c] = acc
         for r in range(W):
             for c in range(W):
                 acc = 0.0
                 for t in range(W):
-                    acc += A[t, r] * PA[t, c]
+                    acc += As[i, t, r] * PA[t, c]
                 Lxx[r, c] += acc
             acc = 0.0
             for t in range(W):
-                acc += A[t, r] * pv[t]
+                acc += As[i, t, r] * pv[t]
             qx[r] = acc
         for a in range(D):
             for c in range(W):
                 acc = Lxu[c, a]
                 for t in range(last, W):
-                    acc += B[t, a] * PA[t, c]
+                    acc += Bs[i, t, a] * PA[t, c]
                 Qux[a, c] = acc
             for b in range(D):
                 acc = 0.0
                 for t in range(last, W):
                     bt = 0.0
                     for r in range(last, W):
-                        bt += Pm[t, r] * B[r, b]
-                    acc += B[t, a] * bt
+                        bt += Pm[t, r] * Bs[i, r, b]
+                    acc += Bs[i, t, a] * bt
                 Quu[a, b] = acc
-            Quu[a, a] += cost_second(F[a * K + i], cm[2], convex) + (mu if convex else 0.0)
-            acc = cost_derivative(F[a * K + i], cm[2])
+            Quu[a, a] += cost_second(F[a * K + i], cm, 2, convex) + (mu if convex else 0.0)
+            acc = cost_derivative(F[a * K + i], cm, 2)
             for t in range(last, W):
-                acc += B[t, a] * pv[t]
+                acc += Bs[i, t, a] * pv[t]
             qu[a] = acc
         scale = symmetrise(Quu, D)
         # Inv = Quu^-1 (Cholesky; the exact model gives up on a Quu that is not positive definite)
@@ -314,7 +323,7 @@ def hessian_vector(H, f2, ws, hws, F, lam, v, out):
     for i in range(K - 1, -1, -1):
         stage_into(H, f2, ws, hws, F, lam, i, False)
         for a in range(D):
-            acc = cost_second(F[a * K + i], cm[2], False) * v[a * K + i]
+            acc = cost_second(F[a * K + i], cm, 2, False) * v[a * K + i]
             for c in range(W):
                 acc += Lxu[c, a] * dx[i, c] + Bs[i, c, a] * psi[c]
             out[a * K + i] = acc

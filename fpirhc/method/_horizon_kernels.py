@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._compile import call_plant, jit, jit_inline, matmul_into, solve_small
+from ._compile import call_plant, call_plant_at, jit, jit_inline, matmul_into, solve_small
 from .costs import cost_derivative, cost_value
 
 __all__ = ["workspace", "horizon_state_into", "horizon_tuple",
-           "state_into", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
+           "state_into", "state_from", "points_from", "grad_arrays", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
            "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "grad_parts"]
 
 
@@ -77,12 +77,12 @@ def _has_previous(E, n):
 
 
 @jit_inline
-def state_into(H, P, i, z):
-    """z(i) of constraint i at the points P: :func:`_state_at` plus ``b_m P(i-1)`` (E[1] for i = 0)."""
-    S, E = H[4], H[6]
+def state_from(S, E, back, P, i, z):
+    """z(i) of constraint i at the points P: :func:`_state_at` plus (``back``: the state reads the point before
+    the window) ``b_m P(i-1)`` (E[1] for i = 0)."""
     n, D = z.shape
     _state_at(P, S, i, z)
-    if _has_previous(E, n):
+    if back:
         for m in range(n):
             b = E[2, m]
             if b != 0.0:
@@ -91,15 +91,26 @@ def state_into(H, P, i, z):
 
 
 @jit_inline
-def _load_points(H, x, P):
-    fixed, qN = H[2], H[3]
+def state_into(H, P, i, z):
+    """:func:`state_from` with the horizon's stencils and extras."""
+    state_from(H[4], H[6], _has_previous(H[6], z.shape[0]), P, i, z)
+
+
+@jit_inline
+def points_from(fixed, x, P):
+    """The N points P: the n fixed ones, then the free ones of x's q block."""
     n, D = fixed.shape
-    K = qN.shape[0] - n
+    K = P.shape[0] - n
     for j in range(D):
         for i in range(n):
             P[i, j] = fixed[i, j]
         for i in range(K):
             P[n + i, j] = x[j * K + i]
+
+
+@jit_inline
+def _load_points(H, x, P):
+    points_from(H[2], x, P)
 
 
 @jit_inline
@@ -111,19 +122,26 @@ def grad_parts(H, ws, x, g, replant, rows, points):
     what :func:`fpirhc.method._jacobian_kernels.jacobian_into` needs to compute only what a perturbation
     reaches, with the same numbers."""
     f, p, fixed, qN, S, cm, E = H
-    P, R, z, Fi, GZ, GF = ws[0], ws[1], ws[2], ws[3], ws[7], ws[8]
+    grad_arrays(f, p, fixed, qN, S, cm, E, ws[0], ws[1], ws[2], ws[3], ws[7], ws[8], x, g, replant, rows, points)
+
+
+@jit_inline
+def grad_arrays(f, p, fixed, qN, S, cm, E, P, R, z, Fi, GZ, GF, x, g, replant, rows, points):
+    """:func:`grad_parts` with the horizon and the workspace's arrays passed one by one: a loop that evaluates
+    gradients (the forward-difference J) takes them out of their tuples once; each array taken out of a tuple
+    inside the loop costs two atomic reference-count updates per pass."""
     n, D = fixed.shape
     N = qN.shape[0]
     K = N - n
     DK = D * K
     back = _has_previous(E, n)
-    _load_points(H, x, P)
+    points_from(fixed, x, P)
     for i in range(K):
         if replant is None or replant[i]:
-            state_into(H, P, i, z)
+            state_from(S, E, back, P, i, z)
             for j in range(D):
                 Fi[j] = x[DK + j * K + i]
-            call_plant(f, z, Fi, p, R[i], GZ[i], GF[i])
+            call_plant_at(f, z, Fi, p, R, GZ, GF, i)
     for i in range(K):
         if rows is None or rows[i]:
             for j in range(D):
@@ -131,7 +149,7 @@ def grad_parts(H, ws, x, g, replant, rows, points):
                 for s in range(n + 1):
                     dn += S[n, s] * P[i + s, j]
                 g[2 * DK + j * K + i] = E[0, j] * (dn - R[i, j])
-                acc = cost_derivative(x[DK + j * K + i], cm[2])
+                acc = cost_derivative(x[DK + j * K + i], cm, 2)
                 for l in range(D):
                     acc -= x[2 * DK + l * K + i] * E[0, l] * GF[i, l, j]
                 g[DK + j * K + i] = acc
@@ -160,7 +178,7 @@ def grad_parts(H, ws, x, g, replant, rows, points):
                         w -= Lm * E[2, m]
                     acc += w
                 e = qN[pt, k] - P[pt, k]
-                g[k * K + pt - n] = acc - cost_derivative(e, cm[0] if pt - n < K - 1 else cm[1])
+                g[k * K + pt - n] = acc - cost_derivative(e, cm, 0 if pt - n < K - 1 else 1)
 
 
 @jit
@@ -187,8 +205,8 @@ def _cost_qF(cm, qN, n, q_of, F):
     total = 0.0
     for j in range(D):
         for i in range(K):
-            total += cost_value(qN[n + i, j] - q_of[n + i, j], cm[0] if i < K - 1 else cm[1])
-            total += cost_value(F[j * K + i], cm[2])
+            total += cost_value(qN[n + i, j] - q_of[n + i, j], cm, 0 if i < K - 1 else 1)
+            total += cost_value(F[j * K + i], cm, 2)
     return total
 
 
@@ -234,12 +252,14 @@ def rollout_into(H, ws, F, start):
     """
     f, p, fixed, qN, S = H[0], H[1], H[2], H[3], H[4]
     P, z, Fi, r, dz, dF, DZ, DF = ws[0], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8]
+    E = H[6]
     n, D = fixed.shape
     K = qN.shape[0] - n
+    back = _has_previous(E, n)
     if start == 0:
         P[:n, :] = fixed
     for i in range(start, K):
-        state_into(H, P, i, z)
+        state_from(S, E, back, P, i, z)
         for j in range(D):
             Fi[j] = F[j * K + i]
         call_plant(f, z, Fi, p, r, dz, dF)
@@ -274,7 +294,7 @@ def multipliers_into(H, ws, lam):
     for i in range(K - 1, -1, -1):
         pt = i + n
         for k in range(D):
-            acc = cost_derivative(qN[pt, k] - P[pt, k], cm[0] if i < K - 1 else cm[1])
+            acc = cost_derivative(qN[pt, k] - P[pt, k], cm, 0 if i < K - 1 else 1)
             for s in range(n):  # constraints ii = pt - s > i touch point pt with stencil offset s
                 ii = pt - s
                 if ii < K:
@@ -307,12 +327,13 @@ def _pack(H, P, F, x):
 @jit_inline
 def _repartials(H, ws, x):
     """The partials DZ, DF at the points ws[0] and the forces of x (after the forces moved)."""
-    f, p, fixed, qN = H[0], H[1], H[2], H[3]
+    f, p, fixed, qN, S, E = H[0], H[1], H[2], H[3], H[4], H[6]
     P, z, Fi, r, dz, dF, DZ, DF = ws[0], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7], ws[8]
     n, D = fixed.shape
     K = qN.shape[0] - n
+    back = _has_previous(E, n)
     for i in range(K):
-        state_into(H, P, i, z)
+        state_from(S, E, back, P, i, z)
         for j in range(D):
             Fi[j] = x[D * K + j * K + i]
         call_plant(f, z, Fi, p, r, dz, dF)
@@ -373,7 +394,7 @@ def force_grad_into(H, ws, F, lam, out):
     K = qN.shape[0] - n
     for j in range(D):
         for i in range(K):
-            acc = cost_derivative(F[j * K + i], cm[2])
+            acc = cost_derivative(F[j * K + i], cm, 2)
             for l in range(D):
                 acc -= lam[l * K + i] * E[0, l] * DF[i, l, j]
             out[j * K + i] = acc

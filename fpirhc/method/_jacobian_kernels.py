@@ -52,12 +52,14 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J, fresh=False):
     divided out; the perturbed point and the rows written are put back after each group, not copied whole.
     """
     P, R, GZ, GF = ws[0], ws[1], ws[7], ws[8]
+    f, p, fixed, qN, S, cm, E = H
+    z, Fi = ws[2], ws[3]
     N, D = P.shape
     K = R.shape[0]
     n = N - K
     DK = D * K
     nx = x.size
-    back = hk._has_previous(H[6], n)
+    back = hk._has_previous(E, n)
     xp = x.copy()
     gp = np.empty(nx)
     R0, GZ0, GF0 = np.empty_like(R), np.empty_like(GZ), np.empty_like(GF)
@@ -119,7 +121,7 @@ def jacobian_into(H, ws, x, g0, dx, colour, pattern, ncol, J, fresh=False):
                     touched[i + s] = True
                 if back and i > 0:
                     touched[i - 1] = True
-        hk.grad_parts(H, ws, xp, gp, replant, changed, touched)
+        hk.grad_arrays(f, p, fixed, qN, S, cm, E, P, R, z, Fi, GZ, GF, xp, gp, replant, changed, touched)
         # the rows grad_parts wrote: both rows of each changed constraint, the q rows of the touched free points
         nr = 0
         for i in range(K):
@@ -188,9 +190,9 @@ def jacobian_exact_into(H, f2, ws, x, J):
         if m < n:
             T[m, 0] = E[2, m]
     J[:, :] = 0.0
-    hk._load_points(H, x, P)
+    hk.points_from(fixed, x, P)
     for i in range(K):
-        hk.state_into(H, P, i, z)
+        hk.state_from(S, E, back, P, i, z)
         for j in range(D):
             Fi[j] = x[DK + j * K + i]
             w[j] = x[2 * DK + j * K + i] * E[0, j]
@@ -213,7 +215,7 @@ def jacobian_exact_into(H, f2, ws, x, J):
                     qk = k * K + pt - n
                     J[lj, qk] = v
                     J[qk, lj] = v
-            J[fj, fj] += cost_second(Fi[j], cm[2], False)
+            J[fj, fj] += cost_second(Fi[j], cm, 2, False)
         for o in range(lo, n):  # the Lagrangian's second derivatives: points in the state, and the force
             pt = i + o
             if pt < n:
@@ -238,7 +240,7 @@ def jacobian_exact_into(H, f2, ws, x, J):
                         J[qk, l * K + pt2 - n] += v
     for k in range(D):
         for i in range(K):
-            J[k * K + i, k * K + i] += cost_second(qN[n + i, k] - P[n + i, k], cm[0] if i < K - 1 else cm[1], False)
+            J[k * K + i, k * K + i] += cost_second(qN[n + i, k] - P[n + i, k], cm, 0 if i < K - 1 else 1, False)
 
 
 @jit

@@ -18,29 +18,32 @@ __all__ = ["PowerCost", "HorizonCosts", "cost_value", "cost_derivative"]
 
 
 @jit_inline
-def cost_value(e, row):
-    """``w log(1 + M |e/A|^alpha)`` (or ``w |e/A|^alpha`` untamed) with ``row = [A, alpha, M, w, tamed]``."""
-    u = ipow(abs(e) / row[0], row[1])
-    if row[4] != 0.0:
-        return row[3] * math.log1p(row[2] * u)
-    return row[3] * u
+def cost_value(e, cm, k):
+    """``w log(1 + M |e/A|^alpha)`` (or ``w |e/A|^alpha`` untamed) with ``cm[k] = [A, alpha, M, w, tamed]``.
+
+    The cost is read from its row of the matrix ``cm`` in place: a row taken as an array (``cm[k]``) is a view
+    whose reference count numba updates atomically on every call, a large share of a gradient's time."""
+    u = ipow(abs(e) / cm[k, 0], cm[k, 1])
+    if cm[k, 4] != 0.0:
+        return cm[k, 3] * math.log1p(cm[k, 2] * u)
+    return cm[k, 3] * u
 
 
 @jit_inline
-def cost_derivative(e, row):
+def cost_derivative(e, cm, k):
     """d/de of :func:`cost_value`."""
-    u = abs(e) / row[0]
-    um1 = ipow(u, row[1] - 1.0)
-    d = row[1] * um1 * np.sign(e) / row[0]
-    if row[4] != 0.0:
-        d = d * row[2] / (1.0 + row[2] * um1 * u)
-    return row[3] * d
+    u = abs(e) / cm[k, 0]
+    um1 = ipow(u, cm[k, 1] - 1.0)
+    d = cm[k, 1] * um1 * np.sign(e) / cm[k, 0]
+    if cm[k, 4] != 0.0:
+        d = d * cm[k, 2] / (1.0 + cm[k, 2] * um1 * u)
+    return cm[k, 3] * d
 
 
 @jit
-def _apply(fn_value, E, row, out):
+def _apply(fn_value, E, cm, out):
     for i in range(E.size):
-        out[i] = cost_value(E[i], row) if fn_value else cost_derivative(E[i], row)
+        out[i] = cost_value(E[i], cm, 0) if fn_value else cost_derivative(E[i], cm, 0)
 
 
 @dataclass(frozen=True)
@@ -74,7 +77,7 @@ class PowerCost:
     def _map(self, e, value: bool):
         e = np.asarray(e, float)
         out = np.empty(e.size)
-        _apply(value, as_c(e.ravel()), self.row, out)
+        _apply(value, as_c(e.ravel()), as_c(self.row[None, :]), out)
         return out.reshape(e.shape) if e.ndim else float(out[0])
 
     def value(self, e):
