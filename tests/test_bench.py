@@ -23,10 +23,14 @@ def _pos(v):
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
-    """One subprocess run of ``python -m fpirhc.bench --quick --json``: (json dict, stdout)."""
+    """One subprocess run of ``python -m fpirhc.bench --quick --json``: (json dict, stdout).
+
+    On a machine with a cold kernel cache this run compiles most of the kernels (its warm-up, the peer
+    section's solvers): 238 s were measured on a 2-core machine, so the timeout, a guard against a hang, is
+    generous."""
     path = tmp_path_factory.mktemp("bench") / "bench.json"
     out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--quick", "--json", str(path)],
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=1200)
     assert out.returncode == 0, out.stderr[-2000:]
     with open(path) as f:
         return json.load(f), out.stdout
@@ -65,7 +69,7 @@ def test_quick_run_schema(quick):
 def test_only_runs_the_sections_asked_for(tmp_path):
     path = tmp_path / "only.json"
     out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--quick", "--only", "store", "--json", str(path)],
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=1200)
     assert out.returncode == 0, out.stderr[-2000:]
     data = json.loads(path.read_text())
     assert data["sections"] == ["store"] and data["horizon"] == {} and data["closed_loop"] is None
@@ -201,7 +205,7 @@ def test_quick_run_without_casadi_reports_ipopt_skipped(tmp_path):
     path = tmp_path / "nocasadi.json"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(shim)] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))
     out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--quick", "--horizons", "6", "--no-sweep",
-                          "--json", str(path)], capture_output=True, text=True, timeout=300, env=env)
+                          "--json", str(path)], capture_output=True, text=True, timeout=1200, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     data = json.loads(path.read_text())
     assert data["machine"]["casadi"] is None
