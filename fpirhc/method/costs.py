@@ -21,8 +21,8 @@ __all__ = ["PowerCost", "HorizonCosts", "cost_value", "cost_derivative"]
 def cost_value(e, cm, k):
     """``w log(1 + M |e/A|^alpha)`` (or ``w |e/A|^alpha`` untamed) with ``cm[k] = [A, alpha, M, w, tamed]``.
 
-    The cost is read from its row of the matrix ``cm`` in place: a row taken as an array (``cm[k]``) is a view
-    whose reference count numba updates atomically on every call, a large share of a gradient's time."""
+    The cost is read from its row of the matrix ``cm`` in place: a row taken as an array (``cm[k]``) is a view,
+    whose reference count numba updates atomically (twice) at every call."""
     u = ipow(abs(e) / cm[k, 0], cm[k, 1])
     if cm[k, 4] != 0.0:
         return cm[k, 3] * math.log1p(cm[k, 2] * u)
