@@ -21,7 +21,7 @@ from ._compile import call_plant, call_plant_at, jit, jit_inline, matmul_into, s
 from .costs import cost_derivative, cost_value
 
 __all__ = ["workspace", "horizon_state_into", "horizon_tuple",
-           "state_into", "state_from", "points_from", "grad_arrays", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
+           "state_from", "points_from", "grad_arrays", "grad_into", "grad_batch", "cost_of", "cost_batch", "differences_into", "rollout_into", "rollout_points",
            "multipliers_into", "multipliers_at", "feasible_into", "reduced_cost", "force_grad_into", "grad_parts"]
 
 
@@ -91,12 +91,6 @@ def state_from(S, E, back, P, i, z):
 
 
 @jit_inline
-def state_into(H, P, i, z):
-    """:func:`state_from` with the horizon's stencils and extras."""
-    state_from(H[4], H[6], _has_previous(H[6], z.shape[0]), P, i, z)
-
-
-@jit_inline
 def points_from(fixed, x, P):
     """The N points P: the n fixed ones, then the free ones of x's q block."""
     n, D = fixed.shape
@@ -106,11 +100,6 @@ def points_from(fixed, x, P):
             P[i, j] = fixed[i, j]
         for i in range(K):
             P[n + i, j] = x[j * K + i]
-
-
-@jit_inline
-def _load_points(H, x, P):
-    points_from(H[2], x, P)
 
 
 @jit_inline
@@ -215,7 +204,7 @@ def cost_of(H, ws, x):
     """C + T + P at x (Psi without the Lagrange term)."""
     fixed, qN, cm = H[2], H[3], H[5]
     P = ws[0]
-    _load_points(H, x, P)
+    points_from(H[2], x, P)
     D, n = fixed.shape[1], fixed.shape[0]
     K = qN.shape[0] - n
     return _cost_qF(cm, qN, n, P, x[D * K:2 * D * K])
@@ -344,7 +333,7 @@ def _repartials(H, ws, x):
 @jit
 def multipliers_at(H, ws, x, lam):
     """The adjoint lambda (D K) at the points and forces of x (its lambda block is not read)."""
-    _load_points(H, x, ws[0])
+    points_from(H[2], x, ws[0])
     _repartials(H, ws, x)
     multipliers_into(H, ws, lam)
 
