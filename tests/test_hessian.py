@@ -17,7 +17,7 @@ from fpirhc.method._compile import Kernel, as_c
 from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
 from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
-from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPolChain,
+from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPol, VanDerPolChain,
                                  VanDerPolParams, approximate_params, evaluate)
 
 _hessian = Kernel(hx.reduced_hessian_into)
@@ -130,13 +130,13 @@ def test_riccati_step_solves_the_newton_system(name, kind):
     F = as_c(_forces(hp, kind))
     Hm = _exact_hessian(hp, F)
     d, g = np.empty(F.size), np.empty(F.size)
-    assert _direction(hp.H, hp.plant.second, F, -1.0, 0.0, False, d, g) == 0  # uncorrected
+    assert _direction(hp.H, hp.plant.second, F, -1.0, 0.0, False, d, g, True) == 0  # uncorrected
     np.testing.assert_allclose(g, _reduced_grad(hp, F), rtol=1e-12, atol=1e-12 * np.abs(g).max())
     ref = np.linalg.solve(Hm, -g)
     np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
     # the exact model reports whether H is positive definite (the recursion's pivots are its inertia; tau = 0:
     # no margin); eigenvalues within round-off of 0 (1e-9 of the largest) are not judged
-    code = _direction(hp.H, hp.plant.second, F, 0.0, 0.0, False, d, g)
+    code = _direction(hp.H, hp.plant.second, F, 0.0, 0.0, False, d, g, True)
     ev, big = np.linalg.eigvalsh(Hm), np.abs(Hm).max()
     if ev.min() > 1e-9 * big:
         assert code == 0
@@ -151,9 +151,35 @@ def test_damped_convex_step_is_a_bounded_descent_direction(name):
     F = as_c(_forces(hp, "zero"))
     d, g = np.empty(F.size), np.empty(F.size)
     for mu in (1e-6, 1e-3, 1.0):
-        assert _direction(hp.H, hp.plant.second, F, 1e-8, mu, True, d, g) == 0
+        assert _direction(hp.H, hp.plant.second, F, 1e-8, mu, True, d, g, True) == 0
         assert g @ d < 0
         assert np.linalg.norm(d) <= np.linalg.norm(g) / mu * (1 + 1e-9)
+
+
+def _single(N=8):
+    rng = np.random.default_rng(4)
+    z0 = np.array([[-4.6], [0.4]])
+    return HorizonProblem(VanDerPol(), z0, -5.0 + 0.3 * rng.normal(size=(N, 1)), 1e-2, MILD)
+
+
+@pytest.mark.parametrize("kind", ["zero", "random", "optimum"])
+@pytest.mark.parametrize("name", ["coupled", "single"])
+def test_sized_newton_step_is_the_generic_one_bit_for_bit(name, kind):
+    # the (2, 2) and (2, 1) windows run a copy compiled with the sizes as constants: the same operations in the
+    # same order, so the same step to the last bit, and the same verdict on the Hessian's inertia
+    hp = _fig9_problem(12) if name == "coupled" else _single()
+    assert (hp.plant.order, hp.D) == ((2, 2) if name == "coupled" else (2, 1))
+    F = as_c(_forces(hp, kind))
+    codes = set()
+    for tau, mu, convex in ((-1.0, 0.0, False), (0.0, 0.0, False), (1e-8, 0.0, False), (1e-8, 1e-3, True)):
+        d, g, dg, gg = (np.full(F.size, np.nan) for _ in range(4))
+        code = _direction(hp.H, hp.plant.second, F, tau, mu, convex, d, g, True)
+        assert code == _direction(hp.H, hp.plant.second, F, tau, mu, convex, dg, gg, False)
+        codes.add(code)
+        if code == 0:
+            assert np.isfinite(d).all()
+            np.testing.assert_array_equal(d, dg)
+    assert 0 in codes
 
 
 def test_fig9_hessian_at_zero_force_is_indefinite_and_positive_at_the_optimum():
@@ -164,7 +190,7 @@ def test_fig9_hessian_at_zero_force_is_indefinite_and_positive_at_the_optimum():
     F = as_c(_forces(hp, "optimum"))
     assert np.linalg.eigvalsh(_exact_hessian(hp, F)).min() > 0
     d, g = np.empty(F.size), np.empty(F.size)
-    assert _direction(hp.H, hp.plant.second, F, 1e-8, 0.0, False, d, g) == 0
+    assert _direction(hp.H, hp.plant.second, F, 1e-8, 0.0, False, d, g, True) == 0
 
 
 @pytest.mark.parametrize("name", list(PROBLEMS))

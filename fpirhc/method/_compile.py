@@ -31,7 +31,7 @@ import warnings
 import numpy as np
 
 __all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "c_function", "call_plant", "call_plant_at", "LazyFunction",
-           "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky", "cho_solve", "solve_small",
+           "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky", "cholesky_n", "cho_solve", "cho_solve_n", "solve_small",
            "matmul_into", "as_c"]
 
 from ._cache import CACHE_DIR, ENABLED
@@ -231,11 +231,14 @@ def symmetrise(M, n):
     return scale
 
 
-@jit
-def cholesky(A, L):
-    """Lower Cholesky factor of A into L; False if A is not (numerically) positive definite."""
-    n = A.shape[0]
-    L[:, :] = 0.0
+@jit_inline
+def cholesky_n(A, L, n):
+    """Lower Cholesky factor of A (n x n) into L; False if A is not (numerically) positive definite. Inlined, so
+    a caller whose n is a compile-time constant (a size token, see ``_hessian_kernels.newton_step``) gets the
+    loops unrolled."""
+    for j in range(n):
+        for kk in range(n):
+            L[j, kk] = 0.0
     for j in range(n):
         s = A[j, j]
         for kk in range(j):
@@ -252,9 +255,14 @@ def cholesky(A, L):
 
 
 @jit
-def cho_solve(L, rhs, out):
-    """Solve L L^T out = rhs with the factor of :func:`cholesky`."""
-    n = L.shape[0]
+def cholesky(A, L):
+    """:func:`cholesky_n` of the whole of A."""
+    return cholesky_n(A, L, A.shape[0])
+
+
+@jit_inline
+def cho_solve_n(L, rhs, out, n):
+    """Solve L L^T out = rhs (n unknowns) with the factor of :func:`cholesky_n`; inlined as it is."""
     for i in range(n):
         s = rhs[i]
         for kk in range(i):
@@ -265,6 +273,12 @@ def cho_solve(L, rhs, out):
         for kk in range(i + 1, n):
             s -= L[kk, i] * out[kk]
         out[i] = s / L[i, i]
+
+
+@jit
+def cho_solve(L, rhs, out):
+    """:func:`cho_solve_n` with all of L."""
+    cho_solve_n(L, rhs, out, L.shape[0])
 
 
 @jit

@@ -35,11 +35,11 @@ from __future__ import annotations
 import numpy as np
 
 from . import _horizon_kernels as hk
-from ._compile import cho_solve, cholesky, ipow, jit, jit_inline, symmetrise
+from ._compile import cho_solve_n, cholesky_n, ipow, jit, jit_inline, symmetrise
 from ._plant_functions import call_second
 from .costs import cost_derivative
 
-__all__ = ["cost_second", "hessian_workspace", "stage_into", "newton_step", "hessian_vector",
+__all__ = ["cost_second", "hessian_workspace", "stage_into", "newton_step", "newton_step_sized", "hessian_vector",
            "reduced_hessian_into", "newton_direction_into"]
 
 
@@ -73,8 +73,8 @@ def hessian_workspace(N, D, n):
     """Scratch of the stage blocks and the recursions (sizes for K = N - n stages, window of W = n D)."""
     K, W = N - n, n * D
     return (np.empty((n, D, n, D)), np.empty((n, D, D)),                                # 0-1 f2 outputs
-            np.empty((W, W)), np.empty((W, D)), np.empty((W, W)), np.empty((W, D)),     # 2-5 Lxx, Lxu, A, B
-            np.empty((K, W, W)), np.empty((K, W, D)),                                   # 6-7 A_i, B_i
+            np.empty((W, W)), np.empty((W, D)), np.empty((W, W)), np.empty((W, D)),     # 2-5 Lxx, Lxu, (free)
+            np.empty((K, D, W)), np.empty((K, D, D)),                                   # 6-7 a_i, b_i
             np.empty((K, D, W)), np.empty((K, D)),                                      # 8-9 feedback, feed-forward
             np.empty((W, W)), np.empty(W), np.empty((W, W)), np.empty((D, W)),          # 10-13 P, p, PA, Qux
             np.empty((D, D)), np.empty((D, D)), np.empty(D),                            # 14-16 Quu, L, qu
@@ -85,23 +85,27 @@ def hessian_workspace(N, D, n):
 
 @jit_inline
 def stage_into(H, f2, ws, hws, F, lam, i, convex):
-    """The blocks of stage i at the points ws[0] (partials ws[7], ws[8]) into hws: Lxx, Lxu and A_i, B_i (kept
-    per stage for the forward pass).
+    """The blocks of stage i at the points ws[0] (partials ws[7], ws[8]) into hws: Lxx, Lxu and the rows a_i,
+    b_i of A_i, B_i (kept per stage for the forward pass).
 
     ``A`` and ``B`` map (window, force) perturbations to the next window: the window shifts by one point and
-    the newest point is the linearised solution of c(i) = 0 (B is zero but in the newest point's D rows).
+    the newest point is the linearised solution of c(i) = 0. So A is the shift (``A[r, r + D] = 1`` for the
+    r < (n - 1) D rows of the older points) but in the newest point's D rows, ``a_i`` (D, n D), and B is zero
+    but in those rows, ``b_i`` (D, D): only a_i and b_i are stored, and every product with A or B below
+    skips the shift's zeros (the sums keep their order, so the results are those of the dense products).
     ``convex``: Lxx = Lxu = 0 (f2 not called).
     """
-    stage_arrays(H[1], H[2], H[4], H[6], f2, ws[0], ws[2], ws[3], ws[7], ws[8], hws[0], hws[1], hws[2], hws[3],
-                 hws[6], hws[7], hws[19], F, lam, i, convex)
+    n, D = H[2].shape
+    stage_arrays(H[1], H[4], H[6], f2, ws[0], ws[2], ws[3], ws[7], ws[8], hws[0], hws[1], hws[2], hws[3],
+                 hws[6], hws[7], hws[19], F, lam, i, convex, n, D)
 
 
 @jit_inline
-def stage_arrays(p, fixed, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_i, F, lam, i, convex):
-    """:func:`stage_into` with the arrays passed one by one (A_i, B_i as As[i], Bs[i]): the recursions over the
-    stages take them out of their tuples once, not per stage (each array taken out of a tuple, or a view such
-    as As[i], costs two atomic reference-count updates)."""
-    n, D = fixed.shape
+def stage_arrays(p, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_i, F, lam, i, convex, n, D):
+    """:func:`stage_into` with the arrays passed one by one (a_i, b_i as As[i], Bs[i]) and the sizes n, D: the
+    recursions over the stages take the arrays out of their tuples once, not per stage (each array taken out
+    of a tuple, or a view such as As[i], costs two atomic reference-count updates), and their sizes may be
+    compile-time constants (see :func:`newton_step`)."""
     K = F.size // D
     hk.state_from(S, E, hk._has_previous(E, n), P, i, z)  # forward differences only (b = 0: the optimizer refuses others here)
     for j in range(D):
@@ -127,17 +131,8 @@ def stage_arrays(p, fixed, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, B
                 for m in range(s, n):
                     acc += S[m, s] * hzF[m, k, l]
                 Lxu[s * D + k, l] = -acc
-    for r in range(n * D):  # element by element: a slice assignment takes a view of the stage's block
-        for c in range(n * D):
-            As[i, r, c] = 0.0
-        for c in range(D):
-            Bs[i, r, c] = 0.0
-    for s in range(n - 1):
-        for k in range(D):
-            As[i, s * D + k, (s + 1) * D + k] = 1.0
-    inv = 1.0 / S[n, n]
+    inv = 1.0 / S[n, n]  # element by element: a slice assignment takes a view of the stage's block
     for j in range(D):
-        row = (n - 1) * D + j
         for s in range(n):
             for k in range(D):
                 acc = 0.0
@@ -145,9 +140,9 @@ def stage_arrays(p, fixed, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, B
                     acc += DZ[i, j, m, k] * S[m, s]
                 if k == j:
                     acc -= S[n, s]
-                As[i, row, s * D + k] = acc * inv
+                As[i, j, s * D + k] = acc * inv
         for k in range(D):
-            Bs[i, row, k] = DF[i, j, k] * inv
+            Bs[i, j, k] = DF[i, j, k] * inv
 
 
 @jit
@@ -160,7 +155,36 @@ def _point_curvature(cm, qN, n, P, pt, K, j, convex):
 
 @jit
 def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
+    """:func:`newton_step_sized`, compiled for the plant's window (n, D) where it is (2, 1) or (2, 2) (the
+    paper's plants: one or two oscillators), generic otherwise.
+
+    A stage's blocks are n D x n D and D x D, a few entries each: compiled for sizes only known at run time,
+    the loops over them cost more than their arithmetic (fig9's horizon at N = 40 (n = 2, D = 2): 33 us
+    per step generic, 22 us sized). The sized code does the same operations in the same order, so its
+    step is the generic one bit for bit (tests/test_hessian.py checks it).
+    """
+    n, D = H[2].shape
+    if n == 2 and D == 1:
+        return newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, (0, 0), (0,))
+    if n == 2 and D == 2:
+        return newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, (0, 0), (0, 0))
+    return newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, (), ())
+
+
+@jit_inline
+def _sizes(fixed, nt, dt):
+    """(n, D): the lengths of the size tokens nt, dt (compile-time constants) when given, else fixed's shape."""
+    if len(nt) > 0:
+        return len(nt), len(dt)
+    return fixed.shape[0], fixed.shape[1]
+
+
+@jit
+def newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, nt, dt):
     """The Newton step d (D K) of the reduced cost at the forces F (multipliers lam) by the Riccati recursion.
+
+    ``nt``, ``dt``: size tokens, tuples of length n and D (numba compiles one version per pair of tuple types,
+    with the sizes as constants), or () and () for the plant's sizes read at run time.
 
     ws must hold the points and partials of F's rollout (as after :func:`_horizon_kernels.feasible_into`).
     ``convex`` False: the exact Hessian; returns -1 (d not set) as soon as a stage's Quu is not positive
@@ -169,7 +193,7 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
     its inertia (d = -H^-1 grad phi when no Quu is singular; for the tests). Returns 0 on success.
     """
     fixed, qN, cm = H[2], H[3], H[5]
-    n, D = fixed.shape
+    n, D = _sizes(fixed, nt, dt)
     K = qN.shape[0] - n
     W = n * D
     Lxx, Lxu = hws[2], hws[3]
@@ -187,43 +211,43 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
     p, S, E = H[1], H[4], H[6]
     z, Fi, DZ, DF, hzz, hzF, lam_i = ws[2], ws[3], ws[7], ws[8], hws[0], hws[1], hws[19]
     for i in range(K - 1, -1, -1):
-        stage_arrays(p, fixed, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_i, F, lam, i, convex)
-        # PA = P A; Qxx = A^T P A + Lxx (into Lxx); Qux = B^T P A + Lxu^T; Quu = B^T P B + Ruu; qx, qu (B: rows
-        # of the newest point only)
+        stage_arrays(p, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_i, F, lam, i, convex, n, D)
+        # PA = P A; Qxx = A^T P A + Lxx (into Lxx); Qux = B^T P A + Lxu^T; Quu = B^T P B + Ruu; qx, qu (A: the
+        # shift but in the rows a_i of the newest point, B: the rows b_i; see stage_into)
         for r in range(W):
             for c in range(W):
-                acc = 0.0
-                for t in range(W):
-                    acc += Pm[r, t] * As[i, t, c]
+                acc = Pm[r, c - D] if c >= D else 0.0
+                for j in range(D):
+                    acc += Pm[r, last + j] * As[i, j, c]
                 PA[r, c] = acc
         for r in range(W):
             for c in range(W):
-                acc = 0.0
-                for t in range(W):
-                    acc += As[i, t, r] * PA[t, c]
+                acc = PA[r - D, c] if r >= D else 0.0
+                for j in range(D):
+                    acc += As[i, j, r] * PA[last + j, c]
                 Lxx[r, c] += acc
-            acc = 0.0
-            for t in range(W):
-                acc += As[i, t, r] * pv[t]
+            acc = pv[r - D] if r >= D else 0.0
+            for j in range(D):
+                acc += As[i, j, r] * pv[last + j]
             qx[r] = acc
         for a in range(D):
             for c in range(W):
                 acc = Lxu[c, a]
-                for t in range(last, W):
-                    acc += Bs[i, t, a] * PA[t, c]
+                for j in range(D):
+                    acc += Bs[i, j, a] * PA[last + j, c]
                 Qux[a, c] = acc
             for b in range(D):
                 acc = 0.0
-                for t in range(last, W):
+                for j in range(D):
                     bt = 0.0
-                    for r in range(last, W):
-                        bt += Pm[t, r] * Bs[i, r, b]
-                    acc += Bs[i, t, a] * bt
+                    for jj in range(D):
+                        bt += Pm[last + j, last + jj] * Bs[i, jj, b]
+                    acc += Bs[i, j, a] * bt
                 Quu[a, b] = acc
             Quu[a, a] += cost_second(F[a * K + i], cm, 2, convex) + (mu if convex else 0.0)
             acc = cost_derivative(F[a * K + i], cm, 2)
-            for t in range(last, W):
-                acc += Bs[i, t, a] * pv[t]
+            for j in range(D):
+                acc += Bs[i, j, a] * pv[last + j]
             qu[a] = acc
         scale = symmetrise(Quu, D)
         # Inv = Quu^-1 (Cholesky; the exact model gives up on a Quu that is not positive definite)
@@ -233,17 +257,18 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
             for a in range(D):
                 for b in range(D):
                     Qs[a, b] = Quu[a, b] - (tau * scale if a == b else 0.0)
-            if not (cholesky(Qs, L) and cholesky(Quu, L)):
+            if not (cholesky_n(Qs, L, D) and cholesky_n(Quu, L, D)):
                 if not convex:
                     return -1
                 for a in range(D):  # round-off in a positive semi-definite model: the relative floor
                     Quu[a, a] += tau * scale + 1e-300
-                cholesky(Quu, L)
+                cholesky_n(Quu, L, D)
             for c in range(D):
-                e[:] = 0.0
-                e[c] = 1.0
-                cho_solve(L, e, col)
-                Inv[:, c] = col
+                for a in range(D):
+                    e[a] = 1.0 if a == c else 0.0
+                cho_solve_n(L, e, col, D)
+                for a in range(D):
+                    Inv[a, c] = col[a]
         for a in range(D):
             for c in range(W):
                 acc = 0.0
@@ -280,13 +305,15 @@ def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
             for c in range(W):
                 acc += Kf[i, a, c] * dx[i, c]
             d[a * K + i] = acc
-        for r in range(W):
+        for r in range(last):
+            dx[i + 1, r] = dx[i, r + D]
+        for j in range(D):
             acc = 0.0
             for c in range(W):
-                acc += As[i, r, c] * dx[i, c]
+                acc += As[i, j, c] * dx[i, c]
             for a in range(D):
-                acc += Bs[i, r, a] * d[a * K + i]
-            dx[i + 1, r] = acc
+                acc += Bs[i, j, a] * d[a * K + i]
+            dx[i + 1, last + j] = acc
     return 0
 
 
@@ -309,14 +336,15 @@ def hessian_vector(H, f2, ws, hws, F, lam, v, out):
     dx[0, :] = 0.0
     for i in range(K):
         stage_into(H, f2, ws, hws, F, lam, i, False)
-        A, B = As[i], Bs[i]
-        for r in range(W):
+        for r in range(last):
+            dx[i + 1, r] = dx[i, r + D]
+        for j in range(D):
             acc = 0.0
             for c in range(W):
-                acc += A[r, c] * dx[i, c]
+                acc += As[i, j, c] * dx[i, c]
             for a in range(D):
-                acc += B[r, a] * v[a * K + i]
-            dx[i + 1, r] = acc
+                acc += Bs[i, j, a] * v[a * K + i]
+            dx[i + 1, last + j] = acc
     psi[:] = 0.0
     for j in range(D):
         psi[last + j] = _point_curvature(cm, qN, n, P, n + K - 1, K, j, False)[1] * dx[K, last + j]
@@ -325,12 +353,16 @@ def hessian_vector(H, f2, ws, hws, F, lam, v, out):
         for a in range(D):
             acc = cost_second(F[a * K + i], cm, 2, False) * v[a * K + i]
             for c in range(W):
-                acc += Lxu[c, a] * dx[i, c] + Bs[i, c, a] * psi[c]
+                acc += Lxu[c, a] * dx[i, c]
+            for j in range(D):
+                acc += Bs[i, j, a] * psi[last + j]
             out[a * K + i] = acc
         for c in range(W):
-            acc = 0.0
+            acc = psi[c - D] if c >= D else 0.0
+            for j in range(D):
+                acc += As[i, j, c] * psi[last + j]
             for r in range(W):
-                acc += As[i, r, c] * psi[r] + Lxx[c, r] * dx[i, r]
+                acc += Lxx[c, r] * dx[i, r]
             for a in range(D):
                 acc += Lxu[c, a] * v[a * K + i]
             nxt[c] = acc
@@ -369,8 +401,11 @@ def reduced_hessian_into(H, f2, F, Hout):
 
 
 @jit
-def newton_direction_into(H, f2, F, tau, mu, convex, d, g):
-    """The step d of :func:`newton_step` and the reduced gradient g at F (unpolished rollout); returns its code."""
+def newton_direction_into(H, f2, F, tau, mu, convex, d, g, sized):
+    """The step d of :func:`newton_step` (``sized`` False: its generic version) and the reduced gradient g at F
+    (unpolished rollout); returns its code."""
     ws, hws, lam = _rollout_point(H, F)
     hk.force_grad_into(H, ws, F, lam, g)
-    return newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d)
+    if sized:
+        return newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d)
+    return newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, (), ())
