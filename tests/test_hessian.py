@@ -17,7 +17,7 @@ from fpirhc.method._compile import Kernel, as_c
 from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
 from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
-from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPol, VanDerPolChain,
+from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPolChain,
                                  VanDerPolParams, approximate_params, evaluate)
 
 _hessian = Kernel(hx.reduced_hessian_into)
@@ -156,19 +156,12 @@ def test_damped_convex_step_is_a_bounded_descent_direction(name):
         assert np.linalg.norm(d) <= np.linalg.norm(g) / mu * (1 + 1e-9)
 
 
-def _single(N=8):
-    rng = np.random.default_rng(4)
-    z0 = np.array([[-4.6], [0.4]])
-    return HorizonProblem(VanDerPol(), z0, -5.0 + 0.3 * rng.normal(size=(N, 1)), 1e-2, MILD)
-
-
 @pytest.mark.parametrize("kind", ["zero", "random", "optimum"])
-@pytest.mark.parametrize("name", ["coupled", "single"])
-def test_sized_newton_step_is_the_generic_one_bit_for_bit(name, kind):
-    # the (2, 2) and (2, 1) windows run a copy compiled with the sizes as constants: the same operations in the
+def test_sized_newton_step_is_the_generic_one_bit_for_bit(kind):
+    # the paper's (2, 2) window runs a copy compiled with the sizes as constants: the same operations in the
     # same order, so the same step to the last bit, and the same verdict on the Hessian's inertia
-    hp = _fig9_problem(12) if name == "coupled" else _single()
-    assert (hp.plant.order, hp.D) == ((2, 2) if name == "coupled" else (2, 1))
+    hp = _fig9_problem(12)
+    assert (hp.plant.order, hp.D) == (2, 2)
     F = as_c(_forces(hp, kind))
     codes = set()
     for tau, mu, convex in ((-1.0, 0.0, False), (0.0, 0.0, False), (1e-8, 0.0, False), (1e-8, 1e-3, True)):

@@ -155,17 +155,16 @@ def _point_curvature(cm, qN, n, P, pt, K, j, convex):
 
 @jit
 def newton_step(H, f2, ws, hws, F, lam, tau, mu, convex, d):
-    """:func:`newton_step_sized`, compiled for the plant's window (n, D) where it is (2, 1) or (2, 2) (the
-    paper's plants: one or two oscillators), generic otherwise.
+    """:func:`newton_step_sized`, compiled for the window (n, D) = (2, 2) of the paper's plant (two
+    oscillators, every scenario's), generic otherwise.
 
     A stage's blocks are n D x n D and D x D, a few entries each: compiled for sizes only known at run time,
     the loops over them cost more than their arithmetic (fig9's horizon at N = 40 (n = 2, D = 2): 33 us
-    per step generic, 22 us sized). The sized code does the same operations in the same order, so its
-    step is the generic one bit for bit (tests/test_hessian.py checks it).
+    per step generic, 20 us sized). The sized code does the same operations in the same order, so its
+    step is the generic one bit for bit (tests/test_hessian.py checks it). Each sized copy costs about 30 s
+    of a cold compile (a first shooting solve: 62 s -> 94 s), so only the paper's window has one.
     """
     n, D = H[2].shape
-    if n == 2 and D == 1:
-        return newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, (0, 0), (0,))
     if n == 2 and D == 2:
         return newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, (0, 0), (0, 0))
     return newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, (), ())
