@@ -4,7 +4,8 @@
 - the exact reduced Hessian (second-order adjoint, H v column by column) against central differences of the
   reduced gradient (the F block of grad Psi at the rollout), for the coupled, chain and third-order plants;
 - the Riccati Newton step against a dense solve with that Hessian (uncorrected), and its convex damped model
-  being a descent direction bounded by |grad| / mu;
+  being a descent direction bounded by |grad| / mu; the copy compiled for the paper's (2, 2) window equal to
+  the generic one bit for bit;
 - shooting with the exact Hessian converging to the minimum the forward-difference one finds.
 """
 from __future__ import annotations

@@ -131,7 +131,7 @@ def stage_arrays(p, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_
                 for m in range(s, n):
                     acc += S[m, s] * hzF[m, k, l]
                 Lxu[s * D + k, l] = -acc
-    inv = 1.0 / S[n, n]  # element by element: a slice assignment takes a view of the stage's block
+    inv = 1.0 / S[n, n]  # a_i, b_i element by element: a slice assignment takes a view of the stage's block
     for j in range(D):
         for s in range(n):
             for k in range(D):
