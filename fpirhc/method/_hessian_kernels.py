@@ -73,7 +73,7 @@ def hessian_workspace(N, D, n):
     """Scratch of the stage blocks and the recursions (sizes for K = N - n stages, window of W = n D)."""
     K, W = N - n, n * D
     return (np.empty((n, D, n, D)), np.empty((n, D, D)),                                # 0-1 f2 outputs
-            np.empty((W, W)), np.empty((W, D)), np.empty((W, W)), np.empty((W, D)),     # 2-5 Lxx, Lxu, (free)
+            np.empty((W, W)), np.empty((W, D)), np.empty((W, W)), np.empty((W, D)),     # 2-5 Lxx, Lxu, (unused)
             np.empty((K, D, W)), np.empty((K, D, D)),                                   # 6-7 a_i, b_i
             np.empty((K, D, W)), np.empty((K, D)),                                      # 8-9 feedback, feed-forward
             np.empty((W, W)), np.empty(W), np.empty((W, W)), np.empty((D, W)),          # 10-13 P, p, PA, Qux
@@ -92,7 +92,8 @@ def stage_into(H, f2, ws, hws, F, lam, i, convex):
     the newest point is the linearised solution of c(i) = 0. So A is the shift (``A[r, r + D] = 1`` for the
     r < (n - 1) D rows of the older points) but in the newest point's D rows, ``a_i`` (D, n D), and B is zero
     but in those rows, ``b_i`` (D, D): only a_i and b_i are stored, and every product with A or B below
-    skips the shift's zeros (the sums keep their order, so the results are those of the dense products).
+    skips the shift's zeros. :func:`newton_step`'s sums keep the order of the dense products, so its numbers
+    are theirs; :func:`hessian_vector` (for the checks) groups its sums differently.
     ``convex``: Lxx = Lxu = 0 (f2 not called).
     """
     n, D = H[2].shape
