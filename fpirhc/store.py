@@ -1,9 +1,10 @@
 """``from fpirhc import store``: the Parquet result store; the code is :mod:`fpirhc.runs.store` (re-exported).
 
-``python -m fpirhc.store compact [--store PATH]`` rebuilds the store's compacted runs index
+``python -m fpirhc.store compact [--store PATH]`` brings the store's runs index up to date
 (:mod:`fpirhc.runs.index`); ``python -m fpirhc.store verify [--store PATH] [--repair]`` checks every
-committed run's files against the checksums in its runs row, lists the damaged runs and, with
-``--repair``, recomputes them through the normal job path (:func:`fpirhc.runs.launcher.run_specs`).
+committed run's files against the checksums in its runs row and every runs file's pages, lists the damaged
+runs and the orphaned data files (a batch killed before its commit) and, with ``--repair``, recomputes the
+runs through the normal job path (:func:`fpirhc.runs.launcher.run_specs`) and removes the orphans.
 :func:`main` is that command.
 """
 import sys as _sys
@@ -50,59 +51,106 @@ def _config_of(row: dict, rid: str):
     return cfg if run_id(cfg) == rid else None
 
 
-def _indexed_row(store, rid: str):
-    """The runs row of ``rid`` as the compacted index last saw it (for a runs file that is now unreadable)."""
-    from .runs.index import _load_index
+def _indexed_rows(store, stem: str) -> list:
+    """The runs rows of runs file ``stem`` as the index segments last saw them (for a file now unreadable)."""
+    import pyarrow.compute as pc
 
-    try:
-        t = _load_index(store)
+    from .runs.index import _load_segment, _segment_paths
+
+    out = []
+    for p in _segment_paths(store):
+        t = _load_segment(p)
         if t is None:
-            return None
-        df = t.to_pandas()
-        df = df[df["_file"] == rid]
-        return df.iloc[0].to_dict() if len(df) else None
-    except Exception:  # noqa: BLE001
-        return None
+            continue
+        t = t.filter(pc.equal(t.column("_file"), stem))
+        out.extend(t.to_pandas().to_dict("records"))
+    return list({r["run_id"]: r for r in out}.values())
 
 
 def damaged_runs(store) -> tuple[int, list]:
-    """``(runs checked, [(run id, why, row or None)])`` of every committed run whose files do not verify."""
+    """``(runs checked, [(run id, why, row or None)])`` of every committed run whose files do not verify,
+    and of every run whose runs file cannot be read (its row from the index, if the index has it)."""
+    from .runs.store import Store
+    from .runs.tables import unreadable_reason
+
+    s = Store(store)
+    out, seen = [], set()
+    for p in s.files("runs"):
+        why = unreadable_reason(p)
+        if why:
+            rows = _indexed_rows(s.path, p.stem)
+            for r in rows:
+                out.append((r["run_id"], f"runs file {p.name} unreadable ({why})", r))
+                seen.add(r["run_id"])
+            if not rows:
+                out.append((p.stem, f"runs file {p.name} unreadable ({why}); its runs are unknown", None))
+    cat = s.catalog().refresh(force=True)
+    for rid, row in sorted(cat.rows.items()):
+        if rid in seen:
+            continue
+        why = cat.damage(row)
+        if why:
+            out.append((rid, why, s.run_row(rid)))
+    return len(cat.rows) + len(seen), out
+
+
+def orphans(store) -> list:
+    """Data files no runs file names (a batch killed before its commit, or left by a removed run), and
+    temporary files older than an hour (a writer that died)."""
+    import time
+
     import pyarrow.parquet as pq
 
     from .runs.store import Store
 
     s = Store(store)
-    files = s.files("runs")
-    out = []
-    for p in files:
-        rid = p.stem
+    named = set()
+    for p in s.files("runs"):
+        named.add(p.stem)
         try:
-            row = pq.read_table(p).to_pandas().iloc[0].to_dict()
-        except Exception as e:  # noqa: BLE001
-            out.append((rid, f"runs file unreadable ({type(e).__name__})", _indexed_row(s.path, rid)))
+            t = pq.read_table(p, columns=["batch"]) if "batch" in pq.read_schema(p).names else None
+        except Exception:  # noqa: BLE001 - an unreadable runs file: its own stem is all we know
             continue
-        why = s.damage(rid, row)
-        if why:
-            out.append((rid, why, row))
-    return len(files), out
+        if t is not None:
+            named.update(b for b in t.column("batch").to_pylist() if b)
+    out = []
+    for ds in ("steps", "horizons"):
+        d = s.path / ds
+        if not d.is_dir():
+            continue
+        for p in d.iterdir():
+            if p.name.startswith("."):
+                if p.name.endswith(".tmp") and time.time() - p.stat().st_mtime > 3600:
+                    out.append(p)
+            elif p.suffix == ".parquet" and p.stem not in named:
+                out.append(p)
+    return sorted(out)
 
 
 def verify(store, repair: bool = False) -> int:
-    """``python -m fpirhc.store verify``: list damaged runs, recompute them with ``repair``; exit code."""
+    """``python -m fpirhc.store verify``: list damaged runs and orphaned files; with ``repair`` recompute the
+    runs and remove the orphans; exit code 0 (all verified) or 1."""
     from .runs.jobs import JobSpec
     from .runs.store import Store
 
     s = Store(store)
     n, bad = damaged_runs(s.path)
+    lost = orphans(s.path)
     for rid, why, row in bad:
         shown = str(row.get("overrides") or "") if row else ""
         print(f"damaged  run {rid}: {why}" + (f" ({shown})" if shown else ""))
-    if not bad:
+    for p in lost:
+        print(f"orphan   {p.relative_to(s.path)}: no committed run names it" + ("" if repair else " (--repair removes it)"))
+    if not bad and not lost:
         print(f"store {s.path}: all {n} runs verified")
         return 0
-    print(f"store {s.path}: {len(bad)} of {n} runs damaged" + ("" if repair else " (--repair recomputes them)"))
+    print(f"store {s.path}: {len(bad)} of {n} runs damaged, {len(lost)} orphaned files"
+          + ("" if repair else " (--repair recomputes the runs and removes the orphans)"))
     if not repair:
         return 1
+    for p in lost:
+        with __import__("contextlib").suppress(OSError):
+            p.unlink()
     from .runs.index import compact as _compact
     from .runs.launcher import run_specs
 
@@ -115,7 +163,10 @@ def verify(store, repair: bool = False) -> int:
                   f"index); rerun the sweep that made it")
             continue
         over = str(row.get("overrides") or "").split()
-        specs.append(JobSpec(i, over, cfg, rid, str(s.path), False, False))
+        rec = row.get("record") if isinstance(row.get("record"), str) and row.get("record") else "full"
+        every = row.get("record_every")
+        every = int(every) if isinstance(every, (int, float)) and every == every and every >= 1 else 1
+        specs.append(JobSpec(i, over, cfg, rid, str(s.path), True, False, record=rec, record_every=every))
     out = run_specs(specs, n_jobs=1, progress=False)
     with __import__("contextlib").suppress(Exception):
         _compact(s.path)

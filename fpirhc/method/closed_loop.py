@@ -34,18 +34,18 @@ __all__ = ["ClosedLoop", "free_run"]
 ProgressFn = Callable[[int, int], None]
 
 
-def _step_table(t, horizon, Z, per_dof: dict) -> pd.DataFrame:
-    """The steps table: t, horizon, the state columns q{j}, d{m}q{j} from Z (S, n, D), then ``{key}{j}``
-    for each (S, D) array of ``per_dof`` in its order."""
+def _step_table(t, horizon, Z, per_dof: dict) -> dict:
+    """The steps table's columns: t, horizon, the state columns q{j}, d{m}q{j} from Z (S, n, D), then
+    ``{key}{j}`` for each (S, D) array of ``per_dof`` in its order (contiguous copies)."""
     cols = {"t": t, "horizon": horizon}
     S, n, D = Z.shape
     for m in range(n):
         for j in range(D):
-            cols[f"q{j + 1}" if m == 0 else f"d{m}q{j + 1}"] = Z[:, m, j]
+            cols[f"q{j + 1}" if m == 0 else f"d{m}q{j + 1}"] = np.ascontiguousarray(Z[:, m, j])
     for key, arr in per_dof.items():
         for j in range(D):
-            cols[f"{key}{j + 1}"] = arr[:, j]
-    return pd.DataFrame(cols)
+            cols[f"{key}{j + 1}"] = np.ascontiguousarray(arr[:, j])
+    return cols
 
 
 class ClosedLoop:
@@ -142,12 +142,15 @@ class ClosedLoop:
         external = plan[lk.PLAN_FIELDS.index("rule")] == lk.RULE_EXTERNAL
         chunk = n_h if progress is None else max(1, min(n_h, _PROGRESS_CHUNK))
         diverged = False
+        t_loop = 0.0
         while h < n_h and not diverged:
+            t_in = time.perf_counter()
             if external:
                 h, k, diverged = self._external_horizon(plants, consts, plan, tr, qN, z, prev, rec, Zrec, hrec, h)
             else:
                 h, k, diverged = _run_horizons(plants, consts, plan, solver, tr, qN, z, prev, rec, Zrec, hrec, h,
                                                min(n_h, h + chunk))
+            t_loop += time.perf_counter() - t_in
             if diverged:
                 status = Status.DIVERGED
                 message = f"state left the bound {self.bound:g} at t={(k + 1) * dt:.3f}s (horizon {h - 1})"
@@ -156,8 +159,10 @@ class ClosedLoop:
         n_rec = (k + 1) if S else 0
         steps = _step_table(np.arange(n_rec) * dt, np.arange(n_rec) // step, Zrec[:n_rec],
                             {"qN": qN[:n_rec], **{key: arr[:n_rec] for key, arr in zip(_STEP_RECORDS, rec)}})
-        return Result(steps, _horizon_table(hrec, h, step, dt), status, message, time.perf_counter() - t_wall, D, dt,
-                      config)
+        res = Result(steps, _horizon_table(hrec, h, step, dt), status, message, time.perf_counter() - t_wall, D, dt,
+                     config, _HORIZON_COLUMNS)
+        res.loop_time = t_loop
+        return res
 
     def _plan(self, step: int) -> np.ndarray:
         """The loop's int64 codes in the order of :data:`fpirhc.method._loop_kernels.PLAN_FIELDS`."""
@@ -195,16 +200,16 @@ class ClosedLoop:
         return h + 1, h * self.replan_every + made - 1, bool(diverged)
 
 
-def _horizon_table(hrec, n_rec: int, step: int, dt: float) -> pd.DataFrame:
-    """The horizons table from the compiled loop's records (the first ``n_rec`` horizons)."""
+def _horizon_table(hrec, n_rec: int, step: int, dt: float) -> dict:
+    """The horizons table's columns from the compiled loop's records (the first ``n_rec`` horizons)."""
     stats, F, lam, eig, neig = (a[:n_rec] for a in hrec)
     cols = dict(horizon=np.arange(n_rec), t=np.arange(n_rec) * step * dt, grad_before=stats[:, 0],
                 grad_after=stats[:, 1], iterations=stats[:, 2].astype(np.int64), residual_norm=stats[:, 3],
                 cost=stats[:, 4],
-                opt_status=[lk.STATUS_NAMES[int(c)] for c in stats[:, 5]], grad_evals=stats[:, 6].astype(np.int64),
-                F_opt=list(F.copy()), lambda_opt=list(lam.copy()),
+                opt_status=np.array([lk.STATUS_NAMES[int(c)] for c in stats[:, 5]], dtype=object),
+                grad_evals=stats[:, 6].astype(np.int64), F_opt=F.copy(), lambda_opt=lam.copy(),
                 eigenvalues=[eig[i, :neig[i]].copy() for i in range(n_rec)])
-    return pd.DataFrame(cols, columns=_HORIZON_COLUMNS)
+    return {k: cols[k] for k in _HORIZON_COLUMNS}
 
 
 _STEP_RECORDS = ("r", "r_des", "r_def", "r_est", "q_track", "q_opt", "q_est", "F", "F_opt", "lam")

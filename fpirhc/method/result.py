@@ -13,12 +13,12 @@ horizons
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["Status", "Result", "tracking_delay", "summarize"]
+__all__ = ["Status", "Result", "tracking_delay", "summarize", "LIST_COLUMNS"]
 
 
 class Status(str, enum.Enum):
@@ -66,30 +66,42 @@ def tracking_delay(reference, signal, dt: float, max_lag: float = 1.0) -> float:
     return float(lags[int(np.nanargmax(rho))] * dt)
 
 
-def summarize(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int, dt: float) -> dict:
-    """Scalar metrics of a run (see :class:`Result`)."""
-    out: dict = {"n_steps": int(len(steps)), "n_horizons": int(len(horizons)),
-                 "t_end": float(steps["t"].iloc[-1]) if len(steps) else 0.0}
+def _col(table, name: str) -> np.ndarray:
+    return np.asarray(table[name])
+
+
+def _rows(table) -> int:
+    if isinstance(table, pd.DataFrame):
+        return len(table)
+    return len(next(iter(table.values()))) if len(table) else 0
+
+
+def summarize(steps, horizons, dof: int, dt: float) -> dict:
+    """Scalar metrics of a run (see :class:`Result`); ``steps`` / ``horizons``: DataFrames or dicts of columns."""
+    ns, nh = _rows(steps), _rows(horizons)
+    out: dict = {"n_steps": int(ns), "n_horizons": int(nh), "t_end": float(_col(steps, "t")[-1]) if ns else 0.0}
     for j in range(1, dof + 1):
-        if len(steps):
-            e = steps[f"q{j}"].to_numpy() - steps[f"qN{j}"].to_numpy()
+        if ns:
+            q, qN = _col(steps, f"q{j}").astype(float), _col(steps, f"qN{j}").astype(float)
+            e = q - qN
             out[f"rms_error_q{j}"] = float(np.sqrt(np.mean(e * e)))
             out[f"max_error_q{j}"] = float(np.max(np.abs(e)))
-            out[f"delay_q{j}"] = tracking_delay(steps[f"qN{j}"], steps[f"q{j}"], dt)
-            out[f"max_abs_F{j}"] = float(np.max(np.abs(steps[f"F{j}"].to_numpy())))
+            out[f"delay_q{j}"] = tracking_delay(qN, q, dt)
+            out[f"max_abs_F{j}"] = float(np.max(np.abs(_col(steps, f"F{j}"))))
         else:
             for k in ("rms_error_q", "max_error_q", "delay_q", "max_abs_F"):
                 out[f"{k}{j}"] = float("nan")
     out["rms_error"] = float(np.sqrt(np.mean([out[f"rms_error_q{j}"] ** 2 for j in range(1, dof + 1)])))
-    gb = horizons["grad_before"].to_numpy(float) if len(horizons) else np.array([np.nan])
-    ga = horizons["grad_after"].to_numpy(float) if len(horizons) else np.array([np.nan])
+    gb = _col(horizons, "grad_before").astype(float) if nh else np.array([np.nan])
+    ga = _col(horizons, "grad_after").astype(float) if nh else np.array([np.nan])
     with np.errstate(all="ignore"):
         out["grad_before_median"] = float(np.nanmedian(gb)) if np.any(np.isfinite(gb)) else float("nan")
         out["grad_after_median"] = float(np.nanmedian(ga)) if np.any(np.isfinite(ga)) else float("nan")
         ratio = ga / gb
         out["grad_ratio_median"] = float(np.nanmedian(ratio)) if np.any(np.isfinite(ratio)) else float("nan")
         out["grad_reduced_fraction"] = float(np.mean(ga < gb)) if np.any(np.isfinite(ratio)) else float("nan")
-    eig = [np.asarray(e, float) for e in horizons.get("eigenvalues", []) if e is not None and len(e)]
+    eig = [np.asarray(e, float) for e in (horizons["eigenvalues"] if nh and "eigenvalues" in horizons else [])
+           if e is not None and len(e)]
     E = np.concatenate(eig) if eig else np.zeros(0)
     E = E[np.isfinite(E)]  # a horizon whose Jacobian overflowed records nan eigenvalues
     if E.size:
@@ -100,11 +112,12 @@ def summarize(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int, dt: float) 
     else:
         out["eig_min"] = out["eig_max"] = out["eig_span_decades"] = float("nan")
     out["max_abs_F"] = float(np.nanmax([out[f"max_abs_F{j}"] for j in range(1, dof + 1)]))
-    out.update(_ranges(steps, horizons, dof))
-    if len(horizons):
-        out["optimizer_nonfinite"] = int((horizons["opt_status"] == "nonfinite").sum())
+    out.update(_ranges(steps, horizons, dof, ns, nh))
+    if nh:
+        st = _col(horizons, "opt_status").astype(str)
+        out["optimizer_nonfinite"] = int((st == "nonfinite").sum())
         # a converging rule (ipopt, shooting) that stopped short of its tolerance
-        out["optimizer_failed"] = int(horizons["opt_status"].isin(["solver_failed", "not_converged"]).sum())
+        out["optimizer_failed"] = int(np.isin(st, ["solver_failed", "not_converged"]).sum())
     else:
         out["optimizer_nonfinite"] = out["optimizer_failed"] = 0
     return out
@@ -115,26 +128,25 @@ RANGE_SIGNALS = ("q", "d1q", "r", "F", "F_opt", "lam")
 ``min_<signal>[j]`` / ``max_<signal>[j]``: what the paper's figure axes show (see fpirhc.results.fidelity)."""
 
 
-def _ranges(steps: pd.DataFrame, horizons: pd.DataFrame, dof: int) -> dict:
+def _ranges(steps, horizons, dof: int, ns: int, nh: int) -> dict:
     out = {}
     for sig in RANGE_SIGNALS:
         per = []
         for j in range(1, dof + 1):
             col = f"{sig}{j}"
-            v = steps[col].to_numpy(float) if col in steps else np.zeros(0)
+            v = _col(steps, col).astype(float) if ns and col in steps else np.zeros(0)
             v = v[np.isfinite(v)]
             lo, hi = (float(v.min()), float(v.max())) if v.size else (float("nan"), float("nan"))
             out[f"min_{sig}{j}"], out[f"max_{sig}{j}"] = lo, hi
             per.append((lo, hi))
         out[f"min_{sig}"] = float(np.nanmin([lo for lo, _ in per])) if any(np.isfinite(lo) for lo, _ in per) else float("nan")
         out[f"max_{sig}"] = float(np.nanmax([hi for _, hi in per])) if any(np.isfinite(hi) for _, hi in per) else float("nan")
-    gb = horizons["grad_before"].to_numpy(float) if len(horizons) else np.zeros(0)
+    gb = _col(horizons, "grad_before").astype(float) if nh else np.zeros(0)
     gb = gb[np.isfinite(gb)]
     out["grad_before_max"] = float(gb.max()) if gb.size else float("nan")
     return out
 
 
-@dataclass
 class Result:
     """One simulation run.
 
@@ -142,6 +154,9 @@ class Result:
     ----------
     steps : DataFrame, one row per control step (see module docstring for columns).
     horizons : DataFrame, one row per horizon.
+    step_columns, horizon_columns : the same tables as ``{column: array}`` (list columns of the horizons: a
+        sequence of 1-D arrays); the DataFrames are built from them on first use, so a sweep that stores a
+        run's tables (as Arrow, from these columns) never builds them.
     status : Status
     message : str, why the run stopped early (empty when ``ok``).
     summary : dict of scalars: per-DoF ``rms_error_q{j}``, ``max_error_q{j}`` (against the nominal),
@@ -149,23 +164,46 @@ class Result:
         ``grad_after_median``, ``grad_ratio_median``, ``eig_min``, ``eig_max``,
         ``eig_span_decades``, ``max_abs_F``, ``wall_time`` [s], ``status``, counters.
     config : the resolved configuration (a :class:`~fpirhc.runs.config.SimulationConfig`) or None.
+    loop_time : seconds spent in the compiled loop (the rest of ``wall_time`` is Python around it).
+
+    ``steps`` and ``horizons`` may be given as DataFrames or as dicts of columns.
     """
 
-    steps: pd.DataFrame
-    horizons: pd.DataFrame
-    status: Status
-    message: str = ""
-    wall_time: float = 0.0
-    dof: int = 2
-    dt: float = 1e-3
-    config: object = None
-    summary: dict = field(init=False)
+    def __init__(self, steps, horizons, status: Status, message: str = "", wall_time: float = 0.0, dof: int = 2,
+                 dt: float = 1e-3, config: object = None, horizon_columns: Optional[list] = None):
+        self._steps, self._horizons = steps, horizons
+        self._horizon_names = horizon_columns
+        self.status, self.message, self.wall_time = status, message, wall_time
+        self.dof, self.dt, self.config = dof, dt, config
+        self.loop_time = float(wall_time)
+        """Seconds spent in the compiled loop (the closed loop sets it; else the wall time)."""
+        self.summary = summarize(steps, horizons, dof, dt)
+        self.summary["wall_time"] = float(wall_time)
+        self.summary["status"] = status.value
+        self.summary["message"] = message
 
-    def __post_init__(self):
-        self.summary = summarize(self.steps, self.horizons, self.dof, self.dt)
-        self.summary["wall_time"] = float(self.wall_time)
-        self.summary["status"] = self.status.value
-        self.summary["message"] = self.message
+    @property
+    def steps(self) -> pd.DataFrame:
+        if not isinstance(self._steps, pd.DataFrame):
+            self._steps = pd.DataFrame(self._steps)
+        return self._steps
+
+    @property
+    def horizons(self) -> pd.DataFrame:
+        if not isinstance(self._horizons, pd.DataFrame):
+            cols = {k: (list(v) if k in LIST_COLUMNS else v) for k, v in self._horizons.items()}
+            self._horizons = pd.DataFrame(cols, columns=self._horizon_names or list(cols))
+        return self._horizons
+
+    @property
+    def step_columns(self):
+        """The steps table as ``{column: array}`` (or the DataFrame it was given as)."""
+        return self._steps
+
+    @property
+    def horizon_columns(self):
+        """The horizons table as ``{column: array or list of arrays}`` (or the DataFrame it was given as)."""
+        return self._horizons
 
     @property
     def success(self) -> bool:
@@ -175,3 +213,7 @@ class Result:
         s = self.summary
         return (f"Result(status={self.status.value!r}, steps={s['n_steps']}, horizons={s['n_horizons']}, "
                 f"rms_error={s['rms_error']:.4g}, wall_time={s['wall_time']:.2f}s)")
+
+
+LIST_COLUMNS = ("F_opt", "lambda_opt", "eigenvalues")
+"""The horizons' list columns (one 1-D array per horizon)."""

@@ -88,27 +88,17 @@ def check_files(runs: pd.DataFrame, store=None, datasets=("steps", "horizons")) 
     (a damaged page fails even when the footer is intact); a missing or unreadable file sets ``status`` to
     :data:`UNREADABLE` and ``error`` to one line saying which file and why. Nothing is written.
     """
-    import pyarrow.parquet as pq
-
     from ..runs import store as _store
 
     st = _store.Store(_store.resolve_store(store))
     out = runs.copy()
     if not len(out) or "run_id" not in out.columns:
         return out
-    status = out["status"].astype(str) if "status" in out.columns else pd.Series("ok", index=out.index)
-    for i, rid, s in zip(out.index, out["run_id"], status):
-        if s == "failed":
-            continue
-        for ds in datasets:
-            path = st.file(ds, str(rid))
-            try:
-                pq.read_table(path)
-            except Exception as e:  # noqa: BLE001 - any reason counts: missing, truncated, damaged
-                reason = "missing" if not path.exists() else f"{type(e).__name__}: {e}"
-                out.loc[i, "status"] = UNREADABLE
-                out.loc[i, "error"] = f"{ds} file {path.name} {' '.join(reason.split())}"
-                break
+    bad = st.unreadable(out, datasets)
+    for i, rid in zip(out.index, out["run_id"]):
+        if rid in bad:
+            out.loc[i, "status"] = UNREADABLE
+            out.loc[i, "error"] = bad[rid]
     return out
 
 

@@ -12,6 +12,7 @@ This module knows nothing of Hydra: :mod:`fpirhc.runs.hydra` registers these cla
 from __future__ import annotations
 
 import dataclasses
+import functools
 import difflib
 import math
 from dataclasses import dataclass, field
@@ -153,8 +154,16 @@ _GROUPS = {"plant": PlantConfig, "cost": CostConfig, "optimizer": OptimizerConfi
            "constraint": ConstraintConfig}
 
 
+@functools.lru_cache(maxsize=None)
 def _fields(cls) -> dict:
+    """``{name: Field}`` of a config dataclass (cached: read-only)."""
     return {f.name: f for f in dataclasses.fields(cls)}
+
+
+def _shallow(obj) -> dict:
+    """``dataclasses.asdict`` of a flat config dataclass (lists copied), without its recursive deep copy."""
+    return {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in
+            ((k, getattr(obj, k)) for k in _fields(type(obj)))}
 
 
 def _unknown(key: str, allowed) -> ConfigError:
@@ -172,7 +181,17 @@ def _kind(f: dataclasses.Field) -> str:
 _NUMERIC_KINDS = ("int", "float", "List[float]")
 
 
+@functools.lru_cache(maxsize=None)
+def _numeric_keys() -> tuple:
+    return tuple(numeric_keys_uncached().items())
+
+
 def numeric_keys() -> dict:
+    """Every numeric key of :class:`SimulationConfig` and its groups (dotted name -> int, float or List[float])."""
+    return dict(_numeric_keys())
+
+
+def numeric_keys_uncached() -> dict:
     """Every numeric key of :class:`SimulationConfig` and its groups (dotted name -> int, float or List[float])."""
     out = {k: _kind(f) for k, f in _fields(SimulationConfig).items()
            if k not in _GROUPS and _kind(f) in _NUMERIC_KINDS}
@@ -183,6 +202,15 @@ def numeric_keys() -> dict:
 
 def _check_finite(key: str, value, kind: str) -> None:
     """Raise :class:`ConfigError` if a numeric value (or an entry of a numeric list) is nan or +-inf."""
+    t = type(value)
+    if t is float:
+        if value - value == 0.0:  # finite (inf - inf and nan - nan are nan); the common case, checked first
+            return
+        if kind in ("int", "float"):
+            raise ConfigError(f"{key}={value!r} must be a finite number")
+        return
+    if t is int or t is bool or t is str or value is None:
+        return
     if kind.startswith("List"):
         try:
             items = list(value)
@@ -236,7 +264,7 @@ def apply_overrides(config: SimulationConfig, overrides: dict) -> SimulationConf
     :class:`ConfigError`.
     """
     top = _fields(SimulationConfig)
-    groups = {g: dataclasses.asdict(getattr(config, g)) for g in _GROUPS}
+    groups = {g: _shallow(getattr(config, g)) for g in _GROUPS}
     values = {k: getattr(config, k) for k in top if k not in _GROUPS}
     flat = {}
     for key, v in overrides.items():
@@ -286,11 +314,12 @@ def from_dict(d: dict) -> SimulationConfig:
 def flatten(config: SimulationConfig) -> dict:
     """One level of dotted keys: ``{"horizon": 6, "optimizer.iterations": 21, ...}``."""
     out = {}
-    for k, v in to_dict(config).items():
-        if isinstance(v, dict):
-            out.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+    for k in _fields(SimulationConfig):
+        v = getattr(config, k)
+        if k in _GROUPS:
+            out.update({f"{k}.{kk}": vv for kk, vv in _shallow(v).items()})
         else:
-            out[k] = v
+            out[k] = list(v) if isinstance(v, (list, tuple)) else v
     return out
 
 
@@ -305,7 +334,7 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     The scenario name is checked by :func:`fpirhc.runs.scenarios.validate`, which knows the presets.
     """
     c, p = config, config.plant
-    for key, kind in numeric_keys().items():  # nan / inf / -inf anywhere, whatever its range below
+    for key, kind in _numeric_keys():  # nan / inf / -inf anywhere, whatever its range below
         g, _, name = key.rpartition(".")
         _check_finite(key, getattr(getattr(c, g) if g else c, name), kind)
     _check(c.controller in CONTROLLERS, f"controller={c.controller!r} unknown; allowed: {', '.join(CONTROLLERS)}")

@@ -24,7 +24,7 @@ __all__ = ["conf_dir", "sweeps_dir", "register_configs", "register_schema", "RUN
            "runner_options", "SCHEMA_NAME"]
 
 SCHEMA_NAME = "fpirhc_schema"
-RUNNER_KEYS = ("store", "force", "progress", "fail_at_horizon")
+RUNNER_KEYS = ("store", "force", "progress", "fail_at_horizon", "record", "record_every")
 """Keys of the sweep runner itself: not part of the simulation config nor of the run id."""
 ADD_KEYS = ("horizon",)
 """SimulationConfig keys absent from the primary config (set with ``+key=`` / ``++key=``)."""
@@ -79,6 +79,8 @@ def schema_class():
         ("force", bool, field(default=False)),
         ("progress", Optional[bool], field(default=None)),
         ("fail_at_horizon", Optional[int], field(default=None)),
+        ("record", str, field(default="full")),
+        ("record_every", int, field(default=1)),
     ]
     cls = make_dataclass("SweepConfig", runner + top + groups)
     cls.__module__ = __name__
@@ -166,7 +168,7 @@ def register_launchers() -> None:
             plugins._register(cls)
 
 
-def help_text(args: list, jobs: list) -> str:
+def help_text(args: list, jobs: list, count: int = None) -> str:
     """``python -m fpirhc.sweep [overrides] --help``: usage, groups, and the effective config of the first job.
 
     ``args``/``jobs``: :func:`fpirhc.runs.prepare.prepare`'s result for the overrides given with ``--help``,
@@ -195,7 +197,8 @@ def help_text(args: list, jobs: list) -> str:
     cfg = plain(_dc.asdict(job.config))
     runner = {k: job.options.get(k) for k in RUNNER_KEYS if k != "fail_at_horizon"}
     shown = " ".join(job.overrides) or "(none)"
-    many = f"; job 0 of {len(jobs)}" if len(jobs) > 1 else ""
+    count = len(jobs) if count is None else count
+    many = f"; job 0 of {count}" if count > 1 else ""
     lines = [
         conf["header"], "",
         "python -m fpirhc.sweep [sweep=NAME] [store=PATH] [force=true] [key=value ...] [--help]", "",

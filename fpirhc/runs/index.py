@@ -1,16 +1,20 @@
-"""The store's compacted runs index: ``<store>/index/runs.parquet``, one Parquet file of every runs row.
+"""The store's runs index: a few Parquet segments in ``<store>/index/`` holding copies of the runs rows.
 
-``python -m fpirhc.store compact [--store PATH]`` (and the end of every sweep) rebuilds it: each row of
-``runs/<run_id>.parquet`` plus the identity of the file it was read from (inode, mtime in ns, size),
-written under a temporary name and :func:`os.replace`-d into place, so readers see the old index or the
-new one, never a partial one. A rebuild reuses the rows whose file is unchanged (cheap on a big store).
+Every committed runs row lives in a runs file (``runs/<batch>.parquet`` of many rows, or the first layout's
+``runs/<run_id>.parquet`` of one). Reading them one file at a time would cost a file open per batch, so
+``python -m fpirhc.store compact`` (and the end of every sweep) copies the rows into index segments
+(``index/seg-<time>.parquet``), each row with the identity (inode, mtime in ns, size) of the file it was read
+from. Compaction is incremental: it writes one new segment holding only the runs files no segment covers,
+then merges the smallest segments while there are more than :data:`MAX_SEGMENTS`, so its cost is what is new
+plus an occasional merge; the first layout's single ``index/runs.parquet`` is read as a segment too. Every
+segment is written under a temporary name and :func:`os.replace`-d into place.
 
-Readers (:func:`read_runs_table`) never trust the index blindly: they list ``runs/`` (one ``scandir`` and
-a stat per file) and take an index row only if its file still exists with the same identity; every other
-runs file (newer than the index: a sweep killed before compaction, a concurrent sweep, a recomputed run)
-is read on its own, and rows of deleted files are dropped. So a stale, missing or unreadable index costs
-time, never a result; two sweeps compacting at once each replace the file atomically with a snapshot
-that is correct on its own.
+Readers (:func:`read_runs_table`) never trust a segment blindly: they list ``runs/`` (one ``scandir``) and take
+a segment's rows of a file only if the file still exists with the same identity; every other runs file (newer
+than the index: a sweep killed before compaction, a concurrent sweep) is read on its own, and rows of
+deleted files are dropped. A run id committed more than once (a recompute) keeps its newest row only
+(:func:`latest_rows`: the latest ``finished``, then the later batch). A stale, missing or unreadable
+segment costs time, never a result.
 """
 from __future__ import annotations
 
@@ -21,17 +25,24 @@ import warnings
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from .tables import combine, read_file, write_file
 
-__all__ = ["INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line"]
+__all__ = ["INDEX_DIR", "INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line",
+           "latest_rows", "MAX_SEGMENTS"]
 
-INDEX_FILE = Path("index") / "runs.parquet"
-FORMAT = "1"
+INDEX_DIR = Path("index")
+INDEX_FILE = INDEX_DIR / "runs.parquet"
+"""The first layout's single index file (still read, merged away by the next compaction that merges)."""
+FORMATS = ("1", "2")
 _META_KEY = b"fpirhc_runs_index"
 _ID_COLS = ("_file", "_file_ino", "_file_mtime_ns", "_file_size")
+MAX_SEGMENTS = 4
+"""More segments than this after a compaction: the smallest are merged into one."""
 
 
 def index_path(store) -> Path:
@@ -58,45 +69,62 @@ def scan_runs(store) -> dict:
     return out
 
 
-def _load_index(store) -> Optional[pa.Table]:
-    p = index_path(store)
-    if not p.exists():
-        return None
+def _segment_paths(store) -> list:
+    d = Path(store) / INDEX_DIR
     try:
-        t = pq.read_table(p)
-    except Exception as e:  # noqa: BLE001 - an unreadable index is only a slower read
-        warnings.warn(f"fpirhc.store: ignoring unreadable runs index {p}: {type(e).__name__}: {e}", stacklevel=4)
+        names = sorted(n for n in os.listdir(d) if n.endswith(".parquet") and not n.startswith(".")
+                       and (n == INDEX_FILE.name or n.startswith("seg-")))
+    except FileNotFoundError:
+        return []
+    return [d / n for n in names]
+
+
+def _load_segment(p: Path) -> Optional[pa.Table]:
+    try:
+        t, _ = read_file(p, stacklevel=6, warn=False)
+    except FileNotFoundError:  # merged away by a concurrent compaction
+        return None
+    if t is None:
+        warnings.warn(f"fpirhc.store: ignoring unreadable runs index segment {p}", stacklevel=5)
         return None
     meta = t.schema.metadata or {}
-    if meta.get(_META_KEY) != FORMAT.encode() or any(c not in t.column_names for c in _ID_COLS):
-        warnings.warn(f"fpirhc.store: ignoring runs index {p} of an unknown format (rebuild: python -m "
-                      f"fpirhc.store compact)", stacklevel=4)
+    if meta.get(_META_KEY, b"").decode() not in FORMATS or any(c not in t.column_names for c in _ID_COLS):
+        warnings.warn(f"fpirhc.store: ignoring runs index segment {p} of an unknown format (rebuild: python -m "
+                      f"fpirhc.store compact)", stacklevel=5)
         return None
-    return t
+    return t.replace_schema_metadata(None)
 
 
-def _valid_rows(index: pa.Table, files: dict) -> pa.Table:
-    """The index rows whose runs file is still there, unchanged."""
-    stems = index.column("_file").to_pylist()
-    ino = index.column("_file_ino").to_pylist()
-    mt = index.column("_file_mtime_ns").to_pylist()
-    size = index.column("_file_size").to_pylist()
-    mask = [files.get(s) == (a, b, c) for s, a, b, c in zip(stems, ino, mt, size)]
-    return index.filter(pa.array(mask, type=pa.bool_()))
+def _valid_rows(seg: pa.Table, files: dict) -> pa.Table:
+    """The rows of segment ``seg`` whose runs file is still there, unchanged."""
+    if seg.num_rows == 0:
+        return seg
+    enc = seg.column("_file").combine_chunks().dictionary_encode()
+    idx = enc.indices.to_numpy(zero_copy_only=False)
+    stems = enc.dictionary.to_pylist()
+    codes, first = np.unique(idx, return_index=True)
+    ino = seg.column("_file_ino").to_numpy()[first]
+    mt = seg.column("_file_mtime_ns").to_numpy()[first]
+    size = seg.column("_file_size").to_numpy()[first]
+    ok = np.zeros(len(stems), bool)
+    for c, a, b, s in zip(codes, ino, mt, size):
+        ok[c] = files.get(stems[c]) == (int(a), int(b), int(s))
+    if ok.all():
+        return seg
+    return seg.filter(pa.array(ok[idx], type=pa.bool_()))
 
 
-def _fresh(store, files: dict, have: set, with_identity: bool) -> list:
-    """The runs files not covered by the index, read (each with the identity of what was read).
+def _read_fresh(store, stems) -> list:
+    """The runs files ``stems``, read, each row with the identity of the file read (``_ID_COLS``).
 
-    Many files (an index built from scratch) are read by a few threads: pyarrow decodes without the GIL.
+    Many files are read by a few threads: pyarrow decodes without the GIL.
     """
     d = Path(store) / "runs"
-    stems = sorted(set(files) - have)
 
     def one(stem):
-        t, st = read_file(d / f"{stem}.parquet", stacklevel=6)
-        if t is None or not with_identity:
-            return t
+        t, st = read_file(d / f"{stem}.parquet", stacklevel=7)
+        if t is None:
+            return None
         ino, mt, size = _identity(st)
         n = t.num_rows
         return t.append_column("_file", pa.array([stem] * n, pa.string())) \
@@ -104,6 +132,7 @@ def _fresh(store, files: dict, have: set, with_identity: bool) -> list:
                 .append_column("_file_mtime_ns", pa.array([mt] * n, pa.int64())) \
                 .append_column("_file_size", pa.array([size] * n, pa.int64()))
 
+    stems = sorted(stems)
     if len(stems) < 64:
         tables = [one(s) for s in stems]
     else:
@@ -113,55 +142,153 @@ def _fresh(store, files: dict, have: set, with_identity: bool) -> list:
     return [t for t in tables if t is not None]
 
 
-def read_runs_table(store) -> tuple[Optional[pa.Table], list]:
-    """Every committed runs row: the valid part of the index + the runs files it does not cover.
+def _gather(store, files: dict):
+    """``(segments [(path, valid rows)], fresh tables)``: every committed row once per file, with identity."""
+    segs, have = [], set()
+    for p in _segment_paths(store):
+        t = _load_segment(p)
+        if t is None:
+            continue
+        v = _valid_rows(t, files)
+        segs.append((p, t.num_rows, v))
+        have.update(pc.unique(v.column("_file")).to_pylist() if v.num_rows else [])
+    fresh = _read_fresh(store, set(files) - have)
+    return segs, fresh
 
-    Returns :func:`fpirhc.runs.tables.combine`'s ``(table, leftovers)`` (no identity columns).
+
+def latest_rows(table: Optional[pa.Table]) -> Optional[pa.Table]:
+    """``table`` with one row per ``run_id``: the newest (latest ``finished``, then the later file stem,
+    a batch after a first-layout file). The input order is kept for the rows kept."""
+    if table is None or table.num_rows < 2 or "run_id" not in table.column_names:
+        return table
+    rid = table.column("run_id")
+    if pc.count_distinct(rid).as_py() == table.num_rows:
+        return table
+    ids = np.asarray(rid.to_pylist(), dtype=object)
+    if "finished" in table.column_names:
+        fin = pc.fill_null(table.column("finished").cast(pa.timestamp("us", tz="UTC")).cast(pa.int64()),
+                           -2 ** 62).to_numpy()
+    else:
+        fin = np.zeros(table.num_rows, np.int64)
+    stems = table.column("_file").to_pylist() if "_file" in table.column_names else [""] * table.num_rows
+    tie = np.asarray([("1" if "-" in s else "0") + s for s in stems], dtype=object)
+    order = np.lexsort((tie, fin, ids))
+    last = np.ones(order.size, bool)
+    sorted_ids = ids[order]
+    last[:-1] = sorted_ids[1:] != sorted_ids[:-1]
+    keep = np.sort(order[last])
+    return table.take(pa.array(keep))
+
+
+def read_runs_table(store, with_file: bool = False) -> tuple[Optional[pa.Table], list]:
+    """Every committed run's newest row: the valid part of the index + the runs files it does not cover.
+
+    Returns :func:`fpirhc.runs.tables.combine`'s ``(table, leftovers)``; without ``with_file`` the identity
+    columns are dropped (with it, ``_file`` names each row's runs file).
     """
     files = scan_runs(store)
     if not files:
         return None, []
-    index = _load_index(store)
-    tables, have = [], set()
-    if index is not None:
-        valid = _valid_rows(index, files)
-        have = set(valid.column("_file").to_pylist())
-        tables.append(valid.drop_columns(list(_ID_COLS)).replace_schema_metadata(None))
-    tables += _fresh(store, files, have, with_identity=False)
-    return combine(tables)
+    segs, fresh = _gather(store, files)
+    table, left = combine([v for _, _, v in segs] + fresh)
+    table = latest_rows(table)
+    if table is not None:
+        drop = [c for c in _ID_COLS if c in table.column_names and not (with_file and c == "_file")]
+        table = table.drop_columns(drop)
+    left = [t.drop_columns([c for c in _ID_COLS if c in t.column_names and not (with_file and c == "_file")])
+            for t in left]
+    return table, left
+
+
+def _write_segment(store, table: pa.Table) -> Path:
+    from .batch import new_batch_name
+
+    dest = Path(store) / INDEX_DIR / f"seg-{new_batch_name()[1:]}.parquet"
+    write_file(table.replace_schema_metadata({_META_KEY: b"2"}), dest)
+    return dest
 
 
 def compact(store) -> dict:
-    """Rebuild ``<store>/index/runs.parquet`` atomically; returns counts (rows, reused, read, left out).
+    """Bring ``<store>/index/`` up to date (incrementally); returns counts (rows, reused, read, left out, ...).
 
-    An index that already covers every runs file, unchanged, and nothing else, is left as it is (a cached
-    rerun does not touch the store)."""
+    A store whose segments already cover every runs file, unchanged, is left as it is (a cached rerun does
+    not touch the store). Files all of whose rows are superseded by a newer row of the same run id are
+    deleted (runs file first, then its steps and horizons files): the newer result is committed already.
+    """
     t0 = time.perf_counter()
     store = Path(store)
     files = scan_runs(store)
-    index = _load_index(store) if files else None
-    tables, have, reused = [], set(), 0
-    if index is not None:
-        valid = _valid_rows(index, files)
-        have = set(valid.column("_file").to_pylist())
-        reused = valid.num_rows
-        tables.append(valid.replace_schema_metadata(None))
-    dest = index_path(store)
-    if index is not None and reused == index.num_rows and not set(files) - have:
-        # every runs file is in the index unchanged, nothing else in it: the rebuild would be this file
-        return dict(rows=reused, reused=reused, read=0, left_out=0, seconds=time.perf_counter() - t0,
-                    path=str(dest), unchanged=True)
-    fresh = _fresh(store, files, have, with_identity=True)
-    table, left = combine(tables + fresh)
-    if table is None:
-        table = pa.table({c: pa.array([], pa.int64() if c != "_file" else pa.string()) for c in _ID_COLS})
-    write_file(table.replace_schema_metadata({_META_KEY: FORMAT.encode()}), dest)  # atomic, like every run file
-    return dict(rows=table.num_rows, reused=reused, read=len(fresh), left_out=len(left),
-                seconds=time.perf_counter() - t0, path=str(dest), unchanged=False)
+    segs, fresh = _gather(store, files) if files else ([], [])
+    reused = sum(v.num_rows for _, _, v in segs)
+    stale = [(p, n, v) for p, n, v in segs if v.num_rows < n]
+    written, merged = None, 0
+    left_out = 0
+    if fresh:
+        table, left = combine(fresh)
+        left_out = len(left)
+        if table is not None:
+            written = _write_segment(store, table)
+            segs.append((written, table.num_rows, table))
+    if len(segs) > MAX_SEGMENTS or (stale and len(segs) > 1):
+        # merge the smallest segments (and every segment with rows of changed or deleted files) into one
+        by_size = sorted(segs, key=lambda s: s[2].num_rows)
+        take = by_size[: max(2, len(segs) - MAX_SEGMENTS + 1)]
+        take += [s for s in stale if s not in take]
+        table, _ = combine([v for _, _, v in take])
+        if table is not None and table.num_rows:
+            _write_segment(store, table)
+        for p, _, _ in take:
+            with contextlib.suppress(OSError):
+                p.unlink()
+        merged = len(take)
+    elif stale:  # a lone segment with dead rows: rewrite it
+        p, _, v = stale[0]
+        if v.num_rows:
+            _write_segment(store, v)
+        with contextlib.suppress(OSError):
+            p.unlink()
+        merged = 1
+    removed = _remove_superseded(store, [v for _, _, v in segs if v.num_rows] + fresh)
+    unchanged = written is None and not merged and not removed
+    return dict(rows=reused + sum(t.num_rows for t in fresh), reused=reused, read=len(fresh), left_out=left_out,
+                merged=merged, removed=removed, seconds=time.perf_counter() - t0,
+                path=str(store / INDEX_DIR), unchanged=unchanged)
+
+
+def _remove_superseded(store: Path, tables: list) -> int:
+    """Delete the runs files (and their data files) none of whose rows is a run's newest; returns how many."""
+    table, _ = combine(tables)
+    if table is None or table.num_rows < 2 or "run_id" not in table.column_names:
+        return 0
+    newest = latest_rows(table)
+    if newest.num_rows == table.num_rows:
+        return 0
+    live = set(newest.column("_file").to_pylist())
+    # a file is dead when every row of it has a newer row that is a result (a failed recompute keeps it)
+    failed = set()
+    if "status" in newest.column_names:
+        st = newest.column("status").to_pylist()
+        failed = {r for r, s in zip(newest.column("run_id").to_pylist(), st) if s == "failed"}
+    rows_of: dict = {}
+    for f, r in zip(table.column("_file").to_pylist(), table.column("run_id").to_pylist()):
+        rows_of.setdefault(f, set()).add(r)
+    dead = {f for f, rs in rows_of.items() if f not in live and not (rs & failed)}
+    for stem in sorted(dead):
+        for ds in ("runs", "steps", "horizons"):  # the commit marker first
+            with contextlib.suppress(OSError):
+                (store / ds / f"{stem}.parquet").unlink()
+    return len(dead)
 
 
 def summary_line(r: dict) -> str:
     """One line describing a :func:`compact` result."""
     left = f", {r['left_out']} left out: columns typed unlike the others, read from their files" if r["left_out"] else ""
-    how = "already up to date" if r.get("unchanged") else f"{r['reused']} unchanged, {r['read']} read{left}"
+    if r.get("unchanged"):
+        how = "already up to date"
+    else:
+        how = f"{r['reused']} already indexed, {r['read']} files read{left}"
+        if r.get("merged"):
+            how += f", {r['merged']} segments merged"
+        if r.get("removed"):
+            how += f", {r['removed']} superseded files removed"
     return f"runs index {r['path']}: {r['rows']} runs ({how}) in {r['seconds']:.2f}s"

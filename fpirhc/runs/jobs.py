@@ -28,7 +28,7 @@ from typing import Optional
 from .config import SimulationConfig
 from .store import LockHeld, Store, code_fingerprint, result_row, run_id
 
-__all__ = ["JobSpec", "execute", "run_job", "job_key", "cached_outcome", "job_logging", "LOGGER", "OUTCOME_FILE", "JOB_LOG"]
+__all__ = ["JobSpec", "execute", "execute_chunk", "run_chunk_in_worker", "run_job", "job_key", "cached_outcome", "job_logging", "LOGGER", "OUTCOME_FILE", "JOB_LOG"]
 
 PROG = "fpirhc.sweep"
 LOGGER = logging.getLogger(PROG)
@@ -56,6 +56,9 @@ class JobSpec:
     fail_at_horizon: Optional[int] = None
     log_file: Optional[str] = None
     git_commit: Optional[str] = None
+    record: str = "full"
+    record_every: int = 1
+    job_timeout: Optional[float] = None
 
     @property
     def shown(self) -> str:
@@ -64,6 +67,56 @@ class JobSpec:
 
 _ACTIVE: dict = {}
 _ACTIVE_LOCK = threading.Lock()
+_ROUTERS: dict = {}
+"""{thread id: the _Router of that thread's job_logging block}."""
+
+
+class _Router(logging.Handler):
+    """A file handler whose file is the current job's log (:func:`_route` switches it); files stay open
+    while the block lasts, so a chunk of jobs sharing one log file opens it once."""
+
+    def __init__(self, path: Optional[str]):
+        super().__init__()
+        self.path, self.files = path, {}
+        self.setFormatter(logging.Formatter(FILE_FORMAT))
+
+    def emit(self, record):
+        if not self.path:
+            return
+        try:
+            f = self.files.get(self.path)
+            if f is None:
+                Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+                f = self.files[self.path] = open(self.path, "a")
+            f.write(self.format(record) + "\n")
+            f.flush()
+        except Exception:  # noqa: BLE001 - a log that cannot be written never stops a job
+            self.handleError(record)
+
+    def close(self):
+        for f in self.files.values():
+            with contextlib.suppress(OSError):
+                f.close()
+        self.files = {}
+        super().close()
+
+
+def forget_logging() -> None:
+    """In a forked worker: drop the handlers and blocks inherited from the driver (they would print twice)."""
+    with _ACTIVE_LOCK:
+        for h in list(LOGGER.handlers):
+            LOGGER.removeHandler(h)
+        if "saved" in _ACTIVE:
+            LOGGER.propagate, LOGGER.level = _ACTIVE["saved"]
+        _ACTIVE.clear()
+        _ROUTERS.clear()
+
+
+def _route(spec) -> None:
+    """Send this thread's job messages to ``spec.log_file`` from now on (inside a :func:`job_logging` block)."""
+    r = _ROUTERS.get(threading.get_ident())
+    if r is not None and spec.log_file:
+        r.path = spec.log_file
 
 
 @contextlib.contextmanager
@@ -72,19 +125,26 @@ def job_logging(log_file: Optional[str] = None, console=True):
 
     The logger stops propagating meanwhile (the launching process's root logger is Hydra's, with its own
     ``[HYDRA]`` format); everything is restored on exit. The handlers take only this thread's records, so
-    jobs running in threads (``backend=threading``) each keep their own log.
+    jobs running in threads (``backend=threading``) each keep their own log. A chunk of jobs switches the
+    file to each job's own log as it goes (:func:`_route`).
     """
     me = threading.get_ident()
+    outer = _ROUTERS.get(me)
+    if outer is not None:  # nested in this thread's block: only the file changes, for the inner block
+        saved = outer.path
+        outer.path = log_file
+        try:
+            yield LOGGER
+        finally:
+            outer.path = saved
+        return
     handlers = []
     if console:
         h = logging.StreamHandler(sys.stdout)
         h.setFormatter(logging.Formatter(CONSOLE_FORMAT))
         handlers.append(h)
-    if log_file:
-        Path(log_file).parent.mkdir(parents=True, exist_ok=True)
-        h = logging.FileHandler(log_file)
-        h.setFormatter(logging.Formatter(FILE_FORMAT))
-        handlers.append(h)
+    router = _Router(log_file)
+    handlers.append(router)
     with _ACTIVE_LOCK:
         if not _ACTIVE:
             _ACTIVE["saved"] = LOGGER.propagate, LOGGER.level
@@ -93,6 +153,7 @@ def job_logging(log_file: Optional[str] = None, console=True):
         for h in handlers:
             h.addFilter(lambda record: record.thread == me)
             LOGGER.addHandler(h)
+        _ROUTERS[me] = router
     try:
         yield LOGGER
     finally:
@@ -102,6 +163,7 @@ def job_logging(log_file: Optional[str] = None, console=True):
                 with contextlib.suppress(Exception):
                     h.flush()
                     h.close()
+            _ROUTERS.pop(me, None)
             _ACTIVE["n"] -= 1
             if not _ACTIVE["n"]:
                 LOGGER.propagate, LOGGER.level = _ACTIVE.pop("saved")
@@ -125,67 +187,150 @@ def _metrics(summary: dict) -> str:
     return " ".join(f"{k}={summary[k]:.4g}" for k in keys if isinstance(summary.get(k), float))
 
 
+def _cached(spec: JobSpec, num_shown: str) -> dict:
+    return {"num": spec.num, "overrides": spec.overrides, "status": "cached", "run_id": spec.run_id,
+            "pid": os.getpid()}
+
+
 def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[str] = None,
                    why: Optional[list] = None) -> Optional[dict]:
     """The ``cached`` outcome if the store already has a complete ok result of this code whose files verify
-    (and not force); else None, and why the stored result (if any) is not reused is appended to ``why``."""
+    and that recorded what the job asks to record (and not force); else None, and why the stored result
+    (if any) is not reused is appended to ``why``."""
     if spec.force:
         return None
     store = store or Store(spec.store)
-    complete, reason = store.check(spec.run_id, code or code_fingerprint())
+    complete, reason = store.check(spec.run_id, code or code_fingerprint(), spec.record, spec.record_every)
     if not complete:
         if why is not None:
             why.append(reason)
         return None
     _say(f"job {spec.num} cached   {spec.shown}: run {spec.run_id} already has a complete ok result in "
          f"{store.path}, its files verified (force=true recomputes)")
-    return {"num": spec.num, "overrides": spec.overrides, "status": "cached", "run_id": spec.run_id,
-            "pid": os.getpid()}
+    return _cached(spec, spec.shown)
+
+
+COMMIT_SECONDS = 5.0
+"""A chunk commits what it has computed at least this often (a killed chunk loses at most this much)."""
+COMMIT_RUNS = 256
+"""... and at least every this many runs."""
 
 
 def execute(spec: JobSpec) -> dict:
     """Run one job (see the module docstring). Never raises; returns its outcome dict."""
-    t0 = time.time()
+    return execute_chunk([spec])[0]
+
+
+def execute_chunk(specs: list, store: Optional[Store] = None) -> list:
+    """Run jobs of one store and commit them in batches; never raises; returns their outcome dicts in order.
+
+    The jobs the store already holds are ``cached``; the others' locks are taken at once (those another live
+    job holds: ``locked``); each job is simulated and its run queued; the queue is committed as one batch
+    every :data:`COMMIT_SECONDS` or :data:`COMMIT_RUNS` and at the end. A batch that cannot be written makes
+    its jobs ``failed`` (not stored), with the reason.
+    """
+    if not specs:
+        return []
+    t_start = time.time()
+    outs: dict = {}
     saved_git = os.environ.get(_GIT_ENV)
-    if spec.git_commit is not None:
-        os.environ[_GIT_ENV] = spec.git_commit
-    outcome = {"num": spec.num, "overrides": spec.overrides, "status": "failed", "run_id": spec.run_id,
-               "pid": os.getpid()}
+    if specs[0].git_commit is not None:
+        os.environ[_GIT_ENV] = specs[0].git_commit
     try:
-        store = Store(spec.store)
+        store = store or Store(specs[0].store)
         code = code_fingerprint()
-        why: list = []
-        cached = cached_outcome(spec, store, code, why)
-        if cached is not None:
-            outcome = cached
-        else:
-            if why and why[0]:
-                _say(f"job {spec.num} stale    {spec.shown}: run {spec.run_id} in the store: {why[0]}; recomputing")
-            with store.lock(spec.run_id, force=spec.force):
-                if not spec.force and store.is_complete(spec.run_id, code):
-                    outcome["status"] = "cached"
-                    _say(f"job {spec.num} cached   {spec.shown}: run {spec.run_id} completed by another job "
-                         f"meanwhile")
-                else:
-                    outcome.update(_compute(spec, store))
-    except LockHeld as e:
-        outcome.update(status="locked", error=str(e))
-        _say(f"job {spec.num} skipped  {spec.shown}: {e}")
+        todo, why = [], {}
+        for s in specs:
+            _route(s)
+            reasons: list = []
+            try:
+                c = cached_outcome(s, store, code, reasons)
+            except Exception as e:  # noqa: BLE001 - an unreadable store: compute
+                c, reasons = None, [f"store unreadable ({type(e).__name__})"]
+            if c is not None:
+                outs[s.num] = c
+            else:
+                todo.append(s)
+                why[s.num] = reasons[0] if reasons else ""
+        if todo:
+            _run_locked(todo, store, code, why, outs)
     except Exception as e:  # noqa: BLE001 - a job never raises: the sweep goes on
-        outcome.update(status="failed", error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
-        _say(f"job {spec.num} failed   {spec.shown}: {type(e).__name__}: {e} (not recorded in the store)\n"
-             f"{outcome['traceback']}", level=logging.ERROR)
+        err, tb = f"{type(e).__name__}: {e}", traceback.format_exc()
+        for s in specs:
+            if s.num not in outs:
+                outs[s.num] = _failed(s, err, tb)
+                _say(f"job {s.num} failed   {s.shown}: {err} (not recorded in the store)\n{tb}", level=logging.ERROR)
     finally:
-        if spec.git_commit is not None:
+        if specs[0].git_commit is not None:
             if saved_git is None:
                 os.environ.pop(_GIT_ENV, None)
             else:
                 os.environ[_GIT_ENV] = saved_git
-    outcome["wall_time"] = time.time() - t0
-    return outcome
+    result = [outs[s.num] for s in specs]
+    if len(specs) == 1:
+        result[0]["wall_time"] = time.time() - t_start
+    return result
 
 
-def _compute(spec: JobSpec, store: Store) -> dict:
+def _failed(spec: JobSpec, err: str, tb: str = "") -> dict:
+    return {"num": spec.num, "overrides": spec.overrides, "status": "failed", "run_id": spec.run_id,
+            "pid": os.getpid(), "error": err, "traceback": tb}
+
+
+def _run_locked(todo: list, store: Store, code: str, why: dict, outs: dict):
+    force = any(s.force for s in todo)
+    with store.lock_many([s.run_id for s in todo], force=force) as refused:
+        pending, waiting, last = [], [], time.time()
+        for s in todo:
+            _route(s)
+            if s.run_id in refused:
+                outs[s.num] = {"num": s.num, "overrides": s.overrides, "status": "locked", "run_id": s.run_id,
+                               "pid": os.getpid(), "error": refused[s.run_id], "wall_time": 0.0}
+                _say(f"job {s.num} skipped  {s.shown}: {refused[s.run_id]}")
+                continue
+            if not s.force and any(p.run_id == s.run_id for p in pending):
+                outs[s.num] = {**_cached(s, s.shown), "wall_time": 0.0}  # a duplicate config in this chunk
+                continue
+            if not s.force and store.is_complete(s.run_id, code, s.record, s.record_every):
+                outs[s.num] = {**_cached(s, s.shown), "wall_time": 0.0}
+                _say(f"job {s.num} cached   {s.shown}: run {s.run_id} completed by another job meanwhile")
+                continue
+            if why.get(s.num):
+                _say(f"job {s.num} stale    {s.shown}: run {s.run_id} in the store: {why[s.num]}; recomputing")
+            outcome, item = _compute(s)
+            outs[s.num] = outcome
+            pending.append(item)
+            waiting.append(s)
+            if len(pending) >= COMMIT_RUNS or time.time() - last >= COMMIT_SECONDS:
+                _commit(store, pending, waiting, outs)
+                pending, waiting, last = [], [], time.time()
+        _commit(store, pending, waiting, outs)
+
+
+def _commit(store: Store, pending: list, waiting: list, outs: dict):
+    if not pending:
+        return
+    try:
+        store.write_batch(pending)
+    except Exception as e:  # noqa: BLE001 - e.g. a full disk: the runs are not stored, say so
+        err = f"{type(e).__name__}: {e}"
+        for s in waiting:
+            _route(s)
+            outs[s.num] = {**outs[s.num], "status": "failed", "error": f"not stored: {err}"}
+            _say(f"job {s.num} failed   {s.shown}: its result could not be stored: {err}", level=logging.ERROR)
+
+
+def _decimate(columns, every: int):
+    if every <= 1 or columns is None:
+        return columns
+    if isinstance(columns, dict):
+        return {k: v[::every] for k, v in columns.items()}
+    return columns.iloc[::every].reset_index(drop=True)
+
+
+def _compute(spec: JobSpec):
+    """Simulate one job: ``(outcome, BatchItem to commit)``; a failure is a ``failed`` row with its traceback."""
+    from .batch import BatchItem
     from .progress import HorizonBar
     from .simulate import simulate_config
 
@@ -194,6 +339,8 @@ def _compute(spec: JobSpec, store: Store) -> dict:
     _say(f"job {num} start    {shown} (run {rid}, pid {os.getpid()})")
     bar = HorizonBar(f"[{PROG}] job {num}") if spec.progress else None
     t0 = time.time()
+    level = {"record": spec.record, "record_every": int(spec.record_every)}
+    out = {"num": num, "overrides": spec.overrides, "run_id": rid, "pid": os.getpid()}
     try:
         if spec.fail_at_horizon is not None and sim.horizon == int(spec.fail_at_horizon):
             raise RuntimeError(f"forced failure (test-only fail_at_horizon={spec.fail_at_horizon})")
@@ -201,17 +348,22 @@ def _compute(spec: JobSpec, store: Store) -> dict:
     except Exception as e:  # noqa: BLE001
         tb = traceback.format_exc()
         err = f"{type(e).__name__}: {e}"
-        store.write(rid, result_row(sim, None, status="failed", error=err, traceback=tb, started=started,
-                                    finished=_now(), overrides=spec.overrides))
+        row = result_row(sim, None, status="failed", error=err, traceback=tb, started=started, finished=_now(),
+                         overrides=spec.overrides)
         _say(f"job {num} failed   {shown}: {err} (traceback in the runs row; wall {time.time() - t0:.2f}s)")
-        return {"status": "failed", "error": err}
+        return {**out, "status": "failed", "error": err, "wall_time": time.time() - t0}, \
+            BatchItem(rid, {**row, **level})
     status = result.status.value
-    store.write(rid, result_row(sim, result, status=status, error=result.message, started=started,
-                                finished=_now(), overrides=spec.overrides), result.steps, result.horizons)
+    row = result_row(sim, result, status=status, error=result.message, started=started, finished=_now(),
+                     overrides=spec.overrides)
+    steps = _decimate(result.step_columns, spec.record_every) if spec.record == "full" else None
+    horizons = result.horizon_columns if spec.record in ("full", "horizons") else None
     s = result.summary
     msg = f": {result.message}" if result.message else ""
-    _say(f"job {num} {status:<8} {shown} {_metrics(s)} wall {time.time() - t0:.2f}s{msg}")
-    return {"status": status, "rms_error": s.get("rms_error"), "error": result.message}
+    wall = time.time() - t0
+    _say(f"job {num} {status:<8} {shown} {_metrics(s)} wall {wall:.2f}s{msg}")
+    return {**out, "status": status, "rms_error": s.get("rms_error"), "error": result.message, "wall_time": wall,
+            "compute": float(result.loop_time)}, BatchItem(rid, {**row, **level}, steps, horizons)
 
 
 def job_key(num: int, overrides) -> tuple:
@@ -245,7 +397,8 @@ def run_job(cfg) -> str:
         if progress is None:
             progress = os.environ.get(_PROGRESS_ENV) == "1"
         spec = JobSpec(num, overrides, sim, run_id(sim), str(opts["store"]), bool(opts["force"]), progress,
-                       opts.get("fail_at_horizon"))
+                       opts.get("fail_at_horizon"), record=opts.get("record") or "full",
+                       record_every=int(opts.get("record_every") or 1))
         outcome = execute(spec)
     except Exception as e:  # noqa: BLE001 - e.g. a config that does not compose into a SimulationConfig
         outcome = {"num": num, "overrides": overrides, "status": "failed", "run_id": None, "pid": os.getpid(),
@@ -271,6 +424,12 @@ def run_in_worker(spec: JobSpec) -> dict:
     """:func:`execute` in a pool worker, its messages to stdout and to the job's log file."""
     with job_logging(spec.log_file):
         return execute(spec)
+
+
+def run_chunk_in_worker(specs: list) -> list:
+    """:func:`execute_chunk` in a pool worker, each job's messages to stdout and to its log file."""
+    with job_logging(specs[0].log_file if specs else None):
+        return execute_chunk(specs)
 
 
 def warm_worker(config: Optional[SimulationConfig] = None) -> int:

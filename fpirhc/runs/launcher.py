@@ -1,60 +1,68 @@
 """The default launcher's work (``hydra_plugins.fpirhc_launcher.PoolLauncher`` calls :func:`launch`).
 
-The sweep driver (:mod:`fpirhc.runs.sweep`) has already composed and validated every job (``prepare()``);
-it hands them over with :func:`prepared`, keyed by the overrides Hydra will launch them with. The
-launcher then, in the launching process:
+The sweep driver (:mod:`fpirhc.runs.sweep`) has validated the sweep's axes and hands the launcher a job
+factory (:func:`prepared`): ``factory(num, overrides)`` composes one job's :class:`~fpirhc.runs.jobs.JobSpec`
+(fast: :class:`fpirhc.runs.compose.Composer`), and the launcher calls it lazily, as the workers need jobs, so
+the first job of a 100,000-job sweep starts at once and the driver never holds them all. In the launching
+process, :func:`run_specs` then
 
-1. turns each job into a :class:`~fpirhc.runs.jobs.JobSpec` (a job not handed over, e.g. when the
-   launcher is used by another Hydra app, is composed here, once, never in the worker);
-2. reports the jobs the store already holds (``cached``) without starting anything;
-3. runs the others longest first (by a previous wall time of the same run id in the store, when there is
-   one) on a persistent pool: ``backend=fork`` (default where the OS can fork: workers forked from the
-   launching process after it loaded the compiled kernels, so they start in milliseconds instead of each
-   importing fpirhc and loading numba's cache, about a second), ``loky`` (joblib's; started early by
-   :func:`warm_up`), ``threading`` or ``dask`` (a dask.distributed cluster at ``address``, or a LocalCluster
-   of ``n_jobs`` single-threaded workers); a single job to compute, or ``n_jobs=1``, runs in the launching
-   process, as joblib does;
-4. draws a sweep-level progress bar on stderr as results come back (``return_as="generator_unordered"``).
+1. reports the jobs the store already holds (``cached``) without starting anything (one read of the store's
+   runs table: :class:`~fpirhc.runs.catalog.Catalog`);
+2. runs the others on a persistent pool in chunks (:mod:`fpirhc.runs.pool`: each chunk computes its jobs and
+   commits them as one batch), longest first when the sweep is small enough to sort (by a previous wall
+   time of the same run id in the store, when there is one): ``backend=fork`` (default where the OS can
+   fork: workers forked from the launching process after it loaded the compiled kernels), ``loky``,
+   ``threading`` or ``dask``; a single job to compute, or ``n_jobs=1``, runs in the launching process;
+3. draws a sweep-level progress bar on stderr as chunks come back.
 
-No job folder gets a ``.hydra``; each job's messages go to ``<sweep dir>/<num>/job.log`` (and stdout).
+No job folder gets a ``.hydra``. Each job's messages go to stdout and to ``<sweep dir>/<num>/job.log``; a
+sweep of more than :data:`PER_JOB_LOGS` jobs logs a chunk of jobs to one file, ``<sweep dir>/logs/<num>.log``
+(the chunk's first job), instead of making a folder per job.
 """
 from __future__ import annotations
 
 import contextlib
-import os
 import threading
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Callable, Iterable, Optional, Sequence
 
-from .jobs import JOB_LOG, JobSpec, cached_outcome, job_key, job_logging
+from . import pool as _pool
+from .jobs import JOB_LOG, JobSpec, _route, cached_outcome, job_key, job_logging
 from .store import Store, code_fingerprint
 
 __all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "fork_early", "shutdown", "outcomes",
-           "DEFAULTS"]
+           "DEFAULTS", "PER_JOB_LOGS", "SORT_LIMIT"]
 
 DEFAULTS = dict(n_jobs=2, backend="fork", address=None, batch_size=1, progress=None)
 """The launcher's keys and defaults (``conf/hydra/launcher/parallel.yaml`` sets the same)."""
+PER_JOB_LOGS = 1000
+"""A sweep of at most this many jobs gets a log file per job; a larger one, a log file per chunk."""
+SORT_LIMIT = 20000
+"""Jobs to compute, at most, that are sorted longest first (a larger sweep streams in its own order)."""
 
-_STATE: dict = {"specs": {}, "outcomes": {}, "warm": None, "fork": None}
+_STATE: dict = {"factory": None, "outcomes": {}, "warm": None}
 
 
 @contextlib.contextmanager
-def prepared(specs: dict):
-    """Hand ``{jobs.job_key(num, overrides): JobSpec}`` to the launcher for the duration of a sweep; collect outcomes."""
-    _STATE["specs"], _STATE["outcomes"] = dict(specs), {}
+def prepared(factory: Optional[Callable] = None):
+    """Hand a job factory (``factory(num, overrides) -> JobSpec``, or a dict ``{job_key: JobSpec}``) to the
+    launcher for the duration of a sweep; yields the outcomes dict it fills (``{num: outcome}``)."""
+    if isinstance(factory, dict):
+        specs = dict(factory)
+        factory = (lambda num, overrides: specs.get(job_key(num, overrides))) if specs else None
+    _STATE["factory"], _STATE["outcomes"] = factory, {}
     try:
         yield _STATE["outcomes"]
     finally:
-        _STATE["specs"] = {}
+        _STATE["factory"] = None
         warm, _STATE["warm"] = _STATE["warm"], None
         if warm is not None:
             warm.join()
 
 
 def is_prepared(batch) -> bool:
-    """True if every job of a Hydra batch (its override lists, numbered from 0) was handed over."""
-    specs = _STATE["specs"]
-    return bool(specs) and len(batch) <= len(specs) and all(job_key(i, o) in specs for i, o in enumerate(batch))
+    """True if the driver handed over a factory for this sweep (its jobs are composed and validated there)."""
+    return _STATE["factory"] is not None
 
 
 def outcomes() -> dict:
@@ -62,19 +70,14 @@ def outcomes() -> dict:
     return _STATE["outcomes"]
 
 
-# --------------------------------------------------------------------------------------------- the pool
-def _pool_size(n_jobs: int) -> int:
-    from joblib import cpu_count
-    return max(1, cpu_count() + 1 + n_jobs) if n_jobs < 0 else int(n_jobs)
-
-
+# --------------------------------------------------------------------------------------------- warm-up
 def warm_up(n_jobs: int, config=None):
     """Start the persistent loky pool in the background (workers import fpirhc and load the kernels).
 
     Called by the driver as soon as it knows at least two jobs will be computed, so the workers start
-    while Hydra sets itself up. :func:`launch` waits for it before using the pool.
+    while Hydra sets itself up. :func:`run_specs` waits for it before using the pool.
     """
-    if _STATE["warm"] is not None or _pool_size(n_jobs) < 2:
+    if _STATE["warm"] is not None or _pool.pool_size(n_jobs) < 2:
         return
 
     def _go():
@@ -82,37 +85,13 @@ def warm_up(n_jobs: int, config=None):
 
         from .jobs import warm_worker
         try:
-            Parallel(n_jobs=n_jobs, backend="loky")(delayed(warm_worker)(config) for _ in range(_pool_size(n_jobs)))
+            Parallel(n_jobs=n_jobs, backend="loky")(delayed(warm_worker)(config) for _ in range(_pool.pool_size(n_jobs)))
         except Exception:  # noqa: BLE001 - only a head start; the sweep itself reports real failures
             pass
 
     t = threading.Thread(target=_go, name="fpirhc-pool-warm-up", daemon=True)
     t.start()
     _STATE["warm"] = t
-
-
-def _fork_pool(n_workers: int):
-    """The persistent fork pool (a ``ProcessPoolExecutor`` on the fork context), made once per process."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    pool = _STATE["fork"]
-    if pool is None or pool[0] != n_workers:
-        if pool is not None:
-            pool[1].shutdown(wait=True)
-        _STATE["fork"] = pool = (n_workers, ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("fork"),
-                                                                initializer=_one_thread_env))
-    return pool[1]
-
-
-_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
-
-
-def _one_thread_env():
-    """In a fork worker: the BLAS libraries it loads later (scipy's, for the kernels' LAPACK calls) start
-    with one thread, as loky's workers do; those the driver had loaded are limited around the fork."""
-    for k in _THREAD_VARS:
-        os.environ[k] = "1"
 
 
 def fork_early(n_jobs: int, config=None):
@@ -123,45 +102,19 @@ def fork_early(n_jobs: int, config=None):
 
     from .jobs import warm_worker
 
-    if _STATE["fork"] is not None or _pool_size(n_jobs) < 2:
+    if _pool.has_fork_pool() or _pool.pool_size(n_jobs) < 2:
         return
     with threadpool_limits(1):
-        pool = _fork_pool(_pool_size(n_jobs))
-        for _ in range(_pool_size(n_jobs)):
+        pool = _pool.fork_pool(_pool.pool_size(n_jobs))
+        for _ in range(_pool.pool_size(n_jobs)):
             pool.submit(warm_worker, config)
-
-
-def _fork_outcomes(todo: list, n_jobs: int):
-    """Yield outcomes as they finish on the fork pool; jobs are submitted in ``todo``'s order (longest first)."""
-    from concurrent.futures import as_completed
-    from concurrent.futures.process import BrokenProcessPool
-
-    from .jobs import run_in_worker
-
-    from threadpoolctl import threadpool_limits
-
-    # the workers (forked in here, inheriting it) run BLAS on one thread, as loky's workers do: two workers
-    # of two OpenBLAS threads each on two cores made the main sweep's N = 20 jobs 2-3x slower
-    with threadpool_limits(1):
-        pool = _fork_pool(_pool_size(n_jobs))
-        futures = [pool.submit(run_in_worker, s) for s in todo]
-    try:
-        for f in as_completed(futures):
-            yield f.result()
-    except BrokenProcessPool:
-        _STATE["fork"] = None  # a worker died: the next sweep in this process gets a new pool
-        raise
 
 
 def shutdown():
     """Stop the persistent pool's idle workers (fork or loky, if this process started one)."""
     import sys
 
-    pool, _STATE["fork"] = _STATE["fork"], None
-    if pool is not None:
-        with contextlib.suppress(Exception):
-            pool[1].shutdown(wait=True)
-
+    _pool.shutdown_fork()
     reusable = sys.modules.get("joblib.externals.loky.reusable_executor")
     executor = getattr(reusable, "_executor", None)
     if executor is not None:
@@ -169,111 +122,92 @@ def shutdown():
             executor.shutdown(wait=True, kill_workers=True)
 
 
-@contextlib.contextmanager
-def _dask_client(address: Optional[str], n_jobs: int):
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError as e:  # prepare() checks this too, before anything starts
-        raise RuntimeError("hydra.launcher.backend=dask needs dask.distributed: pip install 'fpirhc[dask]'") from e
-    import logging
-
-    quiet = logging.getLogger("distributed")  # its INFO chatter would come out in Hydra's [HYDRA] format
-    level = quiet.level
-    quiet.setLevel(logging.ERROR)
-    cluster = None
-    try:
-        if address:
-            client = Client(address)
-        else:
-            cluster = LocalCluster(n_workers=_pool_size(n_jobs), threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
-            client = Client(cluster)
+# --------------------------------------------------------------------------------------------- running jobs
+def _estimator(store: Store) -> Callable:
+    """``estimate(spec)``: wall seconds of a previous computation of the run (any status), if the store has one."""
+    def estimate(spec) -> Optional[float]:
+        row = store.catalog().rows.get(spec.run_id)
         try:
-            yield client
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    finally:
-        quiet.setLevel(level)
+            return float((row["finished"] - row["started"]).total_seconds()) if row else None
+        except Exception:  # noqa: BLE001 - an old row without times
+            return None
+    return estimate
 
 
-def _parallel_outcomes(todo: list, n_jobs: int, backend: str, address: Optional[str], batch_size):
-    """Yield the outcomes of ``todo`` as they finish, on the chosen joblib backend."""
-    from joblib import Parallel, delayed, parallel_config
+def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", address: Optional[str] = None,
+              batch_size=1, progress: Optional[bool] = None, out: Optional[dict] = None,
+              total: Optional[int] = None) -> dict:
+    """Run jobs (steps 1-3 of the module docstring); returns ``{num: outcome}`` (``out``, filled as jobs end).
 
-    from .jobs import run_in_worker
-
-    if backend == "fork":
-        yield from _fork_outcomes(todo, n_jobs)
-        return
-    calls = (delayed(run_in_worker)(s) for s in todo)
-    if backend == "dask":
-        with _dask_client(address, n_jobs), parallel_config(backend="dask"):
-            yield from Parallel(n_jobs=-1, return_as="generator_unordered", batch_size=batch_size)(calls)
-        return
-    warm = _STATE["warm"]
-    if warm is not None:
-        warm.join()
-    yield from Parallel(n_jobs=n_jobs, backend=backend, return_as="generator_unordered", batch_size=batch_size,
-                        pre_dispatch="all")(calls)
-
-
-def _estimate(store: Store, rid: str) -> Optional[float]:
-    """Wall seconds of a previous computation of this run (any status), if the store has one."""
-    row = store.run_row(rid)
-    try:
-        return float((row["finished"] - row["started"]).total_seconds()) if row else None
-    except Exception:  # noqa: BLE001 - an old row without times
-        return None
-
-
-def run_specs(specs: Sequence[JobSpec], n_jobs: int = 2, backend: str = "fork", address: Optional[str] = None,
-              batch_size=1, progress: Optional[bool] = None, out: Optional[dict] = None) -> dict:
-    """Run jobs (steps 2-4 of the module docstring); returns ``{num: outcome}`` (``out``, filled as jobs end).
-
-    Never raises for a job. If the pool itself breaks (a worker killed, a dask scheduler unreachable) the
-    error is logged and the jobs without an outcome are left out: the sweep reports them ``lost``.
+    ``specs`` may be a lazy iterable (``total`` jobs, for the progress bar). Never raises for a job. If the
+    pool itself breaks (a dask scheduler unreachable) the error is logged and the jobs without an outcome
+    are left out: the sweep reports them ``lost``.
     """
-    from .jobs import LOGGER, execute
+    from .jobs import LOGGER, run_chunk_in_worker
     from .progress import SweepBar
 
     out = {} if out is None else out
+    if total is None and hasattr(specs, "__len__"):
+        total = len(specs)
     code = code_fingerprint()
     stores: dict = {}
-    todo = []
-    for s in specs:
-        store = stores.setdefault(s.store, Store(s.store))
-        with job_logging(s.log_file):
-            c = cached_outcome(s, store, code)
-        if c is not None:
-            out[s.num] = {**c, "wall_time": 0.0}
-        else:
-            todo.append(s)
-    est = {s.num: _estimate(stores[s.store], s.run_id) for s in todo}
-    todo.sort(key=lambda s: (est[s.num] is not None, -(est[s.num] or 0.0)))  # unknown first, then longest first
     if progress is None:
-        progress = len(specs) > 1
-    bar = SweepBar(len(specs), "[fpirhc.sweep] sweep", done=len(specs) - len(todo)) if progress and todo else None
-    try:
-        if backend != "dask" and (_pool_size(n_jobs) == 1 or len(todo) <= 1):
-            for s in todo:
-                with job_logging(s.log_file):
-                    o = execute(s)
-                out[s.num] = o
+        progress = total is None or total > 1
+    bar = SweepBar(total, "[fpirhc.sweep] sweep") if progress and total else None
+    state = {"todo": 0, "cached": 0}
+
+    def uncached():
+        for s in specs:
+            store = stores.setdefault(s.store, Store(s.store))
+            _route(s)
+            c = cached_outcome(s, store, code)
+            if c is not None:
+                out[s.num] = {**c, "wall_time": 0.0}
+                state["cached"] += 1
                 if bar:
-                    bar.update(o["status"])
-        elif todo:
-            try:
-                for o in _parallel_outcomes(todo, n_jobs, backend, address, batch_size):
+                    bar.skip("cached")
+                continue
+            state["todo"] += 1
+            yield s
+
+    # the launching thread's messages (the cached jobs', each to its job's log) in one logging block
+    logs = job_logging()
+    todo = uncached()
+    remaining = None
+    estimate = None
+    if total is not None and total <= SORT_LIMIT:
+        with job_logging():
+            todo = list(todo)
+        remaining = len(todo)
+        if todo:
+            estimate = _estimator(stores[todo[0].store])
+            est = {s.num: estimate(s) for s in todo}
+            todo.sort(key=lambda s: (est[s.num] is not None, -(est[s.num] or 0.0)))  # unknown first, then longest
+        if len(todo) <= 1 and backend != "dask":
+            n_jobs = 1
+    warm = _STATE["warm"]
+    if warm is not None and backend == "loky":
+        warm.join()
+    chunker = _pool.Chunker(_pool.pool_size(n_jobs), remaining, estimate)
+    try:
+        try:
+            logs.__enter__()
+            for chunk, outs in _pool.dispatch(todo, n_jobs, backend, run_chunk_in_worker, chunker, address,
+                                              batch_size):
+                if outs is None:  # lost twice with a dead worker
+                    with job_logging():
+                        LOGGER.error(f"a worker died twice running jobs {', '.join(str(s.num) for s in chunk)}: "
+                                     f"they are lost (not stored)")
+                    continue
+                for o in outs:
                     out[o["num"]] = o
                     if bar:
                         bar.update(o["status"])
-            except Exception as e:  # noqa: BLE001 - the pool, not a job: the rest is reported lost
-                with job_logging():
-                    LOGGER.error(f"the {backend} pool failed after {len(out)} of {len(specs)} jobs: "
-                                 f"{type(e).__name__}: {e}")
+        except Exception as e:  # noqa: BLE001 - the pool, not a job: the rest is reported lost
+            with job_logging():
+                LOGGER.error(f"the {backend} pool failed after {len(out)} jobs: {type(e).__name__}: {e}")
     finally:
+        logs.__exit__(None, None, None)
         if bar:
             bar.close()
     return out
@@ -281,7 +215,7 @@ def run_specs(specs: Sequence[JobSpec], n_jobs: int = 2, backend: str = "fork", 
 
 # --------------------------------------------------------------------------------------------- Hydra side
 def _compose_spec(launcher, num: int, overrides: list) -> JobSpec:
-    """A job the driver did not hand over: composed once, here (as Hydra's basic launcher would)."""
+    """A job the driver did not hand over: composed here, once (as Hydra's basic launcher would)."""
     from . import hydra as _hydra
     from .store import resolve_store, run_id
 
@@ -294,7 +228,14 @@ def _compose_spec(launcher, num: int, overrides: list) -> JobSpec:
     sim = _hydra.job_config(cfg)
     shown = [o for o in overrides if not o.startswith(("hydra.", "hydra/", "store=", "force="))]
     return JobSpec(num, shown, sim, run_id(sim), str(resolve_store(opts["store"])), bool(opts["force"]),
-                   opts.get("progress"), opts.get("fail_at_horizon"))
+                   opts.get("progress"), opts.get("fail_at_horizon"), record=opts.get("record") or "full",
+                   record_every=int(opts.get("record_every") or 1))
+
+
+def _log_file(sweep_dir: Path, num: int, total: int, chunk_first: Optional[int] = None) -> str:
+    if total <= PER_JOB_LOGS:
+        return str(sweep_dir / str(num) / JOB_LOG)
+    return str(sweep_dir / "logs" / f"{num - num % 100}.log")
 
 
 def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
@@ -302,19 +243,27 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     from hydra.core.utils import JobReturn, JobStatus
 
     sweep_dir = Path(str(launcher.config.hydra.sweep.dir))
-    specs = []
-    for i, overrides in enumerate(job_overrides):
-        num = initial_job_idx + i
-        spec = _STATE["specs"].get(job_key(num, overrides))
-        if spec is None:
-            spec = _compose_spec(launcher, num, overrides)
-        spec.log_file = str(sweep_dir / str(num) / JOB_LOG)
-        specs.append(spec)
+    factory = _STATE["factory"]
+    total = len(job_overrides)
+
+    def specs():
+        for i, overrides in enumerate(job_overrides):
+            num = initial_job_idx + i
+            spec = factory(num, overrides) if factory is not None else None
+            if spec is None:
+                spec = _compose_spec(launcher, num, overrides)
+            spec.log_file = _log_file(sweep_dir, num, total)
+            yield spec
+
     opts = {k: launcher.params.get(k, v) for k, v in DEFAULTS.items()}
-    single = len(specs) == 1 and initial_job_idx == 0
-    done = run_specs(specs, n_jobs=int(opts["n_jobs"]), backend=str(opts["backend"]), address=opts["address"],
+    single = total == 1 and initial_job_idx == 0
+    done = run_specs(specs(), n_jobs=int(opts["n_jobs"]), backend=str(opts["backend"]), address=opts["address"],
                      batch_size=opts["batch_size"], progress=opts["progress"] if not single else False,
-                     out=_STATE["outcomes"])
-    return [JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(s.num)), task_name="fpirhc_sweep",
-                      status=JobStatus.COMPLETED, _return_value=str(done.get(s.num, {}).get("status", "lost")))
-            for o, s in zip(job_overrides, specs)]
+                     out=_STATE["outcomes"], total=total)
+    returns = []
+    for i, o in enumerate(job_overrides):
+        num = initial_job_idx + i
+        status = str(done.get(num, {}).get("status", "lost"))
+        returns.append(JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(num)), task_name="fpirhc_sweep",
+                                 status=JobStatus.COMPLETED, _return_value=status))
+    return returns

@@ -25,7 +25,7 @@ import socket
 import time
 from pathlib import Path
 
-__all__ = ["LockHeld", "hold", "holder", "UNWRITTEN_GRACE"]
+__all__ = ["LockHeld", "hold", "hold_many", "holder", "UNWRITTEN_GRACE"]
 
 UNWRITTEN_GRACE = 60.0
 """Seconds an empty/unreadable lock is honoured (it may be being written by an older fpirhc)."""
@@ -152,6 +152,64 @@ def hold(path: Path, rid: str, force: bool = False):
     try:
         yield path
     finally:
+        with contextlib.suppress(OSError):
+            held, _ = holder(path)
+            if held is not None and held.get("pid") == me["pid"] and held.get("time") == me["time"]:
+                path.unlink()
+
+
+def _link_or_refuse(tmp: Path, path: Path, rid: str, me: dict, force: bool) -> str:
+    """Link the holder file ``tmp`` as lock ``path``: '' if taken, else why it is held by another."""
+    for _ in range(5):
+        try:
+            os.link(tmp, path)
+            return ""
+        except FileExistsError:
+            pass
+        try:
+            held, st = holder(path)
+        except FileNotFoundError:
+            continue
+        if not _stale(held, st, me, force):
+            who = f"pid {held.get('pid')} on {held.get('host')}" if held else "a job still writing its lock"
+            return f"run {rid} is being computed by {who} (lock {path})"
+        _take_over(path, st)
+    return f"could not take the lock {path}"
+
+
+@contextlib.contextmanager
+def hold_many(paths: dict, force: bool = False):
+    """Hold the locks ``{rid: path}`` while inside, all with one holder (one file written and fsynced, then
+    hard-linked under each lock's name); yields ``{rid: why}`` of the locks another live job holds (not taken)."""
+    if not paths:
+        yield {}
+        return
+    d = Path(next(iter(paths.values()))).parent
+    d.mkdir(parents=True, exist_ok=True)
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "time": time.time()}
+    tmp = _write_temp(d, me)
+    taken, refused = [], {}
+    try:
+        for rid, path in paths.items():
+            why = _link_or_refuse(tmp, Path(path), rid, me, force)
+            if why:
+                refused[rid] = why
+            else:
+                taken.append(Path(path))
+    except BaseException:
+        _release(taken, me)
+        raise
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    try:
+        yield refused
+    finally:
+        _release(taken, me)
+
+
+def _release(paths, me: dict):
+    for path in paths:
         with contextlib.suppress(OSError):
             held, _ = holder(path)
             if held is not None and held.get("pid") == me["pid"] and held.get("time") == me["time"]:

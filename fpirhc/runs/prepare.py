@@ -6,14 +6,16 @@ the driver (:mod:`fpirhc.runs.sweep`) prints it and exits 2 with no job started 
 from __future__ import annotations
 
 import difflib
+import itertools
 from dataclasses import dataclass, field
+from typing import Iterator, Optional
 
 from . import hydra as _hydra
 from . import config as _config
 from .config import ConfigError, SimulationConfig, apply_overrides, flatten
-from .store import run_id
+from .catalog import RECORD_LEVELS
 
-__all__ = ["prepare", "Job", "SweepError", "load_sweep", "available_sweeps", "PROG"]
+__all__ = ["prepare", "plan", "SweepPlan", "Job", "SweepError", "load_sweep", "available_sweeps", "PROG", "FULL_CHECK"]
 
 PROG = "fpirhc.sweep"
 _GROUPS = tuple(_config._GROUPS)  # the config groups (conf/<group>/*.yaml), as the schema has them
@@ -133,7 +135,7 @@ def _check_override(o):
     if o.is_delete():
         raise SweepError(f"{o.input_line!r}: deleting keys is not supported")
     values = _values(o)
-    if key in ("store", "force", "progress", "fail_at_horizon"):
+    if key in ("store", "force", "progress", "fail_at_horizon", "record", "record_every"):
         if len(values) != 1:
             raise SweepError(f"{key} takes one value, got the sweep {o.input_line!r}")
         v = values[0]
@@ -143,6 +145,10 @@ def _check_override(o):
             raise SweepError(f"{key}={v!r} must be true or false")
         if key == "fail_at_horizon" and (isinstance(v, bool) or not isinstance(v, int)):
             raise SweepError(f"fail_at_horizon={v!r} must be an integer (test-only key)")
+        if key == "record" and v not in RECORD_LEVELS:
+            raise SweepError(f"record={v!r} unknown; allowed: {', '.join(RECORD_LEVELS)}")
+        if key == "record_every" and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+            raise SweepError(f"record_every={v!r} must be an integer >= 1 (keep every k-th step)")
         return
     if key == "scenario":
         from .scenarios import SCENARIOS
@@ -221,65 +227,79 @@ def _merge_sweep(args: list[str]) -> list[str]:
     return [a for a in load_sweep(name) if _bare(a.split("=", 1)[0]) not in mine] + rest
 
 
-def _is_structural(o) -> bool:
-    """A group choice (scenario=, plant=, hydra/launcher=) or a Hydra key: needs a real composition."""
-    k = o.key_or_group
-    return k in ("scenario",) + _GROUPS or k == "hydra" or k.startswith(("hydra.", "hydra/")) or o.package is not None
+FULL_CHECK = 1000
+"""A sweep of at most this many jobs has every job composed and validated before anything starts; a larger one
+has every pair of its axes' values validated (and is composed job by job as it runs)."""
+_SAMPLE = 12
+"""Values of a longer axis that the pairwise check takes (the first, the last and evenly spaced others; every
+value of every axis is also checked on its own)."""
 
 
-def _fast_compose(compose, parser, combo, bases: dict):
-    """Compose a job as Hydra would, composing once per distinct set of group choices.
+@dataclass
+class SweepPlan:
+    """A validated sweep: the overrides to hand to Hydra, the axes, the job count and the job composer.
 
-    The group choices are composed by Hydra (cached); the plain ``key=value`` overrides are then set on
-    a copy with OmegaConf, which applies the same typed schema. Returns None when anything is unusual
-    (the caller then composes the whole job with Hydra, which also gives the proper error message).
+    ``elements``: per key, the ``key=value`` strings Hydra's basic sweeper makes of it (one for a fixed key);
+    the jobs are their cartesian product in this order, numbered from 0 (as Hydra numbers them).
+    ``jobs``: every job, composed, when the sweep has at most :data:`FULL_CHECK` jobs (else None).
     """
-    import copy
 
-    from omegaconf import OmegaConf, open_dict
+    args: list
+    elements: list
+    count: int
+    composer: object
+    jobs: Optional[list] = None
 
-    try:
-        parsed = [parser.parse_overrides([c])[0] for c in combo]
-        structural = tuple(c for c, o in zip(combo, parsed) if _is_structural(o))
-        if structural not in bases:
-            bases[structural] = compose("config", overrides=list(structural))
-        cfg = copy.deepcopy(bases[structural])
-        for o in parsed:
-            if _is_structural(o):
-                continue
-            if o.is_delete() or o.is_sweep_override():
-                return None
-            value = o.value()
-            if isinstance(value, (dict, list)) and any(isinstance(v, (dict, list)) for v in
-                                                       (value.values() if isinstance(value, dict) else value)):
-                return None
-            if o.is_add() or o.is_force_add():
-                if o.is_add() and OmegaConf.select(cfg, o.key_or_group, default="__absent__") != "__absent__" \
-                        and OmegaConf.select(cfg, o.key_or_group) is not None:
-                    return None  # Hydra: "Could not append"; let it say so
-                with open_dict(cfg):
-                    OmegaConf.update(cfg, o.key_or_group, value, merge=False, force_add=True)
-            else:
-                if OmegaConf.select(cfg, o.key_or_group, default="__absent__") == "__absent__":
-                    return None
-                OmegaConf.update(cfg, o.key_or_group, value, merge=False)
-        return cfg
-    except Exception:  # noqa: BLE001 - fall back to a full composition
-        return None
+    def combos(self) -> Iterator[list]:
+        return (list(c) for c in itertools.product(*self.elements))
+
+    def check_combos(self) -> list:
+        """Combos that put every pair of (sampled) values of every two axes together once."""
+        axes = [_sample(e) for e in self.elements]
+        base = [e[0] for e in axes]
+        swept = [i for i, e in enumerate(axes) if len(e) > 1]
+        out, seen = [list(base)], {tuple(base)}
+        pairs = [(i, j) for a, i in enumerate(swept) for j in swept[a + 1:]] or [(i, i) for i in swept]
+        for i, j in pairs:
+            for a in axes[i]:
+                for b in axes[j]:
+                    c = list(base)
+                    c[i], c[j] = a, b
+                    if tuple(c) not in seen:
+                        seen.add(tuple(c))
+                        out.append(c)
+        return out
 
 
-def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
-    """Validate a command line; return (the overrides to hand to Hydra, the predicted jobs).
+def _sample(values: list) -> list:
+    if len(values) <= _SAMPLE:
+        return values
+    idx = sorted({round(k * (len(values) - 1) / (_SAMPLE - 1)) for k in range(_SAMPLE)})
+    return [values[i] for i in idx]
 
-    Raises :class:`SweepError` (one line) on bad input; composes every job (``fast``: Hydra composes each
-    distinct set of group choices once, the values are set on copies) and validates its
-    :class:`SimulationConfig` with :func:`fpirhc.runs.config.validate`.
-    """
-    from hydra import compose, initialize_config_dir
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+def _elements(parsed) -> list:
+    """Per key, the ``key=value`` strings of Hydra's basic sweeper (``BasicSweeper.split_arguments``)."""
+    final: dict = {}
+    for o in parsed:
+        key = o.get_key_element()
+        if o.is_sweep_override():
+            final[key] = [f"{key}={v}" for v in o.sweep_string_iterator()]
+        else:
+            final[key] = [f"{key}={o.get_value_element_as_str()}"]
+    return list(final.values())
+
+
+def plan(args: list[str], store: Optional[str] = None, git_commit: Optional[str] = None,
+         progress: Optional[bool] = None, full_check: int = FULL_CHECK) -> SweepPlan:
+    """Validate a command line (every override, every value of every axis, and then every job or every pair of
+    axis values composed and validated); raises :class:`SweepError` (one line) on bad input."""
+    from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
+
+    from .compose import Composer
 
     _hydra.register_configs()
     args = _normalise(_merge_sweep([a for a in args if a not in ("-m", "--multirun")]))
@@ -301,29 +321,45 @@ def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
         args = [args[i] for i in keep]
         for o in parsed:
             _check_override(o)
-        try:
-            combos = BasicSweeper.split_arguments(parsed, None)[0]
-        except HydraException as e:
-            raise SweepError(_hydra_error(e)) from None
-        # how each fixed override reads in the job list: as typed (Hydra re-escapes interpolations)
-        typed = {}
-        for o in parsed:
-            if not o.is_sweep_override():
-                typed[f"{o.get_key_element()}={o.get_value_element_as_str()}"] = o.input_line
+        elements = _elements(parsed)
+        count = 1
+        for e in elements:
+            count *= len(e)
+        composer = Composer(parser, store=store, git_commit=git_commit, progress=progress)
+        sp = SweepPlan(args, elements, count, composer)
+        combos = sp.combos() if count <= full_check else iter(sp.check_combos())
         jobs = []
-        bases: dict = {}
         for num, combo in enumerate(combos):
-            cfg = _fast_compose(compose, parser, combo, bases) if fast else None
-            if cfg is None:
-                try:
-                    cfg = compose("config", overrides=list(combo))
-                except Exception as e:  # noqa: BLE001 - Hydra's composition errors, made one line
-                    raise SweepError(f"{_hydra_error(e)} (job {' '.join(combo)})") from None
-            try:
-                sim = _hydra.job_config(cfg)
-            except ConfigError as e:
-                raise SweepError(f"{e}" + (f" (job {' '.join(combo)})" if len(combos) > 1 else "")) from None
-            shown = [typed.get(c, c) for c in combo if not c.startswith(("hydra.", "hydra/", "store=", "force="))]
-            jobs.append(Job(num, shown, sim, run_id(sim), combo=list(combo), options=_hydra.runner_options(cfg)))
+            job = _compose_job(composer, num, combo, count)
+            if count <= full_check:
+                jobs.append(job)
+        sp.jobs = jobs if count <= full_check else None
     GlobalHydra.instance().clear()
-    return args, jobs
+    return sp
+
+
+def _compose_job(composer, num: int, combo: list, count: int) -> "Job":
+    try:
+        spec = composer(num, combo)
+    except ConfigError as e:
+        raise SweepError(f"{e}" + (f" (job {' '.join(composer_shown(combo))})" if count > 1 else "")) from None
+    except SweepError:
+        raise
+    except Exception as e:  # noqa: BLE001 - Hydra's composition errors, made one line
+        raise SweepError(f"{_hydra_error(e)} (job {' '.join(combo)})") from None
+    return Job(num, spec.overrides, spec.config, spec.run_id, combo=list(combo), options=composer.options(combo))
+
+
+def composer_shown(combo) -> list:
+    from .compose import shown_overrides
+    return shown_overrides(combo)
+
+
+def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
+    """Validate a command line; return (the overrides to hand to Hydra, every job composed).
+
+    Raises :class:`SweepError` (one line) on bad input. For a sweep of any size (the driver uses
+    :func:`plan`, which composes the jobs of a large sweep lazily).
+    """
+    sp = plan(args, full_check=10 ** 12)
+    return sp.args, sp.jobs

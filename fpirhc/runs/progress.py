@@ -87,8 +87,29 @@ class SweepBar:
         self.stream.flush()
 
     def update(self, status: str = "ok"):
+        """One more job done with ``status``."""
         self.done += 1
         self.counts[status] = self.counts.get(status, 0) + 1
+        self._maybe_draw()
+
+    def skip(self, status: str = "cached"):
+        """One more job that cost nothing (found in the store): done, and not counted in the ETA."""
+        self.skipped += 1
+        self.update(status)
+
+    def _maybe_draw(self):
+        """Redraw: every job of a sweep of at most 100 jobs; a larger one at every percent or every 2 s on a
+        pipe (every 0.1 s on a terminal), and at the end."""
+        now = time.time()
+        last = getattr(self, "_last", 0.0)
+        if self.done >= self.total or self.total <= 100:
+            pass
+        elif self.tty:
+            if now - last < 0.1:
+                return
+        elif now - last < 2.0 and (self.done * 100) // self.total == ((self.done - 1) * 100) // self.total:
+            return
+        self._last = now
         self._draw()
 
     def close(self):

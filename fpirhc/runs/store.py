@@ -1,38 +1,40 @@
-"""Parquet result store: one folder, three datasets, one file per run and dataset.
+"""Parquet result store: one folder, three datasets, runs committed in batches.
 
 Layout (``store`` defaults to ``./results``; see :func:`resolve_store`)::
 
     store/
-      runs/<run_id>.parquet       one row: config, status, error, traceback, summary, provenance
-      steps/<run_id>.parquet      Result.steps + run_id
-      horizons/<run_id>.parquet   Result.horizons + run_id (F_opt, lambda_opt, eigenvalues: list<double>)
+      runs/<batch>.parquet        one row per run of the batch: config, status, error, summary, provenance
+      steps/<batch>.parquet       the steps of the batch's runs (one row group a run) + run_id
+      horizons/<batch>.parquet    the horizons of the batch's runs (F_opt, lambda_opt, eigenvalues: list<double>)
       locks/<run_id>.lock         held while a job computes that run (JSON: pid, host, time; runs.locks)
-      index/runs.parquet          the compacted runs index: every runs row in one file (fpirhc.runs.index)
+      index/seg-<time>.parquet    the runs index: copies of the runs rows (fpirhc.runs.index)
+
+A store of the first layout (``runs/<run_id>.parquet``, one file per run and dataset, and
+``index/runs.parquet``) is read as it is: its files are batches of one run, named by the run id.
 
 Rules that make it safe for parallel jobs and killed jobs:
 
 * The run id is a stable hash of the resolved :class:`~fpirhc.runs.config.SimulationConfig`
-  (:func:`run_id`): the same configuration always lands in the same three files, and a different
-  one never does.
-* A job takes the run's lock before writing (:meth:`Store.lock`), so two jobs never write the same file.
-  A lock is created atomically with its holder written (:mod:`fpirhc.runs.locks`): it is never empty.
-* Every file is written under a temporary hidden name (``.<name>.<pid>.tmp``) in the same folder and
-  :func:`os.replace`-d into place. The ``runs`` file is written last: it is the commit marker. A run
-  without a ``runs`` file does not exist for the readers; a killed writer leaves at most a hidden
-  ``.tmp`` file, which readers never open and the next writer of that run deletes.
-* The runs row records the SHA-256 and size of the steps and horizons files (``steps_sha256``,
+  (:func:`run_id`). A run committed twice (a recompute) keeps its newest row; the old files are deleted
+  by compaction only once the new row is committed, so a recompute never leaves neither.
+* A job takes the run's lock before computing it (:meth:`Store.lock`, :meth:`Store.lock_many`), so two
+  sweeps never compute the same run at once.
+* A batch is committed whole or not at all (:mod:`fpirhc.runs.batch`): data files first, the runs file
+  last, each under a temporary name, fsynced and renamed into place.
+* Each runs row records the SHA-256 and size of the data files holding its tables (``steps_sha256``,
   ``steps_bytes``, ``horizons_sha256``, ``horizons_bytes``); a run is complete (:meth:`Store.check`) only
-  if both files still match them, so a damaged or truncated file is recomputed, never reported ``cached``.
-* Readers skip (with a warning naming it) any file they cannot read. The runs table comes from the
-  compacted index (rebuilt atomically at the end of every sweep and by ``python -m fpirhc.store
-  compact``) plus every runs file the index does not cover unchanged, so a sweep killed before
-  compaction, or running concurrently, is never missed (:mod:`fpirhc.runs.index`).
+  if they still match, so a damaged or truncated file is recomputed, never reported ``cached``. Every
+  Parquet page carries a CRC, checked on every read.
+* What a run records is its ``record`` level (``full``: runs row, horizons and steps; ``horizons``; or
+  ``summary``: the runs row only) with steps kept every ``record_every``-th step; the summary metrics are
+  computed from the whole run before anything is dropped, so they are the same at every level.
+* Readers skip (with a warning naming it) any file they cannot read.
 
 Reading: ``Store(path).runs(status="ok", horizon=[6, 10], where={"optimizer.iterations": 21})`` and
 ``.steps(...)`` / ``.horizons(...)`` with the same filters (they select runs by their ``runs`` columns);
 module functions :func:`read_runs`, :func:`read_steps`, :func:`read_horizons` do the same for a path.
-Filters on scalar columns are applied in Arrow before the conversion to pandas; steps and horizons of the
-selected runs are read in one ``pyarrow.dataset`` scan of their files.
+Filters on scalar columns are applied in Arrow before the conversion to pandas; the steps and horizons of
+the selected runs are read from their batch files only, skipping the other runs' row groups.
 """
 from __future__ import annotations
 
@@ -45,15 +47,17 @@ from pathlib import Path
 from typing import Iterable, Optional
 
 import pandas as pd
-import pyarrow.parquet as pq
+import pyarrow.compute as pc
 
 from . import tables as _tables
+from .batch import BatchItem, write_batch as _write_batch
+from .catalog import Catalog, covers, data_path
 from .index import read_runs_table
-from .locks import LockHeld, hold as _hold_lock
+from .locks import LockHeld, hold as _hold_lock, hold_many as _hold_many
 from .provenance import SIMULATION_MODULES, code_fingerprint, git_commit, run_id, source_fingerprint  # noqa: F401
 
 __all__ = ["DATASETS", "STORE_ENV", "resolve_store", "run_id", "Store", "read_runs", "read_steps",
-           "read_horizons", "git_commit", "LockHeld", "check_writable"]
+           "read_horizons", "git_commit", "LockHeld", "check_writable", "BatchItem"]
 
 DATASETS = ("runs", "steps", "horizons")
 STORE_ENV = "FPIRHC_STORE"
@@ -99,10 +103,6 @@ def _read_only_fs(d: Path) -> bool:
         return False
 
 
-_VERIFIED: dict = {}
-"""{(runs file, code): the files' signature when they last verified complete} (:meth:`Store.check`)."""
-
-
 def _now() -> pd.Timestamp:
     return pd.Timestamp(_dt.datetime.now(_dt.timezone.utc))
 
@@ -112,15 +112,22 @@ class Store:
 
     def __init__(self, path=None):
         self.path = resolve_store(path)
+        self._catalog: Optional[Catalog] = None
 
     def __repr__(self):
         return f"Store({str(self.path)!r})"
 
     # ---------------------------------------------------------------- paths
     def file(self, dataset: str, rid: str) -> Path:
+        """The file of a first-layout run (or of a batch, given its name): ``<dataset>/<rid>.parquet``."""
         if dataset not in DATASETS:
             raise ValueError(f"dataset={dataset!r} unknown; allowed: {', '.join(DATASETS)}")
         return self.path / dataset / f"{rid}.parquet"
+
+    def data_file(self, dataset: str, rid: str) -> Optional[Path]:
+        """The file holding ``dataset`` of run ``rid``'s newest committed row (None: no such run)."""
+        row = self.catalog().get(rid)
+        return None if row is None else data_path(self.path, dataset, row)
 
     def _lockfile(self, rid: str) -> Path:
         return self.path / "locks" / f"{rid}.lock"
@@ -143,56 +150,46 @@ class Store:
         with _hold_lock(self._lockfile(rid), rid, force=force) as path:
             yield path
 
-    def _clean_temps(self, rid: str):
-        for ds in DATASETS:
-            d = self.path / ds
-            if d.is_dir():
-                for p in d.glob(f".{rid}.parquet.*.tmp"):
-                    with contextlib.suppress(OSError):
-                        p.unlink()
+    @contextlib.contextmanager
+    def lock_many(self, rids, force: bool = False):
+        """Hold the locks of many runs at once (one holder file, fsynced once); yields ``{rid: why}`` of the
+        runs whose lock another live job holds (those are not held)."""
+        with _hold_many({rid: self._lockfile(rid) for rid in rids}, force=force) as refused:
+            yield refused
 
-    def uncommit(self, rid: str):
-        """Remove the ``runs`` row of ``rid`` (first step of recomputing it: readers stop seeing the run)."""
-        with contextlib.suppress(FileNotFoundError):
-            self.file("runs", rid).unlink()
+    def write(self, rid: str, row: dict, steps=None, horizons=None) -> str:
+        """Commit one run as a batch of its own (:meth:`write_batch`); returns the batch name."""
+        return self.write_batch([BatchItem(rid, row, steps, horizons)])
 
-    def write(self, rid: str, row: dict, steps: Optional[pd.DataFrame] = None,
-              horizons: Optional[pd.DataFrame] = None):
-        """Write one run: steps and horizons first, the runs row last (the commit marker).
+    def write_batch(self, items) -> str:
+        """Commit :class:`~fpirhc.runs.batch.BatchItem` s as one batch (data files first, the runs file last).
 
-        Call it while holding :meth:`lock`. ``row`` is the runs row (``run_id`` is set here, and the
-        checksums ``<ds>_sha256`` / ``<ds>_bytes`` of the steps and horizons files written).
+        Call it while holding the runs' locks. Each row gets ``run_id``, ``batch`` and the checksums of the
+        data files written (``<ds>_sha256`` / ``<ds>_bytes``).
         """
-        self._clean_temps(rid)
-        self.uncommit(rid)
         delay = float(os.environ.get(WRITE_DELAY_ENV, "0") or 0)
-        sums = {}
-        for ds, df in (("steps", steps), ("horizons", horizons)):
-            if df is None:
-                with contextlib.suppress(FileNotFoundError):
-                    self.file(ds, rid).unlink()
-                continue
-            sha, size = _tables.write_file(_tables.data_table(df, rid), self.file(ds, rid), delay)
-            sums.update({f"{ds}_sha256": sha, f"{ds}_bytes": size})
-        _tables.write_file(_tables.row_table({**row, **sums, "run_id": rid}), self.file("runs", rid))
+        name = _write_batch(self.path, items, delay)
+        if self._catalog is not None:
+            self._catalog.refresh()
+        return name
 
-    # ---------------------------------------------------------------- reading
-    def _read(self, path: Path) -> Optional[pd.DataFrame]:
-        try:
-            return pq.read_table(path).to_pandas()
-        except Exception as e:  # noqa: BLE001 - any unreadable file is skipped, named
-            warnings.warn(f"fpirhc.store: skipping unreadable file {path}: {type(e).__name__}: {e}", stacklevel=3)
-            return None
+    # ---------------------------------------------------------------- the cached decision
+    def catalog(self) -> Catalog:
+        """The newest row of every run (:class:`~fpirhc.runs.catalog.Catalog`), refreshed on each call."""
+        if self._catalog is None:
+            self._catalog = Catalog(self.path)
+        return self._catalog.refresh()
 
     def run_row(self, rid: str) -> Optional[dict]:
-        """The runs row of ``rid`` as a dict, or None if the run is not committed (or unreadable)."""
-        p = self.file("runs", rid)
-        if not p.exists():
+        """The newest runs row of ``rid`` as a dict (all its columns), or None if the run is not committed."""
+        row = self.catalog().get(rid)
+        if row is None:
             return None
-        df = self._read(p)
-        if df is None or not len(df):
+        t, _ = _tables.read_file(self.path / "runs" / f"{row['_file']}.parquet", stacklevel=3)
+        if t is None:
             return None
-        return df.iloc[0].to_dict()
+        t = t.filter(pc.equal(t.column("run_id"), rid))
+        return t.slice(t.num_rows - 1).to_pandas().iloc[0].to_dict() if t.num_rows else None
 
     def damage(self, rid: str, row: dict) -> str:
         """Why the steps/horizons files of a committed run are not the ones written ('' if they verify).
@@ -200,68 +197,46 @@ class Store:
         Each file is checked against the checksum and size in its runs row (a row written before checksums
         were recorded: the file is decoded instead). A failed run has no files to check.
         """
-        if row.get("status") == "failed":
-            return ""
-        for ds in ("steps", "horizons"):
-            why = _tables.check_file(self.file(ds, rid), row.get(f"{ds}_sha256"), row.get(f"{ds}_bytes"))
-            if why:
-                return f"{ds} file {why}"
-        return ""
+        return Catalog(self.path).damage({"run_id": rid, **row}) if self._catalog is None else \
+            self._catalog.damage({"run_id": rid, **row})
 
-    def _signature(self, rid: str):
-        """(size, mtime_ns, inode) of the run's three files, or None if one is missing."""
-        try:
-            return tuple((st.st_size, st.st_mtime_ns, st.st_ino) for st in
-                         (self.file(ds, rid).stat() for ds in ("runs", "steps", "horizons")))
-        except OSError:
-            return None
-
-    def check(self, rid: str, code: Optional[str] = None) -> tuple[bool, str]:
-        """``(complete, why not)``: complete = a committed ``ok`` row (computed by ``code`` if given) whose
-        files verify. ``why not`` is '' for a run never committed.
-
-        A run verified complete earlier in this process is not hashed again while its three files keep their
-        size, modification time and inode (a sweep asks twice: to plan its pool, then per job).
+    def check(self, rid: str, code: Optional[str] = None, record: str = "full",
+              record_every: int = 1) -> tuple[bool, str]:
+        """``(complete, why not)``: complete = a committed ``ok`` row (computed by ``code`` if given, recorded
+        at least at ``record`` / ``record_every``) whose files verify. ``why not`` is '' for a run never committed.
         """
-        p = self.file("runs", rid)
-        if not p.exists():
+        row = self.catalog().get(rid)
+        if row is None:
             return False, ""
-        key = (str(p.resolve()), code)
-        sig = self._signature(rid)
-        if sig is not None and _VERIFIED.get(key) == sig:
-            return True, ""
-        try:
-            df = pq.read_table(p).to_pandas()
-            row = df.iloc[0].to_dict()
-        except Exception as e:  # noqa: BLE001
-            return False, f"runs file unreadable ({type(e).__name__})"
-        why = self.damage(rid, row)
+        why = self._catalog.damage(row)
         if why:
             return False, why
         if row.get("status") != "ok":
             return False, f"previous result {row.get('status')}"
         if code is not None and row.get("code") != code:
             return False, "computed by other simulation code"
-        if sig is not None and sig == self._signature(rid):
-            _VERIFIED[key] = sig
+        if not covers(row, record, record_every):
+            return False, (f"stored with record={row.get('record')} record_every={row.get('record_every')}, "
+                           f"asked for record={record} record_every={record_every}")
         return True, ""
 
-    def is_complete(self, rid: str, code: Optional[str] = None) -> bool:
-        """True if ``rid`` has a committed ``ok`` runs row and steps and horizons files that verify.
+    def is_complete(self, rid: str, code: Optional[str] = None, record: str = "full", record_every: int = 1) -> bool:
+        """True if ``rid`` has a committed ``ok`` runs row and data files that verify (see :meth:`check`)."""
+        return self.check(rid, code, record, record_every)[0]
 
-        With ``code`` (a :func:`code_fingerprint`), the row must also have been computed by that code.
-        """
-        return self.check(rid, code)[0]
-
+    # ---------------------------------------------------------------- reading
     def runs(self, where: Optional[dict] = None, **filters) -> pd.DataFrame:
-        """All committed runs, one row each, filtered by column values.
+        """All committed runs, one row each (the newest), filtered by column values.
 
         ``filters``: ``column=value`` or ``column=[values]`` (one of); ``where``: the same for dotted
         column names, e.g. ``{"optimizer.iterations": 21, "cost.alpha_c": [6, 8]}``. List-valued config
         columns (``plant.m``, ``q0_offset``, ...) hold tuples.
         """
+        return self._runs(where, filters, with_file=False)
+
+    def _runs(self, where, filters, with_file: bool) -> pd.DataFrame:
         filters = {**(where or {}), **filters}
-        table, left = read_runs_table(self.path)
+        table, left = read_runs_table(self.path, with_file=with_file)
         if table is not None and filters:
             names = set(table.column_names).union(*(t.column_names for t in left))
             _tables.check_columns(names, filters, empty=False)
@@ -270,23 +245,25 @@ class Store:
         return out.sort_values(["run_id"], kind="stable").reset_index(drop=True)
 
     def _dataset(self, dataset: str, run_ids, where, filters) -> pd.DataFrame:
-        if run_ids is None:
-            run_ids = self.runs(where=where, **filters)["run_id"].tolist()
-        elif where or filters:
-            keep = set(self.runs(where=where, **filters)["run_id"])
-            run_ids = [r for r in _as_list(run_ids) if r in keep]
-        else:
-            run_ids = _as_list(run_ids)
-        paths = []
-        for rid in dict.fromkeys(run_ids):
-            p = self.file(dataset, rid)
+        sel = self._runs(where, filters, with_file=True)
+        if run_ids is not None:
+            want = list(dict.fromkeys(_as_list(run_ids)))
+            pos = {r: i for i, r in enumerate(want)}
+            sel = sel[sel["run_id"].isin(pos)]
+            sel = sel.iloc[sorted(range(len(sel)), key=lambda i: pos[sel["run_id"].iloc[i]])]
+        by_file: dict = {}
+        for row in sel.to_dict("records"):
+            if row.get("status") == "failed":
+                continue  # a failed run has no tables
+            batch = row.get("batch")
+            if isinstance(batch, str) and batch and not row.get(f"{dataset}_sha256"):
+                continue  # not recorded at this run's level
+            p = data_path(self.path, dataset, row)
             if not p.exists():
-                row = self.run_row(rid)
-                if row is not None and row.get("status") != "failed":  # a failed run has no tables
-                    warnings.warn(f"fpirhc.store: run {rid} has no {dataset} file ({p})", stacklevel=3)
+                warnings.warn(f"fpirhc.store: run {row['run_id']} has no {dataset} file ({p})", stacklevel=3)
                 continue
-            paths.append(p)
-        out = _tables.read_dataset(paths, stacklevel=4)
+            by_file.setdefault(p, []).append(row["run_id"])
+        out = _tables.read_runs_data(by_file, stacklevel=4)
         if out is None:
             return pd.DataFrame({"run_id": pd.Series(dtype="str")})
         return out[["run_id"] + [c for c in out.columns if c != "run_id"]]
@@ -298,6 +275,35 @@ class Store:
     def horizons(self, run_ids=None, where: Optional[dict] = None, **filters) -> pd.DataFrame:
         """Per-horizon tables (list cells ``F_opt``, ``lambda_opt``, ``eigenvalues`` come back as ndarrays)."""
         return self._dataset("horizons", run_ids, where, filters)
+
+    def unreadable(self, runs: pd.DataFrame, datasets=("steps", "horizons")) -> dict:
+        """``{run id: why}`` of the runs of ``runs`` whose stored tables cannot be read in full.
+
+        Each data file is read once, whole, every page's CRC checked (a damaged page fails even when the footer
+        is intact); a file that fails makes every run it holds unreadable. Failed runs have no tables, and a
+        table a run's record level did not keep is not asked for.
+        """
+        out, seen = {}, {}
+        if not len(runs) or "run_id" not in runs.columns:
+            return out
+        known = self.catalog().rows
+        for rid in runs["run_id"]:
+            row = known.get(rid)
+            if row is None:
+                continue  # not committed (any more): nothing stored to read
+            if str(row.get("status")) == "failed":
+                continue
+            batch = row.get("batch")
+            for ds in datasets:
+                if isinstance(batch, str) and batch and not row.get(f"{ds}_sha256"):
+                    continue
+                p = data_path(self.path, ds, row)
+                if p not in seen:
+                    seen[p] = _tables.unreadable_reason(p)
+                if seen[p]:
+                    out[rid] = f"{ds} file {p.name} {seen[p]}"
+                    break
+        return out
 
 
 def _as_list(v) -> list:

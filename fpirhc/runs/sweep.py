@@ -59,8 +59,8 @@ from pathlib import Path
 from typing import Optional
 
 from . import hydra as _hydra
-from .jobs import OUTCOME_FILE, JobSpec, job_key, run_job
-from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, prepare
+from .jobs import OUTCOME_FILE, run_job
+from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, plan, prepare
 from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
 
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
@@ -95,20 +95,24 @@ def _pool_settings(args: list[str]) -> Optional[dict]:
             "backend": _arg(args, "hydra.launcher.backend") or conf.get("backend", "fork")}
 
 
-def _start_pool_early(args: list[str], specs: list[JobSpec]):
+def _start_pool_early(args: list[str], specs):
     """If at least two jobs will be computed on a local pool of several workers, start it while Hydra sets up.
 
-    The fork pool, once this machine's kernel cache is written (:func:`kernels_cached`): its workers are
-    forked now and each loads the kernels, in parallel with the driver (0.5 s less on the main sweep than
-    loading them here first). Otherwise the kernels are compiled or loaded here, once (:func:`warm_kernels`:
-    workers started before the cache is written would each compile them), and a loky pool's workers start.
+    ``specs``: the sweep's first jobs (an iterable; at most :data:`_LOOK_AHEAD` are looked at). The fork pool,
+    once this machine's kernel cache is written (:func:`kernels_cached`): its workers are forked now and each
+    loads the kernels, in parallel with the driver. Otherwise the kernels are compiled or loaded here, once
+    (:func:`warm_kernels`: workers started before the cache is written would each compile them), and a loky
+    pool's workers start.
     """
     pool = _pool_settings(args)
     if pool is None or pool["n_jobs"] == 1 or (pool["backend"] == "dask" and _arg(args, "hydra.launcher.address")):
         return
-    store, code, todo = Store(specs[0].store) if specs else None, code_fingerprint(), []
-    for s in specs:
-        if s.force or not store.is_complete(s.run_id, code):
+    code, todo, store = code_fingerprint(), [], None
+    for i, s in enumerate(specs):
+        if i >= _LOOK_AHEAD:
+            break
+        store = store or Store(s.store)
+        if s.force or not store.is_complete(s.run_id, code, s.record, s.record_every):
             todo.append(s)
             if len(todo) == 2:
                 if pool["backend"] == "fork" and kernels_cached():
@@ -120,6 +124,9 @@ def _start_pool_early(args: list[str], specs: list[JobSpec]):
                     from .launcher import warm_up
                     warm_up(pool["n_jobs"], todo[0].config)
                 return
+
+
+_LOOK_AHEAD = 64
 
 
 _WARM: dict = {}
@@ -167,7 +174,8 @@ def warm_kernels() -> Optional[float]:
     return secs
 
 
-def _collect(sweep_dir: Path, jobs: list[Job], found: dict):
+def _collect(sweep_dir: Path, found: dict) -> dict:
+    """The outcomes of the jobs: the pool launcher's, else the outcome files Hydra's launchers' jobs wrote."""
     found = dict(found)
     if sweep_dir.is_dir():
         for p in sweep_dir.rglob(OUTCOME_FILE):
@@ -176,27 +184,65 @@ def _collect(sweep_dir: Path, jobs: list[Job], found: dict):
                 found.setdefault(int(d["num"]), d)
             except (OSError, ValueError, KeyError):
                 continue
-    for j in jobs:
-        j.outcome = found.get(j.num, {"status": "lost", "error": "no outcome: the job was killed or never ran"})
+    return found
 
 
-def _summary(jobs: list[Job], store: Path, wall: float) -> int:
-    rows = [("job", "status", "run_id", "rms_error", "wall_s", "overrides")]
-    for j in jobs:
-        o = j.outcome
-        rms = o.get("rms_error")
-        rows.append((str(j.num), str(o.get("status")), j.run_id,
-                     f"{rms:.4g}" if isinstance(rms, (int, float)) else "-",
-                     f"{o['wall_time']:.2f}" if isinstance(o.get("wall_time"), (int, float)) else "-",
-                     " ".join(j.overrides) or "(defaults)"))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    print(f"[{PROG}] summary ({len(jobs)} jobs, {wall:.1f}s, store {store}):", flush=True)
-    for r in rows:
-        print("  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
+FULL_TABLE = 50
+"""A sweep of at most this many jobs prints a row per job; a larger one the counts and the jobs that did not
+end ok, cached or diverged (all rows go to ``<sweep dir>/jobs.csv``)."""
+_LOST = {"status": "lost", "error": "no outcome: the job was killed or never ran"}
+
+
+def _rows(plan, outcomes: dict):
+    from .compose import shown_overrides
+
+    for num, combo in enumerate(plan.combos()):
+        o = outcomes.get(num, _LOST)
+        shown = o.get("overrides") or shown_overrides(combo)
+        yield num, o, " ".join(shown) or "(defaults)"
+
+
+def _row(num, o, shown) -> tuple:
+    rms = o.get("rms_error")
+    return (str(num), str(o.get("status")), str(o.get("run_id") or "-"),
+            f"{rms:.4g}" if isinstance(rms, (int, float)) and rms == rms else "-",
+            f"{o['wall_time']:.2f}" if isinstance(o.get("wall_time"), (int, float)) else "-", shown)
+
+
+def _summary(plan, outcomes: dict, store: Path, wall: float, sweep_dir: Path) -> int:
+    header = ("job", "status", "run_id", "rms_error", "wall_s", "overrides")
     counts = {s: 0 for s in _STATUSES}
-    for j in jobs:
-        s = j.outcome.get("status")
-        counts[s] = counts.get(s, 0) + 1
+    shown_rows, csv_path = [header], None
+    big = plan.count > FULL_TABLE
+    if big:
+        import csv
+
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        csv_path = sweep_dir / "jobs.csv"
+        f = open(csv_path, "w", newline="")
+        w = csv.writer(f)
+        w.writerow(header + ("error",))
+    try:
+        for num, o, shown in _rows(plan, outcomes):
+            st = o.get("status")
+            counts[st] = counts.get(st, 0) + 1
+            r = _row(num, o, shown)
+            if big:
+                w.writerow(r + (" ".join(str(o.get("error") or "").split())[:300],))
+                if st not in ("ok", "cached", "diverged") and len(shown_rows) <= 20:
+                    shown_rows.append(r)
+            else:
+                shown_rows.append(r)
+    finally:
+        if big:
+            f.close()
+    widths = [max(len(r[i]) for r in shown_rows) for i in range(len(header))]
+    what = f"{plan.count} jobs" + (f"; every job's row in {csv_path}; the jobs that did not end ok, cached or "
+                                    f"diverged" if big else "")
+    print(f"[{PROG}] summary ({what}, {wall:.1f}s, store {store}):", flush=True)
+    if len(shown_rows) > 1 or not big:
+        for r in shown_rows:
+            print("  " + "  ".join(c.ljust(wd) for c, wd in zip(r, widths)).rstrip())
     print(f"[{PROG}] " + " / ".join(f"{k} {v}" for k, v in counts.items()), flush=True)
     # 'locked': another live job is computing that very run (it reports its own outcome)
     bad = sum(v for k, v in counts.items() if k not in ("ok", "cached", "diverged", "locked"))
@@ -228,7 +274,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     task = hydra.main(config_path=str(_hydra.conf_dir()), config_name="config", version_base="1.3")(run_job)
     if any(a in ("-h", "--help") for a in argv):
         try:
-            print(_hydra.help_text(*prepare([a for a in argv if a not in ("-h", "--help")])))
+            sp = plan([a for a in argv if a not in ("-h", "--help")])
+            jobs = sp.jobs if sp.jobs is not None else [_first_job(sp)]
+            print(_hydra.help_text(sp.args, jobs, count=sp.count))
         except SweepError as e:
             print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr, flush=True)
             return 2
@@ -237,12 +285,18 @@ def main(argv: Optional[list[str]] = None) -> int:
         sys.argv = [PROG] + [a for a in argv if not a.startswith("sweep=")]
         task()
         return 0
+    store = resolve_store(_arg(_merge_store(argv), "store"))
+    commit = git_commit() or ""
     try:
-        args, jobs = prepare(argv)
+        sp = plan(argv, store=str(store), git_commit=commit, progress=None)
     except SweepError as e:
         print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr, flush=True)
         return 2
+    args = sp.args
     store = resolve_store(_arg(args, "store"))
+    sp.composer.store = str(store)
+    if sp.count == 1:
+        sp.composer.progress = True
     why = check_writable(store)
     if why:
         print(f"{PROG}: error: store={store} cannot be written: {why}", file=sys.stderr, flush=True)
@@ -254,26 +308,20 @@ def main(argv: Optional[list[str]] = None) -> int:
         sweep_dir = str(Path("multirun", stamp).absolute())
         args = [a for a in args if not a.startswith("hydra.sweep.dir=")] + [f"hydra.sweep.dir={_quote(sweep_dir)}"]
     sweep_dir = Path(sweep_dir.strip("'\"")).absolute()
-    commit = git_commit() or ""
-    specs = {}
-    for j in jobs:
-        o = j.options
-        progress = o.get("progress") if o.get("progress") is not None else len(jobs) == 1
-        specs[job_key(j.num, j.combo)] = JobSpec(j.num, j.overrides, j.config, j.run_id, str(store),
-                                                 bool(o.get("force")), progress, o.get("fail_at_horizon"),
-                                                 git_commit=commit)
     saved = {k: os.environ.get(k) for k in ("FPIRHC_GIT_COMMIT", _PROGRESS_ENV)}
     saved_argv = sys.argv
     os.environ["FPIRHC_GIT_COMMIT"] = commit
-    os.environ[_PROGRESS_ENV] = "1" if len(jobs) == 1 else "0"
-    ids = {j.run_id for j in jobs}
-    dup = f" ({len(jobs) - len(ids)} duplicate configs)" if len(ids) < len(jobs) else ""
-    print(f"[{PROG}] {len(jobs)} job(s){dup} -> store {store}; Hydra logs {sweep_dir}", flush=True)
+    os.environ[_PROGRESS_ENV] = "1" if sp.count == 1 else "0"
+    dup = ""
+    if sp.jobs is not None:
+        ids = {j.run_id for j in sp.jobs}
+        dup = f" ({len(sp.jobs) - len(ids)} duplicate configs)" if len(ids) < len(sp.jobs) else ""
+    print(f"[{PROG}] {sp.count} job(s){dup} -> store {store}; Hydra logs {sweep_dir}", flush=True)
     t0 = time.time()
     hydra_code = 0
-    with _launcher.prepared(specs) as outcomes:
+    with _launcher.prepared(sp.composer) as outcomes:
         try:
-            _start_pool_early(args, list(specs.values()))
+            _start_pool_early(args, _first_specs(sp))
             sys.argv = [PROG] + args
             task()
         except SystemExit as e:  # Hydra reports its own errors and exits 1
@@ -285,11 +333,32 @@ def main(argv: Optional[list[str]] = None) -> int:
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-        _collect(sweep_dir, jobs, outcomes)
+        found = _collect(sweep_dir, outcomes)
     _compact(store)
-    code = max(_summary(jobs, store, time.time() - t0), hydra_code)
+    code = max(_summary(sp, found, store, time.time() - t0, sweep_dir), hydra_code)
     if cli:
         _launcher.shutdown()  # the process ends: stop the idle pool workers now rather than at exit
     return code
 
 
+def _first_job(sp) -> Job:
+    combo = next(sp.combos())
+    spec = sp.composer(0, combo)
+    return Job(0, spec.overrides, spec.config, spec.run_id, combo=combo, options=sp.composer.options(combo))
+
+
+def _merge_store(argv: list[str]) -> list[str]:
+    """The ``store=`` the command line (or its named sweep) sets, as an override list (for resolving it early)."""
+    st = [a for a in argv if a.split("=", 1)[0] == "store"]
+    return st[-1:] if st else []
+
+
+def _first_specs(sp):
+    """The sweep's first jobs, composed (for the early pool start); a job that does not compose is skipped."""
+    for num, combo in enumerate(sp.combos()):
+        if num >= _LOOK_AHEAD:
+            return
+        try:
+            yield sp.composer(num, combo)
+        except Exception:  # noqa: BLE001 - reported when the job runs
+            continue

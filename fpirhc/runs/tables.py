@@ -23,18 +23,49 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-__all__ = ["row_table", "data_table", "write_file", "check_file", "read_file", "read_dataset", "combine", "to_frame", "filter_frame", "check_columns",
+__all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file", "write_tables", "parquet_read", "check_file", "read_file", "read_dataset", "combine", "to_frame", "filter_frame", "check_columns",
            "push_down", "RUN_FIRST", "RUN_LAST"]
 
 RUN_FIRST = ["run_id", "status", "error"]
-RUN_LAST = ["started", "finished", "pid", "host", "version", "git_commit", "code", "overrides", "steps_sha256",
-            "steps_bytes", "horizons_sha256", "horizons_bytes", "traceback"]
+RUN_LAST = ["record", "record_every", "started", "finished", "pid", "host", "version", "git_commit", "code",
+            "overrides", "batch", "steps_sha256", "steps_bytes", "horizons_sha256", "horizons_bytes", "traceback"]
 _LIST_COLUMNS = ("F_opt", "lambda_opt", "eigenvalues")
 
 
 # --------------------------------------------------------------------------------------------- writing
-def data_table(df: pd.DataFrame, rid: str) -> pa.Table:
-    """A Result table as Arrow with a leading run_id column; object columns of arrays become list<double>."""
+def columns_table(cols: dict, rid: str) -> pa.Table:
+    """A Result table given as ``{column: array}`` as Arrow, with a leading run_id column.
+
+    2-D arrays and sequences of 1-D arrays become list<double> (one list a row); object arrays of strings
+    become strings; numeric arrays are taken as they are. No pandas involved.
+    """
+    n = len(next(iter(cols.values()))) if cols else 0
+    names, arrays = ["run_id"], [pa.array([rid] * n, pa.string())]
+    for c, v in cols.items():
+        if c == "run_id":
+            continue
+        if isinstance(v, np.ndarray) and v.ndim == 2:
+            flat = np.ascontiguousarray(v, dtype=float).reshape(-1)
+            offsets = pa.array(np.arange(n + 1, dtype=np.int32) * v.shape[1])
+            arr = pa.ListArray.from_arrays(offsets, pa.array(flat, pa.float64()))
+        elif isinstance(v, list) or (isinstance(v, np.ndarray) and v.dtype == object and n and
+                                     isinstance(v[0], np.ndarray)):
+            arr = pa.array([None if x is None else np.asarray(x, float) for x in v], type=pa.list_(pa.float64()))
+        elif isinstance(v, np.ndarray) and v.dtype == object:
+            arr = pa.array([None if x is None else str(x) for x in v], type=pa.string())
+        else:
+            arr = pa.array(np.asarray(v))
+        names.append(str(c))
+        arrays.append(arr)
+    return pa.Table.from_arrays(arrays, names=names)
+
+
+def data_table(df, rid: str) -> pa.Table:
+    """A Result table as Arrow with a leading run_id column; object columns of arrays become list<double>.
+
+    ``df``: a DataFrame, or a dict of columns (:func:`columns_table`)."""
+    if isinstance(df, dict):
+        return columns_table(df, rid)
     df = df.drop(columns=["run_id"], errors="ignore")
     df.insert(0, "run_id", pd.Series([rid] * len(df), index=df.index, dtype="str"))
     fields, arrays = [], []
@@ -80,20 +111,81 @@ def row_table(row: dict) -> pa.Table:
     return pa.table(cols)
 
 
-def write_file(table: pa.Table, dest: Path, delay: float = 0.0) -> tuple[str, int]:
-    """Write ``table`` to ``dest`` atomically; returns ``(sha256 hex, size)`` of the bytes written.
+def rows_table(rows: list) -> pa.Table:
+    """Runs rows (dicts) as one Arrow table, typed per column as :func:`row_table` types one row.
+
+    A column's type comes from its non-null values: any list -> list<double>, times -> timestamp[us, UTC],
+    all bools -> bool, all ints -> int64, ints and floats -> float64, anything else -> string; a column that is
+    null in every row is a null string. Keys missing in a row are null there.
+    """
+    keys: dict = {}
+    for r in rows:
+        for k in r:
+            keys.setdefault(k, None)
+    cols = {}
+    for k in keys:
+        vals = [r.get(k) for r in rows]
+        cols[k] = _column(vals)
+    return pa.table(cols)
+
+
+def _column(vals: list) -> pa.Array:
+    present = [v for v in vals if v is not None]
+    if not present:
+        return pa.array(vals, type=pa.string())
+    if any(isinstance(v, (list, tuple, np.ndarray)) for v in present):
+        return pa.array([None if v is None else np.asarray(v, float) for v in vals], type=pa.list_(pa.float64()))
+    if all(isinstance(v, (pd.Timestamp, _dt.datetime)) for v in present):
+        return pa.array([None if v is None else pd.Timestamp(v).to_pydatetime() for v in vals],
+                        type=pa.timestamp("us", tz="UTC"))
+    if all(isinstance(v, (bool, np.bool_)) for v in present):
+        return pa.array([None if v is None else bool(v) for v in vals], type=pa.bool_())
+    if all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in present):
+        return pa.array([None if v is None else int(v) for v in vals], type=pa.int64())
+    if all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+           for v in present):
+        return pa.array([None if v is None else float(v) for v in vals], type=pa.float64())
+    return pa.array([None if v is None else str(v) for v in vals], type=pa.string())
+
+
+def _encode(tables: list) -> bytes:
+    """Parquet bytes of ``tables`` (schemas unified), one row group per table, page checksums on."""
+    tables = [_nulls_untyped(t) for t in tables]
+    schema = tables[0].schema if len(tables) == 1 else pa.unify_schemas([t.schema for t in tables],
+                                                                        promote_options="permissive")
+    buf = pa.BufferOutputStream()
+    with pq.ParquetWriter(buf, schema, write_page_checksum=True) as w:
+        for t in tables:
+            if t.schema != schema:
+                t = _conform(t, schema)
+            w.write_table(t, row_group_size=max(1, t.num_rows))
+    return buf.getvalue().to_pybytes()
+
+
+def _conform(t: pa.Table, schema: pa.Schema) -> pa.Table:
+    """``t`` with ``schema``'s columns in its order (missing ones null), each cast to the schema's type."""
+    cols = []
+    for f in schema:
+        if f.name in t.column_names:
+            c = t.column(f.name)
+            cols.append(c if c.type == f.type else c.cast(f.type))
+        else:
+            cols.append(pa.nulls(t.num_rows, f.type))
+    return pa.Table.from_arrays(cols, schema=schema)
+
+
+def write_tables(tables: list, dest: Path, delay: float = 0.0) -> tuple[str, int]:
+    """Write ``tables`` (one row group each) to ``dest`` atomically; ``(sha256 hex, size)`` of the bytes.
 
     The file is encoded in memory, written under a hidden temp name (``.<name>.<pid>.tmp``), fsynced and
     :func:`os.replace`-d into place. ``delay`` (test-only): pause after the first half of the bytes.
     """
-    buf = pa.BufferOutputStream()
-    pq.write_table(table, buf)
-    data = buf.getvalue().to_pybytes()
+    data = _encode(list(tables))
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.parent / f".{dest.name}.{os.getpid()}.tmp"
     try:
         with open(tmp, "wb") as f:
-            if delay > 0 and table.num_rows > 1:  # a half-written file (no footer) sits under its temp name
+            if delay > 0 and sum(t.num_rows for t in tables) > 1:  # a half-written file sits under its temp name
                 f.write(data[: len(data) // 2])
                 f.flush()
                 os.fsync(f.fileno())
@@ -109,6 +201,17 @@ def write_file(table: pa.Table, dest: Path, delay: float = 0.0) -> tuple[str, in
             tmp.unlink()
         raise
     return hashlib.sha256(data).hexdigest(), len(data)
+
+
+def write_file(table: pa.Table, dest: Path, delay: float = 0.0) -> tuple[str, int]:
+    """:func:`write_tables` of one table."""
+    return write_tables([table], dest, delay)
+
+
+def parquet_read(data, columns=None) -> pa.Table:
+    """Decode Parquet bytes (or a buffer) with every page's CRC checked (a flipped bit fails the read)."""
+    return pq.ParquetFile(pa.BufferReader(data), page_checksum_verification=True).read(columns=columns,
+                                                                                      use_threads=False)
 
 
 def check_file(path: Path, sha256: Optional[str] = None, size=None) -> str:
@@ -132,7 +235,7 @@ def check_file(path: Path, sha256: Optional[str] = None, size=None) -> str:
             return "damaged (checksum)"
         return ""
     try:
-        pq.ParquetFile(pa.BufferReader(data)).read(use_threads=False)
+        parquet_read(data)
     except Exception as e:  # noqa: BLE001
         return f"unreadable ({type(e).__name__}: {_first_line(e)})"
     return ""
@@ -144,16 +247,27 @@ def _first_line(e) -> str:
 
 
 # --------------------------------------------------------------------------------------------- reading
-def read_file(path: Path, stacklevel: int = 4) -> tuple[Optional[pa.Table], Optional[os.stat_result]]:
-    """``(table, stat)`` of one Parquet file (stat of the very file read), or ``(None, None)`` with a warning."""
+def read_file(path: Path, stacklevel: int = 4, warn: bool = True) -> tuple[Optional[pa.Table], Optional[os.stat_result]]:
+    """``(table, stat)`` of one Parquet file (stat of the very file read), or ``(None, None)`` with a warning.
+
+    Every page's CRC is checked. ``warn=False``: a missing file raises FileNotFoundError, any other failure
+    gives ``(None, None)`` silently (the caller says what it means).
+    """
     try:
         with open(path, "rb") as f:
             st = os.fstat(f.fileno())
             data = f.read()
         # one small file: a buffer and no threads is ~2x faster than pq.read_table(path)
-        return pq.ParquetFile(pa.BufferReader(data)).read(use_threads=False), st
+        return parquet_read(data), st
+    except FileNotFoundError:
+        if not warn:
+            raise
+        warnings.warn(f"fpirhc.store: skipping missing file {path}", stacklevel=stacklevel)
+        return None, None
     except Exception as e:  # noqa: BLE001 - any unreadable file is skipped, named
-        warnings.warn(f"fpirhc.store: skipping unreadable file {path}: {type(e).__name__}: {e}", stacklevel=stacklevel)
+        if warn:
+            warnings.warn(f"fpirhc.store: skipping unreadable file {path}: {type(e).__name__}: {e}",
+                          stacklevel=stacklevel)
         return None, None
 
 
@@ -321,3 +435,53 @@ def read_dataset(paths: list, stacklevel: int) -> Optional[pd.DataFrame]:
     if not frames:
         return None
     return frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True, sort=False)
+
+
+def unreadable_reason(path: Path) -> str:
+    """Why the Parquet file ``path`` cannot be read in full, every page's CRC checked ('' if it can)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        return "missing"
+    except OSError as e:
+        return f"unreadable ({type(e).__name__}: {e})"
+    try:
+        parquet_read(data)
+    except Exception as e:  # noqa: BLE001 - any reason counts: truncated, damaged
+        return f"{type(e).__name__}: {_first_line(e)}"
+    return ""
+
+
+def read_runs_data(by_file: dict, stacklevel: int) -> Optional[pd.DataFrame]:
+    """The rows of the runs ``{file: [run ids]}`` from steps or horizons files, as one DataFrame.
+
+    Runs come out in the order given (files in insertion order, runs in each file's list order), each run's
+    rows in their stored order. A file is read only for its listed runs: its other row groups (one a run) are
+    skipped by their run_id statistics. Schemas are unified (missing columns null); a file whose columns do
+    not unify with the others is converted on its own and concatenated in pandas; an unreadable file is
+    skipped with a warning.
+    """
+    import pyarrow.dataset as pads
+
+    tables = []
+    for p, ids in by_file.items():
+        try:
+            frag = pads.dataset(str(p), format="parquet")
+            t = frag.to_table(filter=pads.field("run_id").isin(list(ids)))
+        except Exception as e:  # noqa: BLE001 - any unreadable file is skipped, named
+            warnings.warn(f"fpirhc.store: skipping unreadable file {p}: {type(e).__name__}: {e}", stacklevel=stacklevel)
+            continue
+        if len(ids) > 1:
+            pos = pc.index_in(t.column("run_id"), value_set=pa.array(list(ids), pa.string()))
+            t = t.take(pc.sort_indices(pos))  # stable: each run's rows keep their order
+        tables.append(t.replace_schema_metadata(None))
+    if not tables:
+        return None
+    nonempty = [t for t in tables if t.num_rows] or tables[:1]
+    nonempty = [_nulls_untyped(t) for t in nonempty]
+    try:
+        schema = pa.unify_schemas([t.schema for t in nonempty], promote_options="permissive")
+        return pa.concat_tables([_conform(t, schema) for t in nonempty]).to_pandas()
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        return pd.concat([t.to_pandas() for t in nonempty], ignore_index=True, sort=False)

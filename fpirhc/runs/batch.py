@@ -1,0 +1,114 @@
+"""Batched commits to the store: many runs in one set of files, committed at once (:func:`write_batch`).
+
+A batch named ``b<UTC time>-<host hash>-<pid>-<seq>`` is three files::
+
+    steps/<batch>.parquet      the steps of every run of the batch that recorded steps, one row group a run
+    horizons/<batch>.parquet   the same for horizons
+    runs/<batch>.parquet       one row per run (the commit marker, written last)
+
+Each file is encoded in memory, written under a hidden temp name, fsynced and :func:`os.replace`-d into place;
+the runs file goes last, and then the runs folder is fsynced, so a batch is committed whole or not at all.
+A writer killed before the runs file's rename leaves at most data files that no runs row names, which
+``python -m fpirhc.store verify`` reports as orphans and ``--repair`` removes; the batch's runs are simply
+not in the store, and a rerun computes them. Every row of a batch records the name of its batch (column
+``batch``) and the SHA-256 and size of the batch's steps and horizons files, so a damaged file marks exactly
+the runs it holds as damaged. Pages carry CRC checksums (``write_page_checksum``), checked on every read.
+
+A run id may be committed more than once (a recompute, ``force=true``, two sweeps racing): the newest row
+wins (:func:`fpirhc.runs.index.latest_rows`), so a recompute replaces a result atomically, and the old files
+stay readable until the new ones are committed; compaction deletes files all of whose rows are superseded.
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import itertools
+import os
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Sequence
+
+import pyarrow as pa
+
+from .tables import data_table, rows_table, write_tables
+
+__all__ = ["BatchItem", "new_batch_name", "write_batch", "is_batch_name", "BATCH_PREFIX"]
+
+BATCH_PREFIX = "b"
+_SEQ = itertools.count()
+_HOST = hashlib.sha256(socket.gethostname().encode()).hexdigest()[:6]
+
+
+@dataclass
+class BatchItem:
+    """One run to commit: its id, its runs row, and its tables (None: not recorded)."""
+
+    run_id: str
+    row: dict
+    steps: object = None
+    horizons: object = None
+
+
+def new_batch_name() -> str:
+    """A unique, time-sortable batch name (``b20261220T154612123456-1a2b3c-4806-0``)."""
+    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%f")
+    return f"{BATCH_PREFIX}{now}-{_HOST}-{os.getpid()}-{next(_SEQ)}"
+
+
+def is_batch_name(stem: str) -> bool:
+    """True for a batch file's stem (a run id, the stem of a file of the first layout, is 16 hex digits)."""
+    return stem.startswith(BATCH_PREFIX) and "-" in stem
+
+
+def _fsync_dir(d: Path):
+    with contextlib.suppress(OSError):
+        fd = os.open(d, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _as_table(data, rid: str) -> Optional[pa.Table]:
+    if data is None:
+        return None
+    if isinstance(data, pa.Table):
+        if "run_id" in data.column_names:
+            data = data.drop_columns(["run_id"])
+        return data.add_column(0, "run_id", pa.array([rid] * data.num_rows, pa.string()))
+    return data_table(data, rid)
+
+
+def write_batch(store, items: Sequence[BatchItem], delay: float = 0.0, name: Optional[str] = None) -> str:
+    """Commit ``items`` as one batch of ``store`` (see the module docstring); returns the batch name.
+
+    The rows are completed here with ``run_id``, ``batch`` and the data files' ``<ds>_sha256`` /
+    ``<ds>_bytes`` (None for a run that recorded no such table). ``delay`` (test-only) pauses in the middle
+    of writing each data file, to kill a writer mid-batch.
+    """
+    store = Path(store)
+    name = name or new_batch_name()
+    seen: dict = {}
+    for it in items:  # one row per run id in a batch: the last one given wins
+        seen[it.run_id] = it
+    items = list(seen.values())
+    sums: dict = {it.run_id: {} for it in items}
+    for ds in ("steps", "horizons"):
+        parts = [(it.run_id, _as_table(getattr(it, ds), it.run_id)) for it in items]
+        parts = [(rid, t) for rid, t in parts if t is not None]
+        if not parts:
+            continue
+        sha, size = write_tables([t for _, t in parts], store / ds / f"{name}.parquet", delay)
+        for rid, _ in parts:
+            sums[rid].update({f"{ds}_sha256": sha, f"{ds}_bytes": size})
+    rows = []
+    for it in items:
+        row = {**it.row, "run_id": it.run_id, "batch": name,
+               "steps_sha256": None, "steps_bytes": None, "horizons_sha256": None, "horizons_bytes": None}
+        row.update(sums[it.run_id])
+        rows.append(row)
+    write_tables([rows_table(rows)], store / "runs" / f"{name}.parquet")
+    _fsync_dir(store / "runs")
+    return name

@@ -1,0 +1,156 @@
+"""What a store holds, in memory: the newest runs row of every run id, kept up to date cheaply (:class:`Catalog`).
+
+A sweep asks of each of its jobs whether the store already has it (the cached decision) and, for the jobs it
+computes, how long they took last time. Reading the runs table once (:func:`fpirhc.runs.index.read_runs_table`:
+the index segments plus the runs files they do not cover) and keeping the few columns those questions need
+costs about a second for 100,000 runs; each later :meth:`Catalog.refresh` lists ``runs/`` and reads only the
+files that appeared since (a concurrent sweep's batches), or everything again if a file changed or vanished.
+
+The data files a row names are verified against the SHA-256 recorded in the row (:meth:`Catalog.damage`),
+each file hashed once per process while its size, modification time and inode stay the same.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .index import _read_fresh, latest_rows, read_runs_table, scan_runs
+from .tables import check_file, combine
+
+__all__ = ["Catalog", "KEY_COLUMNS", "data_path", "RECORD_LEVELS", "covers"]
+
+KEY_COLUMNS = ("run_id", "status", "code", "batch", "steps_sha256", "steps_bytes", "horizons_sha256",
+               "horizons_bytes", "record", "record_every", "started", "finished", "_file")
+"""The runs columns a catalog keeps per run."""
+RECORD_LEVELS = ("summary", "horizons", "full")
+"""What a run stores, least first: its runs row only; and its horizons table; and its steps table too."""
+
+_HASHED: dict = {}
+"""{(path, size, mtime_ns, ino): sha256 hex} of the data files hashed in this process."""
+
+
+def data_path(store, dataset: str, row: dict) -> Path:
+    """The file holding ``dataset`` (steps or horizons) of the run of ``row``: its batch's, or its own
+    (a run of the first layout, one file per run)."""
+    batch = row.get("batch")
+    stem = batch if isinstance(batch, str) and batch else row["run_id"]
+    return Path(store) / dataset / f"{stem}.parquet"
+
+
+def _level(row: dict) -> tuple:
+    rec = row.get("record")
+    every = row.get("record_every")
+    rec = rec if isinstance(rec, str) and rec in RECORD_LEVELS else "full"  # the first layout recorded all
+    every = int(every) if isinstance(every, (int, float, np.integer)) and every == every and every >= 1 else 1
+    return RECORD_LEVELS.index(rec), every
+
+
+def covers(row: dict, record: str = "full", record_every: int = 1) -> bool:
+    """True if the run of ``row`` stored at least what ``record`` / ``record_every`` asks for."""
+    have, every = _level(row)
+    want = RECORD_LEVELS.index(record)
+    if have < want:
+        return False
+    return want < 2 or record_every % every == 0
+
+
+def _sha(path: Path) -> Optional[str]:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
+    if key not in _HASHED:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        _HASHED[key] = h.hexdigest()
+    return _HASHED[key]
+
+
+class Catalog:
+    """The newest runs row of each run id of a store (the :data:`KEY_COLUMNS`), refreshed incrementally."""
+
+    def __init__(self, store):
+        self.path = Path(store)
+        self.rows: dict = {}
+        self._files: Optional[dict] = None
+
+    def __len__(self):
+        return len(self.rows)
+
+    def get(self, rid: str) -> Optional[dict]:
+        self.refresh()
+        return self.rows.get(rid)
+
+    def _absorb(self, table):
+        if table is None or not table.num_rows:
+            return
+        cols = {c: table.column(c).to_pylist() if c in table.column_names else [None] * table.num_rows
+                for c in KEY_COLUMNS}
+        for vals in zip(*(cols[c] for c in KEY_COLUMNS)):
+            row = dict(zip(KEY_COLUMNS, vals))
+            old = self.rows.get(row["run_id"])
+            if old is None or _newer(row, old):
+                self.rows[row["run_id"]] = row
+
+    def refresh(self, force: bool = False) -> "Catalog":
+        """Bring the catalog up to date with the store's runs files (cheap when nothing changed)."""
+        files = scan_runs(self.path)
+        if not force and self._files is not None and files == self._files:
+            return self
+        old = self._files
+        if force or old is None or any(files.get(s) != ident for s, ident in old.items()):
+            self.rows = {}
+            table, left = read_runs_table(self.path, with_file=True)
+            self._absorb(table)
+            for t in left:
+                self._absorb(t)
+        else:  # only new files: read them alone
+            table, left = combine(_read_fresh(self.path, set(files) - set(old)))
+            self._absorb(latest_rows(table))
+            for t in left:
+                self._absorb(t)
+        self._files = files
+        return self
+
+    def damage(self, row: dict) -> str:
+        """Why the data files of ``row``'s run are not the ones written ('' if they verify).
+
+        A failed run has no files; a run that recorded no steps (or no horizons) has no such file to check.
+        """
+        if row.get("status") == "failed":
+            return ""
+        for ds in ("steps", "horizons"):
+            sha, size = row.get(f"{ds}_sha256"), row.get(f"{ds}_bytes")
+            path = data_path(self.path, ds, row)
+            if isinstance(row.get("batch"), str) and row.get("batch"):
+                if not sha:
+                    continue  # not recorded at this run's level
+                if not path.exists():
+                    return f"{ds} file missing"
+                if size is not None and os.path.getsize(path) != int(size):
+                    n = os.path.getsize(path)
+                    return f"{ds} file {'truncated' if n < int(size) else 'damaged'} ({n} of {int(size)} bytes)"
+                if _sha(path) != sha:
+                    return f"{ds} file damaged (checksum)"
+                continue
+            why = check_file(path, sha, size)  # a first-layout run: its own files
+            if why:
+                return f"{ds} file {why}"
+        return ""
+
+
+def _newer(a: dict, b: dict) -> bool:
+    """True if row ``a`` is newer than row ``b`` of the same run id (the order of :func:`latest_rows`)."""
+    def key(r):
+        fin = r.get("finished")
+        t = fin.timestamp() if hasattr(fin, "timestamp") else float("-inf")
+        stem = r.get("_file") or ""
+        return (t, ("1" if "-" in stem else "0") + stem)
+    return key(a) > key(b)

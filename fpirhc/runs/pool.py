@@ -1,0 +1,244 @@
+"""Running many jobs on a few workers: chunks sized to their cost, streamed, a dead worker replaced.
+
+:func:`dispatch` takes the jobs to compute (an iterator: the sweep driver composes them while they run) and
+hands them to the workers in *chunks*: a chunk is one task (:func:`fpirhc.runs.jobs.run_chunk_in_worker`)
+that computes its jobs and commits them to the store as one batch. A chunk of short jobs amortises what a
+task costs (a pickle each way, a lock file, the batch's fsyncs) over many runs; a long job gets a chunk of
+its own. Chunk sizes follow the measured cost of the jobs done so far (:class:`Chunker`): aim at about
+:data:`CHUNK_SECONDS` of compute a chunk, at most :data:`MAX_CHUNK` jobs, and never so many that the last
+chunks leave a worker idle. At most ``2 x workers`` chunks are in flight, so a sweep of 100,000 jobs holds
+only those in memory.
+
+Backends: ``fork`` (a persistent ``ProcessPoolExecutor`` on the fork context; a worker that dies takes its
+chunk with it: the pool is replaced and the chunks it lost are run once more, those that die twice are
+``lost``), joblib's ``loky`` / ``threading``, and ``dask`` (a dask.distributed cluster: each chunk is a task).
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from collections import deque
+from typing import Callable, Iterable, Iterator, Optional
+
+__all__ = ["dispatch", "Chunker", "CHUNK_SECONDS", "MAX_CHUNK", "pool_size", "fork_pool", "shutdown_fork",
+           "one_thread_env"]
+
+CHUNK_SECONDS = 0.5
+"""Target compute per chunk (s)."""
+MAX_CHUNK = 128
+"""Most jobs in one chunk."""
+_STATE: dict = {"fork": None}
+
+
+def pool_size(n_jobs: int) -> int:
+    from joblib import cpu_count
+    return max(1, cpu_count() + 1 + n_jobs) if n_jobs < 0 else int(n_jobs)
+
+
+class Chunker:
+    """Cuts a stream of jobs into chunks of about :data:`CHUNK_SECONDS` of compute each.
+
+    ``estimate(spec)``: seconds the job took before (from the store), or None; ``observe(seconds, n)`` after a
+    chunk of ``n`` jobs took that long. Until a cost is known, chunks hold one job each (the first chunks
+    measure it); with ``remaining`` known, a chunk is never more than a share of what is left, so the
+    workers finish together.
+    """
+
+    def __init__(self, workers: int, remaining: Optional[int] = None, estimate: Optional[Callable] = None):
+        self.workers, self.remaining, self.estimate = max(1, workers), remaining, estimate
+        self.mean: Optional[float] = None
+        self._n = 0
+        self._secs = 0.0
+
+    def observe(self, seconds: float, n: int):
+        if n > 0:
+            self._n += n
+            self._secs += max(seconds, 0.0)
+            self.mean = self._secs / self._n
+
+    def size(self) -> int:
+        if self.mean is None:
+            return 1
+        k = int(CHUNK_SECONDS / max(self.mean, 1e-4))
+        if self.remaining is not None:
+            k = min(k, max(1, self.remaining // (2 * self.workers)))
+        return max(1, min(MAX_CHUNK, k))
+
+    def chunks(self, jobs: Iterator) -> Iterator[list]:
+        """Chunks of ``jobs`` (a job with an estimate above the target goes alone)."""
+        it = iter(jobs)
+        while True:
+            k = self.size()
+            chunk = []
+            for s in it:
+                chunk.append(s)
+                est = self.estimate(s) if self.estimate is not None else None
+                if len(chunk) >= k or (est is not None and est >= CHUNK_SECONDS):
+                    break
+            if not chunk:
+                return
+            if self.remaining is not None:
+                self.remaining -= len(chunk)
+            yield chunk
+
+
+# --------------------------------------------------------------------------------------------- the fork pool
+_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
+
+
+def one_thread_env():
+    """In a fork worker: the BLAS libraries it loads later (scipy's, for the kernels' LAPACK calls) start
+    with one thread, as loky's workers do; those the driver had loaded are limited around the fork."""
+    for k in _THREAD_VARS:
+        os.environ[k] = "1"
+    from .jobs import forget_logging
+
+    forget_logging()  # the driver's logging blocks are not this worker's
+
+
+def fork_pool(n_workers: int):
+    """The persistent fork pool (a ``ProcessPoolExecutor`` on the fork context), made once per process."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = _STATE["fork"]
+    if pool is None or pool[0] != n_workers:
+        if pool is not None:
+            pool[1].shutdown(wait=True)
+        _STATE["fork"] = pool = (n_workers, ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("fork"),
+                                                                initializer=one_thread_env))
+    return pool[1]
+
+
+def has_fork_pool() -> bool:
+    return _STATE["fork"] is not None
+
+
+def shutdown_fork(kill: bool = False):
+    pool, _STATE["fork"] = _STATE["fork"], None
+    if pool is not None:
+        with contextlib.suppress(Exception):
+            if kill:
+                for p in list(getattr(pool[1], "_processes", {}).values()):
+                    with contextlib.suppress(Exception):
+                        p.kill()
+            pool[1].shutdown(wait=True, cancel_futures=True)
+
+
+def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker) -> Iterator[tuple]:
+    """Yield ``(chunk, outcomes or None)`` as chunks finish on the fork pool (None: lost with a dead worker,
+    twice). In flight: at most 2 x workers chunks; a broken pool is replaced and its chunks run once more."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    from threadpoolctl import threadpool_limits
+
+    inflight: dict = {}
+    retry: deque = deque()
+    tried: set = set()
+    source = iter(chunks)
+    exhausted = False
+
+    def submit(pool, chunk):
+        with threadpool_limits(1):  # forked workers inherit one BLAS thread (two workers on two cores)
+            f = pool.submit(run, chunk)
+        inflight[f] = (chunk, time.perf_counter())
+
+    while True:
+        pool = fork_pool(n_workers)
+        try:
+            while len(inflight) < 2 * n_workers:
+                if retry:
+                    submit(pool, retry.popleft())
+                    continue
+                if exhausted:
+                    break
+                chunk = next(source, None)
+                if chunk is None:
+                    exhausted = True
+                    break
+                submit(pool, chunk)
+        except BrokenProcessPool:
+            pass
+        if not inflight:
+            return
+        done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+        broken = False
+        for f in done:
+            chunk, t0 = inflight.pop(f)
+            try:
+                outs = f.result()
+            except BrokenProcessPool:
+                broken = True
+                key = id(chunk)
+                if key in tried:
+                    yield chunk, None
+                else:
+                    tried.add(key)
+                    retry.append(chunk)
+                continue
+            chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
+            yield chunk, outs
+        if broken:
+            for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
+                inflight.pop(f)
+                key = id(chunk)
+                if key in tried:
+                    yield chunk, None
+                else:
+                    tried.add(key)
+                    retry.append(chunk)
+            shutdown_fork(kill=True)
+
+
+def _joblib_results(chunks: Iterator[list], n_workers: int, backend: str, run, chunker: Chunker,
+                    address: Optional[str], batch_size) -> Iterator[tuple]:
+    from joblib import Parallel, delayed, parallel_config
+
+    pending: dict = {}
+
+    def tagged(chunk):
+        return id(chunk), run(chunk)
+
+    def calls():
+        for c in chunks:
+            pending[id(c)] = c
+            yield delayed(tagged)(c)
+
+    def consume(results):
+        for key, outs in results:
+            chunk = pending.pop(key, None)
+            chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
+            yield chunk, outs
+
+    if backend == "dask":
+        from .dask_client import dask_client
+
+        with dask_client(address, n_workers), parallel_config(backend="dask"):
+            yield from consume(Parallel(n_jobs=-1, return_as="generator_unordered", batch_size=batch_size,
+                                        pre_dispatch="2*n_jobs")(calls()))
+        return
+    yield from consume(Parallel(n_jobs=n_workers, backend=backend, return_as="generator_unordered",
+                                batch_size=batch_size, pre_dispatch="2*n_jobs")(calls()))
+
+
+def dispatch(jobs: Iterable, n_jobs: int, backend: str, run, chunker: Chunker, address: Optional[str] = None,
+             batch_size=1) -> Iterator[tuple]:
+    """``(chunk, outcomes or None)`` for chunks of ``jobs`` as they finish, run by ``run(chunk)`` on the backend.
+
+    With one worker (and not dask) the chunks run here, one after the other.
+    """
+    chunks = chunker.chunks(iter(jobs))
+    workers = pool_size(n_jobs)
+    if backend != "dask" and workers == 1:
+        for chunk in chunks:
+            t0 = time.perf_counter()
+            outs = run(chunk)
+            chunker.observe(time.perf_counter() - t0, len(chunk))
+            yield chunk, outs
+        return
+    if backend == "fork":
+        yield from _fork_results(chunks, workers, run, chunker)
+        return
+    yield from _joblib_results(chunks, workers, backend, run, chunker, address, batch_size)
