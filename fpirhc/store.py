@@ -166,7 +166,7 @@ def verify(store, repair: bool = False) -> int:
         rec = row.get("record") if isinstance(row.get("record"), str) and row.get("record") else "full"
         every = row.get("record_every")
         every = int(every) if isinstance(every, (int, float)) and every == every and every >= 1 else 1
-        specs.append(JobSpec(i, over, cfg, rid, str(s.path), True, False, record=rec, record_every=every))
+        specs.append(JobSpec(i, over, cfg, rid, str(s.path), False, False, record=rec, record_every=every))
     out = run_specs(specs, n_jobs=1, progress=False)
     with __import__("contextlib").suppress(Exception):
         _compact(s.path)

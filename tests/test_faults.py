@@ -88,7 +88,7 @@ def copy(base, tmp_path):
 # ------------------------------------------------------------------------------------------ damaged files
 def test_midfile_corruption_with_an_intact_footer_is_found_said_and_repaired(copy, tmp_path, capsys):
     s, rid = copy
-    f = s / "steps" / f"{rid}.parquet"
+    f = st.Store(s).data_file("steps", rid)
     data = bytearray(f.read_bytes())
     mid = len(data) // 2 - 2048
     data[mid:mid + 4096] = bytes(4096)
@@ -111,23 +111,24 @@ def test_midfile_corruption_with_an_intact_footer_is_found_said_and_repaired(cop
 
 def test_verify_repair_recomputes_damaged_runs_through_the_job_path(copy, capsys):
     s, rid = copy
-    f = s / "horizons" / f"{rid}.parquet"
+    f = st.Store(s).data_file("horizons", rid)
     data = bytearray(f.read_bytes())
     data[len(data) // 3] ^= 0xFF
     f.write_bytes(data)
-    before = pq.read_table(s / "runs" / f"{rid}.parquet").to_pandas().iloc[0]
+    before = st.Store(s).run_row(rid)
     capsys.readouterr()
     assert store_cli.main(["verify", "--store", str(s), "--repair"]) == 0
     out = capsys.readouterr().out
     assert "horizons file damaged (checksum)" in out and f"repaired: run {rid} ok" in out, out
-    after = pq.read_table(s / "runs" / f"{rid}.parquet").to_pandas().iloc[0]
+    after = st.Store(s).run_row(rid)
     assert after["finished"] > before["finished"] and after["rms_error"] == before["rms_error"]
+    assert not f.exists()  # the damaged batch, superseded by the repair, is gone
     verified(s, 1, capsys)
 
 
 def test_a_truncated_file_is_recomputed_with_a_line_saying_why(copy, tmp_path, capsys):
     s, rid = copy
-    f = s / "horizons" / f"{rid}.parquet"
+    f = st.Store(s).data_file("horizons", rid)
     size = f.stat().st_size
     os.truncate(f, size // 2)
     p = sweep(tmp_path, *QUICK, f"store={s}")
@@ -200,7 +201,7 @@ def test_full_disk_fails_the_job_and_leaves_nothing_half_done(small_disk, tmp_pa
     assert p.returncode == 1 and any("No space left on device" in ln for ln in said(p, "failed")), lines
     assert "ok 0 / cached 0 / diverged 0 / failed 1" in p.stdout, p.stdout
     assert not list((s / "locks").iterdir())                  # no lock left, empty or not
-    assert [f.stem for f in (s / "runs").glob("*.parquet")] == [rid_of(*QUICK)]  # the new run not committed
+    assert list(st.Store(s).catalog().rows) == [rid_of(*QUICK)]  # the new run not committed
     verified(s, 1, capsys)
     filler.unlink()
     q = sweep(tmp_path, *QUICK, "T=0.12", f"store={s}")
@@ -213,17 +214,20 @@ def test_enospc_injected_in_the_writer_and_the_lock(copy, monkeypatch, capsys):
     s, rid = copy
     spec = prepare(QUICK + ["T=0.12"])[1][0]
     spec = _jobs.JobSpec(0, spec.overrides, spec.config, spec.run_id, str(s))
-    real = _tables.write_file
+    from fpirhc.runs import batch as _batch
 
-    def full(table, dest, delay=0.0):
+    real = _batch.write_tables
+
+    def full(tables, dest, delay=0.0):
         if dest.parent.name == "horizons":
             raise OSError(errno.ENOSPC, "No space left on device")
-        return real(table, dest, delay)
+        return real(tables, dest, delay)
 
-    monkeypatch.setattr(_tables, "write_file", full)
+    monkeypatch.setattr(_batch, "write_tables", full)
     out = _jobs.execute(spec)
     assert out["status"] == "failed" and "No space left" in out["error"]
-    monkeypatch.setattr(_tables, "write_file", real)
+    assert not list((s / "steps").glob(f"{_batch.BATCH_PREFIX}*-{os.getpid()}-*"))  # its steps file removed
+    monkeypatch.setattr(_batch, "write_tables", real)
 
     def no_holder(d, me):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -232,8 +236,8 @@ def test_enospc_injected_in_the_writer_and_the_lock(copy, monkeypatch, capsys):
     out = _jobs.execute(spec)
     assert out["status"] == "failed" and not (s / "locks" / f"{spec.run_id}.lock").exists()
     monkeypatch.undo()
-    assert not (s / "runs" / f"{spec.run_id}.parquet").exists()
-    verified(s, 1, capsys)   # the steps file of the failed write is an orphan, not a run
+    assert st.Store(s).catalog().get(spec.run_id) is None
+    verified(s, 1, capsys)   # nothing of the failed writes is left: no run, no orphan
     assert _jobs.execute(spec)["status"] == "ok"
     verified(s, 2, capsys)
 

@@ -78,37 +78,66 @@ def test_pool_runs_jobs_in_two_worker_processes(tmp_path, backend):
     assert set(st.read_runs(tmp_path).pid) == pids
 
 
-def _blas_threads(_):
+def _blas_threads(chunk):
     from threadpoolctl import threadpool_info
 
-    return os.getpid(), max((i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"), default=1)
+    t = max((i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"), default=1)
+    return [{"num": c, "pid": os.getpid(), "threads": t} for c in chunk]
 
 
-def test_fork_workers_run_blas_on_one_thread_and_the_driver_keeps_its_own(monkeypatch):
+def test_fork_workers_run_blas_on_one_thread_and_the_driver_keeps_its_own():
     from threadpoolctl import threadpool_info
+
+    from fpirhc.runs import pool
 
     before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
-    monkeypatch.setattr("fpirhc.runs.jobs.run_in_worker", _blas_threads)
-    got = list(L._fork_outcomes([0, 1, 2, 3], 2))
+    got = [o for _, outs in pool._fork_results(iter([[0], [1], [2], [3]]), 2, _blas_threads, pool.Chunker(2))
+           for o in outs]
     L.shutdown()
-    assert {pid for pid, _ in got} - {os.getpid()} and {t for _, t in got} == {1}
+    assert {o["pid"] for o in got} - {os.getpid()} and {o["threads"] for o in got} == {1}
     assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
 
 
-def test_a_killed_fork_worker_loses_the_jobs_not_the_sweep(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr("fpirhc.runs.jobs.run_in_worker", _die)
+def test_a_worker_that_always_dies_loses_its_jobs_not_the_sweep(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("fpirhc.runs.jobs.run_chunk_in_worker", _die)
     specs = [spec(0, tmp_path, 6), spec(1, tmp_path, 8)]
     out = L.run_specs(specs, n_jobs=2, backend="fork")
     c = capsys.readouterr()
-    assert out == {} and "the fork pool failed after 0 of 2 jobs: BrokenProcessPool" in c.out + c.err
+    assert out == {} and "a worker died twice running jobs 0" in c.out + c.err, c.out + c.err
     monkeypatch.undo()
     out = L.run_specs(specs, n_jobs=2, backend="fork")  # the next sweep in this process gets a new pool
     L.shutdown()
     assert {o["status"] for o in out.values()} == {"ok"} and len(out) == 2
 
 
+def test_a_worker_killed_once_is_replaced_and_only_its_jobs_are_run_again(tmp_path, monkeypatch, capsys):
+    """A worker dies (SIGKILL, the OOM killer) in the middle of job 1: the pool is replaced, job 1 (and what
+    was in flight with it) runs once more, every job ends ok and is stored once."""
+    marker = tmp_path / "died"
+    import functools
+
+    monkeypatch.setattr("fpirhc.runs.jobs.run_chunk_in_worker", functools.partial(_die_once, marker=marker))
+    specs = [spec(i, tmp_path / "s", h) for i, h in enumerate((6, 8, 10, 12))]
+    out = L.run_specs(specs, n_jobs=2, backend="fork")
+    L.shutdown()
+    assert marker.exists() and sorted(out) == [0, 1, 2, 3], out
+    assert {o["status"] for o in out.values()} <= {"ok", "cached"} and out[1]["status"] == "ok"
+    runs = st.read_runs(tmp_path / "s")
+    assert sorted(runs.horizon) == [6, 8, 10, 12] and set(runs.status) == {"ok"}
+
+
 def _die(_):
     os._exit(3)
+
+
+def _die_once(chunk, marker):
+    from fpirhc.runs.jobs import execute_chunk, job_logging
+
+    if any(s.num == 1 for s in chunk) and not marker.exists():
+        marker.write_text("x")
+        os.kill(os.getpid(), 9)
+    with job_logging(chunk[0].log_file):
+        return execute_chunk(chunk)
 
 
 def test_longest_known_job_is_dispatched_first(tmp_path):

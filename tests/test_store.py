@@ -76,7 +76,9 @@ def test_round_trip_of_the_three_datasets(tmp_path, results):
     a, b = results
     store = st.Store(tmp_path / "s")
     ra, rb = _write(store, a, overrides=["T=0.03"]), _write(store, b)
-    assert sorted(p.name for p in (tmp_path / "s" / "runs").iterdir()) == sorted([f"{ra}.parquet", f"{rb}.parquet"])
+    files = sorted(p.name for p in (tmp_path / "s" / "runs").iterdir())
+    assert len(files) == 2 and all(f.startswith("b") and "-" in f for f in files)  # a batch each
+    assert {st.Store(tmp_path / "s").data_file("steps", r).name for r in (ra, rb)} == set(files)
     runs = store.runs()
     assert len(runs) == 2 and set(runs.run_id) == {ra, rb}
     for c in CONTRACT_RUN_COLUMNS + list(flatten(a.config)):
@@ -98,7 +100,7 @@ def test_round_trip_of_the_three_datasets(tmp_path, results):
     hz = store.horizons(run_ids=ra)
     assert len(hz) == len(a.horizons) > 0
     for col in ("F_opt", "lambda_opt", "eigenvalues"):
-        assert pq.read_schema(store.file("horizons", ra)).field(col).type == pa.list_(pa.float64())
+        assert pq.read_schema(store.data_file("horizons", ra)).field(col).type == pa.list_(pa.float64())
         for got, want in zip(hz[col], a.horizons[col]):
             assert isinstance(got, np.ndarray)
             np.testing.assert_array_equal(got, want)
@@ -145,9 +147,38 @@ def test_runs_row_is_the_commit_marker(tmp_path, results):
     a, _ = results
     store = st.Store(tmp_path)
     ra = _write(store, a)
-    store.uncommit(ra)  # a run whose runs row was never written (killed between files)
+    steps = store.data_file("steps", ra)
+    (tmp_path / "runs" / steps.name).unlink()  # a batch whose runs file was never written (killed before it)
     assert store.runs().empty and store.steps().empty and not store.is_complete(ra)
-    assert store.file("steps", ra).exists()
+    assert steps.exists()
+    from fpirhc.store import orphans
+    assert orphans(tmp_path) == sorted([steps, tmp_path / "horizons" / steps.name])  # verify reports them
+
+
+def test_many_runs_in_one_batch_and_a_recompute_replaces_atomically(tmp_path, results):
+    """A batch commits several runs at once; a run committed again is its newest row, and its old files stay
+    readable until the new batch is committed (then compaction removes what no run needs any more)."""
+    a, b = results
+    store = st.Store(tmp_path)
+    ra, rb = st.run_id(a.config), st.run_id(b.config)
+    items = [st.BatchItem(r, st.result_row(x.config, x, status="ok"), x.step_columns, x.horizon_columns)
+             for r, x in ((ra, a), (rb, b))]
+    name = store.write_batch(items)
+    assert [p.stem for p in store.files("runs")] == [name] and store.is_complete(ra) and store.is_complete(rb)
+    pd.testing.assert_frame_equal(store.steps(run_ids=[rb]).drop(columns="run_id"), b.steps, check_dtype=False)
+    pd.testing.assert_frame_equal(store.steps(run_ids=[ra]).drop(columns="run_id"), a.steps, check_dtype=False)
+    # recompute a only: its new row wins, b still reads from the first batch, nothing is deleted yet
+    row = {**st.result_row(a.config, a, status="ok"), "rms_error": 123.0}
+    second = store.write(ra, row, a.steps, a.horizons)
+    runs = store.runs().set_index("run_id")
+    assert runs.loc[ra, "rms_error"] == 123.0 and runs.loc[ra, "batch"] == second and runs.loc[rb, "batch"] == name
+    assert len(store.steps(run_ids=[ra])) == len(a.steps)  # one copy, from the newest batch
+    from fpirhc.runs.index import compact
+    compact(tmp_path)
+    assert {p.stem for p in store.files("runs")} == {name, second}  # the first batch still holds b
+    store.write(rb, st.result_row(b.config, b, status="ok"), b.steps, b.horizons)
+    assert compact(tmp_path)["removed"] == 1 and name not in {p.stem for p in store.files("runs")}
+    assert not (tmp_path / "steps" / f"{name}.parquet").exists() and len(st.read_runs(tmp_path)) == 2
 
 
 def test_write_is_atomic_under_kill(tmp_path, results):
@@ -184,6 +215,8 @@ with s.lock({rid!r}):
     assert store.runs().empty and not store.is_complete(rid)
     _write(store, a)                                        # the stale lock (dead pid) is taken over
     assert store.is_complete(rid)
+    from fpirhc.runs.index import compact
+    compact(tmp_path)                                       # removes the temp files of dead writers
     assert not list(tmp_path.rglob("*.tmp")) and not list((tmp_path / "locks").iterdir())
 
 
@@ -245,46 +278,76 @@ def test_result_from_other_simulation_code_is_not_complete(tmp_path):
 
 
 def test_checksums_in_the_runs_row_and_rows_written_before_them(tmp_path, results):
-    """Each runs row carries sha256+size of its steps/horizons files; a row without them (written by an older
-    fpirhc) is checked by decoding the files."""
+    """Each runs row carries sha256+size of its data files; a first-layout row without them (written by an
+    older fpirhc) is checked by decoding its files."""
     import hashlib
+
+    from v1_store import write_v1
 
     a, _ = results
     store = st.Store(tmp_path)
     rid = _write(store, a)
     row = store.run_row(rid)
     for ds in ("steps", "horizons"):
-        data = store.file(ds, rid).read_bytes()
+        data = store.data_file(ds, rid).read_bytes()
         assert row[f"{ds}_sha256"] == hashlib.sha256(data).hexdigest() and row[f"{ds}_bytes"] == len(data)
     assert store.check(rid) == (True, "")
-    legacy = {k: v for k, v in row.items() if not k.endswith(("_sha256", "_bytes"))}
-    pq.write_table(st._tables.row_table(legacy), store.file("runs", rid))
-    assert store.check(rid) == (True, "")
-    f = store.file("steps", rid)
+    old = st.Store(tmp_path / "v1")
+    legacy = {k: v for k, v in row.items() if not k.endswith(("_sha256", "_bytes")) and k != "batch"}
+    write_v1(old.path, rid, legacy, a.steps, a.horizons, checksums=False)
+    assert old.check(rid) == (True, "") and old.data_file("steps", rid) == old.file("steps", rid)
+    f = old.file("steps", rid)
     data = bytearray(f.read_bytes())
     data[len(data) // 2 - 2048: len(data) // 2 + 2048] = bytes(4096)
     f.write_bytes(data)
-    ok, why = store.check(rid)
+    ok, why = old.check(rid)
     assert not ok and why.startswith("steps file unreadable ("), why
     f.unlink()
-    assert store.check(rid) == (False, "steps file missing")
+    assert old.check(rid) == (False, "steps file missing")
 
 
 def test_a_verified_run_is_not_hashed_again_but_a_damaged_one_is_caught(tmp_path, results, monkeypatch):
+    from fpirhc.runs import catalog
+
     store = st.Store(tmp_path)
     rid = _write(store, results[0])
     code = st.code_fingerprint()
     assert store.check(rid, code) == (True, "")
     hashed = []
-    real = st._tables.check_file
-    monkeypatch.setattr(st._tables, "check_file", lambda *a: hashed.append(a[0]) or real(*a))
+    real = catalog.hashlib.sha256
+
+    class _Counting:
+        @staticmethod
+        def sha256(*a):
+            hashed.append(1)
+            return real(*a)
+
+    monkeypatch.setattr(catalog, "hashlib", _Counting)
     assert store.check(rid, code) == (True, "") and hashed == []  # unchanged files: the earlier verification holds
-    p = store.file("steps", rid)
+    p = store.data_file("steps", rid)
     data = bytearray(p.read_bytes())
     data[200:1200] = bytes(1000)  # same size; the write changes the modification time
     p.write_bytes(bytes(data))
     ok, why = store.check(rid, code)
     assert not ok and "steps file damaged" in why and hashed
+
+
+def test_a_store_of_the_first_layout_reads_as_before(tmp_path, results):
+    """Runs written one file per run (the first layout) read, filter, verify and are cached as before, and the
+    same run ids land beside them in batches."""
+    from v1_store import write_v1
+
+    a, b = results
+    ra, rb = st.run_id(a.config), st.run_id(b.config)
+    write_v1(tmp_path, ra, st.result_row(a.config, a, status="ok"), a.steps, a.horizons)
+    store = st.Store(tmp_path)
+    assert store.runs().run_id.tolist() == [ra] and store.is_complete(ra, st.code_fingerprint())
+    pd.testing.assert_frame_equal(store.steps(run_ids=ra).drop(columns="run_id"), a.steps, check_dtype=False)
+    _write(store, b)
+    assert set(store.runs().run_id) == {ra, rb} and len(store.steps()) == len(a.steps) + len(b.steps)
+    from fpirhc.runs.index import compact
+    compact(tmp_path)
+    assert set(st.read_runs(tmp_path).run_id) == {ra, rb} and (tmp_path / "runs" / f"{ra}.parquet").exists()
 
 
 def test_git_commit_is_the_checkouts_head(monkeypatch):

@@ -555,15 +555,14 @@ def test_early_fork_workers_load_scipys_blas_with_one_thread():
     import subprocess
     import sys
 
-    code = ("from fpirhc.runs import launcher as L\n"
-            "import fpirhc.runs.jobs as J, os\n"
-            "def probe(_):\n"
+    code = ("from fpirhc.runs import launcher as L, pool as P\n"
+            "import os\n"
+            "def probe(chunk):\n"
             "    import scipy.linalg\n"
             "    from threadpoolctl import threadpool_info\n"
-            "    return sorted({i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'})\n"
-            "J.run_in_worker = probe\n"
+            "    return [{'t': sorted({i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'})}]\n"
             "L.fork_early(2)\n"
-            "print(list(L._fork_outcomes([0, 1], 2)))\n"
+            "print([o['t'] for _, outs in P._fork_results(iter([[0], [1]]), 2, probe, P.Chunker(2)) for o in outs])\n"
             "L.shutdown()\n")
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)

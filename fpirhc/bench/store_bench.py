@@ -1,7 +1,7 @@
 """Store section of the benchmark: synthetic stores of 1,000 and 10,000 runs, and how fast they read.
 
-The stores are written by the store's own writer (:meth:`fpirhc.runs.store.Store.write`, each run under
-its lock, the runs row last) from one short real fig9 result: every run gets its own configuration
+The stores are written by the store's own writer (:meth:`fpirhc.runs.store.Store.write_batch`, 100 runs a
+batch under their locks, the runs file last) from one short real fig9 result: every run gets its own configuration
 (``optimizer.A`` and ``horizon`` vary, so every run id differs) and its own summary numbers, the steps
 and horizons tables of that result (``steps_rows`` rows each). Then, medians over ``repeats``:
 
@@ -63,21 +63,27 @@ def synthetic_rows(start: int, stop: int, result):
         yield cfg, run_id(cfg), row
 
 
-def build_store(path, n: int, start: int = 0, steps_rows: int = 200, threads: int = 4, result=None) -> float:
-    """Write runs ``start .. n - 1`` into the store at ``path`` with :meth:`Store.write`; returns seconds."""
-    from ..runs.store import Store
+def build_store(path, n: int, start: int = 0, steps_rows: int = 200, threads: int = 4, result=None,
+                batch: int = 100) -> float:
+    """Write runs ``start .. n - 1`` into the store at ``path``, ``batch`` runs a batch
+    (:meth:`Store.write_batch`, each batch under its runs' locks); returns seconds."""
+    import itertools
+
+    from ..runs.store import BatchItem, Store
 
     result = result or _base_result(steps_rows)
     store = Store(path)
+    steps, horizons = result.step_columns, result.horizon_columns
 
-    def one(item):
-        _, rid, row = item
-        with store.lock(rid):
-            store.write(rid, row, result.steps, result.horizons)
+    def one(chunk):
+        with store.lock_many([rid for _, rid, _ in chunk]):
+            store.write_batch([BatchItem(rid, row, steps, horizons) for _, rid, row in chunk])
 
+    rows = synthetic_rows(start, n, result)
+    chunks = iter(lambda: list(itertools.islice(rows, max(1, batch))), [])
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=threads) as ex:  # fsync waits overlap; each run under its own lock
-        for _ in ex.map(one, synthetic_rows(start, n, result)):
+    with ThreadPoolExecutor(max_workers=threads) as ex:  # fsync waits overlap; each batch under its runs' locks
+        for _ in ex.map(one, chunks):
             pass
     return time.perf_counter() - t0
 
@@ -103,7 +109,8 @@ def _measure(path, n: int, repeats: int) -> dict:
     from ..runs.store import read_runs, read_steps
 
     t0 = time.perf_counter()
-    os.remove(_index.index_path(path)) if _index.index_path(path).exists() else None
+    for seg in _index.segments(path):
+        os.remove(seg)
     c = _index.compact(path)
     compact_s = time.perf_counter() - t0
     runs_s, runs_walls, runs = _timed(lambda: read_runs(path), repeats)
@@ -115,13 +122,15 @@ def _measure(path, n: int, repeats: int) -> dict:
                n_runs=int(len(runs)), n_where=int(len(sel)), n_steps_rows=int(len(steps)),
                n_steps_runs=int(steps["run_id"].nunique()) if len(steps) else 0, index_rows=c["rows"])
     if n <= 1000:  # the whole store file by file (what every read cost before the index)
-        idx = _index.index_path(path)
-        saved = idx.with_name(".saved")
-        os.replace(idx, saved)
+        segs = _index.segments(path)
+        saved = [seg.with_name("." + seg.name + ".saved") for seg in segs]
+        for a, b in zip(segs, saved):
+            os.replace(a, b)
         try:
             out["runs_uncompacted"], out["walls"]["runs_uncompacted"], _ = _timed(lambda: read_runs(path), 1)
         finally:
-            os.replace(saved, idx)
+            for a, b in zip(segs, saved):
+                os.replace(b, a)
     return out
 
 
@@ -134,7 +143,7 @@ def bench_store(sizes=SIZES, repeats: int = 3, steps_rows: int = 200, log=print,
         result = _base_result(steps_rows)
         have = 0
         for n in sorted(sizes):
-            log(f"store: writing runs {have}..{n - 1} with Store.write ({steps_rows} steps rows each)")
+            log(f"store: writing runs {have}..{n - 1} with Store.write_batch ({steps_rows} steps rows each)")
             res["build_seconds"][str(n)] = build_store(path, n, start=have, steps_rows=steps_rows, result=result)
             have = n
             log(f"store: reading the {n}-run store ({repeats} repeats)")

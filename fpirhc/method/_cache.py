@@ -18,7 +18,7 @@ def _cache_dir() -> str:
     numba checks a cached function against its own file only, not against the helpers it inlines from other
     files (ipow, the costs, the deformation, the Euler step): after an edit to one of those, a kernel of
     another file would load stale machine code. A folder per source fingerprint makes any edit recompile.
-    ``NUMBA_CACHE_DIR``, if set, is the parent folder.
+    ``NUMBA_CACHE_DIR``, if set, is the parent folder (or, inherited from a parent process, a version's folder).
     """
     import hashlib
     from pathlib import Path
@@ -27,9 +27,14 @@ def _cache_dir() -> str:
     h = hashlib.sha256()
     for f in sorted(here.glob("*.py")):
         h.update(f.name.encode() + b"\0" + f.read_bytes())
+    name = f"numba-{h.hexdigest()[:16]}"
     base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "fpirhc")
-    return os.path.join(base, f"numba-{h.hexdigest()[:16]}")
+    # a child process inherits the NUMBA_CACHE_DIR its parent set to its own version's folder (_compile sets it
+    # before numba loads): that folder is this version's, or another version's beside it, never a parent
+    if os.path.basename(os.path.normpath(base)).startswith("numba-"):
+        base = os.path.dirname(os.path.normpath(base))
+    return os.path.join(base, name)
 
 
 CACHE_DIR = _cache_dir() if ENABLED else None

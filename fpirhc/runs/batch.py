@@ -34,7 +34,7 @@ import pyarrow as pa
 
 from .tables import data_table, rows_table, write_tables
 
-__all__ = ["BatchItem", "new_batch_name", "write_batch", "is_batch_name", "BATCH_PREFIX"]
+__all__ = ["BatchItem", "new_batch_name", "write_batch", "is_batch_name", "BATCH_PREFIX", "clean_dead_temps"]
 
 BATCH_PREFIX = "b"
 _SEQ = itertools.count()
@@ -95,20 +95,63 @@ def write_batch(store, items: Sequence[BatchItem], delay: float = 0.0, name: Opt
         seen[it.run_id] = it
     items = list(seen.values())
     sums: dict = {it.run_id: {} for it in items}
-    for ds in ("steps", "horizons"):
-        parts = [(it.run_id, _as_table(getattr(it, ds), it.run_id)) for it in items]
-        parts = [(rid, t) for rid, t in parts if t is not None]
-        if not parts:
-            continue
-        sha, size = write_tables([t for _, t in parts], store / ds / f"{name}.parquet", delay)
-        for rid, _ in parts:
-            sums[rid].update({f"{ds}_sha256": sha, f"{ds}_bytes": size})
-    rows = []
-    for it in items:
-        row = {**it.row, "run_id": it.run_id, "batch": name,
-               "steps_sha256": None, "steps_bytes": None, "horizons_sha256": None, "horizons_bytes": None}
-        row.update(sums[it.run_id])
-        rows.append(row)
-    write_tables([rows_table(rows)], store / "runs" / f"{name}.parquet")
+    written = []
+    try:
+        for ds in ("steps", "horizons"):
+            parts = [(it.run_id, _as_table(getattr(it, ds), it.run_id)) for it in items]
+            parts = [(rid, t) for rid, t in parts if t is not None]
+            if not parts:
+                continue
+            dest = store / ds / f"{name}.parquet"
+            sha, size = write_tables([t for _, t in parts], dest, delay)
+            written.append(dest)
+            for rid, _ in parts:
+                sums[rid].update({f"{ds}_sha256": sha, f"{ds}_bytes": size})
+        rows = []
+        for it in items:
+            row = {**it.row, "run_id": it.run_id, "batch": name,
+                   "steps_sha256": None, "steps_bytes": None, "horizons_sha256": None, "horizons_bytes": None}
+            row.update(sums[it.run_id])
+            rows.append(row)
+        write_tables([rows_table(rows)], store / "runs" / f"{name}.parquet")
+    except BaseException:
+        for p in written:  # not committed: its data files would only be orphans
+            with contextlib.suppress(OSError):
+                p.unlink()
+        raise
     _fsync_dir(store / "runs")
     return name
+
+
+def _temp_owner(name: str) -> tuple:
+    """``(host hash or None, pid)`` of a hidden temp file ``.<final name>.<pid>.tmp`` (None, None: not one)."""
+    if not (name.startswith(".") and name.endswith(".tmp")):
+        return None, None
+    parts = name[1:-4].rsplit(".", 1)
+    if len(parts) != 2 or not parts[1].isdigit():
+        return None, None
+    pid, final = int(parts[1]), parts[0]
+    bits = final.split("-")
+    host = bits[1] if final.startswith(BATCH_PREFIX) and len(bits) >= 4 else \
+        bits[2] if final.startswith("seg-") and len(bits) >= 5 else None
+    return host, pid
+
+
+def clean_dead_temps(store) -> int:
+    """Delete the hidden temp files that writers on this host left when they died (their pid is gone);
+    returns how many. A live writer's, or another host's, are left alone."""
+    from .locks import _pid_alive
+
+    n = 0
+    for ds in ("runs", "steps", "horizons", "index"):
+        d = Path(store) / ds
+        if not d.is_dir():
+            continue
+        for p in d.iterdir():
+            host, pid = _temp_owner(p.name)
+            if pid is None or (host is not None and host != _HOST) or _pid_alive(pid):
+                continue
+            with contextlib.suppress(OSError):
+                p.unlink()
+                n += 1
+    return n

@@ -52,13 +52,14 @@ def _is_structural(o) -> bool:
 class Composer:
     """``composer(num, combo) -> JobSpec`` for the overrides ``combo`` Hydra launches job ``num`` with.
 
-    ``parser``: Hydra's overrides parser. Raises :class:`~fpirhc.runs.config.ConfigError` for a job whose config is invalid.
+    ``parser``: Hydra's overrides parser; ``full_only``: every job by a whole Hydra composition (the
+    reference the fast path is tested against). Raises :class:`~fpirhc.runs.config.ConfigError` for a job whose config is invalid.
     ``store`` (resolved), ``git_commit`` and ``progress`` are the driver's, for every job.
     """
 
     def __init__(self, parser, store: Optional[str] = None, git_commit: Optional[str] = None,
-                 progress: Optional[bool] = None):
-        self.parser = parser
+                 progress: Optional[bool] = None, full_only: bool = False):
+        self.parser, self.full_only = parser, full_only
         self.store, self.git_commit, self.progress = store, git_commit, progress
         self._parsed: dict = {}
         self._bases: dict = {}
@@ -108,7 +109,7 @@ class Composer:
         return scenario, over, {**RUNNER_DEFAULTS, **_hydra.runner_options(cfg)}
 
     def __call__(self, num: int, combo) -> JobSpec:
-        p = self.parts(combo)
+        p = None if self.full_only else self.parts(combo)
         if p is None:
             p = self.full(combo)
         scenario, over, opts = p
@@ -119,6 +120,6 @@ class Composer:
                        record=str(opts.get("record") or "full"), record_every=int(opts.get("record_every") or 1))
 
     def options(self, combo) -> dict:
-        p = self.parts(combo) or self.full(combo)
+        p = (None if self.full_only else self.parts(combo)) or self.full(combo)
         return p[2]
 

@@ -33,7 +33,7 @@ import pyarrow.parquet as pq
 from .tables import combine, read_file, write_file
 
 __all__ = ["INDEX_DIR", "INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line",
-           "latest_rows", "MAX_SEGMENTS"]
+           "latest_rows", "MAX_SEGMENTS", "segments", "read_index"]
 
 INDEX_DIR = Path("index")
 INDEX_FILE = INDEX_DIR / "runs.parquet"
@@ -77,6 +77,17 @@ def _segment_paths(store) -> list:
     except FileNotFoundError:
         return []
     return [d / n for n in names]
+
+
+def segments(store) -> list:
+    """The index segment files of ``store`` (oldest first)."""
+    return _segment_paths(store)
+
+
+def read_index(store) -> Optional[pa.Table]:
+    """Every row of every readable segment (with the identity columns), as one table (None: no segment)."""
+    tables = [t for t in (_load_segment(p) for p in _segment_paths(store)) if t is not None]
+    return combine(tables)[0] if tables else None
 
 
 def _load_segment(p: Path) -> Optional[pa.Table]:
@@ -142,12 +153,16 @@ def _read_fresh(store, stems) -> list:
     return [t for t in tables if t is not None]
 
 
-def _gather(store, files: dict):
-    """``(segments [(path, valid rows)], fresh tables)``: every committed row once per file, with identity."""
+def _gather(store, files: dict, bad: Optional[list] = None):
+    """``(segments [(path, rows, valid rows)], fresh tables)``: every committed row once per file, with identity.
+
+    ``bad``: filled with the paths of segments that could not be used (unreadable, of an unknown format)."""
     segs, have = [], set()
     for p in _segment_paths(store):
         t = _load_segment(p)
         if t is None:
+            if bad is not None and p.exists():
+                bad.append(p)
             continue
         v = _valid_rows(t, files)
         segs.append((p, t.num_rows, v))
@@ -218,8 +233,15 @@ def compact(store) -> dict:
     t0 = time.perf_counter()
     store = Path(store)
     files = scan_runs(store)
-    segs, fresh = _gather(store, files) if files else ([], [])
+    bad: list = []
+    segs, fresh = _gather(store, files, bad) if files else ([], [])
+    removed = _remove_superseded(store, [v for _, _, v in segs if v.num_rows] + fresh)
+    if removed:  # their rows leave the index now
+        gone = pa.array(sorted(removed), pa.string())
+        segs = [(p, n, v.filter(pc.invert(pc.is_in(v.column("_file"), value_set=gone)))) for p, n, v in segs]
+        fresh = [t for t in fresh if t.num_rows and t.column("_file")[0].as_py() not in removed]
     reused = sum(v.num_rows for _, _, v in segs)
+    written_rows = 0
     stale = [(p, n, v) for p, n, v in segs if v.num_rows < n]
     written, merged = None, 0
     left_out = 0
@@ -228,6 +250,7 @@ def compact(store) -> dict:
         left_out = len(left)
         if table is not None:
             written = _write_segment(store, table)
+            written_rows = table.num_rows
             segs.append((written, table.num_rows, table))
     if len(segs) > MAX_SEGMENTS or (stale and len(segs) > 1):
         # merge the smallest segments (and every segment with rows of changed or deleted files) into one
@@ -248,21 +271,26 @@ def compact(store) -> dict:
         with contextlib.suppress(OSError):
             p.unlink()
         merged = 1
-    removed = _remove_superseded(store, [v for _, _, v in segs if v.num_rows] + fresh)
-    unchanged = written is None and not merged and not removed
-    return dict(rows=reused + sum(t.num_rows for t in fresh), reused=reused, read=len(fresh), left_out=left_out,
-                merged=merged, removed=removed, seconds=time.perf_counter() - t0,
+    from .batch import clean_dead_temps
+
+    clean_dead_temps(store)
+    for p in bad:  # what they held is read from the runs files (and is in the new segment)
+        with contextlib.suppress(OSError):
+            p.unlink()
+    unchanged = written is None and not merged and not removed and not bad
+    return dict(rows=reused + written_rows, reused=reused, read=len(fresh), left_out=left_out,
+                merged=merged, removed=len(removed), seconds=time.perf_counter() - t0,
                 path=str(store / INDEX_DIR), unchanged=unchanged)
 
 
-def _remove_superseded(store: Path, tables: list) -> int:
-    """Delete the runs files (and their data files) none of whose rows is a run's newest; returns how many."""
+def _remove_superseded(store: Path, tables: list) -> set:
+    """Delete the runs files (and their data files) none of whose rows is a run's newest; returns their stems."""
     table, _ = combine(tables)
     if table is None or table.num_rows < 2 or "run_id" not in table.column_names:
-        return 0
+        return set()
     newest = latest_rows(table)
     if newest.num_rows == table.num_rows:
-        return 0
+        return set()
     live = set(newest.column("_file").to_pylist())
     # a file is dead when every row of it has a newer row that is a result (a failed recompute keeps it)
     failed = set()
@@ -277,7 +305,7 @@ def _remove_superseded(store: Path, tables: list) -> int:
         for ds in ("runs", "steps", "horizons"):  # the commit marker first
             with contextlib.suppress(OSError):
                 (store / ds / f"{stem}.parquet").unlink()
-    return len(dead)
+    return dead
 
 
 def summary_line(r: dict) -> str:

@@ -247,11 +247,21 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     total = len(job_overrides)
 
     def specs():
+        from .jobs import LOGGER
+
         for i, overrides in enumerate(job_overrides):
             num = initial_job_idx + i
-            spec = factory(num, overrides) if factory is not None else None
-            if spec is None:
-                spec = _compose_spec(launcher, num, overrides)
+            try:
+                spec = factory(num, overrides) if factory is not None else None
+                if spec is None:
+                    spec = _compose_spec(launcher, num, overrides)
+            except Exception as e:  # noqa: BLE001 - a combination the up-front checks could not see: this job fails
+                err = " ".join(f"invalid config: {type(e).__name__}: {e}".split())
+                _STATE["outcomes"][num] = {"num": num, "overrides": list(overrides), "status": "failed",
+                                           "run_id": None, "error": err, "wall_time": 0.0}
+                with job_logging():
+                    LOGGER.error(f"job {num} failed   {' '.join(overrides)}: {err} (nothing run or stored)")
+                continue
             spec.log_file = _log_file(sweep_dir, num, total)
             yield spec
 

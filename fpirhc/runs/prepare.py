@@ -291,7 +291,7 @@ def _elements(parsed) -> list:
 
 
 def plan(args: list[str], store: Optional[str] = None, git_commit: Optional[str] = None,
-         progress: Optional[bool] = None, full_check: int = FULL_CHECK) -> SweepPlan:
+         progress: Optional[bool] = None, full_check: int = FULL_CHECK, fast: bool = True) -> SweepPlan:
     """Validate a command line (every override, every value of every axis, and then every job or every pair of
     axis values composed and validated); raises :class:`SweepError` (one line) on bad input."""
     from hydra import initialize_config_dir
@@ -325,7 +325,7 @@ def plan(args: list[str], store: Optional[str] = None, git_commit: Optional[str]
         count = 1
         for e in elements:
             count *= len(e)
-        composer = Composer(parser, store=store, git_commit=git_commit, progress=progress)
+        composer = Composer(parser, store=store, git_commit=git_commit, progress=progress, full_only=not fast)
         sp = SweepPlan(args, elements, count, composer)
         combos = sp.combos() if count <= full_check else iter(sp.check_combos())
         jobs = []
@@ -361,5 +361,5 @@ def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
     Raises :class:`SweepError` (one line) on bad input. For a sweep of any size (the driver uses
     :func:`plan`, which composes the jobs of a large sweep lazily).
     """
-    sp = plan(args, full_check=10 ** 12)
+    sp = plan(args, full_check=10 ** 12, fast=fast)
     return sp.args, sp.jobs

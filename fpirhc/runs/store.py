@@ -263,7 +263,7 @@ class Store:
                 warnings.warn(f"fpirhc.store: run {row['run_id']} has no {dataset} file ({p})", stacklevel=3)
                 continue
             by_file.setdefault(p, []).append(row["run_id"])
-        out = _tables.read_runs_data(by_file, stacklevel=4)
+        out = _tables.read_runs_data(by_file, stacklevel=4, order=sel["run_id"].tolist())
         if out is None:
             return pd.DataFrame({"run_id": pd.Series(dtype="str")})
         return out[["run_id"] + [c for c in out.columns if c != "run_id"]]

@@ -148,11 +148,29 @@ def _column(vals: list) -> pa.Array:
     return pa.array([None if v is None else str(v) for v in vals], type=pa.string())
 
 
+COLUMNS_KEY = b"fpirhc_columns"
+"""File metadata of a batch data file: JSON ``{run_id: [its own columns]}`` (the file's schema is their union)."""
+
+
 def _encode(tables: list) -> bytes:
-    """Parquet bytes of ``tables`` (schemas unified), one row group per table, page checksums on."""
+    """Parquet bytes of ``tables`` (schemas unified), one row group per table, page checksums on.
+
+    With several tables, the file's metadata records each table's own columns by its run_id
+    (:data:`COLUMNS_KEY`), so that a reader gives a run back with its columns only."""
+    meta = None
+    if len(tables) > 1 and all("run_id" in t.column_names and t.num_rows for t in tables[:1]):
+        own = {}
+        for t in tables:
+            rid = t.column("run_id")[0].as_py() if t.num_rows else None
+            if rid is not None:
+                own[rid] = t.column_names
+        import json
+        meta = {COLUMNS_KEY: json.dumps(own).encode()}
     tables = [_nulls_untyped(t) for t in tables]
     schema = tables[0].schema if len(tables) == 1 else pa.unify_schemas([t.schema for t in tables],
                                                                         promote_options="permissive")
+    if meta:
+        schema = schema.with_metadata({**(schema.metadata or {}), **meta})
     buf = pa.BufferOutputStream()
     with pq.ParquetWriter(buf, schema, write_page_checksum=True) as w:
         for t in tables:
@@ -453,11 +471,11 @@ def unreadable_reason(path: Path) -> str:
     return ""
 
 
-def read_runs_data(by_file: dict, stacklevel: int) -> Optional[pd.DataFrame]:
+def read_runs_data(by_file: dict, stacklevel: int, order: Optional[list] = None) -> Optional[pd.DataFrame]:
     """The rows of the runs ``{file: [run ids]}`` from steps or horizons files, as one DataFrame.
 
-    Runs come out in the order given (files in insertion order, runs in each file's list order), each run's
-    rows in their stored order. A file is read only for its listed runs: its other row groups (one a run) are
+    Runs come out in ``order`` (else files in insertion order, runs in each file's list order), each run's rows
+    in their stored order. A file is read only for its listed runs: its other row groups (one a run) are
     skipped by their run_id statistics. Schemas are unified (missing columns null); a file whose columns do
     not unify with the others is converted on its own and concatenated in pandas; an unreadable file is
     skipped with a warning.
@@ -465,9 +483,19 @@ def read_runs_data(by_file: dict, stacklevel: int) -> Optional[pd.DataFrame]:
     import pyarrow.dataset as pads
 
     tables = []
+    import json
+
+    wanted: dict = {}
     for p, ids in by_file.items():
         try:
             frag = pads.dataset(str(p), format="parquet")
+            own = (frag.schema.metadata or {}).get(COLUMNS_KEY)
+            if own:
+                own = json.loads(own)
+                for r in ids:
+                    wanted.update(dict.fromkeys(own.get(r, frag.schema.names)))
+            else:
+                wanted.update(dict.fromkeys(frag.schema.names))
             t = frag.to_table(filter=pads.field("run_id").isin(list(ids)))
         except Exception as e:  # noqa: BLE001 - any unreadable file is skipped, named
             warnings.warn(f"fpirhc.store: skipping unreadable file {p}: {type(e).__name__}: {e}", stacklevel=stacklevel)
@@ -481,7 +509,12 @@ def read_runs_data(by_file: dict, stacklevel: int) -> Optional[pd.DataFrame]:
     nonempty = [t for t in tables if t.num_rows] or tables[:1]
     nonempty = [_nulls_untyped(t) for t in nonempty]
     try:
-        schema = pa.unify_schemas([t.schema for t in nonempty], promote_options="permissive")
-        return pa.concat_tables([_conform(t, schema) for t in nonempty]).to_pandas()
+        schema = pa.unify_schemas([t.schema.remove_metadata() for t in nonempty], promote_options="permissive")
+        table = pa.concat_tables([_conform(t, schema) for t in nonempty])
+        if order:
+            pos = pc.index_in(table.column("run_id"), value_set=pa.array(list(order), pa.string()))
+            table = table.take(pc.sort_indices(pos))  # stable: each run's rows keep their order
+        out = table.to_pandas()
     except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
-        return pd.concat([t.to_pandas() for t in nonempty], ignore_index=True, sort=False)
+        out = pd.concat([t.to_pandas() for t in nonempty], ignore_index=True, sort=False)
+    return out[[c for c in out.columns if c in wanted]]
