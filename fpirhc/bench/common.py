@@ -19,7 +19,7 @@ from ..method import _ipopt
 
 from ..method.optimizer import ITERATIVE_RULES, OptimizerSettings
 
-from . import store_bench, sweep_bench
+from . import runner_bench, store_bench, sweep_bench
 
 
 
@@ -53,7 +53,8 @@ TARGETS = {
 
 TARGETS.update(sweep_bench.TARGETS)  # issue 12: the sweep runner and the store
 TARGETS.update(store_bench.TARGETS)
-SECTIONS = ("horizon", "closed_loop", "peer", "sweep", "store")
+TARGETS.update(runner_bench.TARGETS)  # issue 22: the runner and the store at study size
+SECTIONS = ("horizon", "closed_loop", "peer", "sweep", "store", "runner")
 """``--only`` choices: per-horizon + IPOPT, closed-loop throughput, sweep scaling (+ main job), store reads."""
 
 QUICK = dict(horizons=(6, 10), repeats=1, problems=1, capture_T=0.1, closed_loop_T=0.1, match_ladder=(21, 42),

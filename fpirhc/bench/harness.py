@@ -16,7 +16,10 @@ Measures, in one process and one run, medians over repeats:
    ``lm`` reaches in the paper's 21 steps;
 5. closed-loop throughput of the fig9 preset (plant steps per second, real-time factor);
 6. sweep scaling: a 6-job fig9 sweep with n_jobs = 1 and 2 (through ``python -m fpirhc.sweep`` when it exists
-   and works, else joblib over :func:`fpirhc.simulate`; the output says which).
+   and works, else joblib over :func:`fpirhc.simulate`; the output says which);
+7. the runner at study size (:mod:`fpirhc.bench.runner_bench`): per-run overhead over 1,000 short jobs, a
+   10,000-job sweep's efficiency and cached rerun, a 100,000-job sweep (first job, driver memory, the store it
+   makes), bytes per run at each recording level.
 
 Without CasADi the IPOPT parts are reported as skipped (``"ipopt": {"skipped": true, ...}``).
 Progress goes to stderr, the table to stdout, everything measured to ``--json``.
@@ -36,7 +39,7 @@ import time
 from . import peer
 from ..method import _ipopt
 
-from . import store_bench, sweep_bench
+from . import runner_bench, store_bench, sweep_bench
 from .common import (FULL, MATCH_RULES, PAPER_ITERATIONS, PAPER_JACOBIAN_EVERY, PAPER_T, QUICK, SECTIONS,  # noqa: F401
                      SHOOTING_TOL, STEP_RULES, TARGETS, _clean, _exponent, _loadavg, _log, core_fingerprint,
                      machine_info)
@@ -144,6 +147,10 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     if "store" in only:
         out["store"] = store_bench.bench_store(p["store_sizes"], repeats=min(3, p["repeats"]), log=_log)
         out["store_read_seconds"] = out["store"]["seconds"]
+    if "runner" in only:  # issue 22: the runner at study size
+        out["runner"] = runner_bench.bench_runner(quick, log=_log)
+        out["runner_keys"] = runner_bench.keys(out["runner"])
+        out.update(out["runner_keys"])
     out["verdicts"] = _verdicts(out)
     out["total_time"] = time.perf_counter() - t_start
     end_fp = core_fingerprint()

@@ -6,7 +6,12 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["ENABLED", "CACHE_DIR"]
+__all__ = ["ENABLED", "CACHE_DIR", "NO_KERNELS"]
+
+NO_KERNELS = ("__init__.py", "_ipopt.py", "closed_loop.py", "result.py", "warmup.py")
+"""The method's modules that define no compiled function and that no compiled function reads from (Python glue:
+the result tables and summary, the closed loop's Python side, the IPOPT reference): left out of the cache's
+hash, so that editing them does not recompile every kernel (tests/test_runner.py checks they hold no kernel)."""
 
 ENABLED = os.environ.get("FPIRHC_NUMBA", "1") != "0"
 """True: the kernels are compiled by numba; False (``FPIRHC_NUMBA=0``): they run as plain Python."""
@@ -17,7 +22,8 @@ def _cache_dir() -> str:
 
     numba checks a cached function against its own file only, not against the helpers it inlines from other
     files (ipow, the costs, the deformation, the Euler step): after an edit to one of those, a kernel of
-    another file would load stale machine code. A folder per source fingerprint makes any edit recompile.
+    another file would load stale machine code. A folder per source fingerprint makes any edit recompile
+    (of a module that holds compiled code: :data:`NO_KERNELS` are left out).
     ``NUMBA_CACHE_DIR``, if set, is the parent folder (or, inherited from a parent process, a version's folder).
     """
     import hashlib
@@ -26,6 +32,8 @@ def _cache_dir() -> str:
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
     for f in sorted(here.glob("*.py")):
+        if f.name in NO_KERNELS:
+            continue
         h.update(f.name.encode() + b"\0" + f.read_bytes())
     name = f"numba-{h.hexdigest()[:16]}"
     base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(

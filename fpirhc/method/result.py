@@ -18,7 +18,7 @@ from typing import Optional
 import numpy as np
 import pandas as pd
 
-__all__ = ["Status", "Result", "tracking_delay", "summarize", "LIST_COLUMNS"]
+__all__ = ["Status", "Result", "tracking_delay", "tracking_delays", "summarize", "LIST_COLUMNS"]
 
 
 class Status(str, enum.Enum):
@@ -39,31 +39,48 @@ def tracking_delay(reference, signal, dt: float, max_lag: float = 1.0) -> float:
     the shrinking overlap nor the edges bias the estimate toward small lags). Positive when
     ``signal`` lags. Searched over |lag| <= max_lag; NaN for too short or flat signals.
     """
-    a = np.asarray(reference, float)
-    b = np.asarray(signal, float)
-    n = a.size
+    return float(tracking_delays(np.asarray(reference, float)[None, :], np.asarray(signal, float)[None, :], dt,
+                                 max_lag)[0])
+
+
+def tracking_delays(reference: np.ndarray, signal: np.ndarray, dt: float, max_lag: float = 1.0) -> np.ndarray:
+    """:func:`tracking_delay` of each row of ``signal`` (D, n) behind the same row of ``reference``, at once.
+
+    Every reduction runs along the rows (the contiguous axis), as the one-row computation does, so each delay
+    is the same number as :func:`tracking_delay` of that row alone.
+    """
+    A = np.ascontiguousarray(reference, float)
+    B = np.ascontiguousarray(signal, float)
+    D, n = A.shape
+    out = np.full(D, np.nan)
     L = min(int(round(max_lag / dt)), n // 2)
-    if L < 1 or np.ptp(a) == 0 or np.ptp(b) == 0:
-        return float("nan")
-    a = a - a.mean()
-    b = b - b.mean()
+    if L < 1:
+        return out
+    ok = (np.ptp(A, axis=1) != 0) & (np.ptp(B, axis=1) != 0)
+    if not ok.any():
+        return out
+    A = A[ok] - A[ok].mean(axis=1, keepdims=True)
+    B = B[ok] - B[ok].mean(axis=1, keepdims=True)
     nfft = 1 << int(np.ceil(np.log2(2 * n)))
-    xc = np.fft.irfft(np.conj(np.fft.rfft(a, nfft)) * np.fft.rfft(b, nfft), nfft)  # sum_i a[i] b[i+l]
-    ca, cb = np.r_[0.0, np.cumsum(a)], np.r_[0.0, np.cumsum(b)]
-    ca2, cb2 = np.r_[0.0, np.cumsum(a * a)], np.r_[0.0, np.cumsum(b * b)]
+    xc = np.fft.irfft(np.conj(np.fft.rfft(A, nfft, axis=1)) * np.fft.rfft(B, nfft, axis=1), nfft, axis=1)
+    k = A.shape[0]
+    z = np.zeros((k, 1))
+    ca, cb = np.hstack([z, np.cumsum(A, axis=1)]), np.hstack([z, np.cumsum(B, axis=1)])
+    ca2, cb2 = np.hstack([z, np.cumsum(A * A, axis=1)]), np.hstack([z, np.cumsum(B * B, axis=1)])
     lags = np.arange(-L, L + 1)
     m = n - np.abs(lags)
     # lag l >= 0 pairs a[0:n-l] with b[l:n]; l < 0 pairs a[-l:n] with b[0:n+l]
     a0 = np.where(lags >= 0, 0, -lags)
     b0 = np.where(lags >= 0, lags, 0)
-    sa, sb = ca[a0 + m] - ca[a0], cb[b0 + m] - cb[b0]
-    saa, sbb = ca2[a0 + m] - ca2[a0], cb2[b0 + m] - cb2[b0]
-    sab = xc[lags % nfft]
+    sa, sb = ca[:, a0 + m] - ca[:, a0], cb[:, b0 + m] - cb[:, b0]
+    saa, sbb = ca2[:, a0 + m] - ca2[:, a0], cb2[:, b0 + m] - cb2[:, b0]
+    sab = xc[:, lags % nfft]
     with np.errstate(invalid="ignore", divide="ignore"):
         rho = (sab - sa * sb / m) / np.sqrt((saa - sa * sa / m) * (sbb - sb * sb / m))
-    if not np.any(np.isfinite(rho)):
-        return float("nan")
-    return float(lags[int(np.nanargmax(rho))] * dt)
+    best = np.where(np.isnan(rho), -np.inf, rho).argmax(axis=1)  # nanargmax, row by row
+    res = np.where(np.isfinite(rho).any(axis=1), lags[best] * dt, np.nan)
+    out[ok] = res
+    return out
 
 
 def _col(table, name: str) -> np.ndarray:
@@ -80,15 +97,16 @@ def summarize(steps, horizons, dof: int, dt: float) -> dict:
     """Scalar metrics of a run (see :class:`Result`); ``steps`` / ``horizons``: DataFrames or dicts of columns."""
     ns, nh = _rows(steps), _rows(horizons)
     out: dict = {"n_steps": int(ns), "n_horizons": int(nh), "t_end": float(_col(steps, "t")[-1]) if ns else 0.0}
-    for j in range(1, dof + 1):
-        if ns:
-            q, qN = _col(steps, f"q{j}").astype(float), _col(steps, f"qN{j}").astype(float)
-            e = q - qN
-            out[f"rms_error_q{j}"] = float(np.sqrt(np.mean(e * e)))
-            out[f"max_error_q{j}"] = float(np.max(np.abs(e)))
-            out[f"delay_q{j}"] = tracking_delay(qN, q, dt)
-            out[f"max_abs_F{j}"] = float(np.max(np.abs(_col(steps, f"F{j}"))))
-        else:
+    if ns:  # every DoF at once, as rows (D, n): each reduction along a row, as for one DoF alone
+        Q, QN, F = (_rows_of(steps, key, dof) for key in ("q", "qN", "F"))
+        E = Q - QN
+        rms, mx = np.sqrt(np.mean(E * E, axis=1)), np.max(np.abs(E), axis=1)
+        delays, fmax = tracking_delays(QN, Q, dt), np.max(np.abs(F), axis=1)
+        for j in range(1, dof + 1):
+            out[f"rms_error_q{j}"], out[f"max_error_q{j}"] = float(rms[j - 1]), float(mx[j - 1])
+            out[f"delay_q{j}"], out[f"max_abs_F{j}"] = float(delays[j - 1]), float(fmax[j - 1])
+    else:
+        for j in range(1, dof + 1):
             for k in ("rms_error_q", "max_error_q", "delay_q", "max_abs_F"):
                 out[f"{k}{j}"] = float("nan")
     out["rms_error"] = float(np.sqrt(np.mean([out[f"rms_error_q{j}"] ** 2 for j in range(1, dof + 1)])))
@@ -128,23 +146,38 @@ RANGE_SIGNALS = ("q", "d1q", "r", "F", "F_opt", "lam")
 ``min_<signal>[j]`` / ``max_<signal>[j]``: what the paper's figure axes show (see fpirhc.results.fidelity)."""
 
 
+def _rows_of(steps, key: str, dof: int) -> np.ndarray:
+    """The step columns ``{key}1 .. {key}D`` as rows of one (D, n) float array."""
+    return np.stack([_col(steps, f"{key}{j}").astype(float) for j in range(1, dof + 1)])
+
+
 def _ranges(steps, horizons, dof: int, ns: int, nh: int) -> dict:
     out = {}
+    nan = float("nan")
     for sig in RANGE_SIGNALS:
-        per = []
+        if ns and all(f"{sig}{j}" in steps for j in range(1, dof + 1)):
+            V = _rows_of(steps, sig, dof)
+            fin = np.isfinite(V)
+            has = fin.any(axis=1)
+            lo = np.where(has, np.where(fin, V, np.inf).min(axis=1), np.nan)
+            hi = np.where(has, np.where(fin, V, -np.inf).max(axis=1), np.nan)
+        else:
+            lo = np.array([_range(steps, f"{sig}{j}", ns)[0] for j in range(1, dof + 1)])
+            hi = np.array([_range(steps, f"{sig}{j}", ns)[1] for j in range(1, dof + 1)])
         for j in range(1, dof + 1):
-            col = f"{sig}{j}"
-            v = _col(steps, col).astype(float) if ns and col in steps else np.zeros(0)
-            v = v[np.isfinite(v)]
-            lo, hi = (float(v.min()), float(v.max())) if v.size else (float("nan"), float("nan"))
-            out[f"min_{sig}{j}"], out[f"max_{sig}{j}"] = lo, hi
-            per.append((lo, hi))
-        out[f"min_{sig}"] = float(np.nanmin([lo for lo, _ in per])) if any(np.isfinite(lo) for lo, _ in per) else float("nan")
-        out[f"max_{sig}"] = float(np.nanmax([hi for _, hi in per])) if any(np.isfinite(hi) for _, hi in per) else float("nan")
+            out[f"min_{sig}{j}"], out[f"max_{sig}{j}"] = float(lo[j - 1]), float(hi[j - 1])
+        out[f"min_{sig}"] = float(np.nanmin(lo)) if np.isfinite(lo).any() else nan
+        out[f"max_{sig}"] = float(np.nanmax(hi)) if np.isfinite(hi).any() else nan
     gb = _col(horizons, "grad_before").astype(float) if nh else np.zeros(0)
     gb = gb[np.isfinite(gb)]
-    out["grad_before_max"] = float(gb.max()) if gb.size else float("nan")
+    out["grad_before_max"] = float(gb.max()) if gb.size else nan
     return out
+
+
+def _range(steps, col: str, ns: int) -> tuple:
+    v = _col(steps, col).astype(float) if ns and col in steps else np.zeros(0)
+    v = v[np.isfinite(v)]
+    return (float(v.min()), float(v.max())) if v.size else (float("nan"), float("nan"))
 
 
 class Result:

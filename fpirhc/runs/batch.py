@@ -32,7 +32,7 @@ from typing import Optional, Sequence
 
 import pyarrow as pa
 
-from .tables import data_table, rows_table, write_tables
+from .tables import batch_table, data_table, rows_table, write_tables
 
 __all__ = ["BatchItem", "new_batch_name", "write_batch", "is_batch_name", "BATCH_PREFIX", "clean_dead_temps"]
 
@@ -98,12 +98,17 @@ def write_batch(store, items: Sequence[BatchItem], delay: float = 0.0, name: Opt
     written = []
     try:
         for ds in ("steps", "horizons"):
-            parts = [(it.run_id, _as_table(getattr(it, ds), it.run_id)) for it in items]
-            parts = [(rid, t) for rid, t in parts if t is not None]
-            if not parts:
+            given = [(it.run_id, getattr(it, ds)) for it in items if getattr(it, ds) is not None]
+            if not given:
                 continue
             dest = store / ds / f"{name}.parquet"
-            sha, size = write_tables([t for _, t in parts], dest, delay)
+            if all(isinstance(v, dict) for _, v in given):  # columns of arrays: one table, built column by column
+                table, own = batch_table(given)
+                sha, size = write_tables([table], dest, delay, own=own)
+                parts = given
+            else:
+                parts = [(rid, _as_table(v, rid)) for rid, v in given]
+                sha, size = write_tables([t for _, t in parts], dest, delay)
             written.append(dest)
             for rid, _ in parts:
                 sums[rid].update({f"{ds}_sha256": sha, f"{ds}_bytes": size})

@@ -63,6 +63,7 @@ class Composer:
         self.store, self.git_commit, self.progress = store, git_commit, progress
         self._parsed: dict = {}
         self._bases: dict = {}
+        self._flats: dict = {}
 
     def _parse(self, c: str):
         o = self._parsed.get(c)
@@ -108,16 +109,40 @@ class Composer:
         scenario, over = _hydra.user_overrides(cfg)
         return scenario, over, {**RUNNER_DEFAULTS, **_hydra.runner_options(cfg)}
 
+    def light(self, num: int, combo, complete) -> Optional[JobSpec]:
+        """A spec without its config (``config=None``, ``combo`` kept) when ``complete(spec)`` says the store
+        already has the run: its id comes from the preset's flat config and the job's typed values
+        (:func:`fpirhc.runs.config.flat_overrides`) without building or validating the config (a run stored by
+        this code passed validation). None when the job needs its full spec (or the fast path does not apply)."""
+        p = None if self.full_only else self.parts(combo)
+        if p is None:
+            return None
+        scenario, over, opts = p
+        try:
+            flat = self._flats.get(scenario)
+            if flat is None:
+                from .scenarios import SCENARIOS
+                flat = self._flats[scenario] = _config.flatten(SCENARIOS[scenario])
+            rid = run_id(_config.flat_overrides(flat, over))
+        except Exception:  # noqa: BLE001 - the full path says what is wrong
+            return None
+        spec = self._spec(num, combo, None, rid, opts)
+        return spec if complete(spec) else None
+
+    def _spec(self, num, combo, sim, rid, opts) -> JobSpec:
+        progress = opts.get("progress") if opts.get("progress") is not None else self.progress
+        return JobSpec(num, shown_overrides(combo), sim, rid, self.store or str(opts.get("store") or ""),
+                       bool(opts.get("force")), progress, opts.get("fail_at_horizon"), git_commit=self.git_commit,
+                       record=str(opts.get("record") or "full"), record_every=int(opts.get("record_every") or 1),
+                       combo=list(combo))
+
     def __call__(self, num: int, combo) -> JobSpec:
         p = None if self.full_only else self.parts(combo)
         if p is None:
             p = self.full(combo)
         scenario, over, opts = p
         sim = scenario_config(scenario, **over)
-        progress = opts.get("progress") if opts.get("progress") is not None else self.progress
-        return JobSpec(num, shown_overrides(combo), sim, run_id(sim), self.store or str(opts.get("store") or ""),
-                       bool(opts.get("force")), progress, opts.get("fail_at_horizon"), git_commit=self.git_commit,
-                       record=str(opts.get("record") or "full"), record_every=int(opts.get("record_every") or 1))
+        return self._spec(num, combo, sim, run_id(sim), opts)
 
     def options(self, combo) -> dict:
         p = (None if self.full_only else self.parts(combo)) or self.full(combo)

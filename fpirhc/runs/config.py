@@ -405,9 +405,42 @@ def _check_grid(c: SimulationConfig) -> None:
 def _canonical(c: SimulationConfig) -> SimulationConfig:
     """The same reading spelled one way, so that it has one run id: ``horizon_dt = dt`` is 0 (the default) and a
     ``replan_every`` equal to the horizon's span is 0."""
-    if c.horizon_dt > 0 and c.dt > 0 and abs(c.horizon_dt / c.dt - 1.0) <= 1e-9:
-        c.horizon_dt = 0.0
-    ratio = c.horizon_dt / c.dt if c.horizon_dt > 0 and c.dt > 0 else 1.0
-    if c.replan_every > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and c.replan_every == (c.horizon - 2) * round(ratio):
-        c.replan_every = 0
+    c.horizon_dt, c.replan_every = canonical_grid(c.horizon_dt, c.dt, c.replan_every, c.horizon)
     return c
+
+
+def canonical_grid(horizon_dt: float, dt: float, replan_every: int, horizon: int) -> tuple:
+    """``(horizon_dt, replan_every)`` spelled one way (see :func:`_canonical`)."""
+    if horizon_dt > 0 and dt > 0 and abs(horizon_dt / dt - 1.0) <= 1e-9:
+        horizon_dt = 0.0
+    ratio = horizon_dt / dt if horizon_dt > 0 and dt > 0 else 1.0
+    if replan_every > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and replan_every == (horizon - 2) * round(ratio):
+        replan_every = 0
+    return horizon_dt, replan_every
+
+
+def flat_overrides(base: dict, overrides: dict) -> dict:
+    """``flatten(apply_overrides(config, overrides))`` computed from ``base = flatten(config)``: every value typed
+    as :func:`apply_overrides` types it, the grid spelled canonically, but nothing validated (the run id of a
+    job, before deciding whether its config must be built at all). Unknown keys raise :class:`ConfigError`."""
+    top = _fields(SimulationConfig)
+    out = dict(base)
+    for key, v in overrides.items():
+        if key in _GROUPS and isinstance(v, dict):
+            items = [(f"{key}.{k}", vv) for k, vv in v.items()]
+        else:
+            items = [(key, v)]
+        for k, vv in items:
+            if "." in k:
+                g, name = k.split(".", 1)
+                gf = _fields(_GROUPS[g]) if g in _GROUPS else {}
+                if name not in gf:
+                    raise ConfigError(f"unknown config key {k!r}")
+                out[k] = _coerce(k, vv, gf[name])
+            else:
+                if k not in top or k in _GROUPS:
+                    raise ConfigError(f"unknown config key {k!r}")
+                out[k] = _coerce(k, vv, top[k])
+    out["horizon_dt"], out["replan_every"] = canonical_grid(out["horizon_dt"], out["dt"], out["replan_every"],
+                                                            out["horizon"])
+    return out

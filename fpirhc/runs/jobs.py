@@ -59,6 +59,8 @@ class JobSpec:
     record: str = "full"
     record_every: int = 1
     job_timeout: Optional[float] = None
+    combo: Optional[list] = None
+    """The overrides Hydra launched the job with (to compose its config later, when ``config`` is None)."""
 
     @property
     def shown(self) -> str:
@@ -237,7 +239,7 @@ def execute_chunk(specs: list, store: Optional[Store] = None) -> list:
     if specs[0].git_commit is not None:
         os.environ[_GIT_ENV] = specs[0].git_commit
     try:
-        store = store or Store(specs[0].store)
+        store = store or _store_of(specs[0].store)
         code = code_fingerprint()
         todo, why = [], {}
         for s in specs:
@@ -270,6 +272,18 @@ def execute_chunk(specs: list, store: Optional[Store] = None) -> list:
     if len(specs) == 1:
         result[0]["wall_time"] = time.time() - t_start
     return result
+
+
+_STORES: dict = {}
+"""{store path: Store} of this process: a worker keeps one catalog of each store across its chunks (refreshed
+incrementally), instead of reading the whole runs table again for every chunk."""
+
+
+def _store_of(path: str) -> Store:
+    s = _STORES.get(path)
+    if s is None:
+        s = _STORES[path] = Store(path)
+    return s
 
 
 def _failed(spec: JobSpec, err: str, tb: str = "") -> dict:
@@ -356,6 +370,7 @@ def _compute(spec: JobSpec):
     status = result.status.value
     row = result_row(sim, result, status=status, error=result.message, started=started, finished=_now(),
                      overrides=spec.overrides)
+    row["loop_seconds"] = float(result.loop_time)
     steps = _decimate(result.step_columns, spec.record_every) if spec.record == "full" else None
     horizons = result.horizon_columns if spec.record in ("full", "horizons") else None
     s = result.summary

@@ -136,10 +136,12 @@ def _estimator(store: Store) -> Callable:
 
 def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", address: Optional[str] = None,
               batch_size=1, progress: Optional[bool] = None, out: Optional[dict] = None,
-              total: Optional[int] = None) -> dict:
+              total: Optional[int] = None, compose: Optional[Callable] = None, stores: Optional[dict] = None) -> dict:
     """Run jobs (steps 1-3 of the module docstring); returns ``{num: outcome}`` (``out``, filled as jobs end).
 
-    ``specs`` may be a lazy iterable (``total`` jobs, for the progress bar). Never raises for a job. If the
+    ``specs`` may be a lazy iterable (``total`` jobs, for the progress bar); a spec without its config (found
+    complete by the launcher) is composed by ``compose(num, combo)`` if it has to run after all. Never raises
+    for a job. If the
     pool itself breaks (a dask scheduler unreachable) the error is logged and the jobs without an outcome
     are left out: the sweep reports them ``lost``.
     """
@@ -150,7 +152,7 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
     if total is None and hasattr(specs, "__len__"):
         total = len(specs)
     code = code_fingerprint()
-    stores: dict = {}
+    stores = {} if stores is None else stores
     if progress is None:
         progress = total is None or total > 1
     bar = SweepBar(total, "[fpirhc.sweep] sweep") if progress and total else None
@@ -167,6 +169,11 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
                 if bar:
                     bar.skip("cached")
                 continue
+            if s.config is None:  # found complete a moment ago, not now: it runs after all
+                light, s = s, compose(s.num, s.combo) if compose is not None and s.combo is not None else None
+                if s is None:
+                    continue
+                s.log_file = light.log_file
             state["todo"] += 1
             yield s
 
@@ -246,13 +253,23 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     factory = _STATE["factory"]
     total = len(job_overrides)
 
+    light = getattr(factory, "light", None)
+    stores: dict = {}
+    code = code_fingerprint()
+
+    def complete(spec) -> bool:  # the store has it: the job needs no config built (the cached rerun)
+        store = stores.setdefault(spec.store, Store(spec.store))
+        return not spec.force and store.is_complete(spec.run_id, code, spec.record, spec.record_every)
+
     def specs():
         from .jobs import LOGGER
 
         for i, overrides in enumerate(job_overrides):
             num = initial_job_idx + i
             try:
-                spec = factory(num, overrides) if factory is not None else None
+                spec = light(num, overrides, complete) if light is not None else None
+                if spec is None and factory is not None:
+                    spec = factory(num, overrides)
                 if spec is None:
                     spec = _compose_spec(launcher, num, overrides)
             except Exception as e:  # noqa: BLE001 - a combination the up-front checks could not see: this job fails
@@ -269,7 +286,7 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     single = total == 1 and initial_job_idx == 0
     done = run_specs(specs(), n_jobs=int(opts["n_jobs"]), backend=str(opts["backend"]), address=opts["address"],
                      batch_size=opts["batch_size"], progress=opts["progress"] if not single else False,
-                     out=_STATE["outcomes"], total=total)
+                     out=_STATE["outcomes"], total=total, compose=factory, stores=stores)
     returns = []
     for i, o in enumerate(job_overrides):
         num = initial_job_idx + i

@@ -27,7 +27,7 @@ __all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file
            "push_down", "RUN_FIRST", "RUN_LAST"]
 
 RUN_FIRST = ["run_id", "status", "error"]
-RUN_LAST = ["record", "record_every", "started", "finished", "pid", "host", "version", "git_commit", "code",
+RUN_LAST = ["record", "record_every", "loop_seconds", "started", "finished", "pid", "host", "version", "git_commit", "code",
             "overrides", "batch", "steps_sha256", "steps_bytes", "horizons_sha256", "horizons_bytes", "traceback"]
 _LIST_COLUMNS = ("F_opt", "lambda_opt", "eigenvalues")
 
@@ -58,6 +58,54 @@ def columns_table(cols: dict, rid: str) -> pa.Table:
         names.append(str(c))
         arrays.append(arr)
     return pa.Table.from_arrays(arrays, names=names)
+
+
+def _list_array(parts: list) -> pa.Array:
+    """One list<double> array of the rows of ``parts`` (each a 2-D array, or a sequence of 1-D arrays)."""
+    if all(isinstance(v, np.ndarray) and v.ndim == 2 for v in parts) and len({v.shape[1] for v in parts}) == 1:
+        w = parts[0].shape[1]
+        flat = np.concatenate([np.ascontiguousarray(v, dtype=float).reshape(-1) for v in parts])
+        n = sum(v.shape[0] for v in parts)
+        return pa.ListArray.from_arrays(pa.array(np.arange(n + 1, dtype=np.int32) * w), pa.array(flat, pa.float64()))
+    rows = [np.asarray(x, float) for v in parts for x in v]
+    lens = np.fromiter((r.size for r in rows), np.int64, len(rows))
+    offsets = np.zeros(len(rows) + 1, np.int32)
+    np.cumsum(lens, out=offsets[1:])
+    flat = np.concatenate(rows) if rows else np.zeros(0)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, pa.float64()))
+
+
+def batch_table(parts: list) -> tuple:
+    """The tables of many runs (``[(run_id, {column: array})]``) as one Arrow table sorted by run id, built
+    column by column (no per-run table); ``(table, {run_id: its columns})``. Runs with other columns than the
+    rest are built apart and the parts concatenated with their columns unified (missing: null)."""
+    groups: dict = {}
+    for rid, cols in parts:
+        groups.setdefault(tuple(c for c in cols if c != "run_id"), []).append((rid, cols))
+    tables, own = [], {}
+    for names, members in groups.items():
+        members.sort(key=lambda m: m[0])
+        counts = [len(next(iter(c.values()))) if c else 0 for _, c in members]
+        rids = [rid for rid, _ in members]
+        arrays = [pa.array(np.repeat(np.array(rids, dtype=object), counts).tolist() if rids else [], pa.string())]
+        for c in names:
+            vals = [m[1][c] for m in members]
+            first = vals[0]
+            if (isinstance(first, np.ndarray) and first.ndim == 2) or isinstance(first, list) or \
+                    (isinstance(first, np.ndarray) and first.dtype == object and len(first) and
+                     isinstance(first[0], np.ndarray)):
+                arrays.append(_list_array(vals))
+            elif isinstance(first, np.ndarray) and first.dtype == object:
+                arrays.append(pa.array([None if x is None else str(x) for v in vals for x in v], pa.string()))
+            else:
+                arrays.append(pa.array(np.concatenate([np.asarray(v) for v in vals])))
+        tables.append(pa.Table.from_arrays(arrays, names=["run_id", *names]))
+        own.update({rid: ["run_id", *names] for rid in rids})
+    if len(tables) == 1:
+        return tables[0], own
+    schema = pa.unify_schemas([t.schema for t in tables], promote_options="permissive")
+    table = pa.concat_tables([t if t.schema == schema else _conform(t, schema) for t in tables])
+    return table.take(pc.sort_indices(table.column("run_id"))), own
 
 
 def data_table(df, rid: str) -> pa.Table:
@@ -129,55 +177,88 @@ def rows_table(rows: list) -> pa.Table:
     return pa.table(cols)
 
 
+_INTS = (int, np.int64, np.int32, np.int16, np.int8, np.uint64, np.uint32, np.uint16, np.uint8)
+_FLOATS = (float, np.float64, np.float32)
+
+
 def _column(vals: list) -> pa.Array:
-    present = [v for v in vals if v is not None]
-    if not present:
+    kinds = {type(v) for v in vals}
+    kinds.discard(type(None))
+    if not kinds:
         return pa.array(vals, type=pa.string())
-    if any(isinstance(v, (list, tuple, np.ndarray)) for v in present):
+    if kinds == {float}:
+        return pa.array(vals, type=pa.float64())
+    if kinds == {str}:
+        return pa.array(vals, type=pa.string())
+    if any(issubclass(k, (list, tuple, np.ndarray)) for k in kinds):
         return pa.array([None if v is None else np.asarray(v, float) for v in vals], type=pa.list_(pa.float64()))
-    if all(isinstance(v, (pd.Timestamp, _dt.datetime)) for v in present):
+    if all(issubclass(k, (pd.Timestamp, _dt.datetime)) for k in kinds):
         return pa.array([None if v is None else pd.Timestamp(v).to_pydatetime() for v in vals],
                         type=pa.timestamp("us", tz="UTC"))
-    if all(isinstance(v, (bool, np.bool_)) for v in present):
+    if all(issubclass(k, (bool, np.bool_)) for k in kinds):
         return pa.array([None if v is None else bool(v) for v in vals], type=pa.bool_())
-    if all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in present):
+    if all(k in _INTS for k in kinds):
         return pa.array([None if v is None else int(v) for v in vals], type=pa.int64())
-    if all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
-           for v in present):
+    if all(k in _INTS or k in _FLOATS for k in kinds):
         return pa.array([None if v is None else float(v) for v in vals], type=pa.float64())
     return pa.array([None if v is None else str(v) for v in vals], type=pa.string())
 
 
 COLUMNS_KEY = b"fpirhc_columns"
-"""File metadata of a batch data file: JSON ``{run_id: [its own columns]}`` (the file's schema is their union)."""
+"""File metadata of a batch data file: JSON ``{"sets": [[columns], ...], "runs": {run_id: set index}}``, each
+run's own columns (the file's schema is their union)."""
+ROW_GROUP_ROWS = 8192
+"""Rows per row group of a batch data file: a reader of one run decodes at most about this many rows."""
 
 
-def _encode(tables: list) -> bytes:
-    """Parquet bytes of ``tables`` (schemas unified), one row group per table, page checksums on.
+def _encode(tables: list, own: Optional[dict] = None) -> bytes:
+    """Parquet bytes of ``tables`` (schemas unified) concatenated, page checksums on.
 
-    With several tables, the file's metadata records each table's own columns by its run_id
-    (:data:`COLUMNS_KEY`), so that a reader gives a run back with its columns only."""
+    Several tables (one run each, with a run_id column): sorted by run id, so that each row group's run_id
+    statistics let a reader skip the groups of other runs, in row groups of about :data:`ROW_GROUP_ROWS` rows; the
+    file's metadata records each run's own columns (:data:`COLUMNS_KEY`), so that a reader gives a run back with
+    its columns only. ``own``: that record, given (one table already sorted: :func:`batch_table`)."""
     meta = None
-    if len(tables) > 1 and all("run_id" in t.column_names and t.num_rows for t in tables[:1]):
-        own = {}
-        for t in tables:
-            rid = t.column("run_id")[0].as_py() if t.num_rows else None
-            if rid is not None:
-                own[rid] = t.column_names
+    if own is not None:
+        sets, runs = {}, {}
+        for rid, names in own.items():
+            runs[rid] = sets.setdefault(tuple(names), len(sets))
         import json
-        meta = {COLUMNS_KEY: json.dumps(own).encode()}
-    tables = [_nulls_untyped(t) for t in tables]
-    schema = tables[0].schema if len(tables) == 1 else pa.unify_schemas([t.schema for t in tables],
-                                                                        promote_options="permissive")
+        meta = {COLUMNS_KEY: json.dumps({"sets": [list(c) for c in sets], "runs": runs}).encode()}
+    elif len(tables) > 1 and all("run_id" in t.column_names for t in tables):
+        import json
+
+        keyed = [(t.column("run_id")[0].as_py() if t.num_rows else "", t) for t in tables]
+        keyed.sort(key=lambda x: x[0])
+        tables = [t for _, t in keyed]
+        sets, runs = {}, {}
+        for rid, t in keyed:
+            if rid:
+                runs[rid] = sets.setdefault(tuple(t.column_names), len(sets))
+        meta = {COLUMNS_KEY: json.dumps({"sets": [list(c) for c in sets], "runs": runs}).encode()}
+    if len(tables) == 1:
+        table = tables[0]
+    else:
+        tables = [_nulls_untyped(t) for t in tables]
+        schema = pa.unify_schemas([t.schema for t in tables], promote_options="permissive")
+        table = pa.concat_tables([t if t.schema == schema else _conform(t, schema) for t in tables])
     if meta:
-        schema = schema.with_metadata({**(schema.metadata or {}), **meta})
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
     buf = pa.BufferOutputStream()
-    with pq.ParquetWriter(buf, schema, write_page_checksum=True) as w:
-        for t in tables:
-            if t.schema != schema:
-                t = _conform(t, schema)
-            w.write_table(t, row_group_size=max(1, t.num_rows))
+    pq.write_table(table, buf, row_group_size=max(1, ROW_GROUP_ROWS), write_page_checksum=True)
     return buf.getvalue().to_pybytes()
+
+
+def run_columns(metadata) -> Optional[dict]:
+    """``{run_id: [its own columns]}`` from a batch data file's schema metadata (None: not recorded)."""
+    import json
+
+    raw = (metadata or {}).get(COLUMNS_KEY)
+    if not raw:
+        return None
+    d = json.loads(raw)
+    sets = d.get("sets", [])
+    return {rid: sets[i] for rid, i in d.get("runs", {}).items()}
 
 
 def _conform(t: pa.Table, schema: pa.Schema) -> pa.Table:
@@ -192,13 +273,13 @@ def _conform(t: pa.Table, schema: pa.Schema) -> pa.Table:
     return pa.Table.from_arrays(cols, schema=schema)
 
 
-def write_tables(tables: list, dest: Path, delay: float = 0.0) -> tuple[str, int]:
+def write_tables(tables: list, dest: Path, delay: float = 0.0, own: Optional[dict] = None) -> tuple[str, int]:
     """Write ``tables`` (one row group each) to ``dest`` atomically; ``(sha256 hex, size)`` of the bytes.
 
     The file is encoded in memory, written under a hidden temp name (``.<name>.<pid>.tmp``), fsynced and
     :func:`os.replace`-d into place. ``delay`` (test-only): pause after the first half of the bytes.
     """
-    data = _encode(list(tables))
+    data = _encode(list(tables), own)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.parent / f".{dest.name}.{os.getpid()}.tmp"
     try:
@@ -483,15 +564,12 @@ def read_runs_data(by_file: dict, stacklevel: int, order: Optional[list] = None)
     import pyarrow.dataset as pads
 
     tables = []
-    import json
-
     wanted: dict = {}
     for p, ids in by_file.items():
         try:
             frag = pads.dataset(str(p), format="parquet")
-            own = (frag.schema.metadata or {}).get(COLUMNS_KEY)
+            own = run_columns(frag.schema.metadata)
             if own:
-                own = json.loads(own)
                 for r in ids:
                     wanted.update(dict.fromkeys(own.get(r, frag.schema.names)))
             else:
