@@ -13,7 +13,7 @@ import pytest
 from fpirhc.method import _ipopt
 
 from fpirhc.bench import harness as bench
-from fpirhc.bench import peer
+from fpirhc.bench import ocp_peers, peer
 from fpirhc.method.horizon import HorizonProblem
 
 
@@ -194,6 +194,39 @@ def test_quick_run_issue11_keys(quick):
                 assert p["force_difference"] == pytest.approx(0.0, abs=1e-4)  # N, both sides converged tightly
     d = cl["dompc"]
     assert _pos(d["wall"]) and d["horizons"] == round(d["T"] / 1e-3) // 4
+
+
+@pytest.mark.slow
+def test_quick_run_issue26_keys(quick):
+    """The issue-26 section: the call path at N = 6, FATROP per N (when CasADi has it), acados skipped in --quick."""
+    data, stdout = quick
+    for key in ("acados_ratio", "fatrop_ratio", "horizon_call_overhead_us", "ocp_peers"):
+        assert key in data, key
+    sec = data["ocp_peers"]
+    cp = sec["call_path"]["6"]
+    assert _pos(cp["kernel"]) and _pos(cp["thin"]) and cp["same_as_solve_horizon"]
+    assert math.isclose(data["horizon_call_overhead_us"], 1e6 * cp["overhead"], rel_tol=1e-9)
+    assert sec["acados"]["skipped"] is True and data["acados_ratio"] == {"6": None, "10": None}
+    for k in ocp_peers.TARGETS:
+        assert k in data["targets"] and k in data["verdicts"]
+    assert "targets (issue 26)" in stdout and "acados" in stdout
+    d = sec["closed_loop"]["fpirhc_direct"]
+    assert d["rule"] == "shooting" and d["status"] == "ok"
+    if sec["fatrop"]["skipped"]:
+        assert all(v is None for v in data["fatrop_ratio"].values())
+        return
+    assert set(data["fatrop_ratio"]) == {"6", "10"}
+    for N, r in data["fatrop_ratio"].items():
+        e = sec["fatrop"]["per_N"][N]
+        assert _pos(e["time"]) and _pos(e["fpirhc_matched_time"]) and e["matched"]
+        assert math.isclose(r, e["time"] / e["fpirhc_matched_time"], rel_tol=1e-9)
+        assert e["same_minimum"] + e["distinct_minima"] == len(e["problems"])
+        for p in e["problems"]:
+            assert p["grad"] < 1e-3 * data["horizon"][N]["grad_before"]  # FATROP's forces: nearly stationary for Psi
+            if p["same_minimum"]:
+                assert p["force_difference"] < 1e-4
+    fl = sec["fatrop"]["closed_loop"]
+    assert _pos(fl["wall"]) and fl["horizons"] == round(fl["T"] / 1e-3) // 4
 
 
 @pytest.mark.slow

@@ -33,7 +33,7 @@ import sys
 
 import time
 
-from . import peer
+from . import ocp_peers, peer
 from ..method import _ipopt
 
 from . import store_bench, sweep_bench
@@ -49,7 +49,7 @@ __all__ = ["run", "main", "machine_info", "capture_problems", "to_markdown", "to
 
 def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=None,
         ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None, only=None, peer_section=True,
-        dompc=True) -> dict:
+        dompc=True, peers=ocp_peers.PEERS, create_acados_env=False) -> dict:
     """Run the benchmark (the sections in ``only``, default all of :data:`SECTIONS`); returns the JSON-ready dict."""
     p = dict(QUICK if quick else FULL)
     only = tuple(only or SECTIONS)
@@ -120,6 +120,9 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
         peer.run(out, captured, quick, p["repeats"], lambda hp, rule, tol: _solve(hp, rule, PAPER_ITERATIONS, tol=tol),
                  _solve_timed, capture_problems, lambda hp: _IpoptCache(hp.plant, hp.costs, hp.dt, ipopt_tol),
                  have_ipopt, _log, dompc=dompc)
+    if peers and "peer" in only and captured:  # issue 26: FATROP, acados, the call path (bench/ocp_peers.py)
+        ocp_peers.run(out, captured, quick, p["repeats"], lambda hp, rule, tol: _solve(hp, rule, PAPER_ITERATIONS, tol=tol),
+                      _log, peers=peers, create_env=create_acados_env)
     out["sweep_main_job_speedup"] = out["sweep_main_job_efficiency"] = out["cached_rerun_seconds"] = None
     if sweep and "sweep" in only:
         # --quick measures through joblib (Hydra start-up would dominate its tiny jobs) unless asked otherwise
@@ -174,6 +177,9 @@ def main(argv=None) -> int:
                     help=f"run only these sections (comma list of {', '.join(SECTIONS)}), e.g. --only store,sweep")
     ap.add_argument("--no-peer", action="store_true", help="skip the issue-11 section (N = 100, do-mpc, shooting loop)")
     ap.add_argument("--no-dompc", action="store_true", help="skip do-mpc in the issue-11 section")
+    ap.add_argument("--peers", type=lambda v: [x for x in v.split(",") if x and x != "none"], metavar="PEERS",
+                    help="issue-26 OCP peers (comma list of fatrop, acados; 'none'): default both, acados only if its "
+                         "Python 3.12 environment exists; naming acados here creates it (pip, PyPI)")
     ap.add_argument("--sweep-job-seconds", type=float,
                     help="wall seconds one sweep job should take (T is calibrated to it; default 1.5, quick 0.2); "
                          "the runner's fixed start-up cost weighs less on longer jobs")
@@ -185,6 +191,9 @@ def main(argv=None) -> int:
                     help="re-run with OPENBLAS/OMP/MKL_NUM_THREADS=N (BLAS threads must be set before numpy loads)")
     a = ap.parse_args(argv)
     bad = sorted(set(a.only or ()) - set(SECTIONS))
+    bad_peers = sorted(set(a.peers or ()) - set(ocp_peers.PEERS))
+    if bad_peers:
+        ap.error(f"--peers: unknown peer(s) {', '.join(bad_peers)}; allowed: {', '.join(ocp_peers.PEERS)}, none")
     if bad:
         ap.error(f"--only: unknown section(s) {', '.join(bad)}; allowed: {', '.join(SECTIONS)}")
     if a.blas_threads is not None:
@@ -201,7 +210,9 @@ def main(argv=None) -> int:
         out = run(quick=a.quick, horizons=a.horizons, repeats=a.repeats, problems=a.problems,
                   ipopt=not a.no_ipopt, sweep=not a.no_sweep, sweep_cli=a.sweep_cli,
                   ipopt_tol=a.ipopt_tol, closed_loop_T=a.closed_loop_T, sweep_job_seconds=a.sweep_job_seconds,
-                  only=a.only, peer_section=not a.no_peer, dompc=not a.no_dompc)
+                  only=a.only, peer_section=not a.no_peer, dompc=not a.no_dompc,
+                  peers=ocp_peers.PEERS if a.peers is None else tuple(a.peers),
+                  create_acados_env=bool(a.peers and "acados" in a.peers))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1, allow_nan=False)

@@ -181,10 +181,27 @@ class HorizonProblem:
         # the fixed points from the state, P(1+s) = sum_m C(s, m) dt^m z_m (the Euler chain), and the point before
         # the window, by the closed loop's kernel
         self.fixed, E = np.empty((n, D)), np.empty_like(Etpl)
+        self._Etpl, self._owned = Etpl, False
         _horizon_state_into(fixed_matrix(n, self.dt), Etpl, self.z0, self.dt, self.fixed, E)
         self.H = (plant.function, plant.p, self.fixed, self.nominal, self.S, costs.matrix, E)
         """The horizon as the compiled kernels take it."""
         self._ws = None
+
+    def reset(self, z0, nominal) -> "HorizonProblem":
+        """The same horizon shape at another state z0 (n, D) and nominal window (N, D), in place: the arrays the
+        kernels take are overwritten, nothing is rebuilt (the thin call path of :class:`~fpirhc.method.optimizer.
+        HorizonSolver`, ~2 us instead of ~14 us for a new problem). The first reset copies the arrays the problem
+        was built on, so that the caller's are never written."""
+        if not self._owned:
+            self.z0, self.nominal, self._owned = self.z0.copy(), self.nominal.copy(), True
+            self.H = self.H[:3] + (self.nominal,) + self.H[4:]
+        if np.shape(nominal) != self.nominal.shape or np.size(z0) != self.z0.size:
+            raise ValueError(f"reset: z0 must have {self.z0.size} entries and nominal shape {self.nominal.shape}, "
+                             f"got {np.size(z0)} and {np.shape(nominal)}")
+        self.z0.ravel()[:] = np.ravel(z0)
+        self.nominal[...] = nominal
+        _horizon_state_into(fixed_matrix(self.n, self.dt), self._Etpl, self.z0, self.dt, self.fixed, self.H[6])
+        return self
 
     @property
     def ws(self):

@@ -43,7 +43,8 @@ from .horizon import HorizonProblem
 from .jacobian import coloured_columns, jtj_eigenvalues
 from .settings import CONVERGING_RULES, ITERATIVE_RULES, STEP_RULES, OptimizerSettings, constraint_conflict
 
-__all__ = ["STEP_RULES", "ITERATIVE_RULES", "CONVERGING_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution", "HorizonOptimizer", "solve_horizon"]
+__all__ = ["STEP_RULES", "ITERATIVE_RULES", "CONVERGING_RULES", "OptimizerSettings", "HorizonStatus", "HorizonSolution",
+           "HorizonOptimizer", "HorizonSolver", "solve_horizon"]
 
 _solve_rules = Kernel(sk.solve_rules)
 _solve_shooting = Kernel(sk.solve_shooting)
@@ -134,7 +135,15 @@ class HorizonOptimizer:
     def kernel_settings(self, D: int, K: int, band: int) -> tuple:
         """The settings as the compiled solvers take them, for D degrees of freedom, K active points and a
         Jacobian coupling ``band`` time indices: (iterations, jacobian_every, dx, exact J, the deformation, lm_mu,
-        colour, pattern, ncol, blocks, nblocks, record, tol, exact Hessian, hessian_step, shooting constants)."""
+        colour, pattern, ncol, blocks, nblocks, record, tol, exact Hessian, hessian_step, shooting constants).
+        Made once per (D, K, band) and kept (the settings are frozen)."""
+        cache = self.__dict__.setdefault("_settings_by_shape", {})
+        key = (D, K, band)
+        if key not in cache:
+            cache[key] = self._kernel_settings(D, K, band)
+        return cache[key]
+
+    def _kernel_settings(self, D, K, band):
         s = self.settings
         colour, pattern, ncol = coloured_columns(D, K, band, s.jacobian)
         blocks, nblocks = _blocks(D, K, s.block)
@@ -232,6 +241,69 @@ def _norm(v) -> float:
     return math.sqrt(float(v @ v))
 
 
+@functools.lru_cache(maxsize=32)
+def _optimizer(settings: OptimizerSettings) -> HorizonOptimizer:
+    """One optimizer per settings value: its deformation's fixed point (~50 us) is found once, not per solve."""
+    return HorizonOptimizer(settings)
+
+
 def solve_horizon(problem: HorizonProblem, settings: OptimizerSettings = OptimizerSettings(), x0=None) -> HorizonSolution:
-    """Solve one horizon (wrapper of :class:`HorizonOptimizer`)."""
-    return HorizonOptimizer(settings).solve(problem, x0)
+    """Solve one horizon (wrapper of :class:`HorizonOptimizer`, one per settings value, kept)."""
+    return _optimizer(settings).solve(problem, x0)
+
+
+_STATUSES = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED, HorizonStatus.NOT_CONVERGED)
+SOLVER_SETTINGS = OptimizerSettings(rule="shooting", iterations=100, record_eigenvalues=False)
+""":class:`HorizonSolver`'s default: the shooting Newton to the default tol, no J^T J eigenvalue record."""
+
+
+class HorizonSolver:
+    """The thin call path: one horizon shape (plant, costs, N, dt, constraint) solved again and again from Python,
+    for a user who solves horizons in a loop of their own.
+
+    Built once (the problem's arrays, the compiled solver's settings); :meth:`solve` then writes the state and
+    nominal window into the problem in place (:meth:`HorizonProblem.reset`) and calls the compiled shooting
+    solver with everything else prepared, so a solve costs the kernel plus a few microseconds (bench key
+    ``horizon_call_overhead_us``). :meth:`step` is one Newton step from a given iterate: an SQP_RTI-like real-time
+    iteration (warm-started from the previous horizon's solution, one step per sample). The results are
+    :func:`solve_horizon`'s bit for bit (the same kernel and arguments). Only ``rule='shooting'``.
+    """
+
+    def __init__(self, plant, costs, N: int, dt: float, settings: OptimizerSettings = SOLVER_SETTINGS,
+                 constraint=None):
+        from .horizon import ConstraintSettings
+
+        if settings.rule != "shooting":
+            raise ValueError(f"HorizonSolver solves with rule='shooting', not {settings.rule!r}")
+        constraint = ConstraintSettings() if constraint is None else constraint
+        if constraint_conflict(settings, constraint):
+            raise ValueError(constraint_conflict(settings, constraint))
+        n, D = plant.order, plant.dof
+        self.problem = p = HorizonProblem(plant, np.zeros((n, D)), np.zeros((int(N), D)), dt, costs, constraint)
+        p.reset(p.z0, p.nominal)  # own arrays from here on
+        self.settings = settings
+        it, _, dx, exact_J, _, _, colour, pattern, ncol, _, _, record, tol, exact_H, hstep, constants = \
+            _optimizer(settings).kernel_settings(D, p.K, p.band)
+        self.iterations = it
+        self._tail = (tol, exact_H, hstep, record, dx, exact_J, colour, pattern, ncol) + tuple(constants)
+        self._guess = np.zeros(p.nx)
+        self._guess_q = self._guess[:D * p.K].reshape(D, p.K)  # q = nominal, F = lambda = 0
+
+    def solve(self, z0, nominal, x0=None, iterations: int | None = None) -> HorizonSolution:
+        """Solve the horizon at state z0 (n, D) and nominal window (N, D) from ``x0`` (default the problem's initial
+        guess: q = nominal, F = lambda = 0), at most ``iterations`` Newton steps (default the settings')."""
+        p = self.problem
+        p.reset(z0, nominal)
+        if x0 is None:
+            self._guess_q[...] = p.nominal[p.n:].T
+            x0 = self._guess
+        x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(
+            p.H, p.plant.second, as_c(x0), self.iterations if iterations is None else int(iterations), *self._tail)
+        return HorizonSolution(x=x, grad_before=gnorm0, grad_after=gnorm, iterations=done, residual_norm=rnorm,
+                               cost=cost, status=_STATUSES[code], jacobian=J if have_J else None,
+                               eigenvalues=eig if have_J else None, grad_evals=evals,
+                               message="" if code == 0 else f"shooting status {code} after {done} Newton steps")
+
+    def step(self, z0, nominal, x0) -> HorizonSolution:
+        """One Newton step from ``x0`` (the previous solution, shifted or not): the real-time iteration."""
+        return self.solve(z0, nominal, x0, iterations=1)
