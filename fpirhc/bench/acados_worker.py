@@ -146,11 +146,28 @@ def _timed(fn, repeats, min_time=0.05, max_number=200):
 
 
 def _solve_from_start(h, hp, globalization, tol):
+    """Set the options, the problem and fpirhc's start point (untimed), then solve: (solve's wall time, status)."""
     h.solver.options_set("globalization", globalization.lower())  # the C side spells them in lower case
     for k in ("tol_stat", "tol_eq", "tol_ineq", "tol_comp"):
         h.solver.options_set(k, float(tol))
     h.set_problem(hp["z0"], hp["nominal"])
     return h.solve()
+
+
+def _timed_solve(h, hp, glob, tol, repeats, min_time=0.05, max_number=200):
+    """Median over ``repeats`` of the per-call wall time of ``solve()`` alone (the problem and start point set before
+    each call, untimed: acados' ``set`` calls from Python cost ~2 us each, 4 K + 3 of them per horizon), and the
+    median of acados' own ``time_tot``."""
+    first, _ = _solve_from_start(h, hp, glob, tol)
+    number = max(1, min(max_number, int(np.ceil(min_time / max(first, 1e-9)))))
+    times, own = [], []
+    for _ in range(max(1, repeats)):
+        total = 0.0
+        for _ in range(number):
+            total += _solve_from_start(h, hp, glob, tol)[0]
+            own.append(float(np.ravel(h.solver.get_stats("time_tot"))[0]))
+        times.append(total / number)
+    return median(times), median(own)
 
 
 def bench_N(form, spec, N, problems, work, job):
@@ -170,7 +187,7 @@ def bench_N(form, spec, N, problems, work, job):
                 t, status = _solve_from_start(h, hp, glob, tol)
                 row = dict(status=status, iterations=h.iterations(), first_time=t, F=h.forces().T.tolist())
                 if status == 0:
-                    row["time"] = _timed(lambda: _solve_from_start(h, hp, glob, tol), repeats)
+                    row["time"], row["time_tot"] = _timed_solve(h, hp, glob, tol, repeats)
                     _, st_t = _solve_from_start(h, hp, glob, tight)
                     row.update(tight_status=st_t, tight_iterations=h.iterations(), F_tight=h.forces().T.tolist())
                 rows.append(row)
@@ -208,7 +225,7 @@ def closed_loop(form, spec, loop, work, regularize):
     for k_h in range(steps):
         k0 = k_h * K
         nom = Znom[k0:k0 + N]
-        if k_h == 0:
+        if k_h == 0 or loop.get("start") == "cold":
             h.set_problem(z.reshape(2, D), nom)
         else:  # warm start: the previous solution, and the new state and window
             Ps, Pt = form.stage_parameters(nom, D)
@@ -227,7 +244,8 @@ def closed_loop(form, spec, loop, work, regularize):
     wall = time.perf_counter() - t0
     return dict(T=T, N=N, horizons=steps, wall=wall, wall_per_simulated_second=wall / T, max_tracking_error=err,
                 iterations_median=median(iters) if iters else None, nonzero_statuses=int(fails),
-                solver_type=loop.get("solver_type", "SQP"), build_time=h.build_time)
+                solver_type=loop.get("solver_type", "SQP"), build_time=h.build_time,
+                globalization=loop.get("globalization"), start=loop.get("start", "warm"))
 
 
 def main(argv):
@@ -253,9 +271,12 @@ def main(argv):
             for N, problems in job["horizons"].items():
                 print(f"[acados worker] N={N}", file=sys.stderr, flush=True)
                 out["horizons"][N] = bench_N(form, spec, int(N), problems, work, job)
-            if job.get("closed_loop"):
-                print("[acados worker] closed loop", file=sys.stderr, flush=True)
-                out["closed_loop"] = closed_loop(form, spec, job["closed_loop"], work, job["rti_regularize"])
+            loops = job.get("closed_loop") or []
+            out["closed_loop"] = []
+            for loop in loops if isinstance(loops, list) else [loops]:
+                print(f"[acados worker] closed loop {loop.get('globalization')} {loop.get('start', 'warm')}",
+                      file=sys.stderr, flush=True)
+                out["closed_loop"].append(closed_loop(form, spec, loop, work, job["rti_regularize"]))
         finally:
             os.chdir(cwd)
     finally:

@@ -97,7 +97,8 @@ class FatropHorizon:
         w = np.asarray(out["x"], float).ravel()
         status = str(st.get("unified_return_status", st.get("return_status", "")))
         return dict(w=w, F=self.forces(w), time=elapsed, status=status,
-                    success=bool(st.get("success", False)), iterations=int(st.get("iter_count", -1)))
+                    success=bool(st.get("success", False)), iterations=int(st.get("iter_count", -1)),
+                    own_time=(st.get("fatrop") or {}).get("time_total"))
 
     def forces(self, w) -> np.ndarray:
         """fpirhc's forces (D, K) from a solution vector."""

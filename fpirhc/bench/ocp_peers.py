@@ -4,7 +4,10 @@ on the captured horizons beside IPOPT and do-mpc, their closed loops, and the Py
 
 Per N and horizon, as for do-mpc: the peer solves from fpirhc's start point (q = nominal, F = 0) at tol 1e-8;
 fpirhc's |grad Psi| at the peer's forces (the polished feasible point, lambda from the adjoint) is the level the
-shooting solver is timed to (``<peer>_ratio`` = peer time / shooting time at that level); a second solve at a
+shooting solver is timed to, through the thin call path :class:`~fpirhc.method.optimizer.HorizonSolver`
+(``<peer>_ratio`` = peer time / shooting time at that level; the general path, a solve_horizon call as the IPOPT
+and do-mpc rows time it, is recorded beside it). The peer's time is its solver call from Python: FATROP's CasADi
+function call; acados' ``solve()`` (its ``set`` calls for the state, parameters and start point untimed); a second solve at a
 tight tol against shooting to 1e-10 decides the same minimum (fpirhc costs equal to 1e-8 relative; then the
 largest force difference) or another one (its cost gap). Build (code generation, compilation) is timed apart.
 acados: converged SQP with the exact Hessian for each regularisation and globalization asked for; the ratio is
@@ -19,8 +22,9 @@ from statistics import median
 
 import numpy as np
 
+from ..method.optimizer import HorizonSolver, OptimizerSettings
 from . import acados_peer, callpath, fatrop
-from .common import _time_call
+from .common import SHOOTING_MAX_ITER, _time_call
 from .dompc import SAME_MINIMUM_RTOL
 from .peer_closed_loop import fig9_loop_setup, peer_closed_loop
 
@@ -54,10 +58,15 @@ def _compare(hp, F, F_tight, peer_time, solve, repeats):
     cost_p, cost_f = float(hp.cost(x_t)), float(own.cost)
     same = bool(abs(cost_p - cost_f) <= SAME_MINIMUM_RTOL * max(abs(cost_p), abs(cost_f)))
     matched = solve(hp, "shooting", grad)
-    t_m = _timed(lambda: solve(hp, "shooting", grad), repeats) if np.isfinite(grad) else None
+    t_m = t_g = None
+    if np.isfinite(grad) and grad > 0:
+        hs = HorizonSolver(hp.plant, hp.costs, hp.N, hp.dt, OptimizerSettings(
+            rule="shooting", iterations=SHOOTING_MAX_ITER, tol=grad, record_eigenvalues=False))
+        t_m = _timed(lambda: hs.solve(hp.z0, hp.nominal), repeats)  # the thin call path
+        t_g = _timed(lambda: solve(hp, "shooting", grad), repeats)  # the general one (as the IPOPT and do-mpc rows)
     return dict(time=peer_time, grad=grad, cost=cost_p, fpirhc_cost=cost_f, same_minimum=same,
                 cost_gap=cost_p - cost_f, force_difference=float(np.abs(np.asarray(F_tight) - F_own).max()),
-                fpirhc_matched_time=t_m, fpirhc_matched_grad=matched.grad_after,
+                fpirhc_matched_time=t_m, fpirhc_matched_time_solve_horizon=t_g, fpirhc_matched_grad=matched.grad_after,
                 fpirhc_iterations=matched.iterations, matched=bool(matched.grad_after <= grad),
                 ratio=(peer_time / t_m) if t_m else None)
 
@@ -68,6 +77,7 @@ def _summary(rows, **extra):
     t_p = median(r["time"] for r in ok) if len(ok) == len(rows) and ok else None
     t_f = median(r["fpirhc_matched_time"] for r in ok) if ok else None
     return dict(time=t_p, fpirhc_matched_time=t_f, ratio=(t_p / t_f) if (t_p and t_f) else None,
+                fpirhc_matched_time_solve_horizon=median(r["fpirhc_matched_time_solve_horizon"] for r in ok) if ok else None,
                 grad=median(r["grad"] for r in rows), matched=all(r["matched"] for r in rows),
                 same_minimum=len(same), distinct_minima=len(rows) - len(same),
                 max_force_difference=max((r["force_difference"] for r in same), default=None),
@@ -85,7 +95,7 @@ def bench_fatrop(N, problems, solve, repeats):
         st = tight.solve(hp.z0, hp.nominal)
         r = _compare(hp, sol["F"], st["F"], t, solve, repeats)
         r.update(status=sol["status"], success=sol["success"], iterations=sol["iterations"],
-                 tight_status=st["status"])
+                 tight_status=st["status"], fatrop_time_total=sol["own_time"])
         rows.append(r)
     return _summary(rows, N=N, build_time=fh.build_time, iterations=median(r["iterations"] for r in rows),
                     statuses=sorted({r["status"] for r in rows}))
@@ -107,7 +117,8 @@ def _acados_N(N, problems, res, solve, repeats):
                 rows = []
                 for hp, p in zip(problems, prow):
                     r = _compare(hp, np.array(p["F"]), np.array(p["F_tight"]), p["time"], solve, repeats)
-                    r.update(iterations=p["iterations"], status=p["status"], tight_status=p["tight_status"])
+                    r.update(iterations=p["iterations"], status=p["status"], tight_status=p["tight_status"],
+                             time_tot=p.get("time_tot"))
                     rows.append(r)
                 entry.update(_summary(rows))
                 entry["iterations_median"] = median(p["iterations"] for p in prow)
@@ -135,7 +146,9 @@ def _fatrop_loop(T, N):
         def solve(z, window, first):
             sol = fh.solve(z, window, None if first else state["w"])
             state["w"] = sol["w"]
+            solve.iterations.append(sol["iterations"])
             return sol["F"]
+        solve.iterations = []
         return solve
     return peer_closed_loop(make, T, N)
 
@@ -191,8 +204,9 @@ def _run_acados(out, captured, Ns, p, repeats, solve, log, create_env, closed_lo
         python, site = acados_peer.find_env(create=create_env, log=log)
         hp0 = captured[Ns[0]][0]
         comp, Znom, z = fig9_loop_setup(T, closed_loop_N)
-        loop = dict(N=closed_loop_N, T=T, tol=1e-8, globalization="MERIT_BACKTRACKING", z0=z.tolist(),
-                    nominal=Znom[:, 0].tolist())
+        base = dict(N=closed_loop_N, T=T, tol=1e-8, z0=z.tolist(), nominal=Znom[:, 0].tolist())
+        loop = [dict(base, globalization=g, start=s) for g in GLOBALIZATION for s in ("warm", "cold")] + \
+            [dict(base, solver_type="SQP_RTI", start="warm")]  # one real-time iteration per horizon
         job = acados_peer.job_spec(captured, hp0.plant, comp.exact, hp0.costs, hp0.dt, repeats, 1e-8, TIGHT_TOL,
                                    p["regularize"], GLOBALIZATION, closed_loop=loop)
         log(f"acados: worker in {python} (N = {', '.join(map(str, Ns))}; regularize {', '.join(p['regularize'])})")
@@ -202,7 +216,11 @@ def _run_acados(out, captured, Ns, p, repeats, solve, log, create_env, closed_lo
         return dict(skipped=True, reason=str(exc))
     a = dict(skipped=False, python=res.get("python"), casadi=res.get("casadi"), package=_version(python),
              tol=1e-8, tight_tol=TIGHT_TOL, options="SQP, EXACT Hessian, EXTERNAL cost, DISCRETE dynamics, tf = K, "
-             "PARTIAL_CONDENSING_HPIPM", per_N={}, closed_loop=res.get("closed_loop"))
+             "PARTIAL_CONDENSING_HPIPM", per_N={}, closed_loops=res.get("closed_loop") or [])
+    # the loop of the setting that converged on most horizons, then the fastest
+    sqp = [d for d in a["closed_loops"] if d["solver_type"] == "SQP"]
+    a["closed_loop"] = min(sqp, key=lambda d: (d["nonzero_statuses"], d["wall"]), default=None)
+    a["closed_loop_rti"] = next((d for d in a["closed_loops"] if d["solver_type"] == "SQP_RTI"), None)
     for N in Ns:
         a["per_N"][str(N)] = _acados_N(N, captured[N], res["horizons"][str(N)], solve, repeats)
         out["acados_ratio"][str(N)] = a["per_N"][str(N)]["ratio"]
@@ -278,14 +296,19 @@ def tables(out) -> list:
     d = sec["closed_loop"].get("fpirhc_direct")
     if d:
         cl.append(["fpirhc shooting (F_opt applied: tracking.mode=direct, warm_start=shift)", _f(d["T"], unit=" s"),
-                   _f(d["wall_per_simulated_second"]), _f(d["max_tracking_error"])])
-    for name, d in (("FATROP", f.get("closed_loop")), ("acados SQP", a.get("closed_loop"))):
+                   _f(d["wall_per_simulated_second"]), _f(d["max_tracking_error"]), "-"])
+    al = a.get("closed_loop")
+    acados_name = f"acados SQP ({al['globalization']}, {al['start']} start; {al['nonzero_statuses']} of {al['horizons']} " \
+                  f"horizons unconverged)" if al else ""
+    for name, d in (("FATROP", f.get("closed_loop")), (acados_name, al),
+                    ("acados SQP_RTI (one iteration per horizon, warm start)", a.get("closed_loop_rti"))):
         if d:
-            cl.append([f"{name} (its forces applied, warm-started)", _f(d["T"], unit=" s"),
-                       _f(d["wall_per_simulated_second"]), _f(d["max_tracking_error"])])
+            cl.append([f"{name}, its forces applied" + (", warm-started from its last solution" if name == "FATROP" else ""),
+                       _f(d["T"], unit=" s"),
+                       _f(d["wall_per_simulated_second"]), _f(d["max_tracking_error"]), _f(d.get("iterations_median"))])
     if cl:
         tabs.append(("closed loops with a peer as the horizon solver (fig9, N = 6)",
-                     ["loop", "T", "wall s / simulated s", "max |q - qN| [m]"], cl))
+                     ["loop", "T", "wall s / simulated s", "max |q - qN| [m]", "iterations per horizon"], cl))
     v = verdicts(out)
     tabs.append(("targets (issue 26)", ["target", "met"],
                  [[TARGETS[k], {True: "yes", False: "NO", None: "n/a"}[v[k]]] for k in TARGETS]))

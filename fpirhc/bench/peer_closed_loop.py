@@ -5,6 +5,7 @@ solve from the plant's state, its K optimal forces applied to the exact plant (e
 from __future__ import annotations
 
 import time
+from statistics import median
 
 import numpy as np
 
@@ -27,8 +28,8 @@ def fig9_loop_setup(T, N, dt=1e-3):
 
 
 def peer_closed_loop(make_solve, T, N, dt=1e-3):
-    """``make_solve(comp, N, dt)`` returns ``solve(z (2, D), window (N, D), first) -> F (D, K)``; its build is not
-    timed. Returns wall seconds per simulated second and the largest |q - qN| over the run."""
+    """``make_solve(comp, N, dt)`` returns ``solve(z (2, D), window (N, D), first) -> F (D, K)`` (with a list
+    ``solve.iterations``, if it keeps one, of the solver's iterations per horizon); its build is not timed. Returns wall seconds per simulated second and the largest |q - qN| over the run."""
     from ..method.plant import euler_step
 
     comp, Znom, z = fig9_loop_setup(T, N, dt)
@@ -38,6 +39,7 @@ def peer_closed_loop(make_solve, T, N, dt=1e-3):
     K = N - 2
     steps = int(round(T / dt)) // K
     err = 0.0
+    euler_step(comp.exact, z.copy(), np.zeros(z.shape[1]), dt)  # its compiled code loaded before the clock starts
     t0 = time.perf_counter()
     for h in range(steps):
         k0 = h * K
@@ -46,5 +48,6 @@ def peer_closed_loop(make_solve, T, N, dt=1e-3):
             z, _ = euler_step(comp.exact, z, F[:, s], dt)
             err = max(err, float(np.abs(z[0] - Znom[k0 + s + 1, 0]).max()))
     wall = time.perf_counter() - t0
+    its = getattr(solve, "iterations", None)
     return dict(T=T, N=N, horizons=steps, wall=wall, wall_per_simulated_second=wall / T, max_tracking_error=err,
-                build_time=build)
+                build_time=build, iterations_median=median(its) if its else None)
