@@ -66,6 +66,7 @@ def _compare(hp, F, F_tight, peer_time, solve, repeats):
         t_g = _timed(lambda: solve(hp, "shooting", grad), repeats)  # the general one (as the IPOPT and do-mpc rows)
     return dict(time=peer_time, grad=grad, cost=cost_p, fpirhc_cost=cost_f, same_minimum=same,
                 cost_gap=cost_p - cost_f, force_difference=float(np.abs(np.asarray(F_tight) - F_own).max()),
+                force_scale=float(np.abs(F_own).max()),
                 fpirhc_matched_time=t_m, fpirhc_matched_time_solve_horizon=t_g, fpirhc_matched_grad=matched.grad_after,
                 fpirhc_iterations=matched.iterations, matched=bool(matched.grad_after <= grad),
                 ratio=(peer_time / t_m) if t_m else None)
@@ -81,6 +82,8 @@ def _summary(rows, **extra):
                 grad=median(r["grad"] for r in rows), matched=all(r["matched"] for r in rows),
                 same_minimum=len(same), distinct_minima=len(rows) - len(same),
                 max_force_difference=max((r["force_difference"] for r in same), default=None),
+                max_relative_force_difference=max((r["force_difference"] / r["force_scale"] for r in same
+                                                   if r["force_scale"] > 0), default=None),
                 distinct_cost_gaps=[r["cost_gap"] for r in rows if not r["same_minimum"]], problems=rows, **extra)
 
 
@@ -130,12 +133,21 @@ def _acados_N(N, problems, res, solve, repeats):
 
 
 def _fpirhc_steps(problems, repeats):
-    from ..method.optimizer import HorizonSolver
+    """fpirhc's one Newton step through :meth:`HorizonSolver.step` (tol 0: the step is always made), medians over
+    the problems: from the start point (F = 0, the costliest first step) and at the problem's converged solution
+    (what a real-time iteration meets once the loop has converged, as acados' SQP_RTI timings do)."""
+    from ..method.optimizer import SOLVER_SETTINGS
 
     hp = problems[0]
-    hs = HorizonSolver(hp.plant, hp.costs, hp.N, hp.dt)
-    start = hp.initial_guess()
-    return median(_time_call(lambda: hs.step(p.z0, p.nominal, start), repeats, min_time=0.05) for p in problems)
+    one = HorizonSolver(hp.plant, hp.costs, hp.N, hp.dt, OptimizerSettings(rule="shooting", iterations=1, tol=0.0,
+                                                                           record_eigenvalues=False))
+    full = HorizonSolver(hp.plant, hp.costs, hp.N, hp.dt, SOLVER_SETTINGS)
+    start, at_opt = [], []
+    for p in problems:
+        x0, x_star = p.initial_guess(), full.solve(p.z0, p.nominal).x.copy()
+        start.append(_time_call(lambda: one.step(p.z0, p.nominal, x0), repeats, min_time=0.05))
+        at_opt.append(_time_call(lambda: one.step(p.z0, p.nominal, x_star), repeats, min_time=0.05))
+    return dict(from_start=median(start), at_solution=median(at_opt))
 
 
 def _fatrop_loop(T, N):
@@ -260,12 +272,14 @@ def tables(out) -> list:
         tabs.append(("FATROP", ["status"], [[f"skipped: {f.get('reason')}"]]))
     else:
         rows = [[N, _f(e["build_time"], 1e3, " ms"), _f(e["time"], 1e3, " ms"), _f(e["iterations"]), _f(e["grad"]),
-                 f"{e['same_minimum']} / {e['distinct_minima']}", _f(e["max_force_difference"]),
+                 f"{e['same_minimum']} / {e['distinct_minima']}",
+                 _f(e["max_force_difference"]) + f" ({_f(e.get('max_relative_force_difference'))})",
                  ", ".join(_f(g) for g in e["distinct_cost_gaps"]) or "-", _f(e["fpirhc_matched_time"], 1e3, " ms"),
                  "yes" if e["matched"] else "no", _f(e["ratio"])] for N, e in f["per_N"].items()]
         tabs.append((f"FATROP (CasADi {f['casadi']} nlpsol 'fatrop', {f['options']}; from fpirhc's start; medians)",
                      ["N", "build", "FATROP solve", "iters", "|grad| at FATROP", "same / other minimum",
-                      "max |F diff| [N]", "cost gap (other)", "shooting matched", "matched", "fatrop_ratio"], rows))
+                      "max |F diff| [N] (/ max |F|)", "cost gap (other)", "shooting matched", "matched", "fatrop_ratio"],
+                     rows))
     a = sec["acados"]
     if a.get("skipped"):
         tabs.append(("acados", ["status"], [[f"skipped: {a.get('reason')}"]]))
@@ -278,18 +292,20 @@ def tables(out) -> list:
             rows.append([N, e["best"] or "none converged", _f(b and b["build_time"], 1, " s"), _f(b and b["time"], 1e3, " ms"),
                          _f(b and b["iterations_median"]), _f(b and b["grad"]),
                          f"{b['same_minimum']} / {b['distinct_minima']}" if b else "-",
-                         _f(b and b["max_force_difference"]),
+                         _f(b and b["max_force_difference"]) + f" ({_f(b and b.get('max_relative_force_difference'))})",
                          (", ".join(_f(g) for g in b["distinct_cost_gaps"]) or "-") if b else "-",
                          _f(b and b["fpirhc_matched_time"], 1e3, " ms"), _f(e["ratio"]),
-                         _f(rti.get("time_per_iteration"), 1e6, " us"), _f(steps.get(N), 1e6, " us")])
+                         _f(rti.get("time_per_iteration"), 1e6, " us"),
+                         _f((steps.get(N) or {}).get("at_solution"), 1e6, " us") + " ("
+                         + _f((steps.get(N) or {}).get("from_start"), 1e6, " us") + " from F = 0)"])
             for key, s in e["settings"].items():
                 scan.append([N, key, s.get("error") or f"{s['converged']} / {s['of']}",
                              ", ".join(map(str, s.get("iterations", []))), _f(s.get("time"), 1e3, " ms")])
         tabs.append((f"acados ({acados_peer.PACKAGE} {a['package']}, Python {a['python']}; {a['options']}; fastest "
                      "converged setting; medians)",
                      ["N", "setting", "build", "SQP solve", "SQP iters", "|grad| at acados", "same / other minimum",
-                      "max |F diff| [N]", "cost gap (other)", "shooting matched", "acados_ratio",
-                      "SQP_RTI per iteration", "fpirhc one Newton step"], rows))
+                      "max |F diff| [N] (/ max |F|)", "cost gap (other)", "shooting matched", "acados_ratio",
+                      "SQP_RTI per iteration", "fpirhc one Newton step at the solution"], rows))
         tabs.append(("acados settings scan (converged horizons, SQP iterations per horizon, median solve)",
                      ["N", "regularize / globalization", "converged", "iterations", "solve"], scan))
     cl = []
