@@ -205,7 +205,8 @@ def test_quick_run_issue26_keys(quick):
     sec = data["ocp_peers"]
     cp = sec["call_path"]["6"]
     assert _pos(cp["kernel"]) and _pos(cp["thin"]) and cp["same_as_solve_horizon"]
-    assert math.isclose(data["horizon_call_overhead_us"], 1e6 * cp["overhead"], rel_tol=1e-9)
+    assert math.isclose(data["horizon_call_overhead_us"], 1e6 * cp["direct"], rel_tol=1e-9)
+    assert 0 < cp["direct"] < cp["thin"]
     assert sec["acados"]["skipped"] is True and data["acados_ratio"] == {"6": None, "10": None}
     for k in ocp_peers.TARGETS:
         assert k in data["targets"] and k in data["verdicts"]

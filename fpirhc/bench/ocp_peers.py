@@ -175,7 +175,7 @@ def run(out, captured, quick, repeats, solve, log, peers=PEERS, create_env=False
     for N in (6,) if 6 in captured else ():
         log("call path: HorizonSolver.solve / .step against the kernel, N=6")
         sec["call_path"][str(N)] = callpath.bench_call_path(captured[N], repeats)
-    out["horizon_call_overhead_us"] = sec["call_path"]["6"]["overhead_us"] if "6" in sec["call_path"] else None
+    out["horizon_call_overhead_us"] = sec["call_path"]["6"]["direct_overhead_us"] if "6" in sec["call_path"] else None
     T = p["closed_loop_T"]
     from .solvers import bench_closed_loop
 
