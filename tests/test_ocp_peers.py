@@ -144,3 +144,12 @@ def test_acados_worker_reaches_shootings_optimum():
     F = np.array(row["F_tight"])
     own = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=100, tol=1e-10, record_eigenvalues=False))
     assert float(hp.cost(hp.feasible_point(F))) == pytest.approx(own.cost, rel=1e-8)
+
+
+def test_unknown_peer_is_a_one_line_error():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--peers", "fatrop,snopt"], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 2 and "--peers: unknown peer(s) snopt" in out.stderr
