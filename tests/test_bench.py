@@ -41,7 +41,8 @@ def test_quick_run_schema(quick):
     data, stdout = quick
     for key in ("ipopt_ratio", "real_time_factor", "steps_per_second", "machine", "horizon", "ipopt",
                 "closed_loop", "sweep", "sweep_speedup", "growth", "verdicts", "settings",
-                "sweep_main_job_speedup", "sweep_main_job_efficiency", "cached_rerun_seconds", "store_read_seconds"):
+                "sweep_main_job_speedup", "sweep_main_job_efficiency", "cached_rerun_seconds", "store_read_seconds",
+                "dof", "ipopt_ratio_dof"):
         assert key in data, key
     # issue 12: store reads per store size and read kind (quick: stores of 100 and 300 runs)
     s = data["store_read_seconds"]
@@ -194,6 +195,36 @@ def test_quick_run_issue11_keys(quick):
                 assert p["force_difference"] == pytest.approx(0.0, abs=1e-4)  # N, both sides converged tightly
     d = cl["dompc"]
     assert _pos(d["wall"]) and d["horizons"] == round(d["T"] / 1e-3) // 4
+
+
+@pytest.mark.slow
+def test_quick_run_dof_section(quick):
+    """Issue 25: per-horizon solves against D for chains of order 2 and 3, IPOPT at matched |grad Psi|."""
+    from fpirhc.bench import dof
+
+    data, stdout = quick
+    sec = data["dof"]
+    assert sorted(sec["times"]) == ["order2_N6", "order3_N6"]
+    for key, rows in sec["times"].items():
+        n = int(key[5])
+        assert sorted(rows, key=int) == [str(D) for D in dof.QUICK["dofs"]]
+        for D, r in rows.items():
+            assert r["nx"] == (6 - n) * 3 * int(D)
+            assert _pos(r["shooting"]["time"]) and _pos(r["transpose"]["time"])
+            assert r["shooting"]["grad_after"] < 1e-3 * r["shooting"]["grad_before"]  # converged (round-off floor)
+    for g in sec["growth"].values():
+        assert g["endpoints_2_16"] is None and g["fit"] is not None  # quick: D up to 4 only
+    for k in dof.TARGETS:
+        assert k in data["targets"] and k in data["verdicts"]
+    assert "per-horizon solve against D" in stdout
+    if not _ipopt.available():
+        assert data["ipopt_ratio_dof"] == {} and sec["ipopt"]["skipped"] is True
+        return
+    assert set(data["ipopt_ratio_dof"]) == {"N6"} and set(data["ipopt_ratio_dof"]["N6"]) == {"2"}
+    m = sec["ipopt"]["N6"]["2"]
+    assert math.isclose(data["ipopt_ratio_dof"]["N6"]["2"], m["ipopt_time"] / m["shooting_time"], rel_tol=1e-9)
+    for p in m["problems"]:
+        assert p["matched"] == (p["shooting_grad"] <= max(p["ipopt_grad"], 1e-12))
 
 
 @pytest.mark.slow

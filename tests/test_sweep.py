@@ -18,6 +18,7 @@ from fpirhc.runs import hydra as _hydra
 from fpirhc.runs import store as st
 from fpirhc.runs.config import SimulationConfig, apply_overrides, flatten
 from fpirhc.runs.hydra import register_configs
+from fpirhc.results.paper import PAPER_SCENARIOS
 from fpirhc.runs.scenarios import SCENARIOS
 from fpirhc.runs.sweep import SweepError, prepare
 
@@ -128,7 +129,7 @@ def test_prepare_expands_the_grid_like_hydra():
 
 def test_named_sweeps():
     _, jobs = prepare(["sweep=paper", "T=0.5"])
-    assert [j.config.scenario for j in jobs] == list(SCENARIOS)
+    assert [j.config.scenario for j in jobs] == list(PAPER_SCENARIOS)
     for j in jobs:
         assert j.config == apply_overrides(SCENARIOS[j.config.scenario], {"T": 0.5})
     _, jobs = prepare(["sweep=horizon_iterations"])
@@ -152,9 +153,9 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["dt=0"], "dt=0.0 must be > 0"),
     (["T=-1"], "T=-1.0 must be > 0"),
     (["scenario=fig99"], "scenario='fig99' unknown; allowed: free_decoupled"),
-    (["plant=foo"], "plant='foo' unknown; allowed: coupled_vdp"),
-    (["plant.name=foo"], "plant.name='foo' unknown; allowed: coupled_vdp, vdp_chain, vdp"),
-    (["sweep=nope"], "sweep='nope' unknown; allowed: cost_shape, horizon_iterations, horizon_leverage, paper"),
+    (["plant=foo"], "plant='foo' unknown; allowed: chain, coupled_vdp"),
+    (["plant.name=foo"], "plant.name='foo' unknown; allowed: coupled_vdp, vdp_chain, vdp, chain, third_order"),
+    (["sweep=nope"], "sweep='nope' unknown; allowed: cost_shape, dof_order, horizon_iterations, horizon_leverage, paper"),
     (["force=maybe"], "force='maybe' must be true or false"),
     (["hydra/launcher=bogus"], "hydra/launcher='bogus' unknown; allowed: basic, joblib, parallel, serial"),
     (["hydra/launcher=serial,parallel"], "sweeping over Hydra's own configuration is not supported"),
@@ -434,10 +435,10 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     assert sorted(st.read_runs(work / "results").horizon) == [6, 10]
     p = subprocess.run([str(py), "-m", "fpirhc.sweep", "sweep=nope"], cwd=work, capture_output=True, text=True,
                        env=ENV)
-    assert p.returncode == 2 and "cost_shape, horizon_iterations, horizon_leverage, paper" in p.stderr
+    assert p.returncode == 2 and "cost_shape, dof_order, horizon_iterations, horizon_leverage, paper" in p.stderr
     p = subprocess.run([str(py), "-c", "from fpirhc.runs.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
                        cwd=work, capture_output=True, text=True, env=ENV, check=True)
-    assert p.stdout.strip() == str(len(SCENARIOS))
+    assert p.stdout.strip() == str(len(PAPER_SCENARIOS))
 
 
 def test_main_in_process_with_the_serial_launcher(tmp_path, monkeypatch, capsys):

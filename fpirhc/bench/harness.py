@@ -36,6 +36,7 @@ import time
 from . import peer
 from ..method import _ipopt
 
+from . import dof as dof_bench
 from . import store_bench, sweep_bench
 from .common import (FULL, MATCH_RULES, PAPER_ITERATIONS, PAPER_JACOBIAN_EVERY, PAPER_T, QUICK, SECTIONS,  # noqa: F401
                      SHOOTING_TOL, STEP_RULES, TARGETS, _clean, _exponent, _loadavg, _log, core_fingerprint,
@@ -46,6 +47,8 @@ from .solvers import (_IpoptCache, _solve, _solve_timed, bench_closed_loop, benc
                       capture_problems)
 
 __all__ = ["run", "main", "machine_info", "capture_problems", "to_markdown", "to_text"]
+SECTIONS = SECTIONS + ("dof",)  # issue 25: per-horizon cost against D and the order (bench/dof.py)
+TARGETS = {**TARGETS, **dof_bench.TARGETS}
 
 def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, sweep=True, sweep_cli=None,
         ipopt_tol=1e-8, closed_loop_T=None, sweep_job_seconds=None, only=None, peer_section=True,
@@ -144,6 +147,10 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     if "store" in only:
         out["store"] = store_bench.bench_store(p["store_sizes"], repeats=min(3, p["repeats"]), log=_log)
         out["store_read_seconds"] = out["store"]["seconds"]
+    out["ipopt_ratio_dof"] = None
+    if "dof" in only:
+        out["dof"] = dof_bench.bench_dof(quick, log=_log)
+        out["ipopt_ratio_dof"] = out["dof"]["ipopt_ratio_dof"]
     out["verdicts"] = _verdicts(out)
     out["total_time"] = time.perf_counter() - t_start
     end_fp = core_fingerprint()

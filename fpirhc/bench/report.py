@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from . import peer
 
+from . import dof as dof_bench
 from . import store_bench, sweep_bench
 from .common import PAPER_ITERATIONS, SECTIONS, SHOOTING_TOL, STEP_RULES
 
@@ -26,6 +27,7 @@ def _verdicts(out) -> dict:
     v.update(store_bench.verdicts(out.get("store_read_seconds") or {}))
     if "peer" in out:
         v.update(peer.verdicts(out))
+    v.update(dof_bench.verdicts(out))
     return v
 
 
@@ -105,7 +107,7 @@ def _rows(out):
                        ["via", "jobs", "T per job (compute s)", "wall n_jobs=1", "wall n_jobs=2", "speed-up",
                         "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)",
                         "fixed cost: cached rerun (1 / 2 jobs)"], rows))
-    tables += sweep_bench.rows(out) + store_bench.rows(out) + peer.tables(out)
+    tables += sweep_bench.rows(out) + store_bench.rows(out) + peer.tables(out) + dof_bench.tables(out)
     vr = out["verdicts"]
     tables.append(("targets (issues 5, 11 and 12)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))

@@ -16,7 +16,9 @@ Multiplier sign: CasADi's Lagrangian is ``f + lam_g^T g`` (stationarity ``grad f
 so ``lambda = +lam_g`` is fpirhc's lambda in ``Psi = cost + sum lambda c``. :meth:`IpoptHorizon.grad_at_solution`
 checks this numerically (it evaluates fpirhc's |grad Psi| with both signs and reports which is smaller).
 
-Only the van der Pol chain (order 2) is supported: that is the plant of every paper scenario.
+The van der Pol chain (order 2, every paper scenario) and its third-order version with the lagged acceleration
+(:class:`fpirhc.method.chains.ThirdOrderChain`) are supported: their responses are written below on CasADi
+expressions; the first n points come from the state as :func:`fpirhc.method.horizon.fixed_matrix` gives them.
 """
 from __future__ import annotations
 
@@ -70,12 +72,23 @@ def _vdp_response(params, q, v, F):
     return [force[j] / params.m[j] for j in range(D)]
 
 
+def _response(model, z, F):
+    """q^(n) of ``model`` on CasADi scalars, z the state rows [q, q', ...] (lists over j): the order-2 chain, or
+    the lagged chain's ``(a(q, q', F) - q'') / tau``."""
+    from .chains import LaggedChainParams
+
+    if isinstance(model.params, LaggedChainParams):
+        a = _vdp_response(model.params.chain, z[0], z[1], F)
+        return [(a[j] - z[2][j]) / model.params.tau for j in range(len(a))]
+    return _vdp_response(model.params, z[0], z[1], F)
+
+
 class IpoptHorizon:
     """IPOPT solver for the horizon NLP of a given model, costs, N and dt (z0 and nominal are parameters).
 
     Parameters
     ----------
-    model : fpirhc.method.plant.VanDerPolChain
+    model : fpirhc.method.plant.VanDerPolChain or fpirhc.method.chains.ThirdOrderChain
         The constraint model (``problem.plant``).
     costs : fpirhc.method.costs.HorizonCosts
     N : int, grid points.
@@ -91,45 +104,52 @@ class IpoptHorizon:
                  options: dict | None = None, constraint=None):
         if ca is None:
             raise ImportError("casadi is not installed: pip install 'fpirhc[bench]'")
-        if getattr(model, "order", None) != 2 or not hasattr(model, "params"):
-            raise NotImplementedError("IpoptHorizon supports the order-2 van der Pol chain only")
+        from .chains import LaggedChainParams
+        from .plant import VanDerPolParams
+
+        n = getattr(model, "order", None)
+        if not isinstance(getattr(model, "params", None), (VanDerPolParams, LaggedChainParams)) or \
+                (n == 2) != isinstance(model.params, VanDerPolParams):
+            raise NotImplementedError("IpoptHorizon supports the van der Pol chain and its lagged third-order version only")
         t0 = time.perf_counter()
         self.model, self.costs = model, costs
         self.N, self.dt = int(N), float(dt)
+        self.n = n
         self.D = D = model.dof
-        self.K = K = self.N - 2
+        self.K = K = self.N - n
         self.n_var = 2 * D * K
         self.warm_start = warm_start
         w = ca.SX.sym("w", self.n_var)
-        p = ca.SX.sym("p", 2 * D + self.N * D)  # z0 (2, D) row-major, nominal (N, D) row-major
-        z0q = [p[j] for j in range(D)]
-        z0v = [p[D + j] for j in range(D)]
-        nom = [[p[2 * D + s * D + j] for j in range(D)] for s in range(self.N)]
+        p = ca.SX.sym("p", n * D + self.N * D)  # z0 (n, D) row-major, nominal (N, D) row-major
+        z0 = [[p[m * D + j] for j in range(D)] for m in range(n)]
+        nom = [[p[n * D + s * D + j] for j in range(D)] for s in range(self.N)]
         q = [[w[j * K + i] for i in range(K)] for j in range(D)]
         F = [[w[D * K + j * K + i] for i in range(K)] for j in range(D)]
-        # grid points: P(1) = q(t), P(2) = q(t) + dt q'(t), P(3..N) = variables
-        P = [z0q, [z0q[j] + dt * z0v[j] for j in range(D)]] + [[q[j][i] for j in range(D)] for i in range(K)]
         # the constraint's stencils and weights, as HorizonProblem takes them (constraint.velocity, .scale)
-        from .horizon import ConstraintSettings, constraint_stencils, constraint_weights
+        from .horizon import ConstraintSettings, constraint_stencils, constraint_weights, fixed_matrix
 
+        # grid points: P(1+s) = sum_m C(s, m) dt^m z_m for s < n (for n = 2: q(t), q(t) + dt q'(t)), then the variables
+        Cm = fixed_matrix(n, self.dt)
+        P = [[sum((z0[m][j] if Cm[s, m] == 1.0 else Cm[s, m] * z0[m][j]) for m in range(n) if Cm[s, m] != 0.0)
+              for j in range(D)] for s in range(n)] + [[q[j][i] for j in range(D)] for i in range(K)]
         constraint = ConstraintSettings() if constraint is None else constraint
-        S, b = constraint_stencils(2, self.dt, constraint.velocity)
+        S, b = constraint_stencils(n, self.dt, constraint.velocity)
         wts = constraint_weights(model, constraint.scale, self.dt)
-        before = [z0q[j] - dt * z0v[j] for j in range(D)]  # the point before the horizon: q(t) - dt q'(t)
+        before = [z0[0][j] - dt * z0[1][j] for j in range(D)]  # the point before the horizon: q(t) - dt q'(t)
         cons = [[None] * K for _ in range(D)]
         for i in range(K):
             prev = P[i - 1] if i > 0 else before
-            pos = [S[0, 0] * P[i][j] for j in range(D)]
-            vel = [S[1, 0] * P[i][j] + S[1, 1] * P[i + 1][j] + b[1] * prev[j] for j in range(D)]
-            acc = [S[2, 0] * P[i][j] + S[2, 1] * P[i + 1][j] + S[2, 2] * P[i + 2][j] for j in range(D)]
-            r = _vdp_response(model.params, pos, vel, [F[j][i] for j in range(D)])
+            z = [[sum(S[m, s] * P[i + s][j] for s in range(m + 1)) + (b[m] * prev[j] if b[m] else 0)
+                  for j in range(D)] for m in range(n)]
+            acc = [sum(S[n, s] * P[i + s][j] for s in range(n + 1)) for j in range(D)]
+            r = _response(model, z, [F[j][i] for j in range(D)])
             for j in range(D):
                 cons[j][i] = float(wts[j]) * (acc[j] - r[j])
         g = ca.vertcat(*[cons[j][i] for j in range(D) for i in range(K)])
         f = 0
         for j in range(D):
             for i in range(K):
-                e = nom[i + 2][j] - q[j][i]
+                e = nom[i + n][j] - q[j][i]
                 f = f + _cost_expr(costs.C if i < K - 1 else costs.T, e) + _cost_expr(costs.P, F[j][i])
         opts = {"ipopt.tol": tol, "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
         if warm_start:
@@ -146,7 +166,7 @@ class IpoptHorizon:
         """NLP parameter vector of a HorizonProblem: z0 (q and q' rows) then the nominal window."""
         if problem.N != self.N or problem.D != self.D:
             raise ValueError(f"problem has N={problem.N}, D={problem.D}; solver built for N={self.N}, D={self.D}")
-        return np.concatenate([np.asarray(problem.z0, float)[:2].ravel(), np.asarray(problem.nominal, float).ravel()])
+        return np.concatenate([np.asarray(problem.z0, float)[:self.n].ravel(), np.asarray(problem.nominal, float).ravel()])
 
     def solve(self, problem) -> dict:
         """Solve from fpirhc's initial guess (q = nominal, F = 0, lambda = 0); time only the solver call.

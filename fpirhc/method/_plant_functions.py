@@ -12,7 +12,7 @@ import numpy as np
 from ._compile import ENABLED, LazyFunction, c_function, ipow, jit_inline, plant_function
 
 __all__ = ["PLANT2_SIGNATURE", "second_plant_function", "call_second", "vdp_chain_function", "third_order_function",
-           "vdp_chain_second", "third_order_second"]
+           "vdp_chain_second", "third_order_second", "lagged_chain_function", "lagged_chain_second"]
 
 
 # ---- plant functions: the dynamics, written once ---------------------------------------------------------
@@ -69,6 +69,31 @@ def third_order_function(z, F, p, r, dz, dF):
     dz[0, 1, 0] = -b * (q * q - a * a) / m
     dz[0, 2, 0] = -c / m
     dF[0, 0] = 1.0 / m
+
+
+_vdp_chain = jit_inline(vdp_chain_function.py_func)
+"""The chain's dynamics as an inlined function: the first half of the lagged chain (the same operations)."""
+
+
+@plant_function
+def lagged_chain_function(z, F, p, r, dz, dF):
+    """The van der Pol chain whose acceleration lags by tau, order 3: ``tau q_j^(3) + q_j'' = a_j(q, q', F)`` with
+    a_j the chain's acceleration (:func:`vdp_chain_function`; ``p`` is the chain's with ``tau`` at 5 D + 3).
+
+    ``q^(3) = (a(q, q', F) - q'') / tau``: the chain's partials divided by tau, and ``d q_j^(3) / d q_j'' = -1 / tau``.
+    """
+    _vdp_chain(z, F, p, r, dz, dF)  # r, dF and the rows m = 0, 1 of dz: the order-2 chain's
+    D = z.shape[1]
+    it = 1.0 / p[5 * D + 3]
+    for j in range(D):
+        r[j] = (r[j] - z[2, j]) * it
+        for m in range(2):
+            for k in range(D):
+                dz[j, m, k] = dz[j, m, k] * it
+        for k in range(D):
+            dz[j, 2, k] = 0.0
+            dF[j, k] = dF[j, k] * it
+        dz[j, 2, j] = -it
 
 
 # ---- second plant functions: the second derivatives, contracted ----------------------------------------------
@@ -136,6 +161,23 @@ def vdp_chain_second(z, F, p, w, hzz, hzF):
             hzz[0, j + 1, 0, j + 1] += c
             hzz[0, j, 0, j + 1] -= c
             hzz[0, j + 1, 0, j] -= c
+
+
+_vdp_second = jit_inline(vdp_chain_second.py_func)
+
+
+@second_plant_function
+def lagged_chain_second(z, F, p, w, hzz, hzF):
+    """Second derivatives of :func:`lagged_chain_function`, contracted with w: the chain's divided by tau (q''
+    enters linearly; hzz is (3, D, 3, D), the chain's entries in its rows and columns m = 0, 1)."""
+    _vdp_second(z, F, p, w, hzz, hzF)
+    D = z.shape[1]
+    it = 1.0 / p[5 * D + 3]
+    for m in range(2):
+        for k in range(D):
+            for o in range(2):
+                for l in range(D):
+                    hzz[m, k, o, l] = hzz[m, k, o, l] * it
 
 
 @second_plant_function

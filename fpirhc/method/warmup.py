@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from ._compile import ENABLED
+from .chains import chain_plants
 from .closed_loop import ClosedLoop
 from .costs import HorizonCosts
 from .optimizer import STEP_RULES, OptimizerSettings
@@ -40,4 +41,10 @@ def warm_up(rules=tuple(r for r in STEP_RULES if r != "ipopt")) -> float:
                                   TrackingSettings(mode=mode), horizon=6)
                 loop.run(0.008, Z)
         ClosedLoop(exact, model, costs, OptimizerSettings(), TrackingSettings(target="nominal"), horizon=6).run(0.008, Z)
+        # the generic Newton step (every window but the paper's (2, 2)) and the third-order chain's plant functions
+        ex3, mo3, z3 = chain_plants(2, order=3)
+        _, Z3, _ = free_motion(ex3, 0.05, z0=z3)
+        for rule in rules:
+            ClosedLoop(ex3, mo3, costs, OptimizerSettings(rule=rule, iterations=2, jacobian_every=1), TrackingSettings(),
+                       horizon=6).run(0.008, Z3)
     return time.perf_counter() - t0

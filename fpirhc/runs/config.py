@@ -18,13 +18,11 @@ from dataclasses import dataclass, field
 from typing import List
 
 from ..method.settings import CHAINS, ConstraintSettings, OptimizerSettings, TrackingSettings, constraint_conflict
+from .plants import MAX_DOF, PLANTS, SIZED_PLANTS, plant_dof, plant_order
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig", "ConstraintConfig",
-           "SimulationConfig", "PLANTS", "CONTROLLERS", "LATER_KEYS", "validate", "apply_overrides", "to_dict",
+           "SimulationConfig", "PLANTS", "SIZED_PLANTS", "MAX_DOF", "CONTROLLERS", "LATER_KEYS", "plant_order", "plant_dof", "validate", "apply_overrides", "to_dict",
            "from_dict", "flatten", "numeric_keys"]
-
-PLANTS = ("coupled_vdp", "vdp_chain", "vdp")
-"""'coupled_vdp': the paper's 2-DoF plant; 'vdp_chain': len(m) oscillators in a chain; 'vdp': one oscillator."""
 
 CONTROLLERS = ("rhc", "none")
 """'rhc': the FPI-based adaptive RHC; 'none': free motion (paper Figs. 2-3)."""
@@ -32,7 +30,8 @@ CONTROLLERS = ("rhc", "none")
 
 LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track", "chain": "plant",
               "optimizer.warm_start": "none", "tracking.integral_ref": "track", "optimizer.block": "all",
-              "optimizer.hessian": "exact", "constraint.scale": "acceleration", "constraint.velocity": "forward"}
+              "optimizer.hessian": "exact", "constraint.scale": "acceleration", "constraint.velocity": "forward",
+              "plant.dof": 0, "plant.tau": 0.05, "plant.factor_tau": 1.0}
 """Keys added to the schema after results were stored, with their default: a run id leaves such a key out
 while it holds that value, so the ids of configs that do not set it stay those of the results stored before
 (results made by other code are still recomputed: the store compares the code fingerprint too)."""
@@ -48,6 +47,11 @@ class PlantConfig:
 
     name: str = "coupled_vdp"
     """Plant: one of PLANTS."""
+    dof: int = 0
+    """Oscillators of the 'chain' and 'third_order' plants, 1..32 (the lists below are their pattern, repeated:
+    :mod:`fpirhc.method.chains`); 0 for the other plants, whose size the lists give."""
+    tau: float = 0.05
+    """'third_order': the lag [s] of the chain's acceleration, tau q^(3) + q'' = a(q, q', F) (not in the paper)."""
     m: List[float] = field(default_factory=lambda: [1.0, 2.0])
     """Masses [kg] of the exact model."""
     k: List[float] = field(default_factory=lambda: [10.0, 15.0])
@@ -76,6 +80,8 @@ class PlantConfig:
     factor_k12: float = 1.1
     factor_L12: float = 1.0
     """L12 is not in Table 1: kept exact by default."""
+    factor_tau: float = 1.0
+    """'third_order': approximate / exact tau (not in Table 1: exact by default)."""
 
 
 @dataclass
@@ -310,28 +316,44 @@ def validate(config: SimulationConfig) -> SimulationConfig:
         _check_finite(key, getattr(getattr(c, g) if g else c, name), kind)
     _check(c.controller in CONTROLLERS, f"controller={c.controller!r} unknown; allowed: {', '.join(CONTROLLERS)}")
     _check(p.name in PLANTS, f"plant.name={p.name!r} unknown; allowed: {', '.join(PLANTS)}")
-    dof = 1 if p.name == "vdp" else len(p.m)
-    _check(isinstance(c.horizon, int) and c.horizon >= 4, f"horizon={c.horizon!r} too short; allowed: an integer >= 4")
+    sized = p.name in SIZED_PLANTS
+    if sized:
+        _check(isinstance(p.dof, int) and not isinstance(p.dof, bool) and 1 <= p.dof <= MAX_DOF,
+               f"plant.dof={p.dof!r} outside 1..{MAX_DOF}; allowed: an integer number of oscillators for plant.name={p.name}")
+    else:
+        _check(p.dof == 0, f"plant.dof={p.dof!r} applies to plant.name=chain or third_order (scenario=chain, "
+                           f"third_order) only; plant.name={p.name} takes its size from plant.m")
+    dof = plant_dof(p)
+    n = plant_order(p.name)
+    pattern = len(p.m) if sized else dof  # the sized plants repeat their lists' first len(m) entries
+    _check(isinstance(c.horizon, int) and c.horizon >= n + 2,
+           f"horizon={c.horizon!r} too short; allowed: an integer >= {n + 2} (order {n} + 2)")
     _check(c.dt > 0, f"dt={c.dt!r} must be > 0")
     _check(c.T > 0, f"T={c.T!r} must be > 0")
     _check(c.T >= c.horizon * c.dt, f"T={c.T} shorter than one horizon ({c.horizon} x dt={c.dt})")
     _check(c.bound > 0, f"bound={c.bound!r} must be > 0")
     for name in ("m", "k", "L0", "b", "a", "factor_m", "factor_k", "factor_L0", "factor_b", "factor_a"):
         v = getattr(p, name)
-        _check(len(v) >= dof, f"plant.{name} has {len(v)} entries; allowed: {dof} (one per oscillator)")
-    _check(all(m > 0 for m in p.m[:dof]), f"plant.m={p.m} must be positive")
+        _check(len(v) >= max(pattern, 1), f"plant.{name} has {len(v)} entries; allowed: {max(pattern, 1)} "
+                                          f"({'the pattern: len(plant.m)' if sized else 'one per oscillator'})")
+    _check(all(m > 0 for m in p.m[:pattern]), f"plant.m={p.m} must be positive")
+    if p.name == "third_order":
+        _check(p.tau >= c.dt, f"plant.tau={p.tau!r} must be >= dt={c.dt!r} (explicit Euler of the lag)")
+        _check(not p.model_error or p.tau * p.factor_tau >= c.dt,
+               f"plant.factor_tau={p.factor_tau!r} gives an approximate tau {p.tau * p.factor_tau:g} < dt={c.dt!r}")
     coupled = dof > 1 and p.k12 != 0
     _check(not coupled or p.sigma >= 1,
            f"plant.sigma={p.sigma!r} must be >= 1 (the coupling's derivative) when k12 != 0")
     if p.model_error:  # the approximate model: exact times the factors, checked like the exact one
-        _check(all(f > 0 for f in p.factor_m[:dof]),
+        _check(all(f > 0 for f in p.factor_m[:pattern]),
                f"plant.factor_m={p.factor_m} must be positive (the approximate masses)")
         _check(not (coupled and p.factor_k12 != 0) or p.sigma * p.factor_sigma >= 1,
                f"plant.factor_sigma={p.factor_sigma!r} gives an approximate sigma {p.sigma * p.factor_sigma:g} < 1 "
                f"(must be >= 1 when k12 != 0)")
     _check(p.name != "coupled_vdp" or len(p.m) == 2, f"plant.m has {len(p.m)} entries; coupled_vdp needs 2 (use vdp_chain)")
-    for key in ("q0_offset", "qd0_offset"):
-        _check(len(getattr(c, key)) >= dof, f"{key} has {len(getattr(c, key))} entries; allowed: {dof}")
+    for key in ("q0_offset", "qd0_offset"):  # the sized plants repeat them like their pattern
+        need = 1 if sized else dof
+        _check(len(getattr(c, key)) >= need, f"{key} has {len(getattr(c, key))} entries; allowed: {need}")
     k = c.cost
     for key in ("A_c", "A_t", "A_f"):
         _check(getattr(k, key) > 0, f"cost.{key}={getattr(k, key)!r} must be > 0")
@@ -357,7 +379,7 @@ def _check_grid(c: SimulationConfig) -> None:
     ratio = c.horizon_dt / c.dt if c.horizon_dt else 1.0
     _check(round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
            f"horizon_dt={c.horizon_dt!r} must be a whole multiple of dt={c.dt!r} (or 0 = dt)")
-    span = (c.horizon - 2) * int(round(ratio))  # K horizon steps of r plant steps (every plant here: order 2)
+    span = (c.horizon - plant_order(c.plant.name)) * int(round(ratio))  # K horizon steps of r plant steps
     _check(0 <= c.replan_every <= span,
            f"replan_every={c.replan_every!r} outside 1..{span} (the horizon's span in plant steps; 0 = the span)")
     _check(c.T >= (c.replan_every or span) * c.dt,
@@ -379,6 +401,7 @@ def _canonical(c: SimulationConfig) -> SimulationConfig:
     if c.horizon_dt > 0 and c.dt > 0 and abs(c.horizon_dt / c.dt - 1.0) <= 1e-9:
         c.horizon_dt = 0.0
     ratio = c.horizon_dt / c.dt if c.horizon_dt > 0 and c.dt > 0 else 1.0
-    if c.replan_every > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and c.replan_every == (c.horizon - 2) * round(ratio):
+    n = plant_order(c.plant.name)
+    if c.replan_every > 0 and abs(ratio - round(ratio)) <= 1e-9 * ratio and c.replan_every == (c.horizon - n) * round(ratio):
         c.replan_every = 0
     return c

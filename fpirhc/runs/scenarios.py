@@ -7,6 +7,10 @@
 | fig5_nonadaptive / fig5 (Figs. 5-6) | 16 | Table 1 | as fig4 | 1 (not stated) | estimated | off / on |
 | fig7 (Figs. 7-8) | 16 | Table 1 | as fig4, A_F=1, alpha_F=6, B_u=1e4 | 100, J every 10 | estimated | on |
 | fig9 (Figs. 9-10) | 16 | Table 1 | A=1e-3, alpha=8, A_F=1e2, alpha_F=6, B_u=1e4, M=0.1 | 21, J every 10 | estimated | on |
+
+Beyond the paper (fig9's settings, a plant of ``plant.dof`` oscillators built from the paper's two by the rule of
+:mod:`fpirhc.method.chains`): ``chain`` (order 2; ``plant.dof=2`` is fig9's plant, its numbers bit for bit) and
+``third_order`` (the chain with its accelerations lagged by ``plant.tau``, order 3).
 """
 from __future__ import annotations
 
@@ -46,6 +50,8 @@ SCENARIOS: dict[str, SimulationConfig] = {
     "fig7": SimulationConfig(scenario="fig7", cost=CostConfig(**{**_FIG4_COST, "A_f": 1.0, "alpha_f": 6.0, "B_u": 1e4}),
                              optimizer=OptimizerConfig(iterations=100, jacobian_every=10)),
     "fig9": SimulationConfig(scenario="fig9"),
+    "chain": SimulationConfig(scenario="chain", plant=PlantConfig(name="chain", dof=2)),
+    "third_order": SimulationConfig(scenario="third_order", plant=PlantConfig(name="third_order", dof=2)),
 }
 """Every preset by name; values are never mutated (overrides make copies)."""
 

@@ -1,0 +1,184 @@
+"""Per-horizon cost against the number of degrees of freedom D and the order (issue 25): ``--only dof``.
+
+For each order (2: ``scenario=chain``, 3: ``scenario=third_order``), D and N (6, 40), a few horizon problems are
+captured from a real closed loop of that chain (the plant state at a horizon's start and the nominal window, as
+:func:`fpirhc.bench.solvers.capture_problems` does for fig9) and timed:
+
+- one converged shooting solve (exact Hessian, Riccati step, to |grad Psi| <= 1e-8) and the paper's 21-step
+  solve (transpose, J every 10): median seconds per solve; the growth exponent p of ``t ~ D^p`` from D = 2 to 16
+  (the endpoints) and by least squares over every D >= 2. The Riccati step's arithmetic is O(N D^3); the
+  gradient's and the forward-difference J's O(N D) and O(N D^2);
+- CasADi/IPOPT on the same NLP for D = 2, 8, 16 (order 2) at N = 6 and 40, and shooting run to IPOPT's own
+  |grad Psi| (matched): ``ipopt_ratio_dof[N][D]`` = IPOPT time / shooting time at matched |grad Psi|.
+
+Targets: shooting >= 10x IPOPT at every D measured; growth in D no worse than D^2 up to D = 16.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import numpy as np
+
+from ..method import _ipopt
+from ..method.horizon import HorizonProblem
+from ..method.plant import free_motion
+from ..runs.scenarios import scenario_config
+from ..runs.simulate import build, simulate_config
+from .common import PAPER_ITERATIONS, SHOOTING_MAX_ITER, _log, _med, _time_call
+from .solvers import _solve
+
+__all__ = ["TARGETS", "QUICK", "FULL", "capture", "bench_dof", "verdicts", "tables"]
+
+TARGETS = {
+    "ipopt_ratio_dof": "chains of D = 2, 8, 16 (order 2): shooting at matched |grad Psi| at least 10x faster than IPOPT",
+    "dof_growth": "shooting and the paper's 21-step solve: per-horizon time growth in D no worse than D^2 up to D = 16",
+}
+QUICK = dict(dofs=(1, 2, 4), horizons=(6,), orders=(2, 3), ipopt_dofs=(2,), problems=1, repeats=1, capture_T=0.05)
+FULL = dict(dofs=(1, 2, 4, 8, 16), horizons=(6, 40), orders=(2, 3), ipopt_dofs=(2, 8, 16), problems=2, repeats=3,
+            capture_T=0.12)
+SCENARIO = {2: "chain", 3: "third_order"}
+
+
+def capture(D: int, N: int, order: int, count: int, T: float):
+    """``count`` HorizonProblems of a closed loop of the chain of D (order 2 or 3) at horizon N, spread over T s."""
+    cfg = scenario_config(SCENARIO[order], horizon=N, T=T, **{"plant.dof": D, "optimizer.record_eigenvalues": False})
+    comp = build(cfg)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = simulate_config(cfg)
+    K, dt = N - order, cfg.dt
+    _, Znom, _ = free_motion(comp.exact, cfg.T + (N + 1) * dt, dt, z0=comp.start)
+    st, n_h = res.steps, len(res.horizons)
+    picks = sorted(set(np.linspace(1, max(1, n_h - 1), min(count, max(1, n_h - 1))).round().astype(int).tolist()))
+    names = [lambda j: f"q{j}"] + [lambda j, m=m: f"d{m}q{j}" for m in range(1, order)]
+    out = []
+    for h in picks:
+        k0 = h * K
+        if k0 >= len(st):
+            continue
+        z0 = np.array([[st[name(j + 1)].iloc[k0] for j in range(D)] for name in names])
+        out.append(HorizonProblem(comp.model, z0, Znom[k0:k0 + N, 0, :], dt, comp.costs))
+    return out
+
+
+def _fit(ds, ts):
+    """Least-squares p of log t = p log D + c over the D >= 2 with a time (None if fewer than two)."""
+    pts = [(math.log(d), math.log(t)) for d, t in zip(ds, ts) if d >= 2 and t]
+    if len(pts) < 2:
+        return None
+    x, y = np.array(pts).T
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def _endpoints(ds, ts, lo=2, hi=16):
+    t = dict(zip(ds, ts))
+    if not (t.get(lo) and t.get(hi)):
+        return None
+    return math.log(t[hi] / t[lo]) / math.log(hi / lo)
+
+
+def _ipopt_matched(problems, repeats, tol=1e-8):
+    """IPOPT per problem, then shooting to IPOPT's |grad Psi|: medians and the ratio."""
+    hp0 = problems[0]
+    solver = _ipopt.IpoptHorizon(hp0.plant, hp0.costs, hp0.N, hp0.dt, tol=tol, warm_start=False)
+    rows = []
+    for hp in problems:
+        sol = solver.solve(hp)
+        g = solver.grad_at_solution(hp, sol)["grad"]
+        t_ip = _time_call(lambda: solver.solve(hp), repeats, min_time=0.05, max_number=50)
+        target = max(g, 1e-12) if np.isfinite(g) else tol
+        sh = _solve(hp, "shooting", SHOOTING_MAX_ITER, tol=target)
+        t_sh = _time_call(lambda: _solve(hp, "shooting", SHOOTING_MAX_ITER, tol=target), repeats, min_time=0.05,
+                          max_number=200)
+        rows.append(dict(ipopt_time=t_ip, ipopt_grad=g, ipopt_status=sol["status"], ipopt_iterations=sol["iterations"],
+                         shooting_time=t_sh, shooting_grad=sh.grad_after, shooting_iterations=sh.iterations,
+                         matched=bool(np.isfinite(sh.grad_after) and sh.grad_after <= target)))
+    ti, ts = _med([r["ipopt_time"] for r in rows]), _med([r["shooting_time"] for r in rows])
+    return dict(build_time=solver.build_time, ipopt_time=ti, shooting_time=ts, ratio=(ti / ts) if ti and ts else None,
+                matched=all(r["matched"] for r in rows), problems=rows)
+
+
+def bench_dof(quick: bool = False, log=_log) -> dict:
+    """The section's measurements (JSON-ready after :func:`fpirhc.bench.common._clean`)."""
+    p = dict(QUICK if quick else FULL)
+    t0 = time.perf_counter()
+    out = dict(settings={k: list(v) if isinstance(v, tuple) else v for k, v in p.items()}, times={}, growth={},
+               ipopt={}, ipopt_ratio_dof={})
+    for order in p["orders"]:
+        for N in p["horizons"]:
+            key = f"order{order}_N{N}"
+            rows = {}
+            for D in p["dofs"]:
+                log(f"dof: order {order}, N={N}, D={D}: capturing {p['problems']} horizons, timing shooting and transpose")
+                probs = capture(D, N, order, p["problems"], p["capture_T"])
+                row = dict(nx=probs[0].nx)
+                for rule, it in (("shooting", SHOOTING_MAX_ITER), ("transpose", PAPER_ITERATIONS)):
+                    sols = [_solve(hp, rule, it) for hp in probs]
+                    row[rule] = dict(time=_med([_time_call(lambda hp=hp: _solve(hp, rule, it), p["repeats"],
+                                                           min_time=0.05, max_number=200) for hp in probs]),
+                                     grad_after=_med([s.grad_after for s in sols]),
+                                     grad_before=_med([s.grad_before for s in sols]),
+                                     iterations=_med([s.iterations for s in sols]),
+                                     statuses=[s.status.value for s in sols])
+                rows[str(D)] = row
+                if order == 2 and D in p["ipopt_dofs"] and _ipopt.available():
+                    log(f"dof: IPOPT at matched |grad Psi|, N={N}, D={D}")
+                    out["ipopt"].setdefault(f"N{N}", {})[str(D)] = m = _ipopt_matched(probs, p["repeats"])
+                    out["ipopt_ratio_dof"].setdefault(f"N{N}", {})[str(D)] = m["ratio"]
+            out["times"][key] = rows
+            ds = [int(d) for d in rows]
+            for rule in ("shooting", "transpose"):
+                ts = [rows[str(d)][rule]["time"] for d in ds]
+                out["growth"][f"{key}_{rule}"] = dict(endpoints_2_16=_endpoints(ds, ts), fit=_fit(ds, ts))
+    if not _ipopt.available():
+        out["ipopt"] = dict(skipped=True, reason="casadi not installed (pip install 'fpirhc[bench]')")
+    out["total_time"] = time.perf_counter() - t0
+    return out
+
+
+def verdicts(out: dict) -> dict:
+    """{target: met} of the section (None where it was not measured)."""
+    sec = out.get("dof") or {}
+    ratios = [r for byN in sec.get("ipopt_ratio_dof", {}).values() for r in byN.values()]
+    ex = [g["endpoints_2_16"] for g in sec.get("growth", {}).values() if g.get("endpoints_2_16") is not None]
+    return {"ipopt_ratio_dof": (all(r is not None and r >= 10 for r in ratios) and
+                                all(m["matched"] for byN in sec["ipopt"].values() for m in byN.values())) if ratios else None,
+            "dof_growth": all(e <= 2.0 for e in ex) if ex else None}
+
+
+def tables(out: dict) -> list:
+    """The section's tables as (title, header, rows): time per solve against D, growth exponents, IPOPT ratios."""
+    sec = out.get("dof") or {}
+    if not sec.get("times"):
+        return []
+    rows = []
+    for key, byD in sec["times"].items():
+        order, N = key[5], key.split("_N")[1]
+        for D, r in byD.items():
+            sh, tr = r["shooting"], r["transpose"]
+            ratio = (tr["grad_after"] / tr["grad_before"]) if tr.get("grad_before") and tr.get("grad_after") is not None else None
+            rows.append([order, N, D, r["nx"], _ms(sh["time"]), _num(sh["iterations"], ".0f"), _num(sh["grad_after"], ".1e"),
+                         _ms(tr["time"]), _num(ratio, ".3f")])
+    out_t = [("per-horizon solve against D (chains; medians)", ["order", "N", "D", "nx", "shooting [ms]", "Newton steps",
+                                                               "shooting |grad|", "transpose 21 [ms]",
+                                                               "transpose |grad| after / before"], rows)]
+    out_t.append(("growth exponent p (t ~ D^p)", ["solve", "D = 2 -> 16", "least squares, D >= 2"],
+                  [[k, _num(g["endpoints_2_16"], ".2f"), _num(g["fit"], ".2f")] for k, g in sec["growth"].items()]))
+    ip = [(N, D, m) for N, byD in sec.get("ipopt", {}).items() if isinstance(byD, dict) for D, m in byD.items()]
+    if ip:
+        out_t.append(("IPOPT against shooting at IPOPT's |grad Psi| (chains, order 2; ipopt_ratio_dof)",
+                      ["N", "D", "IPOPT [ms]", "IPOPT iters", "shooting [ms]", "ratio", "matched"],
+                      [[N[1:], D, _ms(m["ipopt_time"]), _num(_med([r["ipopt_iterations"] for r in m["problems"]]), ".0f"),
+                        _ms(m["shooting_time"]), _num(m["ratio"], ".1f"), "yes" if m["matched"] else "no"]
+                       for N, D, m in ip]))
+    return out_t
+
+
+def _ms(t):
+    return "-" if t is None else f"{1e3 * t:.3g}"
+
+
+def _num(v, fmt):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
