@@ -73,7 +73,7 @@ def hessian_workspace(N, D, n):
     """Scratch of the stage blocks and the recursions (sizes for K = N - n stages, window of W = n D)."""
     K, W = N - n, n * D
     return (np.empty((n, D, n, D)), np.empty((n, D, D)),                                # 0-1 f2 outputs
-            np.empty((W, W)), np.empty((W, D)), np.empty((W, W)), np.empty((W, D)),     # 2-5 Lxx, Lxu, (unused)
+            np.empty((W, W)), np.empty((W, D)), np.empty((W, W)), np.empty((W, D)),     # 2-5 Lxx, Lxu, -, P B (D > 2)
             np.empty((K, D, W)), np.empty((K, D, D)),                                   # 6-7 a_i, b_i
             np.empty((K, D, W)), np.empty((K, D)),                                      # 8-9 feedback, feed-forward
             np.empty((W, W)), np.empty(W), np.empty((W, W)), np.empty((D, W)),          # 10-13 P, p, PA, Qux
@@ -196,7 +196,7 @@ def newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, nt, dt):
     n, D = _sizes(fixed, nt, dt)
     K = qN.shape[0] - n
     W = n * D
-    Lxx, Lxu = hws[2], hws[3]
+    Lxx, Lxu, PB = hws[2], hws[3], hws[5]
     As, Bs, Kf, kf = hws[6], hws[7], hws[8], hws[9]
     Pm, pv, PA, Qux, Quu, L, qu = hws[10], hws[11], hws[12], hws[13], hws[14], hws[15], hws[16]
     qx, Inv, e, col, Qs = hws[20], hws[21], hws[22], hws[23], hws[25]
@@ -230,6 +230,14 @@ def newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, nt, dt):
             for j in range(D):
                 acc += As[i, j, r] * pv[last + j]
             qx[r] = acc
+        if D > 2:  # (P B)[j, b] once per stage, D^3, not per a (D^4); the same sums, so the same numbers. The
+            # paper's window (D = 2, a compile-time constant there) keeps its unrolled loops below as they were
+            for j in range(D):
+                for b in range(D):
+                    bt = 0.0
+                    for jj in range(D):
+                        bt += Pm[last + j, last + jj] * Bs[i, jj, b]
+                    PB[j, b] = bt
         for a in range(D):
             for c in range(W):
                 acc = Lxu[c, a]
@@ -239,9 +247,12 @@ def newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, nt, dt):
             for b in range(D):
                 acc = 0.0
                 for j in range(D):
-                    bt = 0.0
-                    for jj in range(D):
-                        bt += Pm[last + j, last + jj] * Bs[i, jj, b]
+                    if D > 2:
+                        bt = PB[j, b]
+                    else:
+                        bt = 0.0
+                        for jj in range(D):
+                            bt += Pm[last + j, last + jj] * Bs[i, jj, b]
                     acc += Bs[i, j, a] * bt
                 Quu[a, b] = acc
             Quu[a, a] += cost_second(F[a * K + i], cm, 2, convex) + (mu if convex else 0.0)
