@@ -242,3 +242,13 @@ def test_sweep_rejects_bad_dof_before_anything_runs(tmp_path, capsys, value):
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "plant.dof" in lines[0], err
     assert "job(s)" not in out and not store.exists()
+
+
+@pytest.mark.parametrize("overrides, text", [
+    ({"constraint.velocity": "central"}, "third_order takes 'forward' only"),
+    ({"plant.tau": 1e-4}, "plant.tau=0.0001 must be >= dt"), ({"plant.factor_tau": 0.01}, "approximate tau 0.0005"),
+    ({"horizon": 4}, r"horizon=4 too short; allowed: an integer >= 5 \(order 3 \+ 2\)")])
+def test_third_order_rejects_what_it_cannot_run(overrides, text):
+    with pytest.raises(ConfigError, match=text):
+        scenario_config("third_order", **overrides)
+    assert scenario_config("chain", horizon=4).horizon == 4  # order 2: N >= 4

@@ -21,8 +21,8 @@ from ..method.settings import CHAINS, ConstraintSettings, OptimizerSettings, Tra
 from .plants import MAX_DOF, PLANTS, SIZED_PLANTS, plant_dof, plant_order
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig", "ConstraintConfig",
-           "SimulationConfig", "PLANTS", "SIZED_PLANTS", "MAX_DOF", "CONTROLLERS", "LATER_KEYS", "plant_order", "plant_dof", "validate", "apply_overrides", "to_dict",
-           "from_dict", "flatten", "numeric_keys"]
+           "SimulationConfig", "PLANTS", "SIZED_PLANTS", "MAX_DOF", "CONTROLLERS", "LATER_KEYS", "plant_order",
+           "plant_dof", "validate", "apply_overrides", "to_dict", "from_dict", "flatten", "numeric_keys"]
 
 CONTROLLERS = ("rhc", "none")
 """'rhc': the FPI-based adaptive RHC; 'none': free motion (paper Figs. 2-3)."""
@@ -338,6 +338,8 @@ def validate(config: SimulationConfig) -> SimulationConfig:
                                           f"({'the pattern: len(plant.m)' if sized else 'one per oscillator'})")
     _check(all(m > 0 for m in p.m[:pattern]), f"plant.m={p.m} must be positive")
     if p.name == "third_order":
+        _check(c.constraint.velocity == "forward", f"constraint.velocity={c.constraint.velocity} needs a second-order "
+                                                   f"plant; plant.name=third_order takes 'forward' only")
         _check(p.tau >= c.dt, f"plant.tau={p.tau!r} must be >= dt={c.dt!r} (explicit Euler of the lag)")
         _check(not p.model_error or p.tau * p.factor_tau >= c.dt,
                f"plant.factor_tau={p.factor_tau!r} gives an approximate tau {p.tau * p.factor_tau:g} < dt={c.dt!r}")
