@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from . import ocp_peers, peer
 
+from . import dof as dof_bench
 from . import runner_bench, store_bench, sweep_bench
 from .common import PAPER_ITERATIONS, SECTIONS, SHOOTING_TOL, STEP_RULES
 
@@ -30,6 +31,7 @@ def _verdicts(out) -> dict:
         v.update(peer.verdicts(out))
     if "ocp_peers" in out:
         v.update(ocp_peers.verdicts(out))
+    v.update(dof_bench.verdicts(out))
     return v
 
 
@@ -110,7 +112,7 @@ def _rows(out):
                         "n_jobs=2, workers warm", "speed-up warm", "CPU s per wall s (1 / 2 jobs)",
                         "fixed cost: cached rerun (1 / 2 jobs)"], rows))
     tables += sweep_bench.rows(out) + store_bench.rows(out) + runner_bench.rows(out) + peer.tables(out) + \
-        ocp_peers.tables(out)
+        ocp_peers.tables(out) + dof_bench.tables(out)
     vr = out["verdicts"]
     tables.append(("targets (issues 5, 11 and 12)", ["target", "met"],
                    [[out["targets"][k], {True: "yes", False: "NO", None: "n/a"}[vr.get(k)]] for k in out["targets"]]))

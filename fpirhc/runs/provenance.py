@@ -41,7 +41,7 @@ def _json_default(v):
 _GIT: dict = {}
 
 
-SIMULATION_MODULES = ("method/*.py", "runs/config.py", "runs/scenarios.py", "runs/simulate.py")
+SIMULATION_MODULES = ("method/*.py", "runs/config.py", "runs/plants.py", "runs/scenarios.py", "runs/simulate.py")
 """The sources whose code decides a run's numbers (globs under the package; the store, sweep and analysis code
 does not)."""
 
