@@ -218,10 +218,10 @@ def test_enospc_injected_in_the_writer_and_the_lock(copy, monkeypatch, capsys):
 
     real = _batch.write_tables
 
-    def full(tables, dest, delay=0.0):
+    def full(tables, dest, delay=0.0, own=None):
         if dest.parent.name == "horizons":
             raise OSError(errno.ENOSPC, "No space left on device")
-        return real(tables, dest, delay)
+        return real(tables, dest, delay, own)
 
     monkeypatch.setattr(_batch, "write_tables", full)
     out = _jobs.execute(spec)

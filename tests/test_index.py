@@ -32,12 +32,13 @@ def base():
 
 def file_by_file(path) -> pd.DataFrame:
     """Independent reference: every runs file read with pyarrow, concatenated in pandas, each run id's newest
-    row kept (the latest ``finished``; the readers' rule for a run committed twice)."""
-    frames = [pq.read_table(p).to_pandas() for p in sorted((Path(path) / "runs").glob("[!.]*.parquet"))]
+    row kept (the one committed last: the readers' rule for a run committed twice)."""
+    files = sorted((Path(path) / "runs").glob("[!.]*.parquet"), key=lambda p: ("-" in p.stem, p.stem))
+    frames = [pq.read_table(p).to_pandas() for p in files]  # in commit order: first-layout files, then batches
     if not frames:
         return pd.DataFrame({"run_id": []})
     df = pd.concat(frames, ignore_index=True, sort=False)
-    df = df.sort_values("finished", kind="stable").drop_duplicates("run_id", keep="last")
+    df = df.drop_duplicates("run_id", keep="last")
     return df.sort_values("run_id").reset_index(drop=True)
 
 
@@ -105,8 +106,7 @@ def test_stale_index_rows_are_never_returned(tmp_path, base):
     # a run recomputed after compaction: the new row wins over the index's
     _, rid, row = items[3]
     with store.lock(rid):
-        store.write(rid, {**row, "rms_error": 123.0, "status": "diverged", "finished": pd.Timestamp.now("UTC")},
-                    base.steps, base.horizons)
+        store.write(rid, {**row, "rms_error": 123.0, "status": "diverged"}, base.steps, base.horizons)
     # runs whose runs file was deleted: gone from the index's answer too
     for i in (5, 7):
         (tmp_path / "runs" / f"{files[items[i][1]]}.parquet").unlink()

@@ -97,11 +97,18 @@ def test_figures_carry_version_and_run_ids(paper_run):
 
 
 def _set_metric(store: Path, rid: str, **values):
-    path = store / "runs" / f"{rid}.parquet"
+    """Edit run ``rid``'s row in its runs file (a batch may hold other runs' rows too)."""
+    import pyarrow.compute as pc
+
+    from fpirhc.runs.store import Store
+
+    path = store / "runs" / f"{Store(store).catalog().rows[rid]['_file']}.parquet"
     table = pq.read_table(path)
+    mine = pc.equal(table.column("run_id"), rid)
     for k, v in values.items():
         i = table.schema.get_field_index(k)
-        table = table.set_column(i, k, pa.array([v], type=table.schema.field(k).type))
+        typ = table.schema.field(k).type
+        table = table.set_column(i, k, pc.if_else(mine, pa.scalar(v, typ), table.column(k)))
     pq.write_table(table, path)
 
 

@@ -26,7 +26,7 @@ ENV.pop(st.STORE_ENV, None)
 
 @pytest.mark.parametrize("args", [
     ["sweep=readings"], ["sweep=readings_constraint"], ["sweep=paper", "T=0.5"], ["sweep=horizon_leverage"],
-    ["scenario=fig4,fig9", "plant=decoupled,preset", "+horizon=6,8", "q0_offset=[0.01,0],[0,0]", "cost=untamed",
+    ["scenario=fig5,fig9", "plant=decoupled,preset", "+horizon=6,8", "q0_offset=[0.01,0],[0,0]", "cost=untamed",
      "horizon_dt=0.001,0.002", "replan_every=0,4,8", "T=0.3"],
 ])
 def test_the_fast_run_id_is_the_run_id_of_the_built_config(args):
@@ -97,7 +97,8 @@ def test_recording_levels_keep_the_same_summary(tmp_path, short):
     assert out[("horizons", 1)][1].empty and len(out[("horizons", 1)][2]) == len(ref_hz)
     assert out[("summary", 1)][1].empty and out[("summary", 1)][2].empty
     sizes = [out[k][3] for k in (("full", 1), ("full", 10), ("horizons", 1), ("summary", 1))]
-    assert sizes == sorted(sizes, reverse=True) and sizes[-1] < sizes[0] / 3
+    assert sizes == sorted(sizes, reverse=True) and len(set(sizes)) == 4
+    assert not list((tmp_path / "summary1").glob("steps/*")) and not list((tmp_path / "summary1").glob("horizons/*"))
 
 
 def test_a_stored_level_serves_a_lower_request_not_a_higher_one(tmp_path, short):
@@ -171,7 +172,7 @@ def test_a_100000_job_sweep_starts_at_once_and_its_driver_stays_small(tmp_path):
     """The driver of a 100,000-job sweep validates the axes, then streams the jobs: the first jobs finish while
     it has composed only what the workers need, and its memory stays far below 1 GB. (How soon the first job
     starts is a bench figure; the bound here only stops a hang.)"""
-    p = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", "T=0.005", "record=summary", "cost.M=range(1,100001)",
+    p = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", "T=0.01", "record=summary", "cost.M=range(1,100001)",
                           f"store={tmp_path / 's'}"], cwd=tmp_path, env=ENV, start_new_session=True,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     done, rss = 0, 0

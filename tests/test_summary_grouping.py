@@ -112,7 +112,7 @@ def mixed_store(tmp_path_factory):
     ids["longer"] = _write(st, store_mod, "fig9", T=0.08)
     ids["lm"] = _write(st, store_mod, "fig9", T=0.05, **{"optimizer.rule": "lm"})
     ids["damaged"] = _write(st, store_mod, "fig4", T=0.08)
-    f = st.file("steps", ids["damaged"][0])
+    f = st.data_file("steps", ids["damaged"][0])
     data = bytearray(f.read_bytes())
     mid = len(data) // 2
     data[mid - 2048: mid + 2048] = bytes(4096)  # the footer stays intact

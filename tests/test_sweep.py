@@ -215,12 +215,13 @@ def test_three_parallel_jobs_land_in_the_store(horizon_sweep):
     iv = sorted(zip(runs.started, runs.finished, runs.pid))
     overlaps = [(a, b) for i, a in enumerate(iv) for b in iv[i + 1:] if a[2] != b[2] and b[0] < a[1] and a[0] < b[1]]
     assert overlaps, iv
-    # steps / horizons readable, one file per run and dataset
+    # steps / horizons readable, in the batch files the rows name
     steps, hz = st.read_steps(cwd / "results"), st.read_horizons(cwd / "results", horizon=20)
     assert set(steps.run_id) == set(runs.run_id) and len(steps) == runs.n_steps.sum()
     assert hz.run_id.nunique() == 1 and len(hz.eigenvalues.iloc[0]) > 0
     for ds in st.DATASETS:
-        assert sorted(x.stem for x in (cwd / "results" / ds).glob("*.parquet")) == sorted(runs.run_id)
+        # one file per batch (here: each worker's chunks), every run's table in the file its row names
+        assert {x.stem for x in (cwd / "results" / ds).glob("*.parquet")} == set(runs.batch)
     # output: a start and an end line per job, a summary
     out = p.stdout
     for h in (6, 10, 20):

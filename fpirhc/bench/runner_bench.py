@@ -8,7 +8,7 @@ stores, and from the runs tables they wrote (``loop_seconds``: the compiled loop
   is the time from the command to the first job's start;
 - ``sweep_10k_efficiency``: ``n_10k`` jobs of T = ``t_10k``: ideal / wall with ideal = sum of loop seconds / 2 +
   start-up; and ``cached_rerun_10k_seconds``: the same command again (every job cached);
-- the 100,000-job study (``n_100k`` jobs of T = 0.005 s, ``record=summary``): ``first_job_100k_seconds`` (from the
+- the 100,000-job study (``n_100k`` jobs of T = 0.01 s, ``record=summary``): ``first_job_100k_seconds`` (from the
   command to the first job's start), ``driver_peak_rss_mb`` (the driver's VmHWM at its end), its efficiency, and
   then on the store it made: ``store_read_runs_100k`` (``read_runs`` of every run), ``new_job_into_100k_seconds``
   (one new job into it: wall minus that job's compute) and ``cached_rerun_100k_seconds``;
@@ -148,8 +148,8 @@ def bench_runner(quick: bool = False, log=print, root: Optional[str] = None, **o
         if p["n_100k"]:
             s = os.path.join(tmp, "large")
             n = p["n_100k"]
-            log(f"runner: {n} jobs of T = 0.005 s, record=summary")
-            args = ["T=0.005", "record=summary", f"cost.M=range(1,{n + 1})"]
+            log(f"runner: {n} jobs of T = 0.01 s, record=summary")
+            args = ["T=0.01", "record=summary", f"cost.M=range(1,{n + 1})"]
             wall, t0, first, hwm, _ = _sweep(args, s, tmp)
             big = dict(_figures(s, wall, t0), first_job_seconds=first, driver_peak_rss_mb=hwm)
             from ..runs.store import read_runs

@@ -14,8 +14,8 @@ not in the store, and a rerun computes them. Every row of a batch records the na
 ``batch``) and the SHA-256 and size of the batch's steps and horizons files, so a damaged file marks exactly
 the runs it holds as damaged. Pages carry CRC checksums (``write_page_checksum``), checked on every read.
 
-A run id may be committed more than once (a recompute, ``force=true``, two sweeps racing): the newest row
-wins (:func:`fpirhc.runs.index.latest_rows`), so a recompute replaces a result atomically, and the old files
+A run id may be committed more than once (a recompute, ``force=true``, two sweeps racing): the row committed
+last wins (:func:`fpirhc.runs.index.latest_rows`: by batch name, which begins with the commit time), so a recompute replaces a result atomically, and the old files
 stay readable until the new ones are committed; compaction deletes files all of whose rows are superseded.
 """
 from __future__ import annotations
@@ -52,9 +52,10 @@ class BatchItem:
 
 
 def new_batch_name() -> str:
-    """A unique, time-sortable batch name (``b20261220T154612123456-1a2b3c-4806-0``)."""
+    """A unique, time-sortable batch name (``b20261220T154612123456-1a2b3c-4806-000000``): it sorts in commit
+    order (on one clock), which is how readers choose among rows of the same run id."""
     now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S%f")
-    return f"{BATCH_PREFIX}{now}-{_HOST}-{os.getpid()}-{next(_SEQ)}"
+    return f"{BATCH_PREFIX}{now}-{_HOST}-{os.getpid()}-{next(_SEQ):06d}"
 
 
 def is_batch_name(stem: str) -> bool:

@@ -18,7 +18,7 @@ from typing import Optional
 
 import numpy as np
 
-from .index import _read_fresh, latest_rows, read_runs_table, scan_runs
+from .index import _read_fresh, commit_key, latest_rows, read_runs_table, scan_runs
 from .tables import check_file, combine
 
 __all__ = ["Catalog", "KEY_COLUMNS", "data_path", "RECORD_LEVELS", "covers"]
@@ -147,10 +147,5 @@ class Catalog:
 
 
 def _newer(a: dict, b: dict) -> bool:
-    """True if row ``a`` is newer than row ``b`` of the same run id (the order of :func:`latest_rows`)."""
-    def key(r):
-        fin = r.get("finished")
-        t = fin.timestamp() if hasattr(fin, "timestamp") else float("-inf")
-        stem = r.get("_file") or ""
-        return (t, ("1" if "-" in stem else "0") + stem)
-    return key(a) > key(b)
+    """True if row ``a`` was committed after row ``b`` of the same run id (the order of :func:`latest_rows`)."""
+    return commit_key(a.get("_file") or "") > commit_key(b.get("_file") or "")

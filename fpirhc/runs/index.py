@@ -12,8 +12,8 @@ segment is written under a temporary name and :func:`os.replace`-d into place.
 Readers (:func:`read_runs_table`) never trust a segment blindly: they list ``runs/`` (one ``scandir``) and take
 a segment's rows of a file only if the file still exists with the same identity; every other runs file (newer
 than the index: a sweep killed before compaction, a concurrent sweep) is read on its own, and rows of
-deleted files are dropped. A run id committed more than once (a recompute) keeps its newest row only
-(:func:`latest_rows`: the latest ``finished``, then the later batch). A stale, missing or unreadable
+deleted files are dropped. A run id committed more than once (a recompute) keeps the row committed last
+(:func:`latest_rows`: the later batch). A stale, missing or unreadable
 segment costs time, never a result.
 """
 from __future__ import annotations
@@ -172,27 +172,27 @@ def _gather(store, files: dict, bad: Optional[list] = None):
 
 
 def latest_rows(table: Optional[pa.Table]) -> Optional[pa.Table]:
-    """``table`` with one row per ``run_id``: the newest (latest ``finished``, then the later file stem,
-    a batch after a first-layout file). The input order is kept for the rows kept."""
+    """``table`` with one row per ``run_id``: the one committed last (the later batch, whose name begins with
+    its commit time; a first-layout file, named by its run id, before any batch). The input order is kept for
+    the rows kept."""
     if table is None or table.num_rows < 2 or "run_id" not in table.column_names:
         return table
     rid = table.column("run_id")
     if pc.count_distinct(rid).as_py() == table.num_rows:
         return table
     ids = np.asarray(rid.to_pylist(), dtype=object)
-    if "finished" in table.column_names:
-        fin = pc.fill_null(table.column("finished").cast(pa.timestamp("us", tz="UTC")).cast(pa.int64()),
-                           -2 ** 62).to_numpy()
-    else:
-        fin = np.zeros(table.num_rows, np.int64)
     stems = table.column("_file").to_pylist() if "_file" in table.column_names else [""] * table.num_rows
-    tie = np.asarray([("1" if "-" in s else "0") + s for s in stems], dtype=object)
-    order = np.lexsort((tie, fin, ids))
+    order = np.lexsort((np.asarray([commit_key(s) for s in stems], dtype=object), ids))
     last = np.ones(order.size, bool)
     sorted_ids = ids[order]
     last[:-1] = sorted_ids[1:] != sorted_ids[:-1]
     keep = np.sort(order[last])
     return table.take(pa.array(keep))
+
+
+def commit_key(stem: str) -> str:
+    """Sorts runs files in commit order: first-layout files (a run id) first, then batches by name."""
+    return ("1" if "-" in stem else "0") + stem
 
 
 def read_runs_table(store, with_file: bool = False) -> tuple[Optional[pa.Table], list]:
