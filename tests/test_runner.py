@@ -27,7 +27,7 @@ ENV.pop(st.STORE_ENV, None)
 @pytest.mark.parametrize("args", [
     ["sweep=readings"], ["sweep=readings_constraint"], ["sweep=paper", "T=0.5"], ["sweep=horizon_leverage"],
     ["scenario=fig5,fig9", "plant=decoupled,preset", "+horizon=6,8", "q0_offset=[0.01,0],[0,0]", "cost=untamed",
-     "horizon_dt=0.001,0.002", "replan_every=0,4,8", "T=0.3"],
+     "horizon_dt=0.001,0.002", "replan_every=0,2,4", "T=0.3"],
 ])
 def test_the_fast_run_id_is_the_run_id_of_the_built_config(args):
     """A cached job's id comes from the preset's flat config and the job's typed values, without building the

@@ -235,7 +235,8 @@ def test_three_parallel_jobs_land_in_the_store(horizon_sweep):
         log = (sweep_dirs[0].parent / str(num) / "job.log").read_text()
         assert f"job {num} start    +horizon={h}" in log and f"job {num} ok       +horizon={h}" in log
     assert "sweep [" in p.stderr and "3/3 jobs" in p.stderr and "ETA" in p.stderr  # the sweep progress bar
-    assert not list((cwd / "results").rglob("*.log")) and (cwd / "results" / "index" / "runs.parquet").is_file()
+    from fpirhc.runs.index import segments
+    assert not list((cwd / "results").rglob("*.log")) and len(segments(cwd / "results")) == 1  # compacted at the end
 
 
 @pytest.mark.slow
