@@ -398,3 +398,38 @@ def test_select_run_reads_a_row_stored_before_a_later_key_as_its_default():
     assert select_run(runs, "fig9")["run_id"] == "a"
     assert select_run(runs, "fig9", **{"constraint.velocity": "central"})["run_id"] == "b"
     assert select_run(runs, "fig9", **{"constraint.velocity": "backward"}) is None
+
+
+# ------------------------------------------------------------------ each reviewed claim at its threshold (issue 23)
+@pytest.mark.parametrize("claim, just_in, just_out", [
+    # the signed delay: a known lag just above 5 ms on both DoFs; the same magnitude as a lead
+    ("fig4: tracking the optimised trajectory accumulates a delay",
+     {"a4": {"delay_q1": 0.0051, "delay_q2": 0.0051}}, {"a4": {"delay_q1": -0.0051, "delay_q2": -0.0051}}),
+    ("fig4: tracking the optimised trajectory accumulates a delay",
+     {"a4": {"delay_q1": 0.0051, "delay_q2": 0.0051}}, {"a4": {"delay_q1": 0.0049, "delay_q2": 0.0049}}),
+    # a longer horizon: N = 20's signed delay within 0.9 x the N = 6 lag of zero, on either side
+    ("fig9: a longer horizon reduces the delay",
+     {"a9h20": {"delay_q1": -0.0179, "delay_q2": -0.0179}}, {"a9h20": {"delay_q1": -0.0181, "delay_q2": -0.0181}}),
+    ("fig4: a longer horizon reduces the delay",
+     {"a4h20": {"delay_q1": 0.0224, "delay_q2": 0.0224}}, {"a4h20": {"delay_q1": -0.0226, "delay_q2": -0.0226}}),
+    # ratios and differences of rms errors, at their thresholds
+    ("taming the cost (log) makes little difference", {"a4u": {"rms_error": 0.1110}}, {"a4u": {"rms_error": 0.1112}}),
+    ("adaptivity improves tracking under model error", {"a5": {"rms_error": 0.899}}, {"a5": {"rms_error": 0.901}}),
+    ("fig9: a longer horizon reduces the tracking error", {"a9h20": {"rms_error": 0.269}},
+     {"a9h20": {"rms_error": 0.271}}),
+    ("fig5: the iteration lowers |grad Psi|", {"a5": {"grad_ratio_median": 0.999}}, {"a5": {"grad_ratio_median": 1.0}}),
+    ("fig9: the J^T J eigenvalues span a huge range", {"a9": {"eig_span_decades": 6.0}},
+     {"a9": {"eig_span_decades": 5.99}}),
+    ("PID from the start diverges, PD then PID does not", {}, {"a9": {"status": "diverged"}}),
+])
+def test_each_claim_flips_at_its_stated_threshold(claim, just_in, just_out):
+    assert verdicts(A.evaluate_claims(paper_runs(**just_in)))[claim] == A.SUPPORTED
+    assert verdicts(A.evaluate_claims(paper_runs(**just_out)))[claim] == A.CONTRADICTED
+
+
+def test_claims_table_states_each_threshold():
+    c = A.evaluate_claims(paper_runs()).set_index("claim")
+    assert c.loc["fig4: tracking the optimised trajectory accumulates a delay", "threshold"] == \
+        f"every DoF > 0 and mean > {A.DELAY_MIN_S} s"
+    assert "positive = q lags" in c.loc["fig4: tracking the optimised trajectory accumulates a delay", "measure"]
+    assert all(isinstance(t, str) and t for t in c["threshold"])

@@ -8,9 +8,9 @@ from __future__ import annotations
 import math
 from typing import Optional
 
-import numpy as np
 import pandas as pd
 
+from .delays import DELAY_MIN_S, HORIZON_DELAY_REL, delay_reduced, format_delays, lags, mean_delay
 from .leverage import leverage_claims
 from .load import select_run
 from .summary import _fmt, format_markdown
@@ -18,11 +18,6 @@ from .summary import _fmt, format_markdown
 __all__ = ["evaluate_claims", "claims_markdown", "CLAIM_SCENARIOS", "EXTRA_RUNS", "DELAY_MIN_S", "TAMING_REL_TOL",
            "ADAPTIVE_GAIN_MIN", "GRAD_RATIO_MAX", "EIG_SPAN_MIN_DECADES", "HORIZON_RMS_REL", "HORIZON_DELAY_REL",
            "SUPPORTED", "CONTRADICTED", "NOT_MEASURABLE"]
-
-DELAY_MIN_S = 0.005
-"""A tracking delay counts as present when the mean |delay| over the DoFs exceeds 5 ms = 5 control steps:
-more than one horizon's K = 4 active steps, so it is not the horizon's own latency or correlation noise at
-the dt = 1 ms resolution of the cross-correlation."""
 
 TAMING_REL_TOL = 0.10
 """'Practically the same result' (paper, Fig. 4 untamed): tamed and untamed RMS errors within 10 % of each
@@ -44,11 +39,6 @@ than for its fastest, which is the slow convergence the paper attributes to the 
 HORIZON_RMS_REL = 0.9
 """The same question asked of the RMS error against the nominal (the delay is what the paper names, but a
 deviation that is not a time shift shows up only here): longest horizon below 90 % of N = 6."""
-
-HORIZON_DELAY_REL = 0.9
-"""'Longer horizons reduce the delay': the mean |delay| at the longest horizon is below 90 % of the one at
-the paper's N = 6 (smaller changes are within the 1-step resolution of the delay for typical values);
-contradicted when it is not lower at all, not measurable when N = 6 shows no delay to reduce."""
 
 CLAIM_SCENARIOS = {
     "fig4": {}, "fig4_untamed": {}, "fig5_nonadaptive": {}, "fig5": {}, "fig7": {}, "fig9": {},
@@ -74,14 +64,6 @@ def _num(row, key) -> float:
         return float("nan")
 
 
-def _mean_abs_delay(row) -> float:
-    if row is None:
-        return float("nan")
-    ds = [abs(_num(row, c)) for c in row.index if str(c).startswith("delay_q")]
-    ds = [d for d in ds if not math.isnan(d)]
-    return float(np.mean(ds)) if ds else float("nan")
-
-
 def _usable(row) -> bool:
     return row is not None and str(row.get("status", "ok")) != "failed"
 
@@ -105,15 +87,15 @@ def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFra
         rows.append(dict(claim=claim, paper=paper, measure=measure, value=value, threshold=threshold,
                          verdict=verdict, runs=", ".join(_rid(r) for r in used)))
 
-    # 1. accumulated delay in fig4
+    # 1. accumulated delay in fig4: q behind qN on every DoF (signed: a lead is not a delay)
     r = sel["fig4"]
-    d = _mean_abs_delay(r) if _usable(r) else float("nan")
+    lag = lags(r, DELAY_MIN_S) if _usable(r) else None
     add("fig4: tracking the optimised trajectory accumulates a delay",
         "Fig. 4: 'an accumulated delay was produced in the tracking of the nominal trajectory'",
-        "mean |delay_q| [s] (cross-correlation of q vs qN)",
-        f"{_fmt(d)} (q1 {_fmt(_num(r, 'delay_q1'))}, q2 {_fmt(_num(r, 'delay_q2'))}); rms error {_fmt(_num(r, 'rms_error'))} m",
-        f"> {DELAY_MIN_S} s",
-        NOT_MEASURABLE if math.isnan(d) else (SUPPORTED if d > DELAY_MIN_S else CONTRADICTED), [r])
+        "signed delay of q behind qN per DoF [s] (cross-correlation; positive = q lags, negative = q leads)",
+        f"mean {_fmt(mean_delay(r))} ({format_delays(r, _fmt) or '-'}); rms error {_fmt(_num(r, 'rms_error'))} m",
+        f"every DoF > 0 and mean > {DELAY_MIN_S} s",
+        NOT_MEASURABLE if lag is None else (SUPPORTED if lag else CONTRADICTED), [r])
 
     # 2. taming makes little difference
     a, b = sel["fig4"], sel["fig4_untamed"]
@@ -182,20 +164,21 @@ def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFra
         base = sel[s]
         longer = [(n, select_run(runs, s, T, horizon=n)) for n in (10, 20)]
         longer = [(n, r) for n, r in longer if _usable(r)]
-        d6 = _mean_abs_delay(base) if _usable(base) else float("nan")
-        ds = [(n, _mean_abs_delay(r)) for n, r in longer]
-        if math.isnan(d6) or not ds or d6 <= DELAY_MIN_S:
+        lag6 = lags(base, DELAY_MIN_S) if _usable(base) else None
+        d6 = mean_delay(base) if _usable(base) else float("nan")
+        ds = [(n, mean_delay(r)) for n, r in longer]
+        if not lag6 or not ds:
             verdict = NOT_MEASURABLE
         else:
-            d_long = ds[-1][1]
-            verdict = SUPPORTED if d_long < HORIZON_DELAY_REL * d6 else CONTRADICTED
+            verdict = SUPPORTED if delay_reduced(d6, ds[-1][1], HORIZON_DELAY_REL) else CONTRADICTED
         add(f"{s}: a longer horizon reduces the delay",
             "Conclusions: 'by increasing the horizon length the optimization gets more possibility for "
             "improving the delay' (an open question)",
-            "mean |delay_q| [s] at N = 6 vs the longest stored N (10, 20)",
+            "signed mean delay of q behind qN [s] at N = 6 vs the longest stored N (10, 20)",
             "; ".join([f"N=6: {_fmt(d6)} s (rms {_fmt(_num(base, 'rms_error'))} m)"]
                       + [f"N={n}: {_fmt(d)} s (rms {_fmt(_num(r, 'rms_error'))} m)" for (n, d), (_, r) in zip(ds, longer)]),
-            f"< {HORIZON_DELAY_REL} x N=6 (and N=6 delay > {DELAY_MIN_S} s)", verdict, [base] + [r for _, r in longer])
+            f"|longest N| < {HORIZON_DELAY_REL} x N=6's lag (N=6: every DoF lags, mean > {DELAY_MIN_S} s)", verdict,
+            [base] + [r for _, r in longer])
         e6 = _num(base, "rms_error") if _usable(base) else float("nan")
         es = [(n, _num(r, "rms_error")) for n, r in longer]
         if math.isnan(e6) or not es or math.isnan(es[-1][1]) or e6 <= 0:

@@ -13,6 +13,9 @@ import math
 import numpy as np
 import pandas as pd
 
+from .delays import DELAY_MIN_S as _DELAY_MIN_S
+from .delays import HORIZON_DELAY_REL as _DELAY_REL
+from .delays import delay_reduced, lags, mean_delay
 from .load import select_run
 from .summary import _fmt
 
@@ -32,8 +35,6 @@ ADAPTIVE_WIN_MIN = 0.5
 the nominal in more than half of the (scenario, N, horizon_dt) cells from the offset start (a diverged run
 loses to one that is not); contradicted otherwise."""
 
-_DELAY_MIN_S = 0.005
-_DELAY_REL = 0.9
 
 
 def _num(row, key) -> float:
@@ -46,7 +47,7 @@ def _num(row, key) -> float:
 
 
 def _delay(row) -> float:
-    return float(np.nanmean([abs(_num(row, "delay_q1")), abs(_num(row, "delay_q2"))])) if row is not None else math.nan
+    return mean_delay(row) if row is not None else math.nan
 
 
 def _select(runs, scenario, N, hdt, rule, mode, start):
@@ -56,7 +57,8 @@ def _select(runs, scenario, N, hdt, rule, mode, start):
 
 
 def leverage_table(runs: pd.DataFrame, scenarios=("fig9", "fig5")) -> pd.DataFrame:
-    """One row per study cell: scenario, N, horizon_dt, span [s], rule, mode, start, status, rms, delay, max |F|."""
+    """One row per study cell: scenario, N, horizon_dt, span [s], rule, mode, start, status, rms, delay (the signed
+    mean over the DoFs, positive = q lags qN), max |F|."""
     rows = []
     for s in scenarios:
         for start_name, start in STARTS.items():
@@ -78,6 +80,8 @@ def leverage_claims(runs: pd.DataFrame, add, verdicts: tuple[str, str, str]) -> 
     """Add the study's claims through ``add(claim, paper, measure, value, threshold, verdict, used)``;
     ``verdicts`` = (supported, contradicted, not measurable) as :mod:`fpirhc.results.claims` spells them."""
     SUPPORTED, CONTRADICTED, NOT_MEASURABLE = verdicts
+    if len(runs) and "T" in runs.columns:  # the study's runs only, once (each cell's selection then reads few rows)
+        runs = runs[np.isclose(pd.to_numeric(runs["T"], errors="coerce"), LEVERAGE_T, rtol=1e-12, atol=0)]
     on, off = STARTS["on the nominal"], STARTS["0.5 m off"]
     for rule, label in (("transpose", "the paper's iteration (transpose, 21 steps)"),
                         ("shooting", "the converged optimum (shooting)")):
@@ -91,20 +95,21 @@ def leverage_claims(runs: pd.DataFrame, add, verdicts: tuple[str, str, str]) -> 
                 long_, span = r, sp
                 break
         d0, d1 = _delay(short), _delay(long_)
-        if short is None or long_ is None or span <= 0.005 or math.isnan(d0) or d0 <= _DELAY_MIN_S:
+        if short is None or long_ is None or span <= 0.005 or not lags(short, _DELAY_MIN_S):
             verdict = NOT_MEASURABLE
         else:
-            verdict = SUPPORTED if d1 < _DELAY_REL * d0 else CONTRADICTED
+            verdict = SUPPORTED if delay_reduced(d0, d1, _DELAY_REL) else CONTRADICTED
         longer = "" if long_ is None else (f"N = {int(long_['horizon'])}, horizon_dt = "
                                            f"{1e3 * (float(long_['horizon_dt']) or 1e-3):g} ms")
         add(f"fig9: a longer horizon reduces the delay, with {label}",
             "Conclusions: 'by increasing the horizon length the optimization gets more possibility for improving "
             "the delay' (an open question)",
-            "mean |delay_q| [s], adaptive tracking from the nominal's start: horizon span 5 ms (N = 6, 1 ms) vs the "
-            "longest span of the study whose run ended ok",
+            "signed mean delay of q behind qN [s], adaptive tracking from the nominal's start: horizon span 5 ms "
+            "(N = 6, 1 ms) vs the longest span of the study whose run ended ok",
             f"5 ms: {_fmt(d0)} s (rms {_fmt(_num(short, 'rms_error'))} m); {_fmt(1e3 * span)} ms ({longer}): "
             f"{_fmt(d1)} s (rms {_fmt(_num(long_, 'rms_error'))} m)",
-            f"< {_DELAY_REL} x the 5 ms delay (and that delay > {_DELAY_MIN_S} s)", verdict, [short, long_])
+            f"|longest| < {_DELAY_REL} x the 5 ms span's lag (every DoF lags there, mean > {_DELAY_MIN_S} s)",
+            verdict, [short, long_])
     wins, cells, used, ratios = 0, 0, [], []
     for s in ("fig9", "fig5"):
         for hdt in GRIDS:

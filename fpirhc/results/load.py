@@ -16,6 +16,7 @@ scenario preset), :func:`run_config` (the config a runs row was made with).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Mapping, Optional
 
 import numpy as np
@@ -178,6 +179,21 @@ def _same(a, b) -> bool:
     return str(a) == str(b)
 
 
+def _hashable(v):
+    return tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v
+
+
+@lru_cache(maxsize=4096)
+def _wanted(scenario: str, T, overrides: tuple) -> dict:
+    ov = {k: (list(v) if isinstance(v, tuple) else v) for k, v in overrides}
+    return flatten(apply_overrides(SCENARIOS[scenario], {**ov, **({"T": T} if T is not None else {})}))
+
+
+@lru_cache(maxsize=64)
+def _config_columns(columns: tuple) -> list[str]:
+    return config_columns(pd.DataFrame(columns=list(columns)))
+
+
 def select_run(runs: pd.DataFrame, scenario: str, T: Optional[float] = None, **overrides) -> Optional[pd.Series]:
     """The runs row of preset ``scenario`` with ``overrides`` (dotted keys as ``simulate`` takes them).
 
@@ -190,9 +206,13 @@ def select_run(runs: pd.DataFrame, scenario: str, T: Optional[float] = None, **o
         return None
     if isinstance(T, str) and T == "preset":
         T = SCENARIOS[scenario].T
-    want = flatten(apply_overrides(SCENARIOS[scenario], {**overrides, **({"T": T} if T is not None else {})}))
     cand = runs[runs["scenario"].astype(str) == scenario]
-    for col in config_columns(runs):
+    if T is not None and "T" in cand.columns and len(cand):  # the cheap columns first: most selections end here
+        cand = cand[np.isclose(pd.to_numeric(cand["T"], errors="coerce"), float(T), rtol=1e-12, atol=0)]
+    if not len(cand):
+        return None
+    want = _wanted(scenario, T, tuple(sorted((k, _hashable(v)) for k, v in overrides.items())))
+    for col in _config_columns(tuple(runs.columns)):
         if not len(cand):
             break
         if col == "T" and T is None:
