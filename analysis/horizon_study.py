@@ -35,6 +35,7 @@ import pandas as pd
 from fpirhc import __version__
 from fpirhc import analysis as A
 from fpirhc.method.result import tracking_delay
+from fpirhc.results.delays import delay_reduced, lags, mean_delay
 from fpirhc.results.leverage import leverage_table
 from fpirhc.runs.store import code_fingerprint
 from fpirhc.store import Store, resolve_store
@@ -69,15 +70,16 @@ def run_missing(store, scenarios, horizons, T):
 
 
 def window_delays(steps: pd.DataFrame, dt: float, window: float = WINDOW_S) -> list[float]:
-    """Mean over the DoFs of |delay| of q behind qN in consecutive windows of ``window`` seconds."""
+    """Mean over the DoFs of the signed delay of q behind qN (negative: q leads) in consecutive windows of
+    ``window`` seconds."""
     dofs = sorted({int(c[1:]) for c in steps.columns if c[:1] == "q" and c[1:].isdigit()})
     t = steps["t"].to_numpy(float)
     out = []
     start = t[0] if len(t) else 0.0
     while len(t) and start + window <= t[-1] + 1.5 * dt:  # a 6 s run (t = 0 .. 5.999) has six windows
         m = (t >= start - dt / 2) & (t < start + window - dt / 2)
-        d = [abs(tracking_delay(steps.loc[m, f"qN{j}"].to_numpy(), steps.loc[m, f"q{j}"].to_numpy(), dt,
-                                max_lag=window / 2)) for j in dofs]
+        d = [tracking_delay(steps.loc[m, f"qN{j}"].to_numpy(), steps.loc[m, f"q{j}"].to_numpy(), dt,
+                            max_lag=window / 2) for j in dofs]
         out.append(float(np.nanmean(d)) if np.any(np.isfinite(d)) else float("nan"))
         start += window
     return out
@@ -100,7 +102,8 @@ def study(store, scenarios, horizons, T):
                 rec.update({k: row.get(k) for k in ("run_id", "status", "T", "t_end", "rms_error", "rms_error_q1",
                                                     "rms_error_q2", "delay_q1", "delay_q2", "max_error_q1",
                                                     "max_error_q2", "max_abs_F")})
-                rec["mean_abs_delay"] = float(np.nanmean([abs(float(row["delay_q1"])), abs(float(row["delay_q2"]))]))
+                rec["mean_delay"] = mean_delay(row)
+                rec["lagging"] = lags(row, A.DELAY_MIN_S)
                 steps = st.steps(run_ids=[row["run_id"]])
                 if len(steps):
                     dt = float(row["dt"])
@@ -123,10 +126,12 @@ def verdict_lines(table: pd.DataFrame) -> list[str]:
             out.append(f"- {s}: not enough runs")
             continue
         first, last = g.iloc[0], g.iloc[-1]
-        d0, d1 = first["mean_abs_delay"], last["mean_abs_delay"]
+        d0, d1 = first["mean_delay"], last["mean_delay"]
         e0, e1 = first["rms_error"], last["rms_error"]
-        dtxt = ("no measurable delay at N = %d (%.3g s)" % (first["horizon"], d0) if d0 <= A.DELAY_MIN_S else
-                "delay %.3g s -> %.3g s (%s)" % (d0, d1, "reduced" if d1 < A.HORIZON_DELAY_REL * d0 else "not reduced"))
+        dtxt = ("no delay at N = %d (signed mean %.3g s; a delay needs every DoF lagging, mean > %g s)"
+                % (first["horizon"], d0, A.DELAY_MIN_S) if not first.get("lagging") else
+                "delay %.3g s -> %.3g s (%s)" % (d0, d1, "reduced" if delay_reduced(d0, d1, A.HORIZON_DELAY_REL)
+                                                 else "not reduced"))
         etxt = "rms error %.4g m -> %.4g m (%s)" % (e0, e1, "reduced" if e1 < A.HORIZON_RMS_REL * e0 else "not reduced")
         out.append(f"- {s}, N = {int(first['horizon'])} -> {int(last['horizon'])}: {dtxt}; {etxt}; "
                    f"q - q_track {first.get('rms_q_minus_qtrack', float('nan')):.3g} -> "
@@ -149,7 +154,7 @@ def plot(table, series, scenarios, path):
         ax.set_xlabel("Horizon length N [grid points]")
         ax.set_ylabel("[m]")
         ax2 = ax.twinx()
-        ax2.plot(g["horizon"], g["mean_abs_delay"], "s--", color="tab:red", label="mean |delay| [s]")
+        ax2.plot(g["horizon"], g["mean_delay"], "s--", color="tab:red", label="signed mean delay [s]")
         ax2.set_ylabel("delay [s]")
         ax.set_title(f"{s}: error and delay against the nominal", fontsize=9)
         h1, l1 = ax.get_legend_handles_labels()
@@ -207,7 +212,7 @@ def plot_leverage(table: pd.DataFrame, path):
                 bad = ~ok & (gg["status"] != "missing")
                 if bad.any():
                     ax.plot(gg.loc[bad, "span"], np.zeros(int(bad.sum())), "x", color="k", ms=6)
-        for r, (key, unit) in enumerate((("rms_error", "rms error q - qN [m]"), ("delay", "mean |delay| [s]"))):
+        for r, (key, unit) in enumerate((("rms_error", "rms error q - qN [m]"), ("delay", "signed mean delay [s]"))):
             ax = axes[r, c]
             ax.set_xscale("log")
             ax.set_ylabel(unit)
@@ -229,7 +234,7 @@ def leverage_markdown(table: pd.DataFrame) -> str:
     """Pivot tables: rms error and delay per (start, controller, rule) against the span, per scenario."""
     out = []
     for scen, g in table.groupby("scenario", sort=False):
-        for key, title in (("rms_error", "rms error against the nominal [m]"), ("delay", "mean |delay| [s]")):
+        for key, title in (("rms_error", "rms error against the nominal [m]"), ("delay", "signed mean delay [s]")):
             val = g.assign(v=np.where(g["status"] == "ok", g[key].map(lambda v: f"{v:.3g}"),
                                       g["status"].str.replace("missing", "-")))
             pv = val.pivot_table(index=["start", "mode", "rule"], columns="span", values="v", aggfunc="first",
@@ -276,7 +281,7 @@ def main(argv=None):
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     cols = [c for c in ("scenario", "horizon", "run_id", "status", "T", "rms_error", "rms_error_q1", "rms_error_q2",
-                        "delay_q1", "delay_q2", "mean_abs_delay", "window_delays", "last_window_delay",
+                        "delay_q1", "delay_q2", "mean_delay", "lagging", "window_delays", "last_window_delay",
                         "rms_q_minus_qtrack", "rms_qtrack_minus_qN", "max_abs_F") if c in table.columns]
     table = table[cols]
     table.to_csv(out / "horizon_study.csv", index=False, lineterminator="\n")
@@ -285,7 +290,7 @@ def main(argv=None):
     (out / "horizon_study.md").write_text("\n".join([
         "# Does a longer horizon reduce the tracking delay?\n",
         f"Store `{_shown(store)}`; delays by cross-correlation of q against qN (whole run, and per {WINDOW_S:g} s window: "
-        "`window_delays`, mean over DoFs of |delay| in s). Thresholds: `fpirhc.analysis.DELAY_MIN_S`, "
+        "`window_delays`, mean over DoFs of the signed delay in s, negative = q leads). Thresholds: `fpirhc.analysis.DELAY_MIN_S`, "
         "`HORIZON_DELAY_REL`, `HORIZON_RMS_REL`. A window delay equal to half the window "
         f"({WINDOW_S / 2:g} s) is the limit of the lag search: the motions have drifted out of phase.\n",
         A.format_markdown(table), "\n## Answer\n", *lines, ""]))

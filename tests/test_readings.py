@@ -206,3 +206,125 @@ def test_undamped_newton_stops_instead_of_growing_to_1e48():
         assert sol.grad_after <= NEWTON_GROWTH_STOP * sol.grad_before
         stopped += sol.status is HorizonStatus.NONFINITE
     assert stopped >= 1
+
+
+# ---- the whole space of readings (issue 23): constructed runs, known answers -----------------------------
+import itertools  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pandas as pd  # noqa: E402
+import yaml  # noqa: E402
+
+from fpirhc.results import readings as R  # noqa: E402
+from fpirhc.results import readings_extra as X  # noqa: E402
+from fpirhc.results import readings_space as S  # noqa: E402
+from fpirhc.results.claims import evaluate_claims  # noqa: E402
+from fpirhc.runs.config import flatten  # noqa: E402
+from fpirhc.runs.scenarios import SCENARIOS  # noqa: E402
+
+SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
+
+
+def test_the_full_sweeps_are_the_product_of_the_space():
+    full = yaml.safe_load((SWEEPS / "readings_full.yaml").read_text())["params"]
+    half = yaml.safe_load((SWEEPS / "readings_full_target.yaml").read_text())["params"]
+    for k, vals in R.SPACE.items():
+        if k == "tracking.target":
+            assert k not in full and half[k] == "predicted" and set(vals) == {R.TARGET_OWN, "predicted"}
+        else:
+            assert tuple(full[k]) == vals and tuple(half[k]) == vals, k
+    assert tuple(full["scenario"]) == R.READING_SCENARIOS and "fig4" not in half["scenario"]
+    assert full["T"] == half["T"] == R.READINGS_T
+    assert R.SPACE_SIZE == 2592
+
+
+def _run_row(scenario, rid, **values):
+    row = {**flatten(SCENARIOS[scenario]), "T": 2.0, "run_id": rid, "status": "ok", **values}
+    return row
+
+
+def test_reading_runs_keep_fig4s_own_target_for_every_target_reading():
+    rows = [_run_row("fig4", "a4"), _run_row("fig9", "a9"),
+            _run_row("fig9", "p9", **{"tracking.target": "predicted"}),
+            _run_row("fig4", "p4", **{"tracking.target": "predicted"})]  # fig4 tracks qOpt: not a reading
+    sel = R.reading_runs(pd.DataFrame(rows))
+    got = sorted(zip(sel["run_id"], sel["tracking.target"]))
+    assert got == sorted([("a4", R.TARGET_OWN), ("a4", "predicted"), ("a9", R.TARGET_OWN), ("p9", "predicted")])
+
+
+def _table(effect):
+    """A balanced constructed readings table over three keys, fidelity = the sum of known effects."""
+    rows = []
+    for a, b, c in itertools.product(("x", "y"), ("p", "q", "r"), ("u", "v")):
+        f = effect[a] + effect[b] + (0.2 if (a, c) == ("y", "v") else 0.0)  # one interaction: a x c
+        rows.append({"reading": f"{a}{b}{c}", "ka": a, "kb": b, "kc": c, "fidelity": f,
+                     "base_supported": int(b == "r") + int(a == "x"), "base_measured": 2})
+    return pd.DataFrame(rows)
+
+
+def test_main_effects_and_interactions_recover_known_effects():
+    t = _table({"x": 0.0, "y": 0.3, "p": 0.0, "q": 0.1, "r": 0.5})
+    e = S.main_effects(t, ["ka", "kb", "kc"]).set_index(["key", "value"])
+    # ka: y - x = 0.3 plus half of the 0.2 interaction (it acts on half of y's cells)
+    assert e.loc[("ka", "y"), "mean_fidelity"] - e.loc[("ka", "x"), "mean_fidelity"] == pytest.approx(0.4)
+    assert e.loc[("kb", "r"), "mean_fidelity"] - e.loc[("kb", "p"), "mean_fidelity"] == pytest.approx(0.5)
+    assert e.loc[("kb", "r"), "mean_claims"] == pytest.approx(1.5) and e.loc[("kb", "p"), "max_claims"] == 1
+    assert e.loc[("kb", "p"), "key_spread"] == pytest.approx(0.5)
+    inter = S.interactions(t, ["ka", "kb", "kc"])
+    top = inter.iloc[0]
+    assert {top["key_a"], top["key_b"]} == {"ka", "kc"} and top["interaction"] == pytest.approx(0.05)
+    assert inter.set_index(["key_a", "key_b"]).loc[("ka", "kb"), "interaction"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pareto_front_keeps_only_undominated_readings():
+    t = pd.DataFrame({"reading": list("abcde"), "fidelity": [0.9, 0.8, 0.95, 0.5, 0.95],
+                      "base_supported": [3, 5, 2, 6, 1], "base_measured": 7})
+    assert list(S.pareto_front(t)["reading"]) == ["d", "b", "a", "c"]  # e: c has the same fidelity, more claims
+    r = S.reproduces(t)
+    assert r["best_fidelity"] == 0.95 and r["most_claims"] == 6 and r["both"] == [] and r["n_all_inside"] == 0
+    t2 = t.assign(fidelity=[1.0, 1.0, 0.2, 0.1, 0.1], base_supported=[7, 6, 7, 1, 1])
+    assert S.reproduces(t2)["both"] == ["a"]
+
+
+def test_extra_sweeps_make_every_claims_runs_or_say_why_not():
+    base = {k: v[0] for k, v in R.SPACE.items()}
+    calls, skipped = X.extra_sweeps(base)
+    flat = [" ".join(c) for c in calls]
+    assert any("scenario=fig4_untamed" in c and "+horizon=6,10,20" in c for c in flat)
+    assert any("scenario=fig9" in c and "tracking.t_switch=0,1" in c for c in flat)
+    lev = [c for c in flat if "T=3" in c]
+    assert len(lev) == 6 and not skipped
+    assert all("horizon_dt=0.001,0.005,0.01,0.025" in c for c in lev)
+    # chain=optimized cannot make the coarse grids: they are left out and named; shooting off forward needs fd
+    calls, skipped = X.extra_sweeps({**base, "chain": "optimized", "constraint.velocity": "central"})
+    lev = [" ".join(c) for c in calls if "T=3" in c]
+    assert lev and all("horizon_dt=0.001 " in c + " " for c in lev) and len(skipped) == 6 * 3
+    assert all("optimizer.hessian=fd" in c for c in lev if "optimizer.rule=shooting" in c)
+    # predicted: fig4 keeps qOpt, fig9 tracks the prediction
+    calls, _ = X.extra_sweeps({**base, "tracking.target": "predicted"})
+    f4 = [" ".join(c) for c in calls if c[0] == "scenario=fig4"][0]
+    f9 = [" ".join(c) for c in calls if c[0] == "scenario=fig9" and "T=2" in c][0]
+    assert "tracking.target" not in f4 and "tracking.target=predicted" in f9
+
+
+def test_claims_view_selects_a_readings_runs_as_the_presets():
+    # a reading's runs (rule newton_bounded, block qFl) and its extras, as the claims see them
+    ov = {"optimizer.rule": "newton_bounded", "optimizer.block": "qFl"}
+    rows = [_run_row("fig4", "r4", delay_q1=0.02, delay_q2=0.01, rms_error=0.1, **ov),
+            _run_row("fig4_untamed", "r4u", rms_error=0.5, **ov),
+            _run_row("fig9", "r9", rms_error=0.3, **ov),
+            _run_row("fig9", "r9pid", status="diverged", **{**ov, "tracking.t_switch": 0.0}),
+            _run_row("fig9", "s9", T=3.0, **{**ov, "optimizer.rule": "shooting", "q0_offset": [0.0, 0.0]})]
+    runs = pd.DataFrame(rows)
+    values = {"optimizer.rule": "newton_bounded", "optimizer.block": "qFl"}
+    assert set(X.extra_rows(runs, values)["run_id"]) == {"r4", "r4u", "r9", "r9pid", "s9"}
+    assert not len(X.extra_rows(runs, {**values, "optimizer.block": "all"}))
+    c = evaluate_claims(R.claims_view(runs), 2.0).set_index("claim")
+    assert c.loc["fig4: tracking the optimised trajectory accumulates a delay", "runs"] == "r4"
+    assert c.loc["taming the cost (log) makes little difference", "verdict"] == "contradicted"
+    assert c.loc["PID from the start diverges, PD then PID does not", "verdict"] == "supported"
+    view = R.claims_view(runs)
+    assert list(view["optimizer.rule"]) == ["transpose"] * 4 + ["shooting"]
+    # the raw rows are not the presets' (their keys differ), so the claims would not see them
+    raw = evaluate_claims(runs, 2.0)
+    assert set(raw["verdict"]) == {"not measurable"}

@@ -33,7 +33,7 @@ def test_short_readings_sweep_is_ranked_against_the_papers_figures(tmp_path):
     assert (tmp_path / "out" / "readings.png").stat().st_size > 1000
     # the qFl scope moves the forces by orders of magnitude more than the whole-vector step (fig9, transpose)
     by = t.set_index("reading")
-    tail = " scale=acceleration velocity=forward"
+    tail = " scale=acceleration velocity=forward target=scenario"
     assert (by.loc["block=qFl rule=transpose warm_start=none chain=plant integral_ref=track" + tail, "max_abs_F_opt_fig9"]
             > 1e3 * by.loc["block=all rule=transpose warm_start=none chain=plant integral_ref=track" + tail,
                            "max_abs_F_opt_fig9"])

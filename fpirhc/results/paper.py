@@ -39,12 +39,13 @@ from .load import Frames, load, select_run
 from .paper_tables import (PAPER_REPORTS, RESULT_COLUMNS, RULE_RUNS, RULES, SHOOTING_ITERATIONS, STEP_COLUMNS,
                            _extra_rows, _rule_rows, comparison_table, results_markdown, results_table,
                            rule_overrides, step_numbers, table1_markdown)
+from .readings_report import READING_SWEEPS
 from .summary import format_markdown
 
 __all__ = ["SWEEPS", "PAPER_SCENARIOS", "run_sweeps", "write_outputs", "table1_markdown", "results_table",
            "step_numbers", "comparison_table", "PAPER_REPORTS", "update_reproduction", "main", "RULES", "RULE_RUNS",
            "SHOOTING_ITERATIONS", "rule_overrides", "RESULT_COLUMNS", "STEP_COLUMNS", "BEGIN", "END", "STORE_SUBDIR",
-           "default_store", "write_readings"]
+           "default_store", "write_readings", "READING_SWEEPS"]
 
 PAPER_SCENARIOS = ("free_decoupled", "free_coupled", "fig4", "fig4_untamed", "fig5_nonadaptive", "fig5",
                    "fig7", "fig9")
@@ -75,10 +76,6 @@ def default_store(out) -> Path:
 # ---------------------------------------------------------------------------------------------------------
 # running
 # ---------------------------------------------------------------------------------------------------------
-
-READING_SWEEPS = (("sweep=readings",), ("sweep=readings_constraint",))
-"""The sweeps ``--readings`` runs: the optimisation's open choices, and the constraint's."""
-
 
 def run_sweeps(store: Path, T: Optional[float] = None, extra: Sequence[str] = (), echo=print,
                sweeps=None) -> list[int]:
@@ -171,24 +168,16 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
     return written
 
 
-def write_readings(store, out, T=None, echo=print) -> Path:
-    """readings.md, readings.csv and readings.png in ``out``: the readings of sweeps/readings.yaml ranked by
-    fidelity to the paper's figures, with their claims (:mod:`fpirhc.results.readings`)."""
-    from ..runs.store import Store
-    from .readings import READINGS_T, plot_readings, readings_markdown, readings_matrix, readings_table
+def write_readings(store, out, T=None, echo=print, run: bool = False, sweep_args=()) -> Path:
+    """readings.md, .csv and the readings figures in ``out`` (:func:`fpirhc.results.readings_report.write_readings`):
+    every reading in the store ranked, and with ``run`` the extra runs every claim needs for the leaders and the
+    default made first (through the sweep CLI, into ``store``)."""
+    from .readings_report import write_readings as _write
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    runs = Store(store).runs()
-    T = READINGS_T if T is None else T
-    table, claims = readings_table(runs, T)
-    table.to_csv(out / "readings.csv", index=False, lineterminator="\n")
-    (out / "readings.md").write_text(readings_markdown(table, claims, T=T))
-    matrix = readings_matrix(runs, T)
-    if len(matrix):
-        plot_readings(matrix.reindex([r for r in table["reading"] if r in matrix.index]), out / "readings.png")
-    echo(f"wrote {out}/readings.md, .csv" + (", .png" if len(matrix) else ""))
-    return out / "readings.md"
+    def runner(calls):
+        run_sweeps(store, None, sweep_args, echo=echo, sweeps=calls)
+
+    return _write(store, out, T, run=runner if run else None, echo=echo)
 
 
 def update_reproduction(path, out) -> None:
@@ -235,8 +224,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--reproduction", default=None, metavar="FILE",
                    help="also rewrite the generated section of FILE (e.g. REPRODUCTION.md)")
     p.add_argument("--readings", action="store_true",
-                   help="also run sweeps/readings.yaml and write readings.md / .csv / .png (the paper's open "
-                        "choices ranked by fidelity to its figures)")
+                   help="also run sweeps/readings_full.yaml and readings_full_target.yaml (every reading of the "
+                        "paper's open choices) and the extra runs every claim needs for the top readings and the "
+                        "default, and write readings.md / .csv / .png (ranked by fidelity to the figures, main "
+                        "effects, Pareto front)")
     p.add_argument("--sweep-arg", action="append", default=[], metavar="KEY=VALUE",
                    help="extra argument passed to every sweep call (e.g. hydra.launcher.n_jobs=2)")
     a = p.parse_args(argv)
@@ -255,10 +246,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if not a.no_run:
             try:
                 run_sweeps(store, a.T, a.sweep_arg, sweeps=READING_SWEEPS)
+                write_readings(store, a.out, a.T, run=True, sweep_args=a.sweep_arg)
             except RuntimeError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
-        write_readings(store, a.out, a.T)
+        else:
+            write_readings(store, a.out, a.T)
     if a.reproduction:
         update_reproduction(a.reproduction, a.out)
         print(f"updated {a.reproduction}")

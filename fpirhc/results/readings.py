@@ -1,9 +1,16 @@
-"""Which reading reproduces the paper? The open choices of ``sweeps/readings.yaml``, ranked by fidelity.
+"""Which reading reproduces the paper? The open choices, ranked by fidelity over the whole space (issues 9, 23).
 
-A *reading* is one value of each key of :data:`READING_KEYS`; its runs are the paper's scenarios under it. Per
-reading: the fidelity to the paper's figure axes (:mod:`fpirhc.results.fidelity`) per scenario and overall,
-the paper's claims evaluated on its runs (:func:`fpirhc.results.claims.evaluate_claims`, the reading's keys
-taken as the presets'), and the key ranges (max |F_opt|, the lambda range, rms against the nominal, delay).
+A *reading* is one value of each key of :data:`READING_KEYS`; its runs are the paper's scenarios under it
+(sweeps/readings_full.yaml: the full product; sweeps/readings.yaml and readings_constraint.yaml: the earlier
+fractions). Per reading: the fidelity to the paper's figure axes (:mod:`fpirhc.results.fidelity`) per scenario,
+overall and per figure quantity (decades off the axis), the paper's claims evaluated on its runs
+(:func:`fpirhc.results.claims.evaluate_claims`, the reading's keys taken as the presets'; with the extra runs
+of :mod:`fpirhc.results.readings_extra` where they are stored, every claim), and the key ranges (max |F_opt|,
+the lambda range, rms against the nominal, fig4's signed delay).
+
+``tracking.target`` takes the values ``scenario`` (the scenario's own target: qOpt for fig4, qRealEst for the
+others, as the paper's text names them) and ``predicted`` (the model's one-step prediction, a reading of
+qRealEst). The second applies only where the paper names qRealEst: fig4's run stands for both values.
 """
 from __future__ import annotations
 
@@ -14,36 +21,71 @@ import pandas as pd
 
 from ..runs.config import LATER_KEYS, flatten
 from ..runs.scenarios import SCENARIOS
-from .claims import CONTRADICTED, SUPPORTED, evaluate_claims
+from .claims import CONTRADICTED, NOT_MEASURABLE, SUPPORTED, evaluate_claims
+from .delays import mean_delay
 from .fidelity import INSIDE, MISSING, TOO_LARGE, TOO_SMALL, fidelity_table, with_fidelity
-from .summary import format_markdown
 
-__all__ = ["READING_KEYS", "READING_SCENARIOS", "READINGS_T", "readings_table", "readings_matrix",
-           "readings_markdown", "plot_readings"]
+__all__ = ["READING_KEYS", "READING_SCENARIOS", "READINGS_T", "TARGET_OWN", "SPACE", "SPACE_SIZE", "reading_label", "reading_runs", "claims_view",
+           "readings_table", "readings_matrix", "plot_readings", "quantity_columns"]
 
 READING_KEYS = ("optimizer.block", "optimizer.rule", "optimizer.warm_start", "chain", "tracking.integral_ref",
-                "constraint.scale", "constraint.velocity")
-"""The keys a reading sets (sweeps/readings.yaml varies the first four, sweeps/readings_constraint.yaml the
-last two with the rule)."""
+                "constraint.scale", "constraint.velocity", "tracking.target")
+"""The keys a reading sets (sweeps/readings_full.yaml and readings_full_target.yaml: their full product)."""
 READING_SCENARIOS = ("fig4", "fig5", "fig5_nonadaptive", "fig7", "fig9")
 READINGS_T = 2.0
-"""Simulated time of the readings sweep [s]."""
+"""Simulated time of the readings sweeps [s]."""
+TARGET_OWN = "scenario"
+"""The reading value of ``tracking.target`` that keeps each scenario's own target."""
+SPACE = {"optimizer.block": ("all", "qFl", "dof", "element"), "optimizer.rule": ("transpose", "newton_bounded", "gradient"),
+         "optimizer.warm_start": ("none", "shift"), "chain": ("plant", "estimated", "optimized"),
+         "tracking.integral_ref": ("track", "nominal"), "constraint.scale": ("acceleration", "position", "force"),
+         "constraint.velocity": ("forward", "backward", "central"), "tracking.target": (TARGET_OWN, "predicted")}
+"""The values of each key in the full product (sweeps/readings_full.yaml with tracking.target the scenario's,
+sweeps/readings_full_target.yaml with ``predicted``): 2,592 readings. The rule's directions are those taken
+with Dineva's bounded step (``newton`` and ``lm`` step unbounded, and newton overflows in fig9's first horizon;
+shooting and ipopt converge each horizon instead of iterating a fixed point)."""
+SPACE_SIZE = int(np.prod([len(v) for v in SPACE.values()]))
+_TARGET = "tracking.target"
 
 
-def _reading_runs(runs: pd.DataFrame, T) -> pd.DataFrame:
+def reading_label(keys, values) -> str:
+    """'block=all rule=transpose ...': the short names of the keys with their values."""
+    return " ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(keys, values))
+
+
+def _own_target(scenario: str) -> str:
+    return str(SCENARIOS[scenario].tracking.target)
+
+
+def reading_runs(runs: pd.DataFrame, T=READINGS_T) -> pd.DataFrame:
+    """The runs of the readings: the scenarios of :data:`READING_SCENARIOS` at ``T`` that differ from their
+    preset in the reading keys at most, the keys as strings (``tracking.target`` as :data:`TARGET_OWN` where it
+    is the scenario's own), a scenario that tracks qOpt repeated for every alternative target value."""
     keys = [k for k in READING_KEYS if k in runs.columns]
-    sel = runs[runs["scenario"].astype(str).isin(READING_SCENARIOS)]
+    sel = runs[runs["scenario"].astype(str).isin(READING_SCENARIOS)] if len(runs) else runs
     if T is not None and "T" in sel:
         sel = sel[np.isclose(pd.to_numeric(sel["T"], errors="coerce"), T)]
-    # only runs that differ from their preset in the reading keys (and T) at most
+    if not len(sel):
+        return sel
     ok = []
+    presets = {s: flatten(SCENARIOS[s]) for s in READING_SCENARIOS}
     for _, r in sel.iterrows():
-        want = flatten(SCENARIOS[str(r["scenario"])])
-        same = all(k in keys or k == "T" or k not in r or _eq(r[k], v) for k, v in want.items())
-        ok.append(same)
-    sel = sel[np.asarray(ok, bool)] if len(sel) else sel
+        want = presets[str(r["scenario"])]
+        ok.append(all(k in keys or k == "T" or k not in r or _eq(r[k], v) for k, v in want.items()))
+    sel = sel[np.asarray(ok, bool)]
     # a key added to the schema later is missing (nan) in rows stored before it: those ran its default
-    return sel.assign(**{k: sel[k].where(sel[k].notna(), LATER_KEYS.get(k)).astype(str) for k in keys})
+    sel = sel.assign(**{k: sel[k].where(sel[k].notna(), LATER_KEYS.get(k)).astype(str) for k in keys})
+    if _TARGET not in keys or not len(sel):
+        return sel
+    own = sel["scenario"].astype(str).map(_own_target)
+    applies = own == "estimated"  # the alternative targets are readings of qRealEst only
+    sel = sel[applies | (sel[_TARGET] == own)]
+    own = own.loc[sel.index]
+    sel = sel.assign(**{_TARGET: sel[_TARGET].where(sel[_TARGET] != own, TARGET_OWN)})
+    others = sorted(set(sel.loc[applies.loc[sel.index], _TARGET]) - {TARGET_OWN})
+    fixed = sel[~applies.loc[sel.index]]
+    extra = [fixed.assign(**{_TARGET: v}) for v in others]
+    return pd.concat([sel, *extra], ignore_index=True) if extra else sel.reset_index(drop=True)
 
 
 def _eq(a, b) -> bool:
@@ -67,119 +109,127 @@ def _absmax(r, sig):
     return float(np.nanmax(v)) if np.any(np.isfinite(v)) else float("nan")
 
 
-def readings_table(runs: pd.DataFrame, T=READINGS_T) -> tuple[pd.DataFrame, dict]:
-    """(one row per reading, ranked by fidelity; {reading label: its claims table})."""
-    sel = with_fidelity(_reading_runs(runs, T))
+def quantity_columns(table: pd.DataFrame) -> list[str]:
+    """The per-quantity columns of a readings table: ``dec <figure>: <quantity>`` (log10 of the run's extent
+    over the axis', signed: negative too small)."""
+    return [c for c in table.columns if str(c).startswith("dec ")]
+
+
+_CLAIM_KEYS = ("scenario", "T", "horizon", "horizon_dt", "tracking.t_switch", "optimizer.rule", "tracking.mode",
+               "q0_offset")
+"""The config columns that tell a reading's runs apart for the claims (the rest of a reading's config is its keys
+and the presets')."""
+_CLAIM_METRICS = ("run_id", "status", "error", "t_end", "rms_error", "grad_ratio_median", "grad_before_median",
+                  "grad_after_median", "grad_reduced_fraction", "eig_span_decades", "eig_max", "eig_min", "max_abs_F")
+"""The runs columns the claims read (with every ``delay_q*``); the view keeps only these (a runs row has some
+hundred columns, and selecting rows of a wide frame is what made the claims slow)."""
+
+
+def claims_view(rows: pd.DataFrame) -> pd.DataFrame:
+    """A reading's runs as the claims select them: the metrics and only the config columns of :data:`_CLAIM_KEYS`,
+    ``optimizer.rule`` at the presets' value except where it is ``shooting`` (the converged optimum stays
+    itself). Every row must be of one reading (:func:`reading_runs`, :func:`fpirhc.results.readings_extra.extra_rows`):
+    the other keys are dropped, so :func:`fpirhc.results.claims.evaluate_claims` takes them as the presets'."""
+    keep = set(_CLAIM_KEYS) | set(_CLAIM_METRICS)
+    out = rows[[c for c in rows.columns if c in keep or str(c).startswith("delay_q")]]
+    if "optimizer.rule" in out.columns:
+        rule = out["optimizer.rule"].astype(str)
+        out = out.assign(**{"optimizer.rule": rule.where(rule == "shooting", str(SCENARIOS["fig9"].optimizer.rule))})
+    return out
+
+
+def _narrow(frame: pd.DataFrame, keys) -> pd.DataFrame:
+    """Only the columns the table and the claims read, as plain numpy columns (row selections on the store's
+    wide arrow-backed frame cost milliseconds each, and a reading makes a hundred)."""
+    keep = set(keys) | set(_CLAIM_KEYS) | set(_CLAIM_METRICS) | {"fidelity_score", "min_F_opt", "max_F_opt",
+                                                                  "min_lam", "max_lam"}
+    cols = [c for c in frame.columns if c in keep or str(c).startswith("delay_q")]
+    return pd.DataFrame({c: (frame[c].to_numpy() if isinstance(frame[c].dtype, pd.ArrowDtype) else frame[c])
+                         for c in cols}, index=frame.index)
+
+
+def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.DataFrame, dict]:
+    """(one row per reading, ranked by fidelity then claims supported; {reading label: its claims table}).
+
+    Columns: the keys, ``fidelity`` (mean over the scenarios of the fraction of figure quantities inside),
+    ``fidelity_<scenario>``, ``status_<scenario>``, ``dec <figure>: <quantity>`` (decades off the axis),
+    ``misses`` (the quantities outside, with their decades), ``claims_supported`` / ``claims_contradicted``
+    / ``claims_measured`` over the claims its runs measure, the key ranges. ``extra``: a callable
+    ``extra(values) -> DataFrame`` of the reading's extra runs (:func:`fpirhc.results.readings_extra.extra_rows`)
+    joined to its claims; the claims then count every claim those runs measure.
+    """
+    sel = reading_runs(runs, T)
     keys = [k for k in READING_KEYS if k in sel.columns]
     rows, claims = [], {}
     if not len(sel) or not keys:
         return pd.DataFrame(columns=["reading", "fidelity"]), claims
-    defaults = {k: v for k, v in flatten(SCENARIOS["fig9"]).items() if k in keys}
+    sel = with_fidelity(sel)
+    ft = fidelity_table(sel.drop_duplicates("run_id"))
+    sel = _narrow(sel, keys)
+    ft = ft.assign(q="dec " + ft["figure"] + ": " + ft["quantity"])
+    dec = ft.pivot_table(index="run_id", columns="q", values="decades", aggfunc="first", sort=False)
+    verdict = ft.pivot_table(index="run_id", columns="q", values="verdict", aggfunc="first", sort=False)
+    qcols = list(dict.fromkeys(ft["q"]))
     for values, g in sel.groupby(keys, sort=False):
         values = values if isinstance(values, tuple) else (values,)
-        label = " ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(keys, values))
+        label = reading_label(keys, values)
         row = {"reading": label, **dict(zip(keys, values))}
         scores = {}
-        for s in READING_SCENARIOS:
-            r = g[g["scenario"] == s]
-            r = r.iloc[0] if len(r) else None
+        byscen = {s: (g[g["scenario"] == s].iloc[0] if (g["scenario"] == s).any() else None) for s in READING_SCENARIOS}
+        for s, r in byscen.items():
             scores[s] = float(r["fidelity_score"]) if r is not None and pd.notna(r.get("fidelity_score")) else np.nan
             row[f"fidelity_{s}"] = scores[s]
             row[f"status_{s}"] = str(r["status"]) if r is not None else "missing"
-        row["fidelity"] = float(np.nanmean([v for v in scores.values() if np.isfinite(v)])) if any(
-            np.isfinite(v) for v in scores.values()) else np.nan
-        f9 = g[g["scenario"] == "fig9"]
-        f9 = f9.iloc[0] if len(f9) else {}
-        f4 = g[g["scenario"] == "fig4"]
-        f4 = f4.iloc[0] if len(f4) else {}
-        row.update(max_abs_F_opt_fig9=_absmax(f9, "F_opt") if len(f9) else np.nan,
+        fin = [v for v in scores.values() if np.isfinite(v)]
+        row["fidelity"] = float(np.mean(fin)) if fin else np.nan
+        misses = []
+        for q in qcols:
+            rid = next((str(r["run_id"]) for r in byscen.values() if r is not None and str(r["run_id"]) in dec.index
+                        and pd.notna(dec.loc[str(r["run_id"])].get(q))), None)
+            row[q] = float(dec.loc[rid, q]) if rid is not None else np.nan
+            v = verdict.loc[rid, q] if rid is not None else MISSING
+            if v != INSIDE:
+                misses.append(f"{q[4:]} {row[q]:+.1f}" if np.isfinite(row[q]) else f"{q[4:]} {v}")
+        row["misses"] = "; ".join(misses)
+        f9, f4 = byscen["fig9"], byscen["fig4"]
+        row.update(max_abs_F_opt_fig9=_absmax(f9, "F_opt") if f9 is not None else np.nan,
                    lambda_fig9=(f"{float(f9.get('min_lam', np.nan)):.3g} .. {float(f9.get('max_lam', np.nan)):.3g}"
-                                if len(f9) else "-"),
-                   rms_fig9=float(f9.get("rms_error", np.nan)) if len(f9) else np.nan,
-                   delay_fig4=float(np.nanmean([abs(float(f4.get(f"delay_q{j}", np.nan))) for j in (1, 2)]))
-                   if len(f4) else np.nan,
-                   rms_fig4=float(f4.get("rms_error", np.nan)) if len(f4) else np.nan)
+                                if f9 is not None else "-"),
+                   rms_fig9=float(f9.get("rms_error", np.nan)) if f9 is not None else np.nan,
+                   delay_fig4=mean_delay(f4) if f4 is not None else np.nan,
+                   delay_q1_fig4=float(f4.get("delay_q1", np.nan)) if f4 is not None else np.nan,
+                   delay_q2_fig4=float(f4.get("delay_q2", np.nan)) if f4 is not None else np.nan,
+                   rms_fig4=float(f4.get("rms_error", np.nan)) if f4 is not None else np.nan)
         # the paper's claims on this reading's runs: its keys become the presets' values
-        as_presets = g.assign(**{k: str(defaults.get(k)) for k in keys}) if defaults else g
-        c = evaluate_claims(as_presets, T)
+        more = extra(dict(zip(keys, values))) if extra is not None else None
+        base = claims_view(g)
+        c = evaluate_claims(base, T)
+        row["base_supported"] = int((c["verdict"] == SUPPORTED).sum())
+        row["base_measured"] = int((c["verdict"] != NOT_MEASURABLE).sum())
+        if more is not None and len(more):
+            c = evaluate_claims(pd.concat([base, claims_view(more)], ignore_index=True), T)
         claims[label] = c
         row["claims_supported"] = int((c["verdict"] == SUPPORTED).sum())
         row["claims_contradicted"] = int((c["verdict"] == CONTRADICTED).sum())
+        row["claims_measured"] = int((c["verdict"] != NOT_MEASURABLE).sum())
         rows.append(row)
-    table = pd.DataFrame(rows).sort_values(["fidelity", "claims_supported"], ascending=False, kind="stable")
+    table = pd.DataFrame(rows).sort_values(["fidelity", "base_supported", "reading"], ascending=[False, False, True],
+                                           kind="stable")
     return table.reset_index(drop=True), claims
 
 
 def readings_matrix(runs: pd.DataFrame, T=READINGS_T) -> pd.DataFrame:
     """Readings x figure quantities: the verdict of each (the figure's colours)."""
-    sel = _reading_runs(runs, T)
+    sel = reading_runs(runs, T)
     keys = [k for k in READING_KEYS if k in sel.columns]
-    t = fidelity_table(sel)
+    t = fidelity_table(sel.drop_duplicates("run_id")) if len(sel) else pd.DataFrame()
     if not len(t) or not keys:
         return pd.DataFrame()
-    lab = sel.set_index("run_id")[keys].astype(str).apply(
-        lambda r: " ".join(f"{k.split('.')[-1]}={v}" for k, v in r.items()), axis=1)
-    t = t.assign(reading=t["run_id"].map(lab), q=t["figure"] + ": " + t["quantity"])
+    t = t.assign(q=t["figure"] + ": " + t["quantity"])
+    lab = sel[["run_id", *keys]].astype(str)
+    lab = lab.assign(reading=[reading_label(keys, v) for v in lab[keys].itertuples(index=False)])
+    t = t.merge(lab[["run_id", "reading"]], on="run_id")
     return t.pivot_table(index="reading", columns="q", values="verdict", aggfunc="first", sort=False)
-
-
-def readings_markdown(table: pd.DataFrame, claims: dict, top: int = 10, T: float = READINGS_T) -> str:
-    """readings.md: the ranking, what the best readings reproduce, and the claims no reading reproduces."""
-    if not len(table):
-        return "# Which reading reproduces the paper?\n\nNo runs of sweeps/readings.yaml in the store.\n"
-    cols = ["reading", "fidelity"] + [f"fidelity_{s}" for s in READING_SCENARIOS] + [
-        "claims_supported", "claims_contradicted", "max_abs_F_opt_fig9", "lambda_fig9", "rms_fig9", "delay_fig4"]
-    lines = ["# Which reading reproduces the paper?\n",
-             f"{len(table)} readings of `sweeps/readings.yaml` and `sweeps/readings_constraint.yaml` (T = {T:g} s), "
-             "ranked by their fidelity to the "
-             "paper's figure axes (the fraction of the quantities the figures show whose range is within half a "
-             "decade of the axis, averaged over the scenarios), then by the claims they support.\n",
-             format_markdown(table[[c for c in cols if c in table.columns]].head(top)), ""]
-    lines += _constraint_section(table)
-    best = table.iloc[0]["reading"]
-    c = claims.get(best)
-    if c is not None:
-        lines += [f"## The best reading ({best}) and the paper's claims\n",
-                  format_markdown(c[["claim", "value", "verdict"]]), ""]
-    never, unmeasured = [], []
-    names = next(iter(claims.values()))["claim"] if claims else []
-    for name in names:
-        verdicts = [cl.set_index("claim")["verdict"].get(name) for cl in claims.values()]
-        n_sup, n_con = sum(v == SUPPORTED for v in verdicts), sum(v == CONTRADICTED for v in verdicts)
-        if n_sup == 0 and n_con == 0:
-            unmeasured.append(name)
-        elif n_sup == 0:
-            never.append(f"- {name}: contradicted by {n_con} of {len(verdicts)} readings, supported by none")
-    lines += ["## What no reading reproduces\n", *(never or ["- every claim the readings measure is supported by "
-                                                             "some reading"]), ""]
-    if unmeasured:
-        lines += ["Not measured by the readings sweep (its runs lack what these claims compare): "
-                  + "; ".join(unmeasured) + ".", ""]
-    return "\n".join(lines)
-
-
-def _constraint_section(table: pd.DataFrame) -> list:
-    """The readings of sweeps/readings_constraint.yaml (the constraint's keys x the rule, the others at their
-    defaults), with fig4's delay and error: the place the paper blames for Fig. 4's delay."""
-    keys = ("constraint.scale", "constraint.velocity")
-    if not all(k in table.columns for k in keys):
-        return []
-    rest = {k: str(LATER_KEYS[k]) for k in ("optimizer.block", "optimizer.warm_start", "chain", "tracking.integral_ref")
-            if k in table.columns}
-    sel = table[np.logical_and.reduce([table[k] == v for k, v in rest.items()])] if rest else table
-    sel = sel[sel["optimizer.rule"].isin(["transpose", "newton_bounded"])] if "optimizer.rule" in sel else sel
-    if sel[list(keys)].drop_duplicates().shape[0] < 2:
-        return []
-    cols = ["constraint.velocity", "constraint.scale", "optimizer.rule", "fidelity", "fidelity_fig5", "fidelity_fig9",
-            "delay_fig4", "rms_fig4", "rms_fig9", "max_abs_F_opt_fig9", "lambda_fig9", "claims_supported",
-            "claims_contradicted"]
-    sel = sel.sort_values(["constraint.velocity", "constraint.scale", "optimizer.rule"])
-    return ["## The constraint's readings (`sweeps/readings_constraint.yaml`)\n",
-            "The difference that feeds the model's velocity and the residual's units, with the paper's step "
-            "direction and the best reading's, the other keys at their defaults. `delay_fig4` and `rms_fig4` are "
-            "fig4's tracking of the nominal (the paper: \"an accumulated delay ... partly might be caused by the "
-            "finite element approximation of the 2nd time-derivatives in the constraints\").\n",
-            format_markdown(sel[[c for c in cols if c in sel.columns]]), ""]
 
 
 def plot_readings(matrix: pd.DataFrame, path, top: int = 30) -> None:
