@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND ?= Agg
 
-.PHONY: venv sweep summary paper study test test-fast clean
+.PHONY: venv sweep summary paper readings study test test-fast clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,7 +29,12 @@ summary: $(STAMP)
 # paper_out/ and keeps its runs in paper_out/store/
 paper: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py --out analysis/paper_snapshot/horizon_study
-	$(BIN)/python -m fpirhc.paper --store results --out analysis/paper_snapshot --reproduction REPRODUCTION.md --readings
+	$(BIN)/python -m fpirhc.paper --store results --out analysis/paper_snapshot --reproduction REPRODUCTION.md
+
+# the whole space of readings (sweeps/readings_full*.yaml, 11,664 jobs of 2 s: an hour or more on 2 cores) and the
+# extra runs of the top readings, in a store of its own; readings.md and its figures into analysis/paper_snapshot/
+readings: $(STAMP)
+	$(BIN)/python -m fpirhc.paper --readings --readings-only --store results-readings --out analysis/paper_snapshot --reproduction REPRODUCTION.md
 
 study: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py

@@ -290,8 +290,8 @@ def test_extra_sweeps_make_every_claims_runs_or_say_why_not():
     base = {k: v[0] for k, v in R.SPACE.items()}
     calls, skipped = X.extra_sweeps(base)
     flat = [" ".join(c) for c in calls]
-    assert any("scenario=fig4_untamed" in c and "+horizon=6,10,20" in c for c in flat)
-    assert any("scenario=fig9" in c and "tracking.t_switch=0,1" in c for c in flat)
+    assert flat[0].startswith("scenario=fig4,fig4_untamed,fig9 ") and "+horizon=6,10,20 tracking.t_switch=0,1" in flat[0]
+    assert X.extra_sweeps(base, leverage=False) == (calls[:1], [])
     lev = [c for c in flat if "T=3" in c]
     assert len(lev) == 6 and not skipped
     assert all("horizon_dt=0.001,0.005,0.01,0.025" in c for c in lev)
@@ -302,7 +302,7 @@ def test_extra_sweeps_make_every_claims_runs_or_say_why_not():
     assert all("optimizer.hessian=fd" in c for c in lev if "optimizer.rule=shooting" in c)
     # predicted: fig4 keeps qOpt, fig9 tracks the prediction
     calls, _ = X.extra_sweeps({**base, "tracking.target": "predicted"})
-    f4 = [" ".join(c) for c in calls if c[0] == "scenario=fig4"][0]
+    f4 = [" ".join(c) for c in calls if c[0] == "scenario=fig4,fig4_untamed"][0]
     f9 = [" ".join(c) for c in calls if c[0] == "scenario=fig9" and "T=2" in c][0]
     assert "tracking.target" not in f4 and "tracking.target=predicted" in f9
 

@@ -168,7 +168,8 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
     return written
 
 
-def write_readings(store, out, T=None, echo=print, run: bool = False, sweep_args=()) -> Path:
+def write_readings(store, out, T=None, echo=print, run: bool = False, sweep_args=(), top=None,
+                   leverage: bool = True) -> Path:
     """readings.md, .csv and the readings figures in ``out`` (:func:`fpirhc.results.readings_report.write_readings`):
     every reading in the store ranked, and with ``run`` the extra runs every claim needs for the leaders and the
     default made first (through the sweep CLI, into ``store``)."""
@@ -177,7 +178,10 @@ def write_readings(store, out, T=None, echo=print, run: bool = False, sweep_args
     def runner(calls):
         run_sweeps(store, None, sweep_args, echo=echo, sweeps=calls)
 
-    return _write(store, out, T, run=runner if run else None, echo=echo)
+    from .readings_report import TOP
+
+    return _write(store, out, T, run=runner if run else None, echo=echo, top=TOP if top is None else top,
+                  leverage=leverage)
 
 
 def update_reproduction(path, out) -> None:
@@ -228,6 +232,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "paper's open choices) and the extra runs every claim needs for the top readings and the "
                         "default, and write readings.md / .csv / .png (ranked by fidelity to the figures, main "
                         "effects, Pareto front)")
+    p.add_argument("--readings-only", action="store_true",
+                   help="with --readings: only the readings study (no paper sweep, figures or tables)")
+    p.add_argument("--readings-top", type=int, default=None, metavar="N",
+                   help="with --readings: how many leaders of the ranking get the extra runs (default 10)")
+    p.add_argument("--no-leverage", action="store_true",
+                   help="with --readings: the leaders' extra runs without the leverage study's cells (96 runs of 3 s "
+                        "a reading; their three claims stay not measurable)")
     p.add_argument("--sweep-arg", action="append", default=[], metavar="KEY=VALUE",
                    help="extra argument passed to every sweep call (e.g. hydra.launcher.n_jobs=2)")
     a = p.parse_args(argv)
@@ -235,23 +246,24 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     store = resolve_store(a.store) if a.store else default_store(a.out)
     print(f"store: {store}")
-    if not a.no_run:
+    paper = not (a.readings and a.readings_only)
+    if paper and not a.no_run:
         try:
             run_sweeps(store, a.T, a.sweep_arg)
         except RuntimeError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-    write_outputs(store, a.out, a.T)
+    if paper:
+        write_outputs(store, a.out, a.T)
     if a.readings:
-        if not a.no_run:
-            try:
+        opts = dict(top=a.readings_top, leverage=not a.no_leverage)
+        try:
+            if not a.no_run:
                 run_sweeps(store, a.T, a.sweep_arg, sweeps=READING_SWEEPS)
-                write_readings(store, a.out, a.T, run=True, sweep_args=a.sweep_arg)
-            except RuntimeError as e:
-                print(f"error: {e}", file=sys.stderr)
-                return 2
-        else:
-            write_readings(store, a.out, a.T)
+            write_readings(store, a.out, a.T, run=not a.no_run, sweep_args=a.sweep_arg, **opts)
+        except RuntimeError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     if a.reproduction:
         update_reproduction(a.reproduction, a.out)
         print(f"updated {a.reproduction}")

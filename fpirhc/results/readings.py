@@ -153,7 +153,8 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.Dat
 
     Columns: the keys, ``fidelity`` (mean over the scenarios of the fraction of figure quantities inside),
     ``fidelity_<scenario>``, ``status_<scenario>``, ``dec <figure>: <quantity>`` (decades off the axis),
-    ``misses`` (the quantities outside, with their decades), ``claims_supported`` / ``claims_contradicted``
+    ``misses`` (the quantities outside, with their decades), ``complete`` (every scenario's run stored: the
+    incomplete rank after the complete ones, their fidelity is over fewer scenarios), ``claims_supported`` / ``claims_contradicted``
     / ``claims_measured`` over the claims its runs measure, the key ranges. ``extra``: a callable
     ``extra(values) -> DataFrame`` of the reading's extra runs (:func:`fpirhc.results.readings_extra.extra_rows`)
     joined to its claims; the claims then count every claim those runs measure.
@@ -182,15 +183,15 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.Dat
             row[f"status_{s}"] = str(r["status"]) if r is not None else "missing"
         fin = [v for v in scores.values() if np.isfinite(v)]
         row["fidelity"] = float(np.mean(fin)) if fin else np.nan
-        misses = []
+        misses = [f"{s} not run" for s, r in byscen.items() if r is None]
         for q in qcols:
             rid = next((str(r["run_id"]) for r in byscen.values() if r is not None and str(r["run_id"]) in dec.index
                         and pd.notna(dec.loc[str(r["run_id"])].get(q))), None)
             row[q] = float(dec.loc[rid, q]) if rid is not None else np.nan
-            v = verdict.loc[rid, q] if rid is not None else MISSING
-            if v != INSIDE:
-                misses.append(f"{q[4:]} {row[q]:+.1f}" if np.isfinite(row[q]) else f"{q[4:]} {v}")
+            if rid is not None and verdict.loc[rid, q] != INSIDE:
+                misses.append(f"{q[4:]} {row[q]:+.1f}" if np.isfinite(row[q]) else f"{q[4:]} {verdict.loc[rid, q]}")
         row["misses"] = "; ".join(misses)
+        row["complete"] = all(r is not None for r in byscen.values())
         f9, f4 = byscen["fig9"], byscen["fig4"]
         row.update(max_abs_F_opt_fig9=_absmax(f9, "F_opt") if f9 is not None else np.nan,
                    lambda_fig9=(f"{float(f9.get('min_lam', np.nan)):.3g} .. {float(f9.get('max_lam', np.nan)):.3g}"
@@ -213,8 +214,8 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.Dat
         row["claims_contradicted"] = int((c["verdict"] == CONTRADICTED).sum())
         row["claims_measured"] = int((c["verdict"] != NOT_MEASURABLE).sum())
         rows.append(row)
-    table = pd.DataFrame(rows).sort_values(["fidelity", "base_supported", "reading"], ascending=[False, False, True],
-                                           kind="stable")
+    table = pd.DataFrame(rows).sort_values(["complete", "fidelity", "base_supported", "reading"],
+                                           ascending=[False, False, False, True], kind="stable")
     return table.reset_index(drop=True), claims
 
 

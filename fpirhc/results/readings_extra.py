@@ -59,15 +59,22 @@ def _args(scenario_list, base: dict, axes: dict) -> tuple:
             *(f"{k}={','.join(_fmt(x) for x in xs)}" for k, xs in axes.items()))
 
 
-def extra_sweeps(values: dict) -> tuple[list[tuple], list[str]]:
+def extra_sweeps(values: dict, leverage: bool = True) -> tuple[list[tuple], list[str]]:
     """(sweep CLI argument sets that make every claim's runs under the reading ``values``, the cells left out
-    with why). Each set is one ``python -m fpirhc.sweep`` call; its product holds only cells the reading can run."""
+    with why). Each set is one ``python -m fpirhc.sweep`` call; its product holds only cells the reading can run.
+    ``leverage`` False leaves out the leverage study's cells (96 runs of 3 s, most of the cost)."""
     calls, skipped = [], []
-    # the claims' own extras at the readings' T: untamed fig4, fig4 and fig9 at N = 10, 20, fig9 PID from the start
-    for scen in ("fig4", "fig4_untamed"):
-        calls.append(_args([scen], {**reading_overrides(values, scen), "T": READINGS_T}, {"+horizon": [6, 10, 20]}))
-    calls.append(_args(["fig9"], {**reading_overrides(values, "fig9"), "T": READINGS_T},
-                       {"+horizon": [6, 10, 20], "tracking.t_switch": [0.0, 1.0]}))
+    # the claims' own extras at the readings' T: untamed fig4, fig4 and fig9 at N = 10, 20, fig9 PID from the
+    # start, in one call where the overrides agree (a product: a few cheap runs more than needed)
+    axes = {"+horizon": [6, 10, 20], "tracking.t_switch": [0.0, 1.0]}
+    scen = ["fig4", "fig4_untamed", "fig9"]
+    groups = {}
+    for s in scen:
+        groups.setdefault(tuple(sorted(reading_overrides(values, s).items())), []).append(s)
+    for ov, ss in groups.items():
+        calls.append(_args(ss, {**dict(ov), "T": READINGS_T}, axes))
+    if not leverage:
+        return calls, skipped
     # the leverage cells (T = 3 s): the reading's iteration and shooting on the nominal's start; shooting from
     # 0.5 m off with adaptive tracking and with F_opt applied
     on, off = STARTS["on the nominal"], STARTS["0.5 m off"]

@@ -20,7 +20,7 @@ import pandas as pd
 from ..runs.config import flatten
 from ..runs.scenarios import SCENARIOS
 from .claims import CONTRADICTED, NOT_MEASURABLE, SUPPORTED
-from .readings import (READING_KEYS, READING_SCENARIOS, READINGS_T, SPACE_SIZE, TARGET_OWN, plot_readings, readings_matrix,
+from .readings import (READING_KEYS, READING_SCENARIOS, READINGS_T, SPACE, SPACE_SIZE, TARGET_OWN, plot_readings, readings_matrix,
                        readings_table)
 from .readings_extra import extra_rows, extra_sweeps
 from .readings_space import (interactions, main_effects, pareto_front, plot_effects, plot_pareto, reproduces,
@@ -56,9 +56,10 @@ def _chosen(table: pd.DataFrame, keys, top: int) -> list[dict]:
     return chosen
 
 
-def write_readings(store, out, T=None, run=None, top: int = TOP, echo=print) -> Path:
+def write_readings(store, out, T=None, run=None, top: int = TOP, echo=print, leverage: bool = True) -> Path:
     """Rank the store's readings and write the files of the module docstring to ``out``. ``run(args_list)``
-    runs sweep CLI argument sets into ``store`` (None: nothing is run, the stored extra runs are used)."""
+    runs sweep CLI argument sets into ``store`` (None: nothing is run, the stored extra runs are used);
+    ``leverage`` False runs the claims' extras without the leverage study's cells."""
     from ..runs.store import Store
 
     out = Path(out)
@@ -73,7 +74,7 @@ def write_readings(store, out, T=None, run=None, top: int = TOP, echo=print) -> 
     chosen = _chosen(table, keys, top)
     skipped = []
     for values in chosen:
-        calls, why = extra_sweeps(values)
+        calls, why = extra_sweeps(values, leverage)
         skipped += [f"{' '.join(f'{k.split(chr(46))[-1]}={v}' for k, v in values.items())}: {w}" for w in why]
         if run is not None:
             run(calls)
@@ -86,14 +87,15 @@ def write_readings(store, out, T=None, run=None, top: int = TOP, echo=print) -> 
 
     table, claims = readings_table(runs, T, extra=extra)
     table.to_csv(out / "readings.csv", index=False, lineterminator="\n")
-    eff = main_effects(table, keys)
+    space = table[table["complete"].astype(bool)]  # the effects and the front over readings with every run only
+    eff = main_effects(space, keys)
     eff.to_csv(out / "readings_effects.csv", index=False, lineterminator="\n")
-    inter = interactions(table, keys)
+    inter = interactions(space, keys)
     inter.to_csv(out / "readings_interactions.csv", index=False, lineterminator="\n")
-    front = pareto_front(table)
+    front = pareto_front(space)
     if len(eff):
         plot_effects(eff, out / "readings_effects.png")
-    plot_pareto(table, front, out / "readings_pareto.png")
+    plot_pareto(space, front, out / "readings_pareto.png")
     matrix = readings_matrix(runs, T)
     if len(matrix):
         plot_readings(matrix.reindex([r for r in table["reading"] if r in matrix.index]), out / "readings.png")
@@ -111,15 +113,21 @@ def readings_markdown(table, claims, chosen, effects=None, inter=None, front=Non
         return "# Which reading reproduces the paper?\n\nNo runs of sweeps/readings_full.yaml in the store.\n"
     keys = [k for k in READING_KEYS if k in table.columns]
     n_base = int(table["base_measured"].max())
+    full = table[table["complete"].astype(bool)]
+    n_inc = len(table) - len(full)
     lines = ["# Which reading reproduces the paper?\n",
-             f"{len(table)} readings (T = {T:g} s) of the {SPACE_SIZE:,} of the open-choice keys' product "
+             f"{len(full)} readings with every scenario run (T = {T:g} s) of the {SPACE_SIZE:,} of the open-choice "
+             "keys' product"
+             + (f", and {n_inc} with some scenario not run (ranked after them, their fidelity over fewer scenarios; "
+                "in readings.csv, left out of the effects, the front and the answer)" if n_inc else "") + " "
              f"(`sweeps/readings_full.yaml`, `sweeps/readings_full_target.yaml`: {', '.join(keys)}; each reading "
              f"runs {', '.join(READING_SCENARIOS)}), ranked by their fidelity to the paper's figure axes (the fraction "
              "of the quantities the figures show whose range is within half a decade of the axis, averaged over "
              f"the scenarios), then by the claims they support of the {n_base} their own runs measure "
              "(`base_supported`). `misses`: each quantity outside its axis with log10(run / axis), negative = too "
              "small. `delay_fig4`: fig4's mean signed delay of q behind qN [s] (negative = q leads).\n"]
-    cols = ["reading", "fidelity"] + [f"fidelity_{s}" for s in READING_SCENARIOS if f"fidelity_{s}" in table] + [
+    cols = ["reading", "fidelity"] + [f"fidelity_{s}" for s in READING_SCENARIOS
+                                      if f"fidelity_{s}" in table and table[f"fidelity_{s}"].notna().any()] + [
         "base_supported", "claims_supported", "claims_measured", "misses", "max_abs_F_opt_fig9", "lambda_fig9",
         "rms_fig9", "delay_fig4"]
     shown = table[[c for c in cols if c in table.columns]].head(top).copy()
@@ -148,8 +156,16 @@ def readings_markdown(table, claims, chosen, effects=None, inter=None, front=Non
         lines += ["## The Pareto front: fidelity against claims supported\n",
                   "The readings no other reading beats on both (figure `readings_pareto.png`):\n",
                   format_markdown(front[fc]), ""]
-    lines += _answer(table, claims)
+    lines += _space_section(full, keys)
+    lines += _answer(full, {k: v for k, v in claims.items() if k in set(full["reading"])})
     return "\n".join(lines)
+
+
+def _space_section(full, keys) -> list:
+    """Which values of each key the measured readings cover."""
+    rows = [{"key": k, "values measured": ", ".join(sorted(map(str, full[k].unique()))),
+             "of": ", ".join(SPACE[k]) if k in SPACE else "-"} for k in keys]
+    return ["## The part of the space measured\n", format_markdown(pd.DataFrame(rows)), ""]
 
 
 def _default_section(table, cols) -> list:
@@ -199,6 +215,8 @@ def _delay_section(table) -> list:
 
 def _answer(table, claims) -> list:
     r = reproduces(table)
+    if not r.get("n"):
+        return ["## The answer from the measured space\n", "No reading has every scenario run.", ""]
     out = ["## The answer from the measured space\n",
            f"- best fidelity: {r['best_fidelity']:.3g}; readings with every figure quantity inside its axis: "
            f"{r['n_all_inside']} of {r['n']}",
