@@ -328,3 +328,14 @@ def test_claims_view_selects_a_readings_runs_as_the_presets():
     # the raw rows are not the presets' (their keys differ), so the claims would not see them
     raw = evaluate_claims(runs, 2.0)
     assert set(raw["verdict"]) == {"not measurable"}
+
+
+def test_simulated_extras_are_the_claims_runs_of_the_reading():
+    values = {"optimizer.rule": "newton_bounded", "optimizer.block": "qFl", "tracking.target": "predicted"}
+    d = X.simulate_extras(values)
+    assert len(d) == 10 and set(d["scenario"]) == {"fig4", "fig4_untamed", "fig9"}
+    assert set(X.extra_rows(d, values)["run_id"]) == set(d["run_id"])
+    # fig4 keeps qOpt, fig9 tracks the prediction; every row is the reading's
+    assert set(d.loc[d["scenario"] == "fig9", "tracking.target"]) == {"predicted"}
+    assert set(d.loc[d["scenario"] != "fig9", "tracking.target"]) == {"optimized"}
+    assert set(d["optimizer.rule"]) == {"newton_bounded"} and len(set(d["run_id"])) == 10

@@ -148,7 +148,7 @@ def _narrow(frame: pd.DataFrame, keys) -> pd.DataFrame:
                          for c in cols}, index=frame.index)
 
 
-def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.DataFrame, dict]:
+def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None, only=None) -> tuple[pd.DataFrame, dict]:
     """(one row per reading, ranked by fidelity then claims supported; {reading label: its claims table}).
 
     Columns: the keys, ``fidelity`` (mean over the scenarios of the fraction of figure quantities inside),
@@ -157,7 +157,9 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.Dat
     incomplete rank after the complete ones, their fidelity is over fewer scenarios), ``claims_supported`` / ``claims_contradicted``
     / ``claims_measured`` over the claims its runs measure, the key ranges. ``extra``: a callable
     ``extra(values) -> DataFrame`` of the reading's extra runs (:func:`fpirhc.results.readings_extra.extra_rows`)
-    joined to its claims; the claims then count every claim those runs measure.
+    joined to its claims; the claims then count every claim those runs measure. ``only``: a set of value tuples
+    (in the order of the keys present): the table of those readings only. The claims of a reading with some
+    scenario not run are not evaluated (its counts are nan): it stays out of the effects and the answer.
     """
     sel = reading_runs(runs, T)
     keys = [k for k in READING_KEYS if k in sel.columns]
@@ -173,6 +175,8 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.Dat
     qcols = list(dict.fromkeys(ft["q"]))
     for values, g in sel.groupby(keys, sort=False):
         values = values if isinstance(values, tuple) else (values,)
+        if only is not None and tuple(map(str, values)) not in only:
+            continue
         label = reading_label(keys, values)
         row = {"reading": label, **dict(zip(keys, values))}
         scores = {}
@@ -202,6 +206,11 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.Dat
                    delay_q2_fig4=float(f4.get("delay_q2", np.nan)) if f4 is not None else np.nan,
                    rms_fig4=float(f4.get("rms_error", np.nan)) if f4 is not None else np.nan)
         # the paper's claims on this reading's runs: its keys become the presets' values
+        if not row["complete"]:
+            row.update(base_supported=np.nan, base_measured=np.nan, claims_supported=np.nan,
+                       claims_contradicted=np.nan, claims_measured=np.nan)
+            rows.append(row)
+            continue
         more = extra(dict(zip(keys, values))) if extra is not None else None
         base = claims_view(g)
         c = evaluate_claims(base, T)
@@ -214,6 +223,8 @@ def readings_table(runs: pd.DataFrame, T=READINGS_T, extra=None) -> tuple[pd.Dat
         row["claims_contradicted"] = int((c["verdict"] == CONTRADICTED).sum())
         row["claims_measured"] = int((c["verdict"] != NOT_MEASURABLE).sum())
         rows.append(row)
+    if not rows:
+        return pd.DataFrame(columns=["reading", "fidelity", "complete"]), claims
     table = pd.DataFrame(rows).sort_values(["complete", "fidelity", "base_supported", "reading"],
                                            ascending=[False, False, False, True], kind="stable")
     return table.reset_index(drop=True), claims

@@ -122,3 +122,20 @@ def extra_rows(runs: pd.DataFrame, values: dict) -> pd.DataFrame:
     if not len(runs):
         return runs
     return runs[_match(runs, values)]
+
+
+def simulate_extras(values: dict) -> pd.DataFrame:
+    """The claims' own extra runs of the reading ``values`` at the readings' T (fig4 untamed, fig4 and fig9 at
+    N = 10 and 20, fig9 with PID from the start), simulated in this process (no store: a quick answer where the
+    sweep CLI's per-call start-up costs more than the runs), as runs rows :func:`extra_rows` accepts."""
+    from ..runs.provenance import run_id
+    from ..runs.simulate import simulate_config
+    from .load import runs_row
+
+    rows = []
+    cells = [(s, {"horizon": n}) for s in ("fig4", "fig4_untamed", "fig9") for n in (6, 10, 20)]
+    cells.append(("fig9", {"tracking.t_switch": 0.0}))
+    for scen, ov in cells:
+        cfg = scenario_config(scen, **reading_overrides(values, scen), T=READINGS_T, **ov)
+        rows.append(runs_row(simulate_config(cfg), run_id(cfg)))
+    return pd.DataFrame(rows)

@@ -22,7 +22,7 @@ from ..runs.scenarios import SCENARIOS
 from .claims import CONTRADICTED, NOT_MEASURABLE, SUPPORTED
 from .readings import (READING_KEYS, READING_SCENARIOS, READINGS_T, SPACE, SPACE_SIZE, TARGET_OWN, plot_readings, readings_matrix,
                        readings_table)
-from .readings_extra import extra_rows, extra_sweeps
+from .readings_extra import extra_rows, extra_sweeps, simulate_extras
 from .readings_space import (interactions, main_effects, pareto_front, plot_effects, plot_pareto, reproduces,
                              two_way)
 from .summary import format_markdown
@@ -56,17 +56,20 @@ def _chosen(table: pd.DataFrame, keys, top: int) -> list[dict]:
     return chosen
 
 
-def write_readings(store, out, T=None, run=None, top: int = TOP, echo=print, leverage: bool = True) -> Path:
+def write_readings(store, out, T=None, run=None, top: int = TOP, echo=print, leverage: bool = True,
+                   in_process: bool = False) -> Path:
     """Rank the store's readings and write the files of the module docstring to ``out``. ``run(args_list)``
     runs sweep CLI argument sets into ``store`` (None: nothing is run, the stored extra runs are used);
-    ``leverage`` False runs the claims' extras without the leverage study's cells."""
+    ``leverage`` False runs the claims' extras without the leverage study's cells; ``in_process`` simulates the
+    claims' own extras (not the leverage cells) in this process instead, without storing them
+    (:func:`fpirhc.results.readings_extra.simulate_extras`)."""
     from ..runs.store import Store
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     T = READINGS_T if T is None else T
     runs = Store(store).runs()
-    table, _ = readings_table(runs, T)
+    table, claims = readings_table(runs, T)
     keys = [k for k in READING_KEYS if k in table.columns]
     if not len(table):
         (out / "readings.md").write_text(readings_markdown(table, {}, [], T=T))
@@ -80,12 +83,20 @@ def write_readings(store, out, T=None, run=None, top: int = TOP, echo=print, lev
             run(calls)
     if run is not None:
         runs = Store(store).runs()
-    wanted = [tuple(v[k] for k in keys) for v in chosen]
+    if in_process:
+        sims = [simulate_extras(v) for v in chosen]
+        runs = pd.concat([runs, *sims], ignore_index=True)
+        skipped.append("all: the claims' own extras simulated in process (not stored); the leverage cells not run")
+    wanted = {tuple(v[k] for k in keys) for v in chosen}
 
     def extra(values):
-        return extra_rows(runs, values) if tuple(values[k] for k in keys) in wanted else None
+        return extra_rows(runs, values)
 
-    table, claims = readings_table(runs, T, extra=extra)
+    again, claims_all = readings_table(runs, T, extra=extra, only=wanted)
+    claims.update(claims_all)
+    table = pd.concat([table[~table["reading"].isin(set(again["reading"]))], again], ignore_index=True)
+    table = table.sort_values(["complete", "fidelity", "base_supported", "reading"],
+                              ascending=[False, False, False, True], kind="stable").reset_index(drop=True)
     table.to_csv(out / "readings.csv", index=False, lineterminator="\n")
     space = table[table["complete"].astype(bool)]  # the effects and the front over readings with every run only
     eff = main_effects(space, keys)
