@@ -27,9 +27,11 @@ def test_short_readings_sweep_is_ranked_against_the_papers_figures(tmp_path):
     assert {"fidelity_fig9", "fidelity_fig5", "claims_supported", "max_abs_F_opt_fig9"} <= set(table.columns)
     # the scores are those of the runs: recompute one from the runs table
     t, claims = readings_table(runs, 0.05)
-    assert list(t["reading"]) == list(table["reading"]) and set(claims) == set(t["reading"])
+    assert list(t["reading"]) == list(table["reading"])
+    # fig4, fig5_nonadaptive and fig7 are not run: no reading is complete, so none is judged on the claims
+    assert not t["complete"].any() and claims == {} and t["claims_supported"].isna().all()
     text = md.read_text()
-    assert "# Which reading reproduces the paper?" in text and "## What no reading reproduces" in text
+    assert "# Which reading reproduces the paper?" in text and "No reading has every scenario run." in text
     assert (tmp_path / "out" / "readings.png").stat().st_size > 1000
     # the qFl scope moves the forces by orders of magnitude more than the whole-vector step (fig9, transpose)
     by = t.set_index("reading")

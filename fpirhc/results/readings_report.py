@@ -123,7 +123,7 @@ def readings_markdown(table, claims, chosen, effects=None, inter=None, front=Non
     if not len(table):
         return "# Which reading reproduces the paper?\n\nNo runs of sweeps/readings_full.yaml in the store.\n"
     keys = [k for k in READING_KEYS if k in table.columns]
-    n_base = int(table["base_measured"].max())
+    n_base = int(table["base_measured"].max()) if table["base_measured"].notna().any() else 0
     full = table[table["complete"].astype(bool)]
     n_inc = len(table) - len(full)
     lines = ["# Which reading reproduces the paper?\n",
@@ -190,6 +190,7 @@ def _default_section(table, cols) -> list:
 
 
 def _claims_section(table, claims, chosen, skipped) -> list:
+    chosen = [c for c in chosen if c in claims]  # an incomplete reading is not judged on the claims
     if not chosen:
         return []
     names = list(claims[chosen[0]]["claim"])
