@@ -210,3 +210,19 @@ def test_the_modules_left_out_of_the_kernel_cache_hash_hold_no_kernel():
             if line.startswith(("from .", "import .")):
                 mod = line.split()[1].lstrip(".")
                 assert mod not in stem, (f.name, line)
+
+
+def test_seeded_sweep_values_parse_as_hydra_parses_them():
+    """The composer takes an axis' values from the parsed sweep instead of parsing each "key=value" again: each
+    must be what Hydra's parser gives for that string."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    sp = plan(["cost.M=range(1,30)", "q0_offset=[0.01,0],[0,0.02]", "optimizer.rule=transpose,shooting",
+               "tracking.t_switch=0,0.5,1.5", "T=0.2"], full_check=0)
+    parser = OverridesParser.create()
+    seeded = dict(sp.composer._parsed)
+    assert len(seeded) >= 29 + 2 + 2 + 3
+    for line, o in seeded.items():
+        want = parser.parse_overrides([line])[0]
+        assert (o.key_or_group, o.value(), o.package, o.is_sweep_override()) == \
+            (want.key_or_group, want.value(), want.package, want.is_sweep_override()), line

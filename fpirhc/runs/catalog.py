@@ -80,12 +80,13 @@ class Catalog:
         self.path = Path(store)
         self.rows: dict = {}
         self._files: Optional[dict] = None
+        self._at = 0.0
 
     def __len__(self):
         return len(self.rows)
 
-    def get(self, rid: str) -> Optional[dict]:
-        self.refresh()
+    def get(self, rid: str, max_age: float = 0.0) -> Optional[dict]:
+        self.refresh(max_age=max_age)
         return self.rows.get(rid)
 
     def _absorb(self, table):
@@ -99,8 +100,15 @@ class Catalog:
             if old is None or _newer(row, old):
                 self.rows[row["run_id"]] = row
 
-    def refresh(self, force: bool = False) -> "Catalog":
-        """Bring the catalog up to date with the store's runs files (cheap when nothing changed)."""
+    def refresh(self, force: bool = False, max_age: float = 0.0) -> "Catalog":
+        """Bring the catalog up to date with the store's runs files (cheap when nothing changed); with
+        ``max_age``, not if it was brought up to date less than that many seconds ago."""
+        import time
+
+        now = time.monotonic()
+        if not force and max_age > 0 and self._files is not None and now - self._at < max_age:
+            return self
+        self._at = now
         files = scan_runs(self.path)
         if not force and self._files is not None and files == self._files:
             return self

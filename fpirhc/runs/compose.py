@@ -65,6 +65,21 @@ class Composer:
         self._bases: dict = {}
         self._flats: dict = {}
 
+    def seed(self, o) -> None:
+        """Register the ``key=value`` strings of sweep override ``o`` as parsed already (Hydra's parser takes about
+        a millisecond a string; a 100,000-value axis would cost minutes): each is ``o``'s key with one of its
+        values, exactly what parsing the string gives."""
+        from hydra.core.override_parser.types import Override, ValueType
+
+        if not o.is_sweep_override() or not o.is_discrete_sweep():
+            return
+        key = o.get_key_element()
+        for text, value in zip(o.sweep_string_iterator(), o.sweep_iterator()):
+            line = f"{key}={text}"
+            if line not in self._parsed:
+                self._parsed[line] = Override(type=o.type, key_or_group=o.key_or_group, value_type=ValueType.ELEMENT,
+                                              _value=value, package=o.package, input_line=line)
+
     def _parse(self, c: str):
         o = self._parsed.get(c)
         if o is None:

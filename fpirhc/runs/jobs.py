@@ -202,7 +202,8 @@ def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[
     if spec.force:
         return None
     store = store or Store(spec.store)
-    complete, reason = store.check(spec.run_id, code or code_fingerprint(), spec.record, spec.record_every)
+    complete, reason = store.check(spec.run_id, code or code_fingerprint(), spec.record, spec.record_every,
+                                   max_age=BULK_AGE)
     if not complete:
         if why is not None:
             why.append(reason)
@@ -212,6 +213,9 @@ def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[
     return _cached(spec, spec.shown)
 
 
+BULK_AGE = 1.0
+"""Seconds a store listing serves the cached decisions of many jobs (the runs a job computes are re-checked
+against a fresh listing once their locks are held, so a stale listing costs a recompute's check, never a result)."""
 COMMIT_SECONDS = 5.0
 """A chunk commits what it has computed at least this often (a killed chunk loses at most this much)."""
 COMMIT_RUNS = 256
@@ -294,6 +298,7 @@ def _failed(spec: JobSpec, err: str, tb: str = "") -> dict:
 def _run_locked(todo: list, store: Store, code: str, why: dict, outs: dict):
     force = any(s.force for s in todo)
     with store.lock_many([s.run_id for s in todo], force=force) as refused:
+        store.catalog().refresh(force=True)  # what others committed before the locks were ours
         pending, waiting, last = [], [], time.time()
         for s in todo:
             _route(s)
@@ -305,7 +310,7 @@ def _run_locked(todo: list, store: Store, code: str, why: dict, outs: dict):
             if not s.force and any(p.run_id == s.run_id for p in pending):
                 outs[s.num] = {**_cached(s, s.shown), "wall_time": 0.0}  # a duplicate config in this chunk
                 continue
-            if not s.force and store.is_complete(s.run_id, code, s.record, s.record_every):
+            if not s.force and store.is_complete(s.run_id, code, s.record, s.record_every, max_age=3600.0):
                 outs[s.num] = {**_cached(s, s.shown), "wall_time": 0.0}
                 _say(f"job {s.num} cached   {s.shown}: run {s.run_id} completed by another job meanwhile")
                 continue

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Optional, Sequence
 
 from . import pool as _pool
-from .jobs import JOB_LOG, JobSpec, _route, cached_outcome, job_key, job_logging
+from .jobs import BULK_AGE, JOB_LOG, JobSpec, _route, cached_outcome, job_key, job_logging
 from .store import Store, code_fingerprint
 
 __all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "fork_early", "shutdown", "outcomes",
@@ -259,7 +259,8 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
 
     def complete(spec) -> bool:  # the store has it: the job needs no config built (the cached rerun)
         store = stores.setdefault(spec.store, Store(spec.store))
-        return not spec.force and store.is_complete(spec.run_id, code, spec.record, spec.record_every)
+        return not spec.force and store.is_complete(spec.run_id, code, spec.record, spec.record_every,
+                                                    max_age=BULK_AGE)
 
     def specs():
         from .jobs import LOGGER

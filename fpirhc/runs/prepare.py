@@ -326,6 +326,8 @@ def plan(args: list[str], store: Optional[str] = None, git_commit: Optional[str]
         for e in elements:
             count *= len(e)
         composer = Composer(parser, store=store, git_commit=git_commit, progress=progress, full_only=not fast)
+        for o in parsed:
+            composer.seed(o)
         sp = SweepPlan(args, elements, count, composer)
         combos = sp.combos() if count <= full_check else iter(sp.check_combos())
         jobs = []

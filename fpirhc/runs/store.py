@@ -174,11 +174,12 @@ class Store:
         return name
 
     # ---------------------------------------------------------------- the cached decision
-    def catalog(self) -> Catalog:
-        """The newest row of every run (:class:`~fpirhc.runs.catalog.Catalog`), refreshed on each call."""
+    def catalog(self, max_age: float = 0.0) -> Catalog:
+        """The newest row of every run (:class:`~fpirhc.runs.catalog.Catalog`), refreshed on each call (with
+        ``max_age``: unless it was less than that many seconds ago)."""
         if self._catalog is None:
             self._catalog = Catalog(self.path)
-        return self._catalog.refresh()
+        return self._catalog.refresh(max_age=max_age)
 
     def run_row(self, rid: str) -> Optional[dict]:
         """The newest runs row of ``rid`` as a dict (all its columns), or None if the run is not committed."""
@@ -201,11 +202,13 @@ class Store:
             self._catalog.damage({"run_id": rid, **row})
 
     def check(self, rid: str, code: Optional[str] = None, record: str = "full",
-              record_every: int = 1) -> tuple[bool, str]:
+              record_every: int = 1, max_age: float = 0.0) -> tuple[bool, str]:
         """``(complete, why not)``: complete = a committed ``ok`` row (computed by ``code`` if given, recorded
         at least at ``record`` / ``record_every``) whose files verify. ``why not`` is '' for a run never committed.
+        ``max_age``: the store's runs files are listed again only if the last listing is older (a sweep's
+        cached decisions, taken in bulk; a job re-checks with the listing it made after taking its locks).
         """
-        row = self.catalog().get(rid)
+        row = self.catalog(max_age).rows.get(rid)
         if row is None:
             return False, ""
         why = self._catalog.damage(row)
@@ -220,9 +223,10 @@ class Store:
                            f"asked for record={record} record_every={record_every}")
         return True, ""
 
-    def is_complete(self, rid: str, code: Optional[str] = None, record: str = "full", record_every: int = 1) -> bool:
+    def is_complete(self, rid: str, code: Optional[str] = None, record: str = "full", record_every: int = 1,
+                    max_age: float = 0.0) -> bool:
         """True if ``rid`` has a committed ``ok`` runs row and data files that verify (see :meth:`check`)."""
-        return self.check(rid, code, record, record_every)[0]
+        return self.check(rid, code, record, record_every, max_age)[0]
 
     # ---------------------------------------------------------------- reading
     def runs(self, where: Optional[dict] = None, **filters) -> pd.DataFrame:
