@@ -195,7 +195,7 @@ def _cached(spec: JobSpec, num_shown: str) -> dict:
 
 
 def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[str] = None,
-                   why: Optional[list] = None) -> Optional[dict]:
+                   why: Optional[list] = None, max_age: float = None) -> Optional[dict]:
     """The ``cached`` outcome if the store already has a complete ok result of this code whose files verify
     and that recorded what the job asks to record (and not force); else None, and why the stored result
     (if any) is not reused is appended to ``why``."""
@@ -203,7 +203,7 @@ def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[
         return None
     store = store or Store(spec.store)
     complete, reason = store.check(spec.run_id, code or code_fingerprint(), spec.record, spec.record_every,
-                                   max_age=BULK_AGE)
+                                   max_age=BULK_AGE if max_age is None else max_age)
     if not complete:
         if why is not None:
             why.append(reason)
@@ -246,11 +246,12 @@ def execute_chunk(specs: list, store: Optional[Store] = None) -> list:
         store = store or _store_of(specs[0].store)
         code = code_fingerprint()
         todo, why = [], {}
+        store.catalog()  # one fresh listing for this chunk's checks (reads only the runs files new since the last)
         for s in specs:
             _route(s)
             reasons: list = []
             try:
-                c = cached_outcome(s, store, code, reasons)
+                c = cached_outcome(s, store, code, reasons, max_age=3600.0)
             except Exception as e:  # noqa: BLE001 - an unreadable store: compute
                 c, reasons = None, [f"store unreadable ({type(e).__name__})"]
             if c is not None:
@@ -298,7 +299,7 @@ def _failed(spec: JobSpec, err: str, tb: str = "") -> dict:
 def _run_locked(todo: list, store: Store, code: str, why: dict, outs: dict):
     force = any(s.force for s in todo)
     with store.lock_many([s.run_id for s in todo], force=force) as refused:
-        store.catalog().refresh(force=True)  # what others committed before the locks were ours
+        store.catalog()  # a fresh listing: what others committed before the locks were ours
         pending, waiting, last = [], [], time.time()
         for s in todo:
             _route(s)
