@@ -226,3 +226,16 @@ def test_seeded_sweep_values_parse_as_hydra_parses_them():
         want = parser.parse_overrides([line])[0]
         assert (o.key_or_group, o.value(), o.package, o.is_sweep_override()) == \
             (want.key_or_group, want.value(), want.package, want.is_sweep_override()), line
+
+
+def test_a_long_axis_is_checked_by_type_everywhere_and_in_full_where_ranges_are_decided():
+    """An axis of 100,000 values is not checked by building 100,000 configs: every value is typed and checked
+    finite, and the values that decide a range are checked in full (a bad one anywhere by type, a bad range at
+    its edge: exit 2 either way)."""
+    from fpirhc.runs.prepare import SweepError
+
+    assert plan(["cost.M=range(1,100001)", "T=0.05"], full_check=0).count == 100000
+    with pytest.raises(SweepError, match="cost.M"):
+        plan(["cost.M=range(-3,5000)", "T=0.05"], full_check=0)  # M <= 0 only at the low end
+    with pytest.raises(SweepError, match="optimizer.iterations"):
+        plan(["optimizer.iterations=range(-1,3000)", "T=0.05"], full_check=0)

@@ -262,6 +262,21 @@ def _coerce(key: str, value, f: dataclasses.Field):
     return value
 
 
+def coerce_value(key: str, value):
+    """``value`` typed for config key ``key`` (dotted for a group key) as :func:`apply_overrides` types it, and
+    checked finite; :class:`ConfigError` for an unknown key or a wrong type (ranges are not checked here)."""
+    top = _fields(SimulationConfig)
+    if "." in key:
+        g, name = key.split(".", 1)
+        gf = _fields(_GROUPS[g]) if g in _GROUPS else {}
+        if name not in gf:
+            raise _unknown(key, [f"{g}.{n}" for n in gf] if gf else [*top])
+        return _coerce(key, value, gf[name])
+    if key not in top or key in _GROUPS:
+        raise _unknown(key, [k for k in top if k not in _GROUPS])
+    return _coerce(key, value, top[key])
+
+
 def apply_overrides(config: SimulationConfig, overrides: dict) -> SimulationConfig:
     """A copy of ``config`` with overrides applied.
 

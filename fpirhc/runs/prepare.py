@@ -170,6 +170,14 @@ def _check_override(o):
         if near:
             raise SweepError(f"unknown config key {key!r} (did you mean {near[0]!r}?); runner keys: "
                              f"{', '.join(runner)}; config keys: see python -m {PROG} --help")
+    if len(values) > LONG_AXIS:  # every value typed and finite; the whole check on the values that decide ranges
+        try:
+            for v in values:
+                if not (isinstance(v, str) and "${" in v):
+                    _config.coerce_value(key, v)
+        except ConfigError as e:
+            raise SweepError(str(e)) from None
+        values = _range_sample(values)
     for v in values:
         if isinstance(v, str) and "${" in v:
             continue  # an interpolation: checked after composition
@@ -177,6 +185,30 @@ def _check_override(o):
             apply_overrides(SimulationConfig(), {key: v})
         except ConfigError as e:
             raise SweepError(str(e)) from None
+
+
+LONG_AXIS = 1000
+"""An axis of more values than this has each value typed and checked finite, and the values that decide a range
+(the smallest, the largest, those nearest 0 and 1, and a sample) checked in full: building a config for each of
+100,000 values took most of the ten seconds before a 100,000-job sweep's first job."""
+
+
+def _range_sample(values: list) -> list:
+    nums = sorted({v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    pick = list(_sample(values))
+    if nums:
+        pick += [nums[0], nums[-1]]
+        for t in (0, 1):
+            below = [v for v in nums if v < t]
+            above = [v for v in nums if v >= t]
+            pick += below[-1:] + above[:1]
+    out, seen = [], set()
+    for v in pick:
+        k = repr(v)
+        if k not in seen:
+            seen.add(k)
+            out.append(v)
+    return out
 
 
 def _check_launcher_option(name: str, v):
