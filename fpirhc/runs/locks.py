@@ -130,22 +130,9 @@ def hold(path: Path, rid: str, force: bool = False):
     me = {"pid": os.getpid(), "host": socket.gethostname(), "time": time.time()}
     tmp = _write_temp(path.parent, me)
     try:
-        for _ in range(5):
-            try:
-                os.link(tmp, path)
-                break
-            except FileExistsError:
-                pass
-            try:
-                held, st = holder(path)
-            except FileNotFoundError:
-                continue
-            if not _stale(held, st, me, force):
-                who = f"pid {held.get('pid')} on {held.get('host')}" if held else "a job still writing its lock"
-                raise LockHeld(f"run {rid} is being computed by {who} (lock {path})")
-            _take_over(path, st)
-        else:
-            raise LockHeld(f"could not take the lock {path}")
+        why = _link_or_refuse(tmp, path, rid, me, force)
+        if why:
+            raise LockHeld(why)
     finally:
         with contextlib.suppress(OSError):
             tmp.unlink()
