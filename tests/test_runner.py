@@ -143,12 +143,12 @@ def test_a_batch_killed_mid_write_loses_only_its_uncommitted_runs(tmp_path):
     store = tmp_path / "s"
     args = ["T=0.05", "cost.M=1,2,3,4,5,6", "hydra.launcher.n_jobs=1", f"store={store}"]
     first = subprocess.run([sys.executable, "-m", "fpirhc.sweep", "cost.M=1,2", *args[:1], args[2], args[3]],
-                           cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=600)
+                           cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=1200)
     assert first.returncode == 0, first.stdout + first.stderr
     p = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", *args], cwd=tmp_path, start_new_session=True,
                          env={**ENV, st.WRITE_DELAY_ENV: "60"}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.time() + 300
+        deadline = time.time() + 900  # a hang guard: on a cold kernel cache the sweep compiles first
         while time.time() < deadline and not [t for t in store.glob("steps/.*.tmp") if t.stat().st_size]:
             time.sleep(0.05)
         assert [t for t in store.glob("steps/.*.tmp")], "the batch never started writing"
@@ -177,7 +177,7 @@ def test_a_100000_job_sweep_starts_at_once_and_its_driver_stays_small(tmp_path):
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     done, rss = 0, 0
     try:
-        deadline = time.time() + 240
+        deadline = time.time() + 900  # a hang guard: on a cold kernel cache the driver compiles first
         while time.time() < deadline and done < 200:
             line = p.stdout.readline()
             if not line:
