@@ -441,12 +441,6 @@ def write_outcome(outdir: Path, outcome: dict):
 
 
 # --------------------------------------------------------------------------------------------- pool workers
-def run_in_worker(spec: JobSpec) -> dict:
-    """:func:`execute` in a pool worker, its messages to stdout and to the job's log file."""
-    with job_logging(spec.log_file):
-        return execute(spec)
-
-
 def run_chunk_in_worker(specs: list) -> list:
     """:func:`execute_chunk` in a pool worker, each job's messages to stdout and to its log file."""
     with job_logging(specs[0].log_file if specs else None):

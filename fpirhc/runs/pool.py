@@ -140,6 +140,14 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker)
     source = iter(chunks)
     exhausted = False
 
+    def give_up(chunk) -> bool:
+        """A chunk lost with a broken pool: run it once more (False), or, lost a second time, give it up."""
+        if id(chunk) in tried:
+            return True
+        tried.add(id(chunk))
+        retry.append(chunk)
+        return False
+
     def submit(pool, chunk):
         with threadpool_limits(1):  # forked workers inherit one BLAS thread (two workers on two cores)
             f = pool.submit(run, chunk)
@@ -171,24 +179,16 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker)
                 outs = f.result()
             except BrokenProcessPool:
                 broken = True
-                key = id(chunk)
-                if key in tried:
+                if give_up(chunk):
                     yield chunk, None
-                else:
-                    tried.add(key)
-                    retry.append(chunk)
                 continue
             chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
             yield chunk, outs
         if broken:
             for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
                 inflight.pop(f)
-                key = id(chunk)
-                if key in tried:
+                if give_up(chunk):
                     yield chunk, None
-                else:
-                    tried.add(key)
-                    retry.append(chunk)
             shutdown_fork(kill=True)
 
 

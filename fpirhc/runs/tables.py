@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-__all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file", "write_tables", "parquet_read", "check_file", "read_file", "read_dataset", "combine", "to_frame", "filter_frame", "check_columns",
+__all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file", "write_tables", "parquet_read", "check_file", "read_file", "combine", "to_frame", "filter_frame", "check_columns",
            "push_down", "RUN_FIRST", "RUN_LAST"]
 
 RUN_FIRST = ["run_id", "status", "error"]
@@ -313,19 +313,26 @@ def parquet_read(data, columns=None) -> pa.Table:
                                                                                       use_threads=False)
 
 
+def _file_bytes(path: Path) -> tuple:
+    """``(bytes, '')`` of a file, or ``(None, why not)``: 'missing' or 'unreadable (...)'."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(), ""
+    except FileNotFoundError:
+        return None, "missing"
+    except OSError as e:
+        return None, f"unreadable ({type(e).__name__}: {e})"
+
+
 def check_file(path: Path, sha256: Optional[str] = None, size=None) -> str:
     """Why the file is not the one written ('' if it verifies).
 
     With the recorded ``sha256`` (and ``size``) the bytes are hashed; without them (rows written before
     checksums were recorded) the whole file is decoded instead.
     """
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except FileNotFoundError:
-        return "missing"
-    except OSError as e:
-        return f"unreadable ({type(e).__name__}: {e})"
+    data, why = _file_bytes(path)
+    if why:
+        return why
     if isinstance(sha256, str) and sha256:
         if size is not None and not (isinstance(size, float) and np.isnan(size)) and len(data) != int(size):
             kind = "truncated" if len(data) < int(size) else "damaged"
@@ -486,65 +493,11 @@ def filter_frame(df: pd.DataFrame, filters: dict) -> pd.DataFrame:
     return df
 
 
-def read_dataset(paths: list, stacklevel: int) -> Optional[pd.DataFrame]:
-    """Steps or horizons files as one DataFrame, in the order given, through ``pyarrow.dataset``.
-
-    Footers first (an unreadable file is skipped with a warning, an empty table only counts if all are
-    empty), schemas unified (missing columns null), then one multi-threaded scan filtered on ``run_id``.
-    Files whose columns do not unify with the others are read on their own and concatenated in pandas.
-    """
-    import pyarrow.dataset as pads
-
-    metas = []
-    for p in paths:
-        try:
-            metas.append((p, pq.read_metadata(p)))
-        except Exception as e:  # noqa: BLE001
-            warnings.warn(f"fpirhc.store: skipping unreadable file {p}: {type(e).__name__}: {e}", stacklevel=stacklevel)
-    if not metas:
-        return None
-    use = [(p, m) for p, m in metas if m.num_rows] or metas[:1]
-    schemas = {}
-    for p, m in use:
-        schemas.setdefault(m.schema.to_arrow_schema().remove_metadata(), []).append(p)
-    schema, keep, left = None, [], []
-    for s, ps in schemas.items():
-        try:
-            schema = s if schema is None else pa.unify_schemas([schema, s], promote_options="permissive")
-            keep.extend(ps)
-        except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
-            left.extend(ps)
-    order = {str(p): i for i, (p, _) in enumerate(use)}
-    keep.sort(key=lambda p: order[str(p)])
-    ids = [p.stem for p in keep]
-    try:
-        table = pads.dataset([str(p) for p in keep], schema=schema, format="parquet").to_table(
-            filter=pads.field("run_id").isin(ids))
-        pos = pc.index_in(table.column("run_id"), value_set=pa.array(ids, pa.string()))
-        table = table.take(pc.sort_indices(pos))  # stable: each run's rows keep their order
-    except Exception as e:  # noqa: BLE001 - a file changed under the scan: read them one by one
-        left, table = list(keep) + left, None
-        if not left:
-            raise e
-    frames = [table.to_pandas()] if table is not None else []
-    for p in sorted(left, key=lambda p: order[str(p)]):
-        t, _ = read_file(p, stacklevel=stacklevel + 1)
-        if t is not None:
-            frames.append(t.to_pandas())
-    if not frames:
-        return None
-    return frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True, sort=False)
-
-
 def unreadable_reason(path: Path) -> str:
     """Why the Parquet file ``path`` cannot be read in full, every page's CRC checked ('' if it can)."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except FileNotFoundError:
-        return "missing"
-    except OSError as e:
-        return f"unreadable ({type(e).__name__}: {e})"
+    data, why = _file_bytes(path)
+    if why:
+        return why
     try:
         parquet_read(data)
     except Exception as e:  # noqa: BLE001 - any reason counts: truncated, damaged
