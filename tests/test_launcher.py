@@ -213,3 +213,32 @@ def test_backend_dask_without_distributed_is_bad_input(monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a))
     with pytest.raises(SweepError, match=r"pip install 'fpirhc\[dask\]'"):
         prepare(["hydra.launcher.backend=dask"])
+
+
+def test_job_messages_reach_the_stdout_of_the_moment_even_under_a_leftover_block(capsys):
+    """A block outlives a redirect of stdout (a long sweep, a test's capture): its messages follow sys.stdout;
+    and a block whose handlers were removed from outside does not swallow the next block's messages."""
+    import contextlib
+    import logging
+
+    from fpirhc.runs import jobs
+
+    outer = jobs.job_logging()
+    outer.__enter__()
+    try:
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), jobs.job_logging():
+            jobs.LOGGER.info("to the redirected stdout")
+        assert "[fpirhc.sweep] to the redirected stdout" in buf.getvalue()
+        assert "redirected" not in capsys.readouterr().out
+        saved = list(jobs.LOGGER.handlers)
+        for h in saved:  # as if something reset the logger's handlers under the open block
+            jobs.LOGGER.removeHandler(h)
+        with jobs.job_logging():
+            jobs.LOGGER.info("after the reset")
+        assert "after the reset" in capsys.readouterr().out
+        for h in saved:
+            jobs.LOGGER.addHandler(h)
+    finally:
+        outer.__exit__(None, None, None)
+    assert not jobs.LOGGER.handlers and jobs.LOGGER.propagate and logging.getLogger("fpirhc.sweep") is jobs.LOGGER

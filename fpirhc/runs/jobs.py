@@ -103,6 +103,22 @@ class _Router(logging.Handler):
         super().close()
 
 
+class _Console(logging.StreamHandler):
+    """The console handler: it writes to the ``sys.stdout`` of the moment, not the one of its block's start (a
+    long block outlives a redirect of stdout: a capture, a caller's ``redirect_stdout``)."""
+
+    def __init__(self):
+        super().__init__(sys.stdout)
+
+    @property
+    def stream(self):
+        return sys.stdout
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
 def forget_logging() -> None:
     """In a forked worker: drop the handlers and blocks inherited from the driver (they would print twice)."""
     with _ACTIVE_LOCK:
@@ -132,6 +148,9 @@ def job_logging(log_file: Optional[str] = None, console=True):
     """
     me = threading.get_ident()
     outer = _ROUTERS.get(me)
+    if outer is not None and outer not in LOGGER.handlers:  # its handlers were removed from outside: not a block
+        _ROUTERS.pop(me, None)
+        outer = None
     if outer is not None:  # nested in this thread's block: only the file changes, for the inner block
         saved = outer.path
         outer.path = log_file
@@ -142,7 +161,7 @@ def job_logging(log_file: Optional[str] = None, console=True):
         return
     handlers = []
     if console:
-        h = logging.StreamHandler(sys.stdout)
+        h = _Console()
         h.setFormatter(logging.Formatter(CONSOLE_FORMAT))
         handlers.append(h)
     router = _Router(log_file)
