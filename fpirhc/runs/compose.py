@@ -64,6 +64,8 @@ class Composer:
         self._parsed: dict = {}
         self._bases: dict = {}
         self._flats: dict = {}
+        self._memo: Optional[tuple] = None
+        """``(combo, parts)`` of the last :meth:`light` call, which :meth:`__call__` of the same job reuses."""
 
     def seed(self, o) -> None:
         """Register the ``key=value`` strings of sweep override ``o`` as parsed already (Hydra's parser takes about
@@ -124,15 +126,19 @@ class Composer:
         scenario, over = _hydra.user_overrides(cfg)
         return scenario, over, {**RUNNER_DEFAULTS, **_hydra.runner_options(cfg)}
 
-    def light(self, num: int, combo, complete) -> Optional[JobSpec]:
+    def light(self, num: int, combo, complete, has_runs=None) -> Optional[JobSpec]:
         """A spec without its config (``config=None``, ``combo`` kept) when ``complete(spec)`` says the store
         already has the run: its id comes from the preset's flat config and the job's typed values
         (:func:`fpirhc.runs.config.flat_overrides`) without building or validating the config (a run stored by
-        this code passed validation). None when the job needs its full spec (or the fast path does not apply)."""
+        this code passed validation). None when the job needs its full spec (or the fast path does not apply);
+        at once (no id computed) when ``has_runs(store path)`` says the job's store holds no run."""
         p = None if self.full_only else self.parts(combo)
+        self._memo = (combo, p)
         if p is None:
             return None
         scenario, over, opts = p
+        if has_runs is not None and not has_runs(self.store or str(opts.get("store") or "")):
+            return None
         try:
             flat = self._flats.get(scenario)
             if flat is None:
@@ -152,7 +158,8 @@ class Composer:
                        combo=list(combo))
 
     def __call__(self, num: int, combo) -> JobSpec:
-        p = None if self.full_only else self.parts(combo)
+        memo, self._memo = self._memo, None
+        p = memo[1] if memo is not None and memo[0] is combo else None if self.full_only else self.parts(combo)
         if p is None:
             p = self.full(combo)
         scenario, over, opts = p

@@ -124,9 +124,13 @@ def shutdown():
 
 # --------------------------------------------------------------------------------------------- running jobs
 def _estimator(store: Store) -> Callable:
-    """``estimate(spec)``: wall seconds of a previous computation of the run (any status), if the store has one."""
+    """``estimate(spec)``: wall seconds of a previous computation of the run (any status), if the store had one
+    when the sweep started (the catalog is not refreshed for it: the workers' new batches say nothing of the
+    jobs still to run, and reading them per estimate cost the driver milliseconds per job)."""
+    rows = dict(store.catalog(max_age=BULK_AGE).rows)
+
     def estimate(spec) -> Optional[float]:
-        row = store.catalog().rows.get(spec.run_id)
+        row = rows.get(spec.run_id)
         try:
             return float((row["finished"] - row["started"]).total_seconds()) if row else None
         except Exception:  # noqa: BLE001 - an old row without times
@@ -262,13 +266,20 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
         return not spec.force and store.is_complete(spec.run_id, code, spec.record, spec.record_every,
                                                     max_age=BULK_AGE)
 
+    nonempty: dict = {}
+
+    def has_runs(path: str) -> bool:  # a store empty when the sweep started: no job of it is cached (but a
+        if path not in nonempty:      # job found complete later is, by the worker's check under its lock)
+            nonempty[path] = bool(stores.setdefault(path, Store(path)).catalog(max_age=BULK_AGE).rows)
+        return nonempty[path]
+
     def specs():
         from .jobs import LOGGER
 
         for i, overrides in enumerate(job_overrides):
             num = initial_job_idx + i
             try:
-                spec = light(num, overrides, complete) if light is not None else None
+                spec = light(num, overrides, complete, has_runs) if light is not None else None
                 if spec is None and factory is not None:
                     spec = factory(num, overrides)
                 if spec is None:

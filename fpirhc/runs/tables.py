@@ -245,7 +245,11 @@ def _encode(tables: list, own: Optional[dict] = None) -> bytes:
     if meta:
         table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
     buf = pa.BufferOutputStream()
-    pq.write_table(table, buf, row_group_size=max(1, ROW_GROUP_ROWS), write_page_checksum=True)
+    # dictionary pages for the text columns only: a float column's values hardly repeat, and encoding them against
+    # a dictionary first made writing 3.5x slower and the file 20% larger (300 short runs' steps and horizons)
+    text = [f.name for f in table.schema if pa.types.is_string(f.type) or pa.types.is_large_string(f.type)]
+    pq.write_table(table, buf, row_group_size=max(1, ROW_GROUP_ROWS), write_page_checksum=True,
+                   use_dictionary=text or False)
     return buf.getvalue().to_pybytes()
 
 
