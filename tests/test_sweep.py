@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -398,6 +399,11 @@ def test_chunked_submitit_packs_configs_into_array_tasks(horizon_sweep, tmp_path
     _same_runs_table(a, b)
     pid = b.set_index("horizon").pid
     assert pid[6] == pid[10] != pid[20]  # jobs 0 and 1 in one task, job 2 in the other
+    # each task ran its jobs as one chunk: both composed (Hydra's job folders written) before either computed
+    sweep_dir = tmp_path / re.search(r"sweep output dir (\S+)", p.stdout + p.stderr).group(1)
+    started = b.set_index("horizon").started
+    composed = (sweep_dir / "1" / ".hydra" / "hydra.yaml").stat().st_mtime
+    assert composed < started[6].timestamp() < started[10].timestamp()
 
 
 @pytest.mark.slow

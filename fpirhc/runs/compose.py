@@ -15,7 +15,6 @@ from typing import Optional
 
 from . import hydra as _hydra
 from . import config as _config
-from .config import ConfigError
 from .jobs import JobSpec
 from .scenarios import scenario_config
 from .store import run_id

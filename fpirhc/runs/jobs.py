@@ -6,9 +6,8 @@ runner options). :func:`execute` never raises: run id -> ``cached`` if the store
 other code, else it takes the run's lock, simulates and writes steps, horizons and the runs row (status ok /
 diverged / failed, with the traceback of a failure). It returns the outcome dict the sweep summary shows.
 
-Messages go through :mod:`logging` (logger ``fpirhc.sweep``): under Hydra's own launchers (serial,
-submitit, Slurm) they reach Hydra's job logging (console and ``<job dir>/<job name>.log``); under the
-default pool launcher :func:`job_logging` sends them to stdout and to ``<sweep dir>/<num>/job.log``.
+A chunk of jobs (a pool worker's, a chunked submitit array task's: :func:`deferred_jobs`) runs as one
+:func:`execute_chunk`: its runs are committed as batches, not one by one. Messages: :mod:`fpirhc.runs.joblog`.
 """
 from __future__ import annotations
 
@@ -17,8 +16,6 @@ import datetime as _dt
 import json
 import logging
 import os
-import sys
-import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -26,18 +23,18 @@ from pathlib import Path
 from typing import Optional
 
 from .config import SimulationConfig
-from .store import LockHeld, Store, code_fingerprint, result_row, run_id
+from .joblog import LOGGER, PROG, job_logging
+from .joblog import route as _route
+from .joblog import say as _say
+from .store import Store, code_fingerprint, result_row, run_id
 
-__all__ = ["JobSpec", "execute", "execute_chunk", "run_chunk_in_worker", "run_job", "job_key", "cached_outcome", "job_logging", "LOGGER", "OUTCOME_FILE", "JOB_LOG"]
+__all__ = ["JobSpec", "execute", "execute_chunk", "run_chunk_in_worker", "run_job", "job_key", "cached_outcome", "job_logging", "LOGGER", "OUTCOME_FILE", "JOB_LOG",
+           "deferred_jobs", "QUEUED"]
 
-PROG = "fpirhc.sweep"
-LOGGER = logging.getLogger(PROG)
 OUTCOME_FILE = "fpirhc_job.json"
 """Written by :func:`run_job` (Hydra's launchers) into the job's folder; the driver collects them."""
 JOB_LOG = "job.log"
 """The per-job log file of the pool launcher: ``<sweep dir>/<num>/job.log``."""
-CONSOLE_FORMAT = f"[{PROG}] %(message)s"
-FILE_FORMAT = "[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"
 _GIT_ENV = "FPIRHC_GIT_COMMIT"
 _PROGRESS_ENV = "FPIRHC_PROGRESS"
 
@@ -65,137 +62,6 @@ class JobSpec:
     @property
     def shown(self) -> str:
         return " ".join(self.overrides) or "(defaults)"
-
-
-_ACTIVE: dict = {}
-_ACTIVE_LOCK = threading.Lock()
-_ROUTERS: dict = {}
-"""{thread id: the _Router of that thread's job_logging block}."""
-
-
-class _Router(logging.Handler):
-    """A file handler whose file is the current job's log (:func:`_route` switches it); files stay open
-    while the block lasts, so a chunk of jobs sharing one log file opens it once."""
-
-    def __init__(self, path: Optional[str]):
-        super().__init__()
-        self.path, self.files = path, {}
-        self.setFormatter(logging.Formatter(FILE_FORMAT))
-
-    def emit(self, record):
-        if not self.path:
-            return
-        try:
-            f = self.files.get(self.path)
-            if f is None:
-                Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-                f = self.files[self.path] = open(self.path, "a")
-            f.write(self.format(record) + "\n")
-            f.flush()
-        except Exception:  # noqa: BLE001 - a log that cannot be written never stops a job
-            self.handleError(record)
-
-    def close(self):
-        for f in self.files.values():
-            with contextlib.suppress(OSError):
-                f.close()
-        self.files = {}
-        super().close()
-
-
-class _Console(logging.StreamHandler):
-    """The console handler: it writes to the ``sys.stdout`` of the moment, not the one of its block's start (a
-    long block outlives a redirect of stdout: a capture, a caller's ``redirect_stdout``)."""
-
-    def __init__(self):
-        super().__init__(sys.stdout)
-
-    @property
-    def stream(self):
-        return sys.stdout
-
-    @stream.setter
-    def stream(self, value):
-        pass
-
-
-def forget_logging() -> None:
-    """In a forked worker: drop the handlers and blocks inherited from the driver (they would print twice)."""
-    with _ACTIVE_LOCK:
-        for h in list(LOGGER.handlers):
-            LOGGER.removeHandler(h)
-        if "saved" in _ACTIVE:
-            LOGGER.propagate, LOGGER.level = _ACTIVE["saved"]
-        _ACTIVE.clear()
-        _ROUTERS.clear()
-
-
-def _route(spec) -> None:
-    """Send this thread's job messages to ``spec.log_file`` from now on (inside a :func:`job_logging` block)."""
-    r = _ROUTERS.get(threading.get_ident())
-    if r is not None and spec.log_file:
-        r.path = spec.log_file
-
-
-@contextlib.contextmanager
-def job_logging(log_file: Optional[str] = None, console=True):
-    """Route ``fpirhc.sweep`` messages to stdout (``[fpirhc.sweep] msg``) and ``log_file`` while inside.
-
-    The logger stops propagating meanwhile (the launching process's root logger is Hydra's, with its own
-    ``[HYDRA]`` format); everything is restored on exit. The handlers take only this thread's records, so
-    jobs running in threads (``backend=threading``) each keep their own log. A chunk of jobs switches the
-    file to each job's own log as it goes (:func:`_route`).
-    """
-    me = threading.get_ident()
-    outer = _ROUTERS.get(me)
-    if outer is not None and outer not in LOGGER.handlers:  # its handlers were removed from outside: not a block
-        _ROUTERS.pop(me, None)
-        outer = None
-    if outer is not None:  # nested in this thread's block: only the file changes, for the inner block
-        saved = outer.path
-        outer.path = log_file
-        try:
-            yield LOGGER
-        finally:
-            outer.path = saved
-        return
-    handlers = []
-    if console:
-        h = _Console()
-        h.setFormatter(logging.Formatter(CONSOLE_FORMAT))
-        handlers.append(h)
-    router = _Router(log_file)
-    handlers.append(router)
-    with _ACTIVE_LOCK:
-        if not _ACTIVE:
-            _ACTIVE["saved"] = LOGGER.propagate, LOGGER.level
-            LOGGER.propagate, LOGGER.level = False, logging.INFO
-        _ACTIVE["n"] = _ACTIVE.get("n", 0) + 1
-        for h in handlers:
-            h.addFilter(lambda record: record.thread == me)
-            LOGGER.addHandler(h)
-        _ROUTERS[me] = router
-    try:
-        yield LOGGER
-    finally:
-        with _ACTIVE_LOCK:
-            for h in handlers:
-                LOGGER.removeHandler(h)
-                with contextlib.suppress(Exception):
-                    h.flush()
-                    h.close()
-            _ROUTERS.pop(me, None)
-            _ACTIVE["n"] -= 1
-            if not _ACTIVE["n"]:
-                LOGGER.propagate, LOGGER.level = _ACTIVE.pop("saved")
-                _ACTIVE.clear()
-
-
-def _say(msg: str, *args, level=logging.INFO):
-    LOGGER.log(level, msg, *args)
-    for h in LOGGER.handlers:
-        with contextlib.suppress(Exception):
-            h.flush()
 
 
 def _now():
@@ -439,6 +305,11 @@ def run_job(cfg) -> str:
         spec = JobSpec(num, overrides, sim, run_id(sim), str(opts["store"]), bool(opts["force"]), progress,
                        opts.get("fail_at_horizon"), record=opts.get("record") or "full",
                        record_every=int(opts.get("record_every") or 1))
+        queue = _DEFERRED.get("jobs")
+        if queue is not None:  # in a chunk task: the job runs with the chunk's others (deferred_jobs)
+            spec.log_file = str(outdir / JOB_LOG) if outdir is not None else None
+            queue.append((spec, outdir))
+            return QUEUED
         outcome = execute(spec)
     except Exception as e:  # noqa: BLE001 - e.g. a config that does not compose into a SimulationConfig
         outcome = {"num": num, "overrides": overrides, "status": "failed", "run_id": None, "pid": os.getpid(),
@@ -447,6 +318,36 @@ def run_job(cfg) -> str:
     if outdir is not None:
         write_outcome(outdir, outcome)
     return str(outcome["status"])
+
+
+QUEUED = "queued"
+""":func:`run_job`'s return inside :func:`deferred_jobs` (the job's status once the chunk has run)."""
+_DEFERRED: dict = {}
+
+
+@contextlib.contextmanager
+def deferred_jobs():
+    """A chunk task (one array task of the chunked submitit launchers): inside, :func:`run_job` only composes
+    and queues its job; on exit the queued jobs run as chunks of one store each (:func:`execute_chunk`: their
+    runs committed as batches, one lock take for all), each job's outcome file is written, and the dict
+    yielded is filled with ``{num: outcome}``. The jobs queued before an exception still run."""
+    done: dict = {}
+    queue = _DEFERRED["jobs"] = []
+    try:
+        yield done
+    finally:
+        _DEFERRED.pop("jobs", None)
+        by_store: dict = {}
+        for spec, outdir in queue:
+            by_store.setdefault(spec.store, []).append((spec, outdir))
+        for items in by_store.values():
+            specs = [sp for sp, _ in items]
+            with job_logging(specs[0].log_file):
+                outs = execute_chunk(specs)
+            for (spec, outdir), o in zip(items, outs):
+                done[spec.num] = o
+                if outdir is not None:
+                    write_outcome(outdir, o)
 
 
 def write_outcome(outdir: Path, outcome: dict):

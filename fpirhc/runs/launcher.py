@@ -27,7 +27,9 @@ from pathlib import Path
 from typing import Callable, Iterable, Optional, Sequence
 
 from . import pool as _pool
-from .jobs import BULK_AGE, JOB_LOG, JobSpec, _route, cached_outcome, job_key, job_logging
+from .jobs import BULK_AGE, JOB_LOG, JobSpec, cached_outcome, job_key
+from .joblog import job_logging
+from .joblog import route as _route
 from .store import Store, code_fingerprint
 
 __all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "fork_early", "shutdown", "outcomes",
@@ -274,7 +276,7 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
         return nonempty[path]
 
     def specs():
-        from .jobs import LOGGER
+        from .joblog import LOGGER
 
         for i, overrides in enumerate(job_overrides):
             num = initial_job_idx + i

@@ -92,7 +92,7 @@ def one_thread_env():
     with one thread, as loky's workers do; those the driver had loaded are limited around the fork."""
     for k in _THREAD_VARS:
         os.environ[k] = "1"
-    from .jobs import forget_logging
+    from .joblog import forget_logging
 
     forget_logging()  # the driver's logging blocks are not this worker's
 

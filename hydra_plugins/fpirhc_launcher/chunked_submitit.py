@@ -2,7 +2,8 @@
 
 A cluster schedules each array task on its own, and caps arrays at about 1,000 tasks: jobs of a second
 or less are dominated by scheduling. ``hydra.launcher.chunk_size=K`` submits ceil(jobs / K) tasks, each
-running its K configs one after the other (each composed and run exactly as by the plain launcher).
+composing its K configs one after the other as the plain launcher does, then running fpirhc's jobs among
+them as one chunk (their runs committed as batches, as a pool worker's are).
 """
 import logging
 from dataclasses import dataclass
@@ -32,8 +33,18 @@ if SlurmQueueConf is not None:
             self.chunk_size = max(1, int(chunk_size))
 
         def run_chunk(self, chunk: List[tuple]) -> list:
-            """One array task: its configs one after the other (each exactly as the plain launcher runs it)."""
-            return [self(*p) for p in chunk]
+            """One array task: each config composed and set up exactly as the plain launcher does; fpirhc's own
+            task queues its job, and the task's jobs then run as one chunk whose runs are committed as batches
+            (:func:`fpirhc.runs.jobs.deferred_jobs`); each JobReturn then carries its job's final status."""
+            from fpirhc.runs.jobs import QUEUED, deferred_jobs
+
+            with deferred_jobs() as done:
+                returns = [self(*p) for p in chunk]
+            for r in returns:
+                if getattr(r, "_return_value", None) == QUEUED:
+                    num = int(r.hydra_cfg.hydra.job.num)
+                    r._return_value = str(done.get(num, {}).get("status", "lost"))
+            return returns
 
         def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
             if self.chunk_size == 1:
