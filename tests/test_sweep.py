@@ -404,6 +404,24 @@ def test_chunked_submitit_packs_configs_into_array_tasks(horizon_sweep, tmp_path
     started = b.set_index("horizon").started
     composed = (sweep_dir / "1" / ".hydra" / "hydra.yaml").stat().st_mtime
     assert composed < started[6].timestamp() < started[10].timestamp()
+    from omegaconf import OmegaConf
+    ids = [OmegaConf.load(sweep_dir / str(n) / ".hydra" / "hydra.yaml").hydra.job.id for n in range(3)]
+    assert len(set(ids)) == 3, ids  # each job its own hydra.job.id (the task's id alone is shared)
+    assert ids[0].rsplit(".", 1)[0] == ids[1].rsplit(".", 1)[0] != ids[2].rsplit(".", 1)[0]
+
+
+def test_a_chunked_array_task_is_checkpointable_as_submitits_tasks_are():
+    """submitit requeues a timed-out task only if its callable has ``checkpoint`` (it resubmits what that
+    returns): the chunk task's is itself with the same chunk, and it survives the pickling a requeue does."""
+    import pickle
+
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    from hydra_plugins.fpirhc_launcher.chunked_submitit import LocalChunkedLauncher, _ChunkTask
+
+    task = _ChunkTask(LocalChunkedLauncher(chunk_size=2, submitit_folder="x"))
+    delayed = pickle.loads(pickle.dumps(task.checkpoint([("a",), ("b",)])))
+    assert isinstance(delayed.function, _ChunkTask) and hasattr(delayed.function, "checkpoint")
+    assert delayed.args == ([("a",), ("b",)],) and delayed.function.launcher.chunk_size == 2
 
 
 @pytest.mark.slow

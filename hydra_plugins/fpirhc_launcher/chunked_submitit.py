@@ -39,12 +39,29 @@ if SlurmQueueConf is not None:
             from fpirhc.runs.jobs import QUEUED, deferred_jobs
 
             with deferred_jobs() as done:
-                returns = [self(*p) for p in chunk]
+                returns = [self._one(k, *p) for k, p in enumerate(chunk)]
             for r in returns:
                 if getattr(r, "_return_value", None) == QUEUED:
                     num = int(r.hydra_cfg.hydra.job.num)
                     r._return_value = str(done.get(num, {}).get("status", "lost"))
             return returns
+
+        def _one(self, k: int, sweep_overrides, job_dir_key, job_num, job_id, singleton_state):
+            """The plain launcher's ``__call__`` for the task's ``k``-th job, with its own ``hydra.job.id``
+            (``<array task id>.<k>``: the task's id alone would be shared by all its jobs)."""
+            import submitit
+            from hydra.core.singleton import Singleton
+            from hydra.core.utils import run_job, setup_globals
+            from omegaconf import open_dict
+
+            Singleton.set_state(singleton_state)
+            setup_globals()
+            sweep_config = self.hydra_context.config_loader.load_sweep_config(self.config, sweep_overrides)
+            with open_dict(sweep_config.hydra.job) as job:
+                job.id = f"{submitit.JobEnvironment().job_id}.{k}"
+                sweep_config.hydra.job.num = job_num
+            return run_job(hydra_context=self.hydra_context, task_function=self.task_function, config=sweep_config,
+                           job_dir_key=job_dir_key, job_subdir_key="hydra.sweep.subdir")
 
         def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
             if self.chunk_size == 1:
@@ -73,8 +90,24 @@ if SlurmQueueConf is not None:
             chunks = [job_params[i:i + self.chunk_size] for i in range(0, len(job_params), self.chunk_size)]
             log.info(f"Submitit '{self._EXECUTOR}': {len(job_params)} jobs in {len(chunks)} array tasks "
                      f"(chunk_size={self.chunk_size}), sweep output dir {sweep_dir}")
-            tasks = executor.map_array(self.run_chunk, chunks)
+            tasks = executor.map_array(_ChunkTask(self), chunks)
             return [r for t in tasks for r in t.results()[0]]
+
+    class _ChunkTask:
+        """The callable of one array task: ``run_chunk`` of the launcher, checkpointable as submitit's own tasks
+        are (a task that times out or is preempted is requeued with the same chunk; its jobs already
+        committed are then ``cached``)."""
+
+        def __init__(self, launcher):
+            self.launcher = launcher
+
+        def __call__(self, chunk: List[tuple]) -> list:
+            return self.launcher.run_chunk(chunk)
+
+        def checkpoint(self, chunk: List[tuple]) -> Any:
+            import submitit
+
+            return submitit.helpers.DelayedSubmission(self, chunk)
 
     class LocalChunkedLauncher(_Chunked, LocalLauncher):
         _EXECUTOR = "local"
