@@ -602,3 +602,31 @@ def test_prepare_takes_every_config_group_as_a_sweep_axis():
 
     _, jobs = prepare(["scenario=fig4", "T=0.5", "constraint=central,backward", "optimizer=transpose"])
     assert sorted(j.config.constraint.velocity for j in jobs) == ["backward", "central"]
+
+
+def test_a_dead_array_task_does_not_stop_the_wait_for_the_others(tmp_path):
+    """The chunked launcher waits for every task; a task that ended without results (scancel, a killed node)
+    gives its own jobs FAILED returns saying why, and the other tasks' returns are all kept."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    from hydra.core.utils import JobReturn, JobStatus
+    from hydra_plugins.fpirhc_launcher.chunked_submitit import _gather
+
+    class Task:
+        def __init__(self, job_id, returns=None):
+            self.job_id, self._returns, self.waited = job_id, returns, False
+
+        def results(self):
+            self.waited = True
+            if self._returns is None:
+                raise RuntimeError("Job 7_0 (task: 0) with path ... has not produced any output (state: CANCELLED)")
+            return [self._returns]
+
+    chunks = [[(["+horizon=6"], "k", 0, "j0", {}), (["+horizon=10"], "k", 1, "j1", {})],
+              [(["+horizon=20"], "k", 2, "j2", {})]]
+    ok = JobReturn(overrides=["+horizon=20"], status=JobStatus.COMPLETED, _return_value="ok")
+    tasks = [Task("7_0"), Task("7_1", [ok])]
+    out = _gather(tasks, chunks, tmp_path)
+    assert all(t.waited for t in tasks) and len(out) == 3 and out[2] is ok
+    assert [r.status for r in out[:2]] == [JobStatus.FAILED] * 2 and out[0].overrides == ["+horizon=6"]
+    assert "array task 7_0 ended without results" in str(out[0]._return_value)
+    assert "CANCELLED" in str(out[1]._return_value) and out[1].working_dir == str(tmp_path / "1")

@@ -91,7 +91,28 @@ if SlurmQueueConf is not None:
             log.info(f"Submitit '{self._EXECUTOR}': {len(job_params)} jobs in {len(chunks)} array tasks "
                      f"(chunk_size={self.chunk_size}), sweep output dir {sweep_dir}")
             tasks = executor.map_array(_ChunkTask(self), chunks)
-            return [r for t in tasks for r in t.results()[0]]
+            return _gather(tasks, chunks, sweep_dir)
+
+    def _gather(tasks, chunks, sweep_dir: Path) -> list:
+        """Every task's JobReturns, waiting for each task in turn; a task that ended without results (cancelled,
+        killed, out of time) gives its jobs FAILED returns carrying why, after the other tasks have been
+        waited for (one dead task used to abort the wait: the others' jobs, still running, were called lost)."""
+        from hydra.core.utils import JobReturn, JobStatus
+
+        returns, dead = [], []
+        for task, chunk in zip(tasks, chunks):
+            try:
+                returns.extend(task.results()[0])
+            except Exception as e:  # noqa: BLE001 - submitit's UncompletedJobError, a failed job's exception
+                why = " ".join(f"{type(e).__name__}: {e}".split())[:300]
+                log.error(f"array task {task.job_id} ended without results ({len(chunk)} jobs): {why}")
+                dead.append(task.job_id)
+                err = RuntimeError(f"array task {task.job_id} ended without results: {why}")
+                returns.extend(JobReturn(overrides=list(p[0]), status=JobStatus.FAILED, _return_value=err,
+                                         working_dir=str(sweep_dir / str(p[2]))) for p in chunk)
+        if dead:
+            log.error(f"{len(dead)} of {len(tasks)} array tasks ended without results: {', '.join(dead)}")
+        return returns
 
     class _ChunkTask:
         """The callable of one array task: ``run_chunk`` of the launcher, checkpointable as submitit's own tasks
