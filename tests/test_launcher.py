@@ -242,3 +242,22 @@ def test_job_messages_reach_the_stdout_of_the_moment_even_under_a_leftover_block
     finally:
         outer.__exit__(None, None, None)
     assert not jobs.LOGGER.handlers and jobs.LOGGER.propagate and logging.getLogger("fpirhc.sweep") is jobs.LOGGER
+
+
+def test_the_pool_launcher_refuses_another_apps_task_at_setup():
+    """The pool launcher runs fpirhc's prepared jobs, never the task it is given: selected by another Hydra app it
+    would turn that app's jobs into fpirhc simulations, so it refuses the task in one line before any job."""
+    from omegaconf import OmegaConf
+
+    from fpirhc.runs.jobs import run_job
+    from hydra_plugins.fpirhc_launcher.pool_launcher import PoolLauncher
+
+    def my_app(cfg):
+        return cfg
+
+    with pytest.raises(ValueError, match=r"runs python -m fpirhc.sweep's own jobs, not the task .*my_app;") as e:
+        PoolLauncher(n_jobs=2).setup(hydra_context=None, task_function=my_app, config=OmegaConf.create())
+    assert "\n" not in str(e.value)
+    launcher = PoolLauncher(n_jobs=2)
+    launcher.setup(hydra_context=None, task_function=run_job, config=OmegaConf.create({"a": 1}))
+    assert launcher.task_function is run_job and launcher.config.a == 1

@@ -8,7 +8,8 @@ from omegaconf import DictConfig, OmegaConf
 
 
 class PoolLauncher(Launcher):
-    """Runs prepared fpirhc jobs on a persistent joblib pool.
+    """Runs prepared fpirhc jobs on a persistent joblib pool (fpirhc's task only: another app's task is refused
+    at setup, since the jobs are fpirhc configs, never calls of the task function).
 
     Keys (``hydra.launcher.<key>``): ``n_jobs`` (2; -1 = all cores), ``backend`` (fork, loky,
     threading, dask), ``address`` (dask scheduler; null = a LocalCluster of ``n_jobs`` workers),
@@ -27,6 +28,11 @@ class PoolLauncher(Launcher):
         self.hydra_context: Optional[HydraContext] = None
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        name = f"{getattr(task_function, '__module__', '?')}.{getattr(task_function, '__qualname__', '?')}"
+        if name != "fpirhc.runs.jobs.run_job":  # it runs fpirhc's prepared jobs, never the task it is given
+            raise ValueError(f"hydra/launcher=parallel is fpirhc's pool launcher: it runs python -m fpirhc.sweep's "
+                             f"own jobs, not the task {name}; choose another launcher (basic, joblib, "
+                             f"submitit_local) for this app")
         self.config = config
         self.task_function = task_function
         self.hydra_context = hydra_context
