@@ -10,7 +10,9 @@ export MPLBACKEND ?= Agg
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	# compat: the checkout itself on sys.path (a .pth), so that Hydra's plugin scan of the hydra_plugins
+	# namespace finds hydra_plugins/fpirhc_launcher (setuptools' default editable finder hides it from the scan)
+	$(BIN)/python -m pip install -q -e '.[dev]' --config-settings editable_mode=compat
 	touch $(STAMP)
 
 venv: $(STAMP)
