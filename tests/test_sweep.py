@@ -465,6 +465,16 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     p = subprocess.run([str(py), "-c", "from fpirhc.runs.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
                        cwd=work, capture_output=True, text=True, env=ENV, check=True)
     assert p.stdout.strip() == str(len(PAPER_SCENARIOS))
+    # Hydra's plugin-author suites against the wheel's plugins (found by Hydra's scan of the installed package)
+    import shutil as _sh
+    _sh.copy(REPO / "tests" / "test_hydra_suites.py", work / "test_hydra_suites.py")
+    p = subprocess.run([str(py), "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:warnings", "test_hydra_suites.py",
+                        "-k", "discovered or chunked-2 or fpirhc-sweeper"], cwd=work, capture_output=True, text=True,
+                       env=ENV, timeout=1200)
+    assert p.returncode == 0 and re.search(r"\b22 passed", p.stdout), p.stdout[-3000:] + p.stderr[-2000:]
+    assert "/site-packages/hydra_plugins/fpirhc_launcher" in subprocess.run(
+        [str(py), "-c", "import hydra_plugins.fpirhc_launcher as m; print(m.__file__)"], cwd=work,
+        capture_output=True, text=True, env=ENV, check=True).stdout and str(venv) in where[0]
 
 
 def test_main_in_process_with_the_serial_launcher(tmp_path, monkeypatch, capsys):
