@@ -10,9 +10,14 @@ An existing lock is stale (taken over) when
   (the pid was reused);
 * it has no readable holder (an empty lock left by an older fpirhc, or a damaged one) and is older than
   :data:`UNWRITTEN_GRACE` seconds: a younger one may be a lock an older writer created and is writing;
+* its holder is on another host and the lock has not been touched for :data:`LEASE` seconds: a holder
+  touches its locks every :data:`HEARTBEAT` seconds while it holds them (a background thread; a lock is one
+  inode however many runs' names link to it, so one touch renews them all), so a lock whose holder died on
+  another node is free after the lease, without ``force``;
 * ``force`` and the holder is on another host.
 
-A lock held on another host is otherwise honoured (delete the file by hand if that job is known dead).
+The lease compares the lock's modification time with this host's clock: hosts sharing a store need clocks
+within a minute or so of each other (NTP), far below the lease.
 A stale lock is taken over by renaming it to a unique name first, so two jobs taking over the same stale
 lock never delete each other's fresh lock.
 """
@@ -22,13 +27,57 @@ import contextlib
 import json
 import os
 import socket
+import threading
 import time
 from pathlib import Path
 
-__all__ = ["LockHeld", "hold", "hold_many", "holder", "UNWRITTEN_GRACE"]
+__all__ = ["LockHeld", "hold", "hold_many", "holder", "UNWRITTEN_GRACE", "LEASE", "HEARTBEAT"]
 
 UNWRITTEN_GRACE = 60.0
 """Seconds an empty/unreadable lock is honoured (it may be being written by an older fpirhc)."""
+LEASE = 600.0
+"""Seconds a lock of another host is honoured after its holder last touched it."""
+HEARTBEAT = 60.0
+"""Seconds between a holder's touches of the locks it holds (a tenth of the lease)."""
+
+_BEATING: dict = {}
+"""{key: (a lock path, when last touched)} of this process's holds, which the heartbeat thread touches;
+``"thread"``: (pid, that thread)."""
+_BEAT_LOCK = threading.Lock()
+
+
+def _beat_loop(pid: int):
+    while True:
+        time.sleep(min(HEARTBEAT, 1.0))
+        now = time.monotonic()
+        with _BEAT_LOCK:
+            if os.getpid() != pid:  # a fork's copy of this thread's state: not this process's thread
+                return
+            due = [(k, p) for k, (p, last) in _BEATING.items() if k != "thread" and now - last >= HEARTBEAT]
+            for k, p in due:
+                _BEATING[k] = (p, now)
+        for _, p in due:
+            with contextlib.suppress(OSError):
+                os.utime(p)
+
+
+def _beating(key, path: Path):
+    """Touch ``path`` every :data:`HEARTBEAT` seconds from now until :func:`_stop_beating` of ``key``."""
+    with _BEAT_LOCK:
+        t = _BEATING.get("thread")
+        if t is not None and t[0] != os.getpid():  # a forked child: its parent's holds are not its own
+            _BEATING.clear()
+            t = None
+        _BEATING[key] = (path, time.monotonic())
+        if t is None or not t[1].is_alive():
+            th = threading.Thread(target=_beat_loop, args=(os.getpid(),), name="fpirhc-lock-heartbeat", daemon=True)
+            _BEATING["thread"] = (os.getpid(), th)
+            th.start()
+
+
+def _stop_beating(key):
+    with _BEAT_LOCK:
+        _BEATING.pop(key, None)
 
 
 class LockHeld(RuntimeError):
@@ -86,6 +135,9 @@ def _stale(held, st, me: dict, force: bool) -> str:
         return f"pid {pid} is dead"
     if same_host and _pid_started_after(pid, t):
         return f"pid {pid} was reused"
+    idle = time.time() - st.st_mtime
+    if not same_host and idle > LEASE:
+        return f"its holder on {held.get('host')} has not renewed it for {idle:.0f}s (lease {LEASE:.0f}s)"
     if force and not same_host:
         return "force=true"
     return ""
@@ -136,9 +188,12 @@ def hold(path: Path, rid: str, force: bool = False):
     finally:
         with contextlib.suppress(OSError):
             tmp.unlink()
+    key = ("hold", str(path), me["time"])
+    _beating(key, path)
     try:
         yield path
     finally:
+        _stop_beating(key)
         with contextlib.suppress(OSError):
             held, _ = holder(path)
             if held is not None and held.get("pid") == me["pid"] and held.get("time") == me["time"]:
@@ -189,9 +244,13 @@ def hold_many(paths: dict, force: bool = False):
     finally:
         with contextlib.suppress(OSError):
             tmp.unlink()
+    key = ("hold_many", me["time"], id(taken))
+    if taken:
+        _beating(key, taken[0])  # one inode for all of them: one touch renews every lock taken here
     try:
         yield refused
     finally:
+        _stop_beating(key)
         _release(taken, me)
 
 

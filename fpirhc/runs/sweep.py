@@ -32,8 +32,9 @@ with the traceback of a failure). Exceptions never leave the job, so one failure
 Each job logs a start and an end line (:mod:`logging`, logger ``fpirhc.sweep``: stdout and the job's log);
 a multi-job sweep shows a sweep progress bar on stderr (jobs done / total, elapsed, ETA), a single-job
 sweep the job's horizons; the sweep ends with a summary table, rebuilds the store's runs index
-(:mod:`fpirhc.runs.index`) and exits 0 (every job ok, diverged or cached), 1 (a job failed or was lost) or
-2 (bad input).
+(:mod:`fpirhc.runs.index`) and exits 0 (every job ok, diverged or cached, or locked by another job that has
+stored the run by the end), 1 (a job failed or was lost), 2 (bad input) or 3 (only runs locked by other live
+jobs are missing: rerun when those end).
 
 Launchers (``hydra/launcher=``): ``parallel`` (default: ``hydra_plugins.fpirhc_launcher``'s pool launcher,
 :mod:`fpirhc.runs.launcher`: the configs composed here, on a persistent joblib pool, no ``.hydra`` per
@@ -246,7 +247,33 @@ def _summary(plan, outcomes: dict, store: Path, wall: float, sweep_dir: Path) ->
     print(f"[{PROG}] " + " / ".join(f"{k} {v}" for k, v in counts.items()), flush=True)
     # 'locked': another live job is computing that very run (it reports its own outcome)
     bad = sum(v for k, v in counts.items() if k not in ("ok", "cached", "diverged", "locked"))
-    return 1 if bad else 0
+    if bad:
+        return 1
+    return LOCKED_EXIT if _locked_not_stored(outcomes, store) else 0
+
+
+LOCKED_EXIT = 3
+"""Exit code of a sweep whose only shortfall is runs other live jobs hold and have not stored yet."""
+
+
+def _locked_not_stored(outcomes: dict, store: Path) -> int:
+    """How many of the ``locked`` jobs' runs the store still lacks now that the sweep is over (said in one line):
+    a lock's holder that finished meanwhile has stored its run, one that is still computing has not."""
+    rids = {o.get("run_id") for o in outcomes.values() if o.get("status") == "locked"} - {None}
+    if not rids:
+        return 0
+    try:
+        from .store import Store
+
+        rows = Store(store).catalog().rows
+    except Exception:  # noqa: BLE001 - an unreadable store: none can be called stored
+        rows = {}
+    missing = sorted(r for r in rids if (rows.get(r) or {}).get("status") not in ("ok", "diverged"))
+    if missing:
+        print(f"[{PROG}] {len(missing)} locked run(s) not in the store yet (another live job holds their lock and "
+              f"is still computing them; rerun when it ends and they are cached): {', '.join(missing[:5])}"
+              f"{' ...' if len(missing) > 5 else ''} (exit {LOCKED_EXIT})", flush=True)
+    return len(missing)
 
 
 def _compact(store: Path):
