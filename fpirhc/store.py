@@ -52,19 +52,9 @@ def _config_of(row: dict, rid: str):
 
 
 def _indexed_rows(store, stem: str) -> list:
-    """The runs rows of runs file ``stem`` as the index segments last saw them (for a file now unreadable)."""
-    import pyarrow.compute as pc
+    from .runs.index import indexed_rows
 
-    from .runs.index import _load_segment, _segment_paths
-
-    out = []
-    for p in _segment_paths(store):
-        t = _load_segment(p)
-        if t is None:
-            continue
-        t = t.filter(pc.equal(t.column("_file"), stem))
-        out.extend(t.to_pandas().to_dict("records"))
-    return list({r["run_id"]: r for r in out}.values())
+    return indexed_rows(store, stem)
 
 
 def damaged_runs(store) -> tuple[int, list]:

@@ -293,7 +293,7 @@ def test_checksums_in_the_runs_row_and_rows_written_before_them(tmp_path, result
         assert row[f"{ds}_sha256"] == hashlib.sha256(data).hexdigest() and row[f"{ds}_bytes"] == len(data)
     assert store.check(rid) == (True, "")
     old = st.Store(tmp_path / "v1")
-    legacy = {k: v for k, v in row.items() if not k.endswith(("_sha256", "_bytes")) and k != "batch"}
+    legacy = {k: v for k, v in row.items() if not k.endswith(("_sha256", "_bytes", "_check")) and k != "batch"}
     write_v1(old.path, rid, legacy, a.steps, a.horizons, checksums=False)
     assert old.check(rid) == (True, "") and old.data_file("steps", rid) == old.file("steps", rid)
     f = old.file("steps", rid)

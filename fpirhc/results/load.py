@@ -15,6 +15,8 @@ scenario preset), :func:`run_config` (the config a runs row was made with).
 """
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Mapping, Optional
@@ -100,6 +102,17 @@ def check_files(runs: pd.DataFrame, store=None, datasets=("steps", "horizons")) 
         if rid in bad:
             out.loc[i, "status"] = UNREADABLE
             out.loc[i, "error"] = bad[rid]
+    lost = []  # runs whose runs file cannot be read: counted as unreadable, never left out
+    for row, why in st.lost_rows():
+        if row is None:
+            warnings.warn(f"fpirhc.store: {why}; python -m fpirhc.store verify lists it", stacklevel=2)
+            continue
+        lost.append({k: v for k, v in row.items() if not str(k).startswith("_file")} |
+                    {"status": UNREADABLE, "error": why})
+    if lost:
+        extra = pd.DataFrame(lost)
+        extra = extra[[c for c in extra.columns if c in out.columns or c in ("run_id", "status", "error")]]
+        out = pd.concat([out, extra], ignore_index=True, sort=False)
     return out
 
 

@@ -12,7 +12,8 @@ A writer killed before the runs file's rename leaves at most data files that no 
 ``python -m fpirhc.store verify`` reports as orphans and ``--repair`` removes; the batch's runs are simply
 not in the store, and a rerun computes them. Every row of a batch records the name of its batch (column
 ``batch``) and the SHA-256 and size of the batch's steps and horizons files, so a damaged file marks exactly
-the runs it holds as damaged. Pages carry CRC checksums (``write_page_checksum``), checked on every read.
+the runs it holds as damaged; and checksums of its own values (``row_check``) and of its run's slice of each
+data file (``steps_check``, ``horizons_check``; :mod:`fpirhc.runs.checksums`). Pages carry CRC checksums (``write_page_checksum``), checked on every read.
 
 A run id may be committed more than once (a recompute, ``force=true``, two sweeps racing): the row committed
 last wins (:func:`fpirhc.runs.index.latest_rows`: by batch name, which begins with the commit time), so a recompute replaces a result atomically, and the old files
@@ -32,6 +33,7 @@ from typing import Optional, Sequence
 
 import pyarrow as pa
 
+from .checksums import ROW_CHECK, row_checks, slice_checks
 from .tables import batch_table, data_table, rows_table, write_tables
 
 __all__ = ["BatchItem", "new_batch_name", "write_batch", "is_batch_name", "BATCH_PREFIX", "clean_dead_temps"]
@@ -105,21 +107,26 @@ def write_batch(store, items: Sequence[BatchItem], delay: float = 0.0, name: Opt
             dest = store / ds / f"{name}.parquet"
             if all(isinstance(v, dict) for _, v in given):  # columns of arrays: one table, built column by column
                 table, own = batch_table(given)
+                checks = slice_checks(table)
                 sha, size = write_tables([table], dest, delay, own=own)
                 parts = given
             else:
                 parts = [(rid, _as_table(v, rid)) for rid, v in given]
+                checks = {rid: slice_checks(t).get(rid, 0) for rid, t in parts}
                 sha, size = write_tables([t for _, t in parts], dest, delay)
             written.append(dest)
             for rid, _ in parts:
-                sums[rid].update({f"{ds}_sha256": sha, f"{ds}_bytes": size})
+                sums[rid].update({f"{ds}_sha256": sha, f"{ds}_bytes": size, f"{ds}_check": checks.get(rid, 0)})
         rows = []
         for it in items:
-            row = {**it.row, "run_id": it.run_id, "batch": name,
-                   "steps_sha256": None, "steps_bytes": None, "horizons_sha256": None, "horizons_bytes": None}
+            row = {k: v for k, v in it.row.items() if k != ROW_CHECK}
+            row.update({"run_id": it.run_id, "batch": name, "steps_sha256": None, "steps_bytes": None,
+                        "steps_check": None, "horizons_sha256": None, "horizons_bytes": None, "horizons_check": None})
             row.update(sums[it.run_id])
             rows.append(row)
-        write_tables([rows_table(rows)], store / "runs" / f"{name}.parquet")
+        table = rows_table(rows)
+        table = table.append_column(ROW_CHECK, pa.array(row_checks(table).view("int64"), pa.int64()))
+        write_tables([table], store / "runs" / f"{name}.parquet")
     except BaseException:
         for p in written:  # not committed: its data files would only be orphans
             with contextlib.suppress(OSError):

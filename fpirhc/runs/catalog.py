@@ -7,7 +7,9 @@ costs about a second for 100,000 runs; each later :meth:`Catalog.refresh` lists 
 files that appeared since (a concurrent sweep's batches), or everything again if a file changed or vanished.
 
 The data files a row names are verified against the SHA-256 recorded in the row (:meth:`Catalog.damage`),
-each file hashed once per process while its size, modification time and inode stay the same.
+each file hashed once per process while its size, modification time and inode stay the same; every row read is
+checked against its own checksum (``row_check``, :mod:`fpirhc.runs.checksums`), so a damaged row is never
+``cached``.
 """
 from __future__ import annotations
 
@@ -18,13 +20,14 @@ from typing import Optional
 
 import numpy as np
 
+from .checksums import check_rows
 from .index import _read_fresh, commit_key, latest_rows, read_runs_table, scan_runs
 from .tables import check_file, combine
 
 __all__ = ["Catalog", "KEY_COLUMNS", "data_path", "RECORD_LEVELS", "covers"]
 
-KEY_COLUMNS = ("run_id", "status", "code", "batch", "steps_sha256", "steps_bytes", "horizons_sha256",
-               "horizons_bytes", "record", "record_every", "started", "finished", "_file")
+KEY_COLUMNS = ("run_id", "status", "code", "batch", "steps_sha256", "steps_bytes", "steps_check", "horizons_sha256",
+               "horizons_bytes", "horizons_check", "record", "record_every", "started", "finished", "_file")
 """The runs columns a catalog keeps per run."""
 RECORD_LEVELS = ("summary", "horizons", "full")
 """What a run stores, least first: its runs row only; and its horizons table; and its steps table too."""
@@ -79,6 +82,8 @@ class Catalog:
     def __init__(self, store):
         self.path = Path(store)
         self.rows: dict = {}
+        self.lost: dict = {}
+        """``{runs file stem: why}`` of the runs files that could not be read (their runs are not in ``rows``)."""
         self._files: Optional[dict] = None
         self._at = 0.0
 
@@ -94,8 +99,11 @@ class Catalog:
             return
         cols = {c: table.column(c).to_pylist() if c in table.column_names else [None] * table.num_rows
                 for c in KEY_COLUMNS}
-        for vals in zip(*(cols[c] for c in KEY_COLUMNS)):
+        bad = check_rows(table)  # each row against its own checksum (the whole row, not only these columns)
+        for vals, damaged in zip(zip(*(cols[c] for c in KEY_COLUMNS)), bad):
             row = dict(zip(KEY_COLUMNS, vals))
+            if damaged:
+                row["_row_damage"] = "runs row damaged (its values do not match its checksum)"
             old = self.rows.get(row["run_id"])
             if old is None or _newer(row, old):
                 self.rows[row["run_id"]] = row
@@ -114,27 +122,30 @@ class Catalog:
             return self
         old = self._files
         if force or old is None or any(files.get(s) != ident for s, ident in old.items()):
-            self.rows = {}
-            table, left = read_runs_table(self.path, with_file=True)
+            self.rows, self.lost = {}, {}
+            table, left = read_runs_table(self.path, with_file=True, lost=self.lost)
             self._absorb(table)
             for t in left:
                 self._absorb(t)
         else:  # only new files: read them alone
-            table, left = combine(_read_fresh(self.path, set(files) - set(old)))
+            table, left = combine(_read_fresh(self.path, set(files) - set(old), self.lost))
             self._absorb(latest_rows(table))
             for t in left:
                 self._absorb(t)
         self._files = files
         return self
 
-    def damage(self, row: dict) -> str:
-        """Why the data files of ``row``'s run are not the ones written ('' if they verify).
+    def damage(self, row: dict, datasets=("steps", "horizons")) -> str:
+        """Why ``row`` or the data files of its run are not the ones written ('' if they verify).
 
-        A failed run has no files; a run that recorded no steps (or no horizons) has no such file to check.
+        A row whose values do not match its ``row_check`` is damaged; a failed run has no files; a run that
+        recorded no steps (or no horizons) has no such file to check.
         """
+        if row.get("_row_damage"):
+            return row["_row_damage"]
         if row.get("status") == "failed":
             return ""
-        for ds in ("steps", "horizons"):
+        for ds in datasets:
             sha, size = row.get(f"{ds}_sha256"), row.get(f"{ds}_bytes")
             path = data_path(self.path, ds, row)
             if isinstance(row.get("batch"), str) and row.get("batch"):

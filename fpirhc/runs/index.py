@@ -33,7 +33,7 @@ import pyarrow.parquet as pq
 from .tables import combine, read_file, write_file
 
 __all__ = ["INDEX_DIR", "INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line",
-           "latest_rows", "MAX_SEGMENTS", "segments", "read_index"]
+           "latest_rows", "MAX_SEGMENTS", "segments", "read_index", "indexed_rows"]
 
 INDEX_DIR = Path("index")
 INDEX_FILE = INDEX_DIR / "runs.parquet"
@@ -125,16 +125,20 @@ def _valid_rows(seg: pa.Table, files: dict) -> pa.Table:
     return seg.filter(pa.array(ok[idx], type=pa.bool_()))
 
 
-def _read_fresh(store, stems) -> list:
+def _read_fresh(store, stems, bad: Optional[dict] = None) -> list:
     """The runs files ``stems``, read, each row with the identity of the file read (``_ID_COLS``).
 
-    Many files are read by a few threads: pyarrow decodes without the GIL.
+    Many files are read by a few threads: pyarrow decodes without the GIL. ``bad``: filled with
+    ``{stem: why}`` of the files that could not be read (they are skipped with a warning).
     """
     d = Path(store) / "runs"
 
     def one(stem):
         t, st = read_file(d / f"{stem}.parquet", stacklevel=7)
         if t is None:
+            if bad is not None and (d / f"{stem}.parquet").exists():
+                from .tables import unreadable_reason
+                bad[stem] = unreadable_reason(d / f"{stem}.parquet") or "unreadable"
             return None
         ino, mt, size = _identity(st)
         n = t.num_rows
@@ -153,10 +157,11 @@ def _read_fresh(store, stems) -> list:
     return [t for t in tables if t is not None]
 
 
-def _gather(store, files: dict, bad: Optional[list] = None):
+def _gather(store, files: dict, bad: Optional[list] = None, lost: Optional[dict] = None):
     """``(segments [(path, rows, valid rows)], fresh tables)``: every committed row once per file, with identity.
 
-    ``bad``: filled with the paths of segments that could not be used (unreadable, of an unknown format)."""
+    ``bad``: filled with the paths of segments that could not be used (unreadable, of an unknown format);
+    ``lost``: with ``{stem: why}`` of the runs files that could not be read."""
     segs, have = [], set()
     for p in _segment_paths(store):
         t = _load_segment(p)
@@ -167,7 +172,7 @@ def _gather(store, files: dict, bad: Optional[list] = None):
         v = _valid_rows(t, files)
         segs.append((p, t.num_rows, v))
         have.update(pc.unique(v.column("_file")).to_pylist() if v.num_rows else [])
-    fresh = _read_fresh(store, set(files) - have)
+    fresh = _read_fresh(store, set(files) - have, lost)
     return segs, fresh
 
 
@@ -195,16 +200,17 @@ def commit_key(stem: str) -> str:
     return ("1" if "-" in stem else "0") + stem
 
 
-def read_runs_table(store, with_file: bool = False) -> tuple[Optional[pa.Table], list]:
+def read_runs_table(store, with_file: bool = False, lost: Optional[dict] = None) -> tuple[Optional[pa.Table], list]:
     """Every committed run's newest row: the valid part of the index + the runs files it does not cover.
 
     Returns :func:`fpirhc.runs.tables.combine`'s ``(table, leftovers)``; without ``with_file`` the identity
-    columns are dropped (with it, ``_file`` names each row's runs file).
+    columns are dropped (with it, ``_file`` names each row's runs file). ``lost``: filled with ``{stem: why}``
+    of the runs files that could not be read (their runs are not in the table: :func:`indexed_rows` may know them).
     """
     files = scan_runs(store)
     if not files:
         return None, []
-    segs, fresh = _gather(store, files)
+    segs, fresh = _gather(store, files, lost=lost)
     table, left = combine([v for _, _, v in segs] + fresh)
     table = latest_rows(table)
     if table is not None:
@@ -213,6 +219,18 @@ def read_runs_table(store, with_file: bool = False) -> tuple[Optional[pa.Table],
     left = [t.drop_columns([c for c in _ID_COLS if c in t.column_names and not (with_file and c == "_file")])
             for t in left]
     return table, left
+
+
+def indexed_rows(store, stem: str) -> list:
+    """The runs rows of runs file ``stem`` as the index segments last saw them (for a file now unreadable)."""
+    out = []
+    for p in _segment_paths(store):
+        t = _load_segment(p)
+        if t is None:
+            continue
+        t = t.filter(pc.equal(t.column("_file"), stem))
+        out.extend(t.to_pandas().to_dict("records"))
+    return list({r["run_id"]: r for r in out}.values())
 
 
 def _write_segment(store, table: pa.Table) -> Path:

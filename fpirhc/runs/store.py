@@ -256,6 +256,8 @@ class Store:
             sel = sel[sel["run_id"].isin(pos)]
             sel = sel.iloc[sorted(range(len(sel)), key=lambda i: pos[sel["run_id"].iloc[i]])]
         by_file: dict = {}
+        checks: dict = {}
+        known = self.catalog().rows  # the slices' checksums as ints (pandas may hold them as floats)
         for row in sel.to_dict("records"):
             if row.get("status") == "failed":
                 continue  # a failed run has no tables
@@ -267,7 +269,10 @@ class Store:
                 warnings.warn(f"fpirhc.store: run {row['run_id']} has no {dataset} file ({p})", stacklevel=3)
                 continue
             by_file.setdefault(p, []).append(row["run_id"])
-        out = _tables.read_runs_data(by_file, stacklevel=4, order=sel["run_id"].tolist())
+            c = (known.get(row["run_id"]) or {}).get(f"{dataset}_check")
+            if isinstance(c, int) and (known[row["run_id"]].get("_file") == row.get("_file")):
+                checks[row["run_id"]] = c
+        out = _tables.read_runs_data(by_file, stacklevel=4, order=sel["run_id"].tolist(), checks=checks)
         if out is None:
             return pd.DataFrame({"run_id": pd.Series(dtype="str")})
         return out[["run_id"] + [c for c in out.columns if c != "run_id"]]
@@ -281,32 +286,39 @@ class Store:
         return self._dataset("horizons", run_ids, where, filters)
 
     def unreadable(self, runs: pd.DataFrame, datasets=("steps", "horizons")) -> dict:
-        """``{run id: why}`` of the runs of ``runs`` whose stored tables cannot be read in full.
+        """``{run id: why}`` of the runs of ``runs`` whose stored row or tables are not the ones written.
 
-        Each data file is read once, whole, every page's CRC checked (a damaged page fails even when the footer
-        is intact); a file that fails makes every run it holds unreadable. Failed runs have no tables, and a
-        table a run's record level did not keep is not asked for.
+        Each run's runs row is checked against its own checksum, and each data file against the SHA-256 and
+        size its row records (hashed once per file), or, for a row written before checksums, read in full with
+        every page's CRC checked; a file that fails makes every run it holds unreadable. Failed runs have no
+        tables, and a table a run's record level did not keep is not asked for.
         """
-        out, seen = {}, {}
+        out = {}
         if not len(runs) or "run_id" not in runs.columns:
             return out
-        known = self.catalog().rows
+        cat = self.catalog()
         for rid in runs["run_id"]:
-            row = known.get(rid)
+            row = cat.rows.get(rid)
             if row is None:
                 continue  # not committed (any more): nothing stored to read
-            if str(row.get("status")) == "failed":
-                continue
-            batch = row.get("batch")
-            for ds in datasets:
-                if isinstance(batch, str) and batch and not row.get(f"{ds}_sha256"):
-                    continue
-                p = data_path(self.path, ds, row)
-                if p not in seen:
-                    seen[p] = _tables.unreadable_reason(p)
-                if seen[p]:
-                    out[rid] = f"{ds} file {p.name} {seen[p]}"
-                    break
+            why = cat.damage(row, datasets)
+            if why:
+                out[rid] = why
+        return out
+
+    def lost_rows(self) -> list:
+        """``[(row or None, why)]`` of the runs whose runs file cannot be read, so that no reader of the runs
+        table leaves them out unsaid: each row as the runs index last saw it (None: the index never had it)."""
+        from .index import indexed_rows
+
+        cat = self.catalog()
+        out = []
+        for stem, why in sorted(cat.lost.items()):
+            known = indexed_rows(self.path, stem)
+            out.extend((r, f"runs file {stem}.parquet unreadable ({why})") for r in known
+                       if r.get("run_id") not in cat.rows)  # else a newer row of the run is readable
+            if not known:
+                out.append((None, f"runs file {stem}.parquet unreadable ({why}); its runs are unknown"))
         return out
 
 

@@ -28,7 +28,8 @@ __all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file
 
 RUN_FIRST = ["run_id", "status", "error"]
 RUN_LAST = ["record", "record_every", "loop_seconds", "started", "finished", "pid", "host", "version", "git_commit", "code",
-            "overrides", "batch", "steps_sha256", "steps_bytes", "horizons_sha256", "horizons_bytes", "traceback"]
+            "overrides", "batch", "steps_sha256", "steps_bytes", "steps_check", "horizons_sha256", "horizons_bytes",
+            "horizons_check", "traceback", "row_check"]
 _LIST_COLUMNS = ("F_opt", "lambda_opt", "eigenvalues")
 
 
@@ -493,6 +494,21 @@ def filter_frame(df: pd.DataFrame, filters: dict) -> pd.DataFrame:
     return df
 
 
+def _drop_damaged(t: pa.Table, want: dict, path, stacklevel: int) -> pa.Table:
+    """``t`` without the rows of the runs whose slice does not match its recorded checksum (warned, named)."""
+    if not want:
+        return t
+    from .checksums import slice_checks
+
+    have = slice_checks(t)
+    bad = sorted(r for r, c in want.items() if have.get(r, 0) != c)
+    if not bad:
+        return t
+    warnings.warn(f"fpirhc.store: leaving out the rows of run(s) {', '.join(bad)} in {path}: they do not match "
+                  f"their checksum (damaged; python -m fpirhc.store verify --repair)", stacklevel=stacklevel)
+    return t.filter(pc.invert(pc.is_in(t.column("run_id"), value_set=pa.array(bad, pa.string()))))
+
+
 def unreadable_reason(path: Path) -> str:
     """Why the Parquet file ``path`` cannot be read in full, every page's CRC checked ('' if it can)."""
     data, why = _file_bytes(path)
@@ -505,14 +521,16 @@ def unreadable_reason(path: Path) -> str:
     return ""
 
 
-def read_runs_data(by_file: dict, stacklevel: int, order: Optional[list] = None) -> Optional[pd.DataFrame]:
+def read_runs_data(by_file: dict, stacklevel: int, order: Optional[list] = None,
+                   checks: Optional[dict] = None) -> Optional[pd.DataFrame]:
     """The rows of the runs ``{file: [run ids]}`` from steps or horizons files, as one DataFrame.
 
     Runs come out in ``order`` (else files in insertion order, runs in each file's list order), each run's rows
     in their stored order. A file is read only for its listed runs: its other row groups (one a run) are
     skipped by their run_id statistics. Schemas are unified (missing columns null); a file whose columns do
     not unify with the others is converted on its own and concatenated in pandas; an unreadable file is
-    skipped with a warning.
+    skipped with a warning. ``checks``: ``{run id: its slice's checksum}`` (:mod:`fpirhc.runs.checksums`); a run
+    whose rows do not match it is left out with a warning naming it (its numbers are not the ones written).
     """
     import pyarrow.dataset as pads
 
@@ -534,6 +552,8 @@ def read_runs_data(by_file: dict, stacklevel: int, order: Optional[list] = None)
         if len(ids) > 1:
             pos = pc.index_in(t.column("run_id"), value_set=pa.array(list(ids), pa.string()))
             t = t.take(pc.sort_indices(pos))  # stable: each run's rows keep their order
+        if checks:
+            t = _drop_damaged(t, {r: checks[r] for r in ids if r in checks}, p, stacklevel + 1)
         tables.append(t.replace_schema_metadata(None))
     if not tables:
         return None
