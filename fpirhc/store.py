@@ -86,7 +86,7 @@ def damaged_runs(store) -> tuple[int, list]:
 
 def orphans(store) -> list:
     """Data files no runs file names (a batch killed before its commit, or left by a removed run), and
-    temporary files older than an hour (a writer that died)."""
+    temporary files of a writer that died (its pid gone on this host, or older than an hour)."""
     import time
 
     import pyarrow.parquet as pq
@@ -103,15 +103,19 @@ def orphans(store) -> list:
             continue
         if t is not None:
             named.update(b for b in t.column("batch").to_pylist() if b)
+    from .runs.batch import dead_temp
+
     out = []
-    for ds in ("steps", "horizons"):
+    for ds in ("runs", "steps", "horizons"):
         d = s.path / ds
         if not d.is_dir():
             continue
         for p in d.iterdir():
             if p.name.startswith("."):
-                if p.name.endswith(".tmp") and time.time() - p.stat().st_mtime > 3600:
+                if p.name.endswith(".tmp") and (dead_temp(p.name) or time.time() - p.stat().st_mtime > 3600):
                     out.append(p)
+            elif ds == "runs":
+                continue
             elif p.suffix == ".parquet" and p.stem not in named:
                 out.append(p)
     return sorted(out)

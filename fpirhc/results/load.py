@@ -95,10 +95,8 @@ def check_files(runs: pd.DataFrame, store=None, datasets=("steps", "horizons")) 
 
     st = _store.Store(_store.resolve_store(store))
     out = runs.copy()
-    if not len(out) or "run_id" not in out.columns:
-        return out
-    bad = st.unreadable(out, datasets)
-    for i, rid in zip(out.index, out["run_id"]):
+    bad = st.unreadable(out, datasets) if len(out) and "run_id" in out.columns else {}
+    for i, rid in zip(out.index, out["run_id"] if bad else ()):
         if rid in bad:
             out.loc[i, "status"] = UNREADABLE
             out.loc[i, "error"] = bad[rid]
@@ -111,8 +109,9 @@ def check_files(runs: pd.DataFrame, store=None, datasets=("steps", "horizons")) 
                     {"status": UNREADABLE, "error": why})
     if lost:
         extra = pd.DataFrame(lost)
-        extra = extra[[c for c in extra.columns if c in out.columns or c in ("run_id", "status", "error")]]
-        out = pd.concat([out, extra], ignore_index=True, sort=False)
+        if len(out.columns):
+            extra = extra[[c for c in extra.columns if c in out.columns or c in ("run_id", "status", "error")]]
+        out = pd.concat([out, extra], ignore_index=True, sort=False) if len(out) else extra
     return out
 
 

@@ -202,6 +202,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (KeyError, ValueError) as e:  # a malformed --where or a column no run has: bad input, one line
         print(f"error: --where: {e.args[0] if isinstance(e, KeyError) else e}", file=sys.stderr)
         return 2
+    if not a.no_check:  # before anything else: the runs of an unreadable runs file are counted, not dropped
+        runs = check_files(runs if runs is not None else pd.DataFrame(), path)
     if runs is None or not len(runs):
         print(f"no runs in store {path}" + (f" match --where {' '.join(a.where)}" if a.where else ""), file=sys.stderr)
         return 1
@@ -218,8 +220,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: --pool {','.join(unknown)}: no such config column; allowed: "
               f"{', '.join(config_columns(runs))}", file=sys.stderr)
         return 2
-    if not a.no_check:
-        runs = check_files(runs, path)
     try:
         table = summary_table(runs, by=by, metrics=metrics, agg=a.agg, include=include, pool=pool,
                               split=not a.strict)

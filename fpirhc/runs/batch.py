@@ -36,7 +36,7 @@ import pyarrow as pa
 from .checksums import ROW_CHECK, row_checks, slice_checks
 from .tables import batch_table, data_table, rows_table, write_tables
 
-__all__ = ["BatchItem", "new_batch_name", "write_batch", "is_batch_name", "BATCH_PREFIX", "clean_dead_temps"]
+__all__ = ["BatchItem", "new_batch_name", "write_batch", "is_batch_name", "BATCH_PREFIX", "clean_dead_temps", "dead_temp"]
 
 BATCH_PREFIX = "b"
 _SEQ = itertools.count()
@@ -148,6 +148,14 @@ def _temp_owner(name: str) -> tuple:
     host = bits[1] if final.startswith(BATCH_PREFIX) and len(bits) >= 4 else \
         bits[2] if final.startswith("seg-") and len(bits) >= 5 else None
     return host, pid
+
+
+def dead_temp(name: str) -> bool:
+    """True if ``name`` is a hidden temp file of a writer on this host whose pid is gone."""
+    from .locks import _pid_alive
+
+    host, pid = _temp_owner(name)
+    return pid is not None and (host is None or host == _HOST) and not _pid_alive(pid)
 
 
 def clean_dead_temps(store) -> int:
