@@ -155,3 +155,71 @@ def test_sweep_cli_rejects_inf_in_a_subprocess(tmp_path):
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert proc.stderr.strip().count("\n") == 0 and "cost.M=inf" in proc.stderr, proc.stderr
     assert not store.exists() and not (tmp_path / "multirun").exists()
+
+
+# ------------------------------------------------------------------------------------------ issue 28: ranges
+# Each value ran without a word on main (measured with prepare() at e96b3f3); now one line naming the key.
+RANGE_CASES = [
+    ({"q0_offset": [1, 2, 3]}, "q0_offset has 3 entries; allowed: 2"),
+    ({"plant.k": [10, 15, 99]}, "plant.k has 3 entries; allowed: 2, as plant.m"),
+    ({"tracking.A": -1.0}, "tracking.A=-1.0 must be > 0"),
+    ({"tracking.A": 0.0}, "tracking.A=0.0 must be > 0"),
+    ({"plant.k12": -16.0}, "plant.k12=-16.0 must be >= 0"),
+    ({"plant.k": [-10, -15]}, "plant.k=[-10.0, -15.0] must be >= 0"),
+    ({"plant.b": [-1, -1]}, "plant.b=[-1.0, -1.0] must be >= 0"),
+    ({"plant.a": [-0.4, 0.5]}, "plant.a=[-0.4, 0.5] must be >= 0"),
+    ({"plant.factor_k": [-1, -1]}, "plant.factor_k=[-1.0, -1.0] must be >= 0"),
+    ({"plant.sigma": -1.2, "plant.k12": 0.0}, "plant.sigma=-1.2 must be > 0"),
+    ({"optimizer.D": -5.0}, "optimizer.D=-5.0 makes the deformation's slope"),
+    ({"cost.alpha_c": 1e300}, "cost.alpha_c=1e+300 with cost.A_c=0.001 gives a value beyond float64"),
+    ({"cost.B_u": 1e308}, "cost.B_u=1e+308 gives ~1e309"),
+    ({"q0_offset": [1e308, 0.0]}, "q0_offset=[1e+308, 0.0] starts outside bound=1000"),
+    ({"tracking.Lambda": 1e300}, "tracking.Lambda=1e+300 x dt=0.001"),
+    ({"T": 1e12}, "T=1e+12 with dt=0.001"),
+    ({"horizon": 100000, "T": 200.0}, "horizon=100000 (599988 unknowns a horizon"),
+    ({"optimizer.iterations": 100_000_000}, "optimizer.iterations=100000000 x 1.5e+03 horizons"),
+]
+
+
+@pytest.mark.parametrize("over,msg", RANGE_CASES, ids=[str(o) for o, _ in RANGE_CASES])
+def test_out_of_range_values_are_refused_naming_the_key(over, msg):
+    with pytest.raises(ConfigError) as e:
+        scenario_config("fig9", **over)
+    text = str(e.value)
+    assert msg in text and "\n" not in text, text
+
+
+def test_the_ranges_keep_every_preset_and_the_shipped_sweeps_values():
+    """The presets, the sized plants at D = 1 (their pattern of two cut), and the range ends that are allowed."""
+    from fpirhc.runs.scenarios import SCENARIOS
+
+    for name in SCENARIOS:
+        scenario_config(name)
+    scenario_config("chain", **{"plant.dof": 1})  # dof_order.yaml's D = 1: the lists are a pattern of 2
+    scenario_config("chain", **{"plant.dof": 5, "q0_offset": [0.1]})
+    scenario_config("fig9", **{"plant.k12": 0.0, "plant.b": [0.0, 0.0], "optimizer.D": -0.3,
+                               "tracking.Lambda": 1999.0, "cost.alpha_c": 4.0, "q0_offset": [0.5, -0.5]})
+    scenario_config("fig4_untamed")
+
+
+def test_run_needs_scales_with_the_records_and_the_horizon():
+    """Doubling T about doubles the estimate (records dominate at N = 6); a tenfold horizon adds at least the
+    three dense x-by-x float64 matrices of its 3 K D unknowns (J, J^T J, the eigen workspace)."""
+    from fpirhc.runs.validate import run_needs
+
+    base = scenario_config("fig9", T=1.0)
+    a, _ = run_needs(base)
+    b, _ = run_needs(scenario_config("fig9", T=2.0))
+    assert 1.5 * a < b < 2.1 * a
+    c, _ = run_needs(scenario_config("fig9", T=1.0, horizon=60))
+    assert c - a > 0.9 * 3 * 8 * ((3 * 58 * 2) ** 2 - (3 * 4 * 2) ** 2)
+
+
+def test_n_jobs_is_capped_at_what_the_machine_can_run():
+    from fpirhc.runs.validate import max_workers, n_jobs_problem
+
+    most = max_workers()
+    assert 1 <= most <= 8 * (os.cpu_count() or 1)
+    assert n_jobs_problem(most) == "" and n_jobs_problem(-1) == ""
+    why = n_jobs_problem(1_000_000)
+    assert why.startswith("hydra.launcher.n_jobs=1000000 is more workers") and f"1..{most}" in why

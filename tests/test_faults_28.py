@@ -176,9 +176,7 @@ def test_an_unreadable_runs_file_is_counted_not_dropped(copy, capsys):
     s, rid = copy
     compact(s)
     f = next((s / "runs").glob("*.parquet"))
-    data = bytearray(f.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    f.write_bytes(bytes(data))
+    os.truncate(f, f.stat().st_size // 2)  # its footer gone: it cannot be read at all
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         runs = check_files(st.Store(s).runs(), s)
@@ -189,3 +187,49 @@ def test_an_unreadable_runs_file_is_counted_not_dropped(copy, capsys):
     out = capsys.readouterr()
     assert "n_unreadable" in out.out and ",1" in out.out.splitlines()[1], out.out
     assert f"run {rid} is unreadable" in out.err
+
+
+# ------------------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("args,msg", [
+    (["hydra.launcher.n_jobs=1000000"], "hydra.launcher.n_jobs=1000000 is more workers than this machine can run"),
+    (["T=1e12"], "T=1e+12 with dt=0.001"),
+    (["+horizon=100000", "T=200"], "horizon=100000"),
+    (["tracking.Lambda=1e300"], "tracking.Lambda=1e+300"),
+    (["optimizer.iterations=100000000", "T=6"], "optimizer.iterations=100000000"),
+    (["plant.k=[10,15,99]"], "plant.k has 3 entries"),
+])
+def test_a_run_that_cannot_fit_is_refused_before_anything_starts(copy, tmp_path, args, msg):
+    """Before: n_jobs=1000000 forked until the process limit; T=1e12, horizon=100000 and Lambda=1e300 died with
+    MemoryError / OverflowError (exit 1, a failed row); iterations=1e8 never finished. Now: exit 2, one line
+    naming the key, the store unchanged."""
+    s, _ = copy
+    before = sorted(p.relative_to(s).as_posix() for p in s.rglob("*"))
+    p = sweep(tmp_path, *QUICK, *args, f"store={s}", timeout=600)
+    err = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(err) == 1 and msg in err[0], (p.returncode, p.stderr)
+    assert sorted(x.relative_to(s).as_posix() for x in s.rglob("*")) == before
+
+
+def test_a_store_that_cannot_be_made_is_one_line_exit_2(tmp_path):
+    """Before: store=/proc/nope gave a traceback and exit 1 (root passes the permission bits)."""
+    p = sweep(tmp_path, *QUICK, "store=/proc/nope", timeout=600)
+    err = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(err) == 1 and "store=/proc/nope cannot be written" in err[0], p.stderr
+    assert "Traceback" not in p.stdout + p.stderr
+
+
+@pytest.mark.parametrize("name", ["p é", "p,comma", "it's [x]"])
+def test_store_paths_with_spaces_commas_and_non_ascii_work_quoted(tmp_path, name):
+    """An unquoted value Hydra cannot parse says how to quote it (before: Hydra's LexerNoViableAltException
+    alone); quoted as fpirhc.runs.prepare.quoted quotes it (what paper --out now does), the run lands there."""
+    from fpirhc.runs.prepare import prepare as _prepare, quoted
+
+    target = tmp_path / name
+    job = _prepare([*QUICK, f"store={quoted(target)}"])[1][0]
+    assert job.options["store"] == str(target)
+    if name == "p é":
+        p = sweep(tmp_path, *QUICK, f"store={target}", timeout=600)
+        assert p.returncode == 2 and f"store='{target}'" in p.stderr, p.stderr
+    p = sweep(tmp_path, *QUICK, f"store={quoted(target)}", timeout=900)
+    assert p.returncode == 0 and len(said(p, "ok")) == 1, p.stdout + p.stderr
+    assert len(st.Store(target).runs()) == 1

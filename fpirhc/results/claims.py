@@ -13,7 +13,7 @@ import pandas as pd
 from .delays import DELAY_MIN_S, HORIZON_DELAY_REL, delay_reduced, format_delays, lags, mean_delay
 from .leverage import leverage_claims
 from .load import select_run
-from .summary import _fmt, format_markdown
+from .summary import fmt_or_na as _fmt, format_markdown
 
 __all__ = ["evaluate_claims", "claims_markdown", "CLAIM_SCENARIOS", "EXTRA_RUNS", "DELAY_MIN_S", "TAMING_REL_TOL",
            "ADAPTIVE_GAIN_MIN", "GRAD_RATIO_MAX", "EIG_SPAN_MIN_DECADES", "HORIZON_RMS_REL", "HORIZON_DELAY_REL",
@@ -68,6 +68,13 @@ def _usable(row) -> bool:
     return row is not None and str(row.get("status", "ok")) != "failed"
 
 
+def _switch_reached(row) -> bool:
+    """True when the run went past its PD -> PID switch (``tracking.t_switch`` before its end ``t_end`` or T)."""
+    t_sw, end = _num(row, "tracking.t_switch"), _num(row, "t_end")
+    end = end if math.isfinite(end) else _num(row, "T")
+    return not (math.isfinite(t_sw) and math.isfinite(end)) or t_sw < end
+
+
 def _rid(row) -> str:
     return "-" if row is None else str(row["run_id"])
 
@@ -93,7 +100,7 @@ def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFra
     add("fig4: tracking the optimised trajectory accumulates a delay",
         "Fig. 4: 'an accumulated delay was produced in the tracking of the nominal trajectory'",
         "signed delay of q behind qN per DoF [s] (cross-correlation; positive = q lags, negative = q leads)",
-        f"mean {_fmt(mean_delay(r))} ({format_delays(r, _fmt) or '-'}); rms error {_fmt(_num(r, 'rms_error'))} m",
+        f"mean {_fmt(mean_delay(r))} ({format_delays(r, _fmt) or 'n/a'}); rms error {_fmt(_num(r, 'rms_error'))} m",
         f"every DoF > 0 and mean > {DELAY_MIN_S} s",
         NOT_MEASURABLE if lag is None else (SUPPORTED if lag else CONTRADICTED), [r])
 
@@ -145,8 +152,8 @@ def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFra
     # 6. PID from the start diverges, PD then PID does not
     pd_pid = sel["fig9"]
     pid = select_run(runs, "fig9", T, **{"tracking.t_switch": 0.0})
-    if not (_usable(pd_pid) and _usable(pid)):
-        verdict = NOT_MEASURABLE
+    if not (_usable(pd_pid) and _usable(pid)) or not _switch_reached(pd_pid):
+        verdict = NOT_MEASURABLE  # no runs, or the preset's run ends before its switch to PID
     elif str(pid["status"]) == "diverged" and str(pd_pid["status"]) == "ok":
         verdict = SUPPORTED
     else:
@@ -156,7 +163,9 @@ def evaluate_claims(runs: pd.DataFrame, T: Optional[float] = None) -> pd.DataFra
         "status of fig9 with tracking.t_switch=0 vs the preset (t_switch=1 s)",
         f"PID from start: {pid['status'] if pid is not None else 'missing'} (rms {_fmt(_num(pid, 'rms_error'))} m, "
         f"t_end {_fmt(_num(pid, 't_end'))} s); PD then PID: {pd_pid['status'] if pd_pid is not None else 'missing'} "
-        f"(rms {_fmt(_num(pd_pid, 'rms_error'))} m, t_end {_fmt(_num(pd_pid, 't_end'))} s)",
+        f"(rms {_fmt(_num(pd_pid, 'rms_error'))} m, t_end {_fmt(_num(pd_pid, 't_end'))} s)"
+        + ("" if pd_pid is None or _switch_reached(pd_pid) else
+           f"; the preset's run ends before its switch at t_switch = {_fmt(_num(pd_pid, 'tracking.t_switch'))} s"),
         "diverged vs ok", verdict, [pid, pd_pid])
 
     # 7. longer horizons reduce the delay

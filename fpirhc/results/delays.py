@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-__all__ = ["DELAY_MIN_S", "HORIZON_DELAY_REL", "dof_delays", "mean_delay", "lags", "delay_reduced", "format_delays"]
+__all__ = ["DELAY_MIN_S", "HORIZON_DELAY_REL", "dof_delays", "mean_delay", "lags", "delay_reduced", "format_delays",
+           "at_window_edge", "MAX_LAG_S"]
 
 DELAY_MIN_S = 0.005
 """A tracking delay counts as present when every DoF's q lags its nominal qN (signed delay > 0: a lead is not a
@@ -49,17 +50,37 @@ def dof_delays(row) -> list[float]:
     return out
 
 
+MAX_LAG_S = 1.0
+"""The largest lag :func:`fpirhc.method.result.tracking_delay` searches (its ``max_lag``), in seconds."""
+
+
+def at_window_edge(row) -> bool:
+    """True when a delay of ``row`` lies at the edge of the lags searched (min(1 s, half the run's steps)): the
+    true lag may lie beyond it, so the run is too short to measure it. False when the row does not say its
+    ``n_steps`` and ``dt`` (nothing to judge by)."""
+    try:
+        n, dt = int(row["n_steps"]), float(row["dt"])
+    except (KeyError, TypeError, ValueError, IndexError):
+        return False
+    if not (dt > 0 and n > 0):
+        return False
+    L = min(int(round(MAX_LAG_S / dt)), n // 2)
+    return any(math.isfinite(x) and abs(x) >= (L - 0.5) * dt for x in dof_delays(row))
+
+
 def mean_delay(row) -> float:
-    """The mean of the signed DoF delays [s] (positive: q lags qN on average); nan when none is finite."""
+    """The mean of the signed DoF delays [s] (positive: q lags qN on average); nan when none is finite or one
+    lies at the edge of the lags searched (:func:`at_window_edge`: not measurable from that run)."""
     d = [x for x in dof_delays(row) if math.isfinite(x)]
-    return float(np.mean(d)) if d else math.nan
+    return float(np.mean(d)) if d and not at_window_edge(row) else math.nan
 
 
 def lags(row, threshold: float) -> bool | None:
     """True when every DoF of ``row`` lags its nominal (delay > 0) and the mean lag exceeds ``threshold`` [s];
-    False otherwise; None when the row has no finite delay (not measurable)."""
+    False otherwise; None when the row has no finite delay or one at the edge of the lags searched (not
+    measurable)."""
     d = dof_delays(row)
-    if not d or not all(math.isfinite(x) for x in d):
+    if not d or not all(math.isfinite(x) for x in d) or at_window_edge(row):
         return None
     return bool(min(d) > 0.0 and float(np.mean(d)) > threshold)
 

@@ -17,7 +17,7 @@ from .delays import DELAY_MIN_S as _DELAY_MIN_S
 from .delays import HORIZON_DELAY_REL as _DELAY_REL
 from .delays import delay_reduced, lags, mean_delay
 from .load import select_run
-from .summary import _fmt
+from .summary import fmt_or_na as _fmt
 
 __all__ = ["LEVERAGE_T", "HORIZONS", "GRIDS", "RULES", "MODES", "STARTS", "leverage_table", "leverage_claims",
            "ADAPTIVE_WIN_MIN"]
@@ -99,7 +99,7 @@ def leverage_claims(runs: pd.DataFrame, add, verdicts: tuple[str, str, str]) -> 
             verdict = NOT_MEASURABLE
         else:
             verdict = SUPPORTED if delay_reduced(d0, d1, _DELAY_REL) else CONTRADICTED
-        longer = "" if long_ is None else (f"N = {int(long_['horizon'])}, horizon_dt = "
+        longer = "no run of the study ended ok" if long_ is None else (f"N = {int(long_['horizon'])}, horizon_dt = "
                                            f"{1e3 * (float(long_['horizon_dt']) or 1e-3):g} ms")
         add(f"fig9: a longer horizon reduces the delay, with {label}",
             "Conclusions: 'by increasing the horizon length the optimization gets more possibility for improving "

@@ -86,7 +86,9 @@ def run_sweeps(store: Path, T: Optional[float] = None, extra: Sequence[str] = ()
     """
     codes = []
     for args in (SWEEPS if sweeps is None else sweeps):
-        cmd = [sys.executable, "-m", "fpirhc.sweep", *args, f"store={store}"]
+        from ..runs.prepare import quoted
+
+        cmd = [sys.executable, "-m", "fpirhc.sweep", *args, f"store={quoted(store)}"]
         if T is not None:
             cmd.append(f"T={T:g}")
         cmd.extend(extra)

@@ -121,6 +121,11 @@ def summary_table(runs: pd.DataFrame, by: Sequence[str] = ("scenario", "horizon"
     return out
 
 
+def fmt_or_na(v) -> str:
+    """:func:`_fmt`, with 'n/a' for a value not measured (the claims' text never has an empty placeholder)."""
+    return _fmt(v) or "n/a"
+
+
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return ""

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import List
 
-from ..method.settings import CHAINS, ConstraintSettings, OptimizerSettings, TrackingSettings, constraint_conflict
+from ..method.settings import ConstraintSettings, OptimizerSettings, TrackingSettings
 from .plants import MAX_DOF, PLANTS, SIZED_PLANTS, plant_dof, plant_order
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig", "ConstraintConfig",
@@ -344,101 +344,12 @@ def flatten(config: SimulationConfig) -> dict:
     return out
 
 
-def _check(cond: bool, msg: str):
-    if not cond:
-        raise ConfigError(msg)
-
-
 def validate(config: SimulationConfig) -> SimulationConfig:
-    """Check every value; raise :class:`ConfigError` with a one-line message, else return ``config``.
+    """Check every value; raise :class:`ConfigError` with a one-line message, else return ``config``
+    (:func:`fpirhc.runs.validate.validate`: types, ranges, lengths and the resources the run needs)."""
+    from .validate import validate as _validate  # the checks need this module's classes: imported on first use
 
-    The scenario name is checked by :func:`fpirhc.runs.scenarios.validate`, which knows the presets.
-    """
-    c, p = config, config.plant
-    for key, kind in _numeric_keys():  # nan / inf / -inf anywhere, whatever its range below
-        g, _, name = key.rpartition(".")
-        _check_finite(key, getattr(getattr(c, g) if g else c, name), kind)
-    _check(c.controller in CONTROLLERS, f"controller={c.controller!r} unknown; allowed: {', '.join(CONTROLLERS)}")
-    _check(p.name in PLANTS, f"plant.name={p.name!r} unknown; allowed: {', '.join(PLANTS)}")
-    sized = p.name in SIZED_PLANTS
-    if sized:
-        _check(isinstance(p.dof, int) and not isinstance(p.dof, bool) and 1 <= p.dof <= MAX_DOF,
-               f"plant.dof={p.dof!r} outside 1..{MAX_DOF}; allowed: an integer number of oscillators for plant.name={p.name}")
-    else:
-        _check(p.dof == 0, f"plant.dof={p.dof!r} applies to plant.name=chain or third_order (scenario=chain, "
-                           f"third_order) only; plant.name={p.name} takes its size from plant.m")
-    dof = plant_dof(p)
-    n = plant_order(p.name)
-    pattern = len(p.m) if sized else dof  # the sized plants repeat their lists' first len(m) entries
-    _check(isinstance(c.horizon, int) and c.horizon >= n + 2,
-           f"horizon={c.horizon!r} too short; allowed: an integer >= {n + 2} (order {n} + 2)")
-    _check(c.dt > 0, f"dt={c.dt!r} must be > 0")
-    _check(c.T > 0, f"T={c.T!r} must be > 0")
-    _check(c.T >= c.horizon * c.dt, f"T={c.T} shorter than one horizon ({c.horizon} x dt={c.dt})")
-    _check(c.bound > 0, f"bound={c.bound!r} must be > 0")
-    for name in ("m", "k", "L0", "b", "a", "factor_m", "factor_k", "factor_L0", "factor_b", "factor_a"):
-        v = getattr(p, name)
-        _check(len(v) >= max(pattern, 1), f"plant.{name} has {len(v)} entries; allowed: {max(pattern, 1)} "
-                                          f"({'the pattern: len(plant.m)' if sized else 'one per oscillator'})")
-    _check(all(m > 0 for m in p.m[:pattern]), f"plant.m={p.m} must be positive")
-    if p.name == "third_order":
-        _check(c.constraint.velocity == "forward", f"constraint.velocity={c.constraint.velocity} needs a second-order "
-                                                   f"plant; plant.name=third_order takes 'forward' only")
-        _check(p.tau >= c.dt, f"plant.tau={p.tau!r} must be >= dt={c.dt!r} (explicit Euler of the lag)")
-        _check(not p.model_error or p.tau * p.factor_tau >= c.dt,
-               f"plant.factor_tau={p.factor_tau!r} gives an approximate tau {p.tau * p.factor_tau:g} < dt={c.dt!r}")
-    coupled = dof > 1 and p.k12 != 0
-    _check(not coupled or p.sigma >= 1,
-           f"plant.sigma={p.sigma!r} must be >= 1 (the coupling's derivative) when k12 != 0")
-    if p.model_error:  # the approximate model: exact times the factors, checked like the exact one
-        _check(all(f > 0 for f in p.factor_m[:pattern]),
-               f"plant.factor_m={p.factor_m} must be positive (the approximate masses)")
-        _check(not (coupled and p.factor_k12 != 0) or p.sigma * p.factor_sigma >= 1,
-               f"plant.factor_sigma={p.factor_sigma!r} gives an approximate sigma {p.sigma * p.factor_sigma:g} < 1 "
-               f"(must be >= 1 when k12 != 0)")
-    _check(p.name != "coupled_vdp" or len(p.m) == 2, f"plant.m has {len(p.m)} entries; coupled_vdp needs 2 (use vdp_chain)")
-    for key in ("q0_offset", "qd0_offset"):  # the sized plants repeat them like their pattern
-        need = 1 if sized else dof
-        _check(len(getattr(c, key)) >= need, f"{key} has {len(getattr(c, key))} entries; allowed: {need}")
-    k = c.cost
-    for key in ("A_c", "A_t", "A_f"):
-        _check(getattr(k, key) > 0, f"cost.{key}={getattr(k, key)!r} must be > 0")
-    for key in ("alpha_c", "alpha_t", "alpha_f"):
-        _check(getattr(k, key) >= 1, f"cost.{key}={getattr(k, key)!r} must be >= 1")
-    _check(k.B_u >= 0, f"cost.B_u={k.B_u!r} must be >= 0")
-    _check(k.M > 0 or not k.tamed, f"cost.M={k.M!r} must be > 0")
-    _check(c.optimizer.lm_mu >= 0, f"optimizer.lm_mu={c.optimizer.lm_mu!r} must be >= 0")
-    _check_grid(c)
-    # optimizer, tracking and constraint values are checked when their settings objects are constructed
-    conflict = constraint_conflict(c.optimizer, c.constraint)
-    _check(not conflict, conflict)
-    if c.optimizer.rule == "ipopt":
-        from ..method import _ipopt
-
-        _check(_ipopt.available(), "optimizer.rule=ipopt needs casadi: pip install 'fpirhc[bench]'")
-    return config
-
-
-def _check_grid(c: SimulationConfig) -> None:
-    """horizon_dt a whole multiple of dt, replan_every within the horizon's span, the modes that need them."""
-    _check(c.horizon_dt >= 0 and c.horizon_dt < float("inf"), f"horizon_dt={c.horizon_dt!r} must be >= 0 (0 = dt)")
-    ratio = c.horizon_dt / c.dt if c.horizon_dt else 1.0
-    _check(round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
-           f"horizon_dt={c.horizon_dt!r} must be a whole multiple of dt={c.dt!r} (or 0 = dt)")
-    span = (c.horizon - plant_order(c.plant.name)) * int(round(ratio))  # K horizon steps of r plant steps
-    _check(0 <= c.replan_every <= span,
-           f"replan_every={c.replan_every!r} outside 1..{span} (the horizon's span in plant steps; 0 = the span)")
-    _check(c.T >= (c.replan_every or span) * c.dt,
-           f"T={c.T} shorter than one replanning interval ({c.replan_every or span} x dt={c.dt})")
-    _check(round(ratio) == 1 or c.tracking.target != "optimized",
-           "tracking.target=optimized needs horizon_dt = dt (qOpt lives on the horizon's grid); use estimated")
-    _check(c.chain in CHAINS, f"chain={c.chain!r} unknown; allowed: {', '.join(CHAINS)}")
-    _check(round(ratio) == 1 or (c.tracking.target != "predicted" and c.chain != "optimized"),
-           "tracking.target=predicted and chain=optimized need horizon_dt = dt (qOpt lives on the horizon's grid)")
-    _check(c.optimizer.warm_start != "shift" or (c.replan_every or span) % int(round(ratio)) == 0,
-           "optimizer.warm_start=shift needs replan_every to be a whole number of horizon steps (horizon_dt / dt)")
-    _check(c.tracking.mode != "direct" or c.tracking.target != "nominal",
-           "tracking.mode=direct applies the optimised forces; it needs tracking.target=estimated or optimized")
+    return _validate(config)
 
 
 def _canonical(c: SimulationConfig) -> SimulationConfig:

@@ -13,6 +13,7 @@ from typing import Iterator, Optional
 from . import hydra as _hydra
 from . import config as _config
 from .config import ConfigError, SimulationConfig, apply_overrides, flatten
+from .validate import n_jobs_problem
 from .catalog import RECORD_LEVELS
 
 __all__ = ["prepare", "plan", "SweepPlan", "Job", "SweepError", "load_sweep", "available_sweeps", "PROG", "FULL_CHECK"]
@@ -137,7 +138,7 @@ def _check_override(o):
     values = _values(o)
     if key in ("store", "force", "progress", "fail_at_horizon", "record", "record_every"):
         if len(values) != 1:
-            raise SweepError(f"{key} takes one value, got the sweep {o.input_line!r}")
+            raise SweepError(f"{key} takes one value, got the sweep {o.input_line!r}{quote_hint(o.input_line)}")
         v = values[0]
         if key == "store" and not (isinstance(v, str) and v):
             raise SweepError(f"store={v!r} must be a folder path")
@@ -219,6 +220,8 @@ def _check_launcher_option(name: str, v):
         import multiprocessing
         if "fork" not in multiprocessing.get_all_start_methods():
             raise SweepError("hydra.launcher.backend=fork: this OS cannot fork processes; use hydra.launcher.backend=loky")
+    if name == "n_jobs" and n_jobs_problem(v):  # more workers than this machine can run (runs.validate)
+        raise SweepError(n_jobs_problem(v))
     if name in ("n_jobs", "chunk_size") and (isinstance(v, bool) or not isinstance(v, int) or v == 0
                                              or v < (1 if name == "chunk_size" else -1)):
         allowed = "an integer >= 1" if name == "chunk_size" else "an integer >= 1, or -1 (all cores)"
@@ -343,7 +346,7 @@ def plan(args: list[str], store: Optional[str] = None, git_commit: Optional[str]
             try:
                 parsed.append(parser.parse_overrides([a])[0])
             except HydraException as e:
-                raise SweepError(f"cannot parse {a!r}: {_hydra_error(e)}") from None
+                raise SweepError(f"cannot parse {a!r}: {_hydra_error(e)}{quote_hint(a)}") from None
         # the same key twice: the last one wins (as in Hydra's sweeper), and only it is handed over
         last = {}
         for i, o in enumerate(parsed):
@@ -397,3 +400,26 @@ def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
     """
     sp = plan(args, full_check=10 ** 12, fast=fast)
     return sp.args, sp.jobs
+
+
+# ------------------------------------------------------------------------------- issue 28: quoting hints
+def quote_hint(arg: str) -> str:
+    """A hint for an override Hydra cannot parse because its value holds characters its grammar does not take
+    unquoted (spaces, commas, non-ASCII letters, ...): how to quote it ('' if that is not the reason)."""
+    key, eq, value = arg.partition("=")
+    if not eq or value[:1] in ("'", '"') or (value.isascii() and not any(ch in value for ch in " ,()[]{}'\"")):
+        return ""
+    return f" (quote a value with spaces, commas or non-ASCII characters: {key}='{value}', in the shell \"{key}='{value}'\")"
+
+
+def quoted(value) -> str:
+    """``value`` as a Hydra quoted string (for an override built by code: ``f"store={quoted(path)}"``), so that
+    spaces, commas, brackets and non-ASCII letters reach the config as they are."""
+    v = str(value).replace("${", "\\${")
+    tail = len(v) - len(v.rstrip("\\"))
+    v = v + "\\" * tail  # backslashes are literal in Hydra's quoted strings, except before the closing quote
+    if "'" not in v:
+        return f"'{v}'"
+    if '"' not in v:
+        return f'"{v}"'
+    return "'" + v.replace("'", "\\'") + "'"

@@ -74,7 +74,7 @@ def resolve_store(path=None) -> Path:
 
 
 def check_writable(path) -> str:
-    """Why a sweep could not write the store folder ``path`` ('' if it can); creates nothing.
+    """Why a sweep could not write the store folder ``path`` ('' if it can); leaves nothing behind.
 
     The folder (or, if it does not exist yet, its nearest existing parent) must be a writable folder,
     and so must each of its dataset folders that exists.
@@ -93,6 +93,18 @@ def check_writable(path) -> str:
             return f"{d} is not a folder"
         if not os.access(d, os.W_OK | os.X_OK):
             return f"{d} is not writable" + (" (read-only file system)" if _read_only_fs(d) else "")
+    return _probe(probe)
+
+
+def _probe(d: Path) -> str:
+    """Why no folder can be made in ``d`` ('' if one can): made and removed at once, as the permission bits do
+    not say it (root passes them everywhere, and /proc or /sys refuse whatever the bits say)."""
+    import tempfile
+
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".fpirhc-probe-", dir=d))
+    except OSError as e:
+        return f"cannot create folders in {d} ({type(e).__name__}: {e.strerror or e})"
     return ""
 
 
