@@ -145,6 +145,9 @@ def test_a_changed_value_in_an_index_segment_is_caught_too(copy, capsys):
     assert not ok and "runs row damaged" in why
     code, out = _verify(s, capsys)
     assert code == 1 and "runs row damaged" in out, out
+    code, out = _verify(s, capsys, "--repair")  # recomputed through the job path, the damaged copy gone
+    assert code == 0 and f"repaired: run {rid} ok" in out and "all 1 runs verified" in out, out
+    verified(s, 1, capsys)
 
 
 def test_a_horizons_file_that_still_decodes_is_unreadable_in_the_summary(copy, capsys):

@@ -92,23 +92,27 @@ def _values(arr: pa.Array) -> Optional[np.ndarray]:
     if pa.types.is_dictionary(t):
         arr, t = arr.cast(t.value_type), t.value_type
     if pa.types.is_timestamp(t):
-        return _float_bits(arr.cast(pa.timestamp("us", tz=t.tz)).cast(pa.int64()).fill_null(0).to_numpy())
+        arr = arr.cast(pa.timestamp("us", tz=t.tz)).cast(pa.int64())
+        return _float_bits((arr.fill_null(0) if arr.null_count else arr).to_numpy())
     if pa.types.is_integer(t):  # as floats (a merge may promote them), unless too large to be exact
-        v = arr.cast(pa.int64()).fill_null(0).to_numpy(zero_copy_only=False).astype(np.int64)
+        arr = arr.cast(pa.int64()) if t != pa.int64() else arr
+        v = (arr.fill_null(0) if arr.null_count else arr).to_numpy(zero_copy_only=False).astype(np.int64)
         big = np.abs(v) > 2 ** 53  # each value by itself: a column's other values must not change its bits
         bits = _float_bits(np.where(big, 0, v))
         if big.any():
             bits[big] = v[big].view(np.uint64) ^ _GOLD
         return bits
     if pa.types.is_boolean(t) or pa.types.is_floating(t):
-        return _float_bits(arr.cast(pa.float64()).fill_null(0.0).to_numpy(zero_copy_only=False))
+        arr = arr.cast(pa.float64()) if t != pa.float64() else arr
+        return _float_bits((arr.fill_null(0.0) if arr.null_count else arr).to_numpy(zero_copy_only=False))
     if pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_binary(t) or pa.types.is_large_binary(t):
         if len(arr) > 64:  # most text columns repeat a few values (status, code, host): hash each value once
             enc = arr.dictionary_encode()
             if len(enc.dictionary) < len(arr) // 2:
                 idx = enc.indices.fill_null(0).to_numpy(zero_copy_only=False)
                 return _values(enc.dictionary)[idx] if len(enc.dictionary) else np.zeros(len(arr), np.uint64)
-        arr = arr.fill_null("") if pa.types.is_string(t) or pa.types.is_large_string(t) else arr
+        if arr.null_count and (pa.types.is_string(t) or pa.types.is_large_string(t)):
+            arr = arr.fill_null("")
         offs = _offsets(arr)
         data = arr.buffers()[2]
         raw = np.frombuffer(data, np.uint8) if data is not None else np.zeros(0, np.uint8)
