@@ -224,8 +224,9 @@ def test_a_store_that_cannot_be_made_is_one_line_exit_2(tmp_path):
 @pytest.mark.parametrize("name", ["p é", "p,comma", "it's [x]"])
 def test_store_paths_with_spaces_commas_and_non_ascii_work_quoted(tmp_path, name):
     """An unquoted value Hydra cannot parse says how to quote it (before: Hydra's LexerNoViableAltException
-    alone); quoted as fpirhc.runs.prepare.quoted quotes it (what paper --out now does), the run lands there."""
-    from fpirhc.runs.prepare import prepare as _prepare, quoted
+    alone); quoted as fpirhc.runs.quoting.quoted quotes it (what paper --out now does), the run lands there."""
+    from fpirhc.runs.prepare import prepare as _prepare
+    from fpirhc.runs.quoting import quoted
 
     target = tmp_path / name
     job = _prepare([*QUICK, f"store={quoted(target)}"])[1][0]

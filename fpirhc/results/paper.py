@@ -86,7 +86,7 @@ def run_sweeps(store: Path, T: Optional[float] = None, extra: Sequence[str] = ()
     """
     codes = []
     for args in (SWEEPS if sweeps is None else sweeps):
-        from ..runs.prepare import quoted
+        from ..runs.quoting import quoted
 
         cmd = [sys.executable, "-m", "fpirhc.sweep", *args, f"store={quoted(store)}"]
         if T is not None:

@@ -13,6 +13,7 @@ from typing import Iterator, Optional
 from . import hydra as _hydra
 from . import config as _config
 from .config import ConfigError, SimulationConfig, apply_overrides, flatten
+from .quoting import quote_hint
 from .validate import n_jobs_problem
 from .catalog import RECORD_LEVELS
 
@@ -401,25 +402,3 @@ def prepare(args: list[str], fast: bool = True) -> tuple[list[str], list[Job]]:
     sp = plan(args, full_check=10 ** 12, fast=fast)
     return sp.args, sp.jobs
 
-
-# ------------------------------------------------------------------------------- issue 28: quoting hints
-def quote_hint(arg: str) -> str:
-    """A hint for an override Hydra cannot parse because its value holds characters its grammar does not take
-    unquoted (spaces, commas, non-ASCII letters, ...): how to quote it ('' if that is not the reason)."""
-    key, eq, value = arg.partition("=")
-    if not eq or value[:1] in ("'", '"') or (value.isascii() and not any(ch in value for ch in " ,()[]{}'\"")):
-        return ""
-    return f" (quote a value with spaces, commas or non-ASCII characters: {key}='{value}', in the shell \"{key}='{value}'\")"
-
-
-def quoted(value) -> str:
-    """``value`` as a Hydra quoted string (for an override built by code: ``f"store={quoted(path)}"``), so that
-    spaces, commas, brackets and non-ASCII letters reach the config as they are."""
-    v = str(value).replace("${", "\\${")
-    tail = len(v) - len(v.rstrip("\\"))
-    v = v + "\\" * tail  # backslashes are literal in Hydra's quoted strings, except before the closing quote
-    if "'" not in v:
-        return f"'{v}'"
-    if '"' not in v:
-        return f'"{v}"'
-    return "'" + v.replace("'", "\\'") + "'"
