@@ -20,6 +20,7 @@ resources a run needs, each refused with a one-line :class:`~fpirhc.runs.config.
 """
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -82,8 +83,9 @@ def validate(config: SimulationConfig) -> SimulationConfig:
         v = getattr(p, name)
         _check(len(v) >= max(pattern, 1), f"plant.{name} has {len(v)} entries; allowed: {max(pattern, 1)} "
                                           f"({'the pattern: len(plant.m)' if sized else 'one per oscillator'})")
-        _check(len(v) == len(p.m), f"plant.{name} has {len(v)} entries; allowed: {len(p.m)}, as plant.m "
-                                   f"({'the pattern' if sized else 'one per oscillator'}: an entry more would be ignored)")
+        if len(v) != len(p.m):  # (a plain test: the message is built only when it is raised)
+            raise ConfigError(f"plant.{name} has {len(v)} entries; allowed: {len(p.m)}, as plant.m "
+                              f"({'the pattern' if sized else 'one per oscillator'}: an entry more would be ignored)")
     _check(all(m > 0 for m in p.m[:pattern]), f"plant.m={p.m} must be positive")
     _plant_ranges(p)
     if p.name == "third_order":
@@ -106,9 +108,11 @@ def validate(config: SimulationConfig) -> SimulationConfig:
         v = getattr(c, key)
         need = 1 if sized else dof
         most = max(len(p.m), dof) if sized or p.name == "vdp" else dof
-        _check(need <= len(v) <= most, f"{key} has {len(v)} entries; allowed: "
-                                       f"{need if need == most else f'{need}..{most}'} (one per DoF)")
-        _check(all(abs(x) < c.bound for x in v), f"{key}={v} starts outside bound={c.bound:g}")
+        if not need <= len(v) <= most:
+            raise ConfigError(f"{key} has {len(v)} entries; allowed: {need if need == most else f'{need}..{most}'} "
+                              f"(one per DoF)")
+        if not all(abs(x) < c.bound for x in v):
+            raise ConfigError(f"{key}={v} starts outside bound={c.bound:g}")
     k = c.cost
     for key in ("A_c", "A_t", "A_f"):
         _check(getattr(k, key) > 0, f"cost.{key}={getattr(k, key)!r} must be > 0")
@@ -120,7 +124,8 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     _cost_ranges(c)
     _deformation_ranges(c)
     _check_grid(c)
-    _check(not run_needs(c)[1], run_needs(c)[1])
+    why = run_needs(c)[1]
+    _check(not why, why)
     # optimizer, tracking and constraint values are checked when their settings objects are constructed
     conflict = constraint_conflict(c.optimizer, c.constraint)
     _check(not conflict, conflict)
@@ -159,11 +164,14 @@ def _plant_ranges(p) -> None:
     """Springs, dampings, separators and the coupling >= 0, their factors too; sigma, tau and their factors > 0."""
     for name in ("k", "b", "a", "factor_k", "factor_b", "factor_a"):
         v = getattr(p, name)
-        _check(all(x >= 0 for x in v), f"plant.{name}={v} must be >= 0")
+        if not all(x >= 0 for x in v):
+            raise ConfigError(f"plant.{name}={v} must be >= 0")
     for name in ("k12", "factor_k12"):
-        _check(getattr(p, name) >= 0, f"plant.{name}={getattr(p, name)!r} must be >= 0")
+        if not getattr(p, name) >= 0:
+            raise ConfigError(f"plant.{name}={getattr(p, name)!r} must be >= 0")
     for name in ("sigma", "tau", "factor_sigma", "factor_tau"):
-        _check(getattr(p, name) > 0, f"plant.{name}={getattr(p, name)!r} must be > 0")
+        if not getattr(p, name) > 0:
+            raise ConfigError(f"plant.{name}={getattr(p, name)!r} must be > 0")
 
 
 def _decades(x: float) -> float:
@@ -191,15 +199,22 @@ def _deformation_ranges(c: SimulationConfig) -> None:
     _check(t.A > 0, f"tracking.A={t.A!r} must be > 0 (as optimizer.A)")
     _check(t.Lambda * c.dt < 2, f"tracking.Lambda={t.Lambda!r} x dt={c.dt!r} = {t.Lambda * c.dt:.3g} must be < 2 "
                                 f"(the tracking error's Euler step 1 - Lambda dt must stay inside the unit circle)")
-    x = 0.0
-    for _ in range(200):  # the map is a contraction (slope <= 1/2): 200 steps reach its fixed point
-        x = math.atanh(math.tanh(x + o.D) / 2.0)
-    th = math.tanh(x + o.D)
-    slope = (1.0 - th * th) / (2.0 * (1.0 - th * th / 4.0))
+    slope = _slope(o.D)
     _check(slope >= SLOPE_MIN, f"optimizer.D={o.D!r} makes the deformation's slope at its fixed point {slope:.2g} "
                                f"(< {SLOPE_MIN:g}: the iteration would not move); allowed: |optimizer.D| <= about 3.4")
 
 
+@functools.lru_cache(maxsize=64)
+def _slope(D: float) -> float:
+    """The slope of atanh(tanh(x + D) / 2) at its fixed point (a contraction, slope <= 1/2: 200 steps reach it)."""
+    x = 0.0
+    for _ in range(200):
+        x = math.atanh(math.tanh(x + D) / 2.0)
+    th = math.tanh(x + D)
+    return (1.0 - th * th) / (2.0 * (1.0 - th * th / 4.0))
+
+
+@functools.lru_cache(maxsize=1)
 def machine_memory() -> int:
     """Bytes of memory this machine has (its cgroup's limit if lower); 0 if unknown."""
     try:
