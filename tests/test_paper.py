@@ -145,9 +145,12 @@ def test_claims_verdicts_come_from_the_store(paper_run, tmp_path):
     _set_metric(copy, pid["run_id"], status="diverged")
     res = _paper("--store", str(copy), "--out", str(tmp_path / "out"), "--T", str(T), "--no-run", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    pd_pid_ok = A.select_run(runs, "fig9", T)["status"] == "ok"
+    pd_pid = A.select_run(runs, "fig9", T)
+    want = A.SUPPORTED if pd_pid["status"] == "ok" else A.CONTRADICTED
+    if float(pd_pid["tracking.t_switch"]) >= float(pd_pid["t_end"]):
+        want = A.NOT_MEASURABLE  # issue 28: at T = 0.1 the preset never reaches its PID switch (t_switch = 1 s)
     assert _verdict((tmp_path / "out" / "claims.md").read_text(),
-                    "PID from the start diverges, PD then PID does not") == (A.SUPPORTED if pd_pid_ok else A.CONTRADICTED)
+                    "PID from the start diverges, PD then PID does not") == want
 
 
 def test_summary_cli_on_the_swept_store(paper_run):
