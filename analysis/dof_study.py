@@ -29,6 +29,7 @@ import pandas as pd
 
 from fpirhc import __version__
 from fpirhc import analysis as A
+from fpirhc.runs.quoting import quoted
 from fpirhc.runs.store import code_fingerprint
 from fpirhc.store import Store, resolve_store
 
@@ -50,7 +51,7 @@ def _select(runs, scenario, D, rule):
 
 
 def run_missing(store):
-    cmd = [sys.executable, "-m", "fpirhc.sweep", "sweep=dof_order", f"store={store}"]
+    cmd = [sys.executable, "-m", "fpirhc.sweep", "sweep=dof_order", f"store={quoted(store)}"]
     print("$ " + " ".join(cmd[1:]))
     rc = subprocess.run(cmd).returncode
     if rc == 2:

@@ -37,6 +37,7 @@ from fpirhc import analysis as A
 from fpirhc.method.result import tracking_delay
 from fpirhc.results.delays import delay_reduced, lags, mean_delay
 from fpirhc.results.leverage import leverage_table
+from fpirhc.runs.quoting import quoted
 from fpirhc.runs.store import code_fingerprint
 from fpirhc.store import Store, resolve_store
 
@@ -59,7 +60,7 @@ def missing_runs(runs, scenarios, horizons, T):
 
 def run_missing(store, scenarios, horizons, T):
     cmd = [sys.executable, "-m", "fpirhc.sweep", f"scenario={','.join(scenarios)}",
-           f"+horizon={','.join(map(str, horizons))}", f"store={store}"]
+           f"+horizon={','.join(map(str, horizons))}", f"store={quoted(store)}"]
     if T is not None:
         cmd.append(f"T={T:g}")
     print("$ " + " ".join(cmd[1:]))
@@ -178,7 +179,7 @@ def plot(table, series, scenarios, path):
 
 
 def run_leverage(store):
-    cmd = [sys.executable, "-m", "fpirhc.sweep", "sweep=horizon_leverage", f"store={store}"]
+    cmd = [sys.executable, "-m", "fpirhc.sweep", "sweep=horizon_leverage", f"store={quoted(store)}"]
     print("$ " + " ".join(cmd[1:]))
     if subprocess.run(cmd).returncode == 2:
         raise SystemExit("the sweep rejected its arguments")

@@ -52,19 +52,9 @@ def _config_of(row: dict, rid: str):
 
 
 def _indexed_rows(store, stem: str) -> list:
-    """The runs rows of runs file ``stem`` as the index segments last saw them (for a file now unreadable)."""
-    import pyarrow.compute as pc
+    from .runs.index import indexed_rows
 
-    from .runs.index import _load_segment, _segment_paths
-
-    out = []
-    for p in _segment_paths(store):
-        t = _load_segment(p)
-        if t is None:
-            continue
-        t = t.filter(pc.equal(t.column("_file"), stem))
-        out.extend(t.to_pandas().to_dict("records"))
-    return list({r["run_id"]: r for r in out}.values())
+    return indexed_rows(store, stem)
 
 
 def damaged_runs(store) -> tuple[int, list]:
@@ -96,7 +86,7 @@ def damaged_runs(store) -> tuple[int, list]:
 
 def orphans(store) -> list:
     """Data files no runs file names (a batch killed before its commit, or left by a removed run), and
-    temporary files older than an hour (a writer that died)."""
+    temporary files of a writer that died (its pid gone on this host, or older than an hour)."""
     import time
 
     import pyarrow.parquet as pq
@@ -113,15 +103,19 @@ def orphans(store) -> list:
             continue
         if t is not None:
             named.update(b for b in t.column("batch").to_pylist() if b)
+    from .runs.batch import dead_temp
+
     out = []
-    for ds in ("steps", "horizons"):
+    for ds in ("runs", "steps", "horizons"):
         d = s.path / ds
         if not d.is_dir():
             continue
         for p in d.iterdir():
             if p.name.startswith("."):
-                if p.name.endswith(".tmp") and time.time() - p.stat().st_mtime > 3600:
+                if p.name.endswith(".tmp") and (dead_temp(p.name) or time.time() - p.stat().st_mtime > 3600):
                     out.append(p)
+            elif ds == "runs":
+                continue
             elif p.suffix == ".parquet" and p.stem not in named:
                 out.append(p)
     return sorted(out)

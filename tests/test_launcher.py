@@ -51,12 +51,19 @@ def test_cached_stale_force_and_failure_semantics(tmp_path, capsys):
     out = L.run_specs(specs, n_jobs=1)
     assert (out[0]["status"], out[1]["status"]) == ("ok", "cached")
     assert "stale" in capsys.readouterr().out and store.run_row(rid)["code"] == st.code_fingerprint()
-    # force recomputes; a forced failure is recorded with its traceback and the other job still lands
+    # force recomputes; a forced failure over a stored result keeps that result (the failure is reported with
+    # its traceback) and the other job still lands; a failure of a run with no result is recorded in the store
     failing = [spec(0, tmp_path, 6, force=True, fail_at_horizon=6), spec(1, tmp_path, 10, force=True)]
     out = L.run_specs(failing, n_jobs=1)
-    assert (out[0]["status"], out[1]["status"]) == ("failed", "ok")
+    assert (out[0]["status"], out[1]["status"]) == ("failed", "ok") and "forced failure" in out[0]["traceback"]
+    said = capsys.readouterr().out
+    assert f"the stored result of run {rid} is kept" in said and "RuntimeError: forced failure" in said
     rows = store.runs().set_index("horizon")
-    assert rows.loc[6, "status"] == "failed" and "forced failure" in rows.loc[6, "traceback"]
+    assert rows.loc[6, "status"] == "ok" and store.is_complete(rid)
+    out = L.run_specs([spec(2, tmp_path, 8, fail_at_horizon=8)], n_jobs=1)
+    rows = store.runs().set_index("horizon")
+    assert out[2]["status"] == "failed" and rows.loc[8, "status"] == "failed"
+    assert "forced failure" in rows.loc[8, "traceback"]
 
 
 def test_a_run_locked_by_a_live_job_is_skipped_not_failed(tmp_path, capsys):

@@ -60,10 +60,14 @@ def test_a_holder_renews_its_locks_while_it_holds_them(tmp_path, monkeypatch):
 
 def test_a_sweep_missing_only_runs_another_live_job_holds_exits_3_and_0_once_they_are_stored(tmp_path, monkeypatch,
                                                                                             capsys):
-    """``locked`` is no success when the run was never stored: the sweep says which and exits 3; once the lock's
-    holder has stored it, the same situation is a success (the run is there)."""
+    """``locked`` is no success when the run was never stored: the sweep waits for the lock's live holder (here:
+    a second), then says which run is missing and exits 3; a locked run its holder has stored is a success.
+    (Two sweeps racing for the same runs, where the holder stores it during the wait: tests/test_index.py and
+    tests/test_faults.py.)"""
+    from fpirhc.runs import sweep as S
     from fpirhc.runs.sweep import LOCKED_EXIT, _locked_not_stored, main
 
+    monkeypatch.setattr(S, "LOCKED_WAIT", 1.0)  # the holder (this test) never stores it: wait a second only
     monkeypatch.setenv("FPIRHC_NUMBA", "0")
     monkeypatch.chdir(tmp_path)
     quick = ["scenario=fig9", "T=0.05", "optimizer.iterations=1", "hydra/launcher=serial", "store=s"]
@@ -75,9 +79,26 @@ def test_a_sweep_missing_only_runs_another_live_job_holds_exits_3_and_0_once_the
     with st.Store(tmp_path / "s").lock(rid):  # a live job (this process) holds horizon 10's run
         code = main(["+horizon=6,10", *quick])
     out = capsys.readouterr().out
-    assert code == LOCKED_EXIT == 3 and "1 locked run(s) not in the store yet" in out and rid in out
+    assert code == LOCKED_EXIT == 3 and "1 locked run(s) not in the store" in out and rid in out
+    assert "waiting for 1 run(s) other live jobs are computing" in out
     assert "ok 0 / cached 1" in out and "locked 1" in out
     stored = st.run_id(scenario_config("fig9", T=0.05, horizon=6, **{"optimizer.iterations": 1}))
     assert _locked_not_stored({0: {"status": "locked", "run_id": stored}}, tmp_path / "s") == 0
     assert _locked_not_stored({0: {"status": "locked", "run_id": rid}, 1: {"status": "ok", "run_id": stored}},
                               tmp_path / "s") == 1
+
+
+def test_a_damaged_lock_is_taken_over_at_once_but_a_young_empty_one_is_not(tmp_path):
+    """A lock is linked into place with its holder written, so bytes that are no holder are damage, never a write
+    in progress (a sweep used to skip such a run for a minute, exit 0 with the run missing); an empty young lock
+    may still be an older fpirhc's write in progress, and is honoured for UNWRITTEN_GRACE."""
+    store = st.Store(tmp_path)
+    lock = tmp_path / "locks" / "abc.lock"
+    lock.parent.mkdir()
+    lock.write_bytes(b"\x00garbage{")
+    with store.lock("abc"):
+        assert json.loads(lock.read_text())["pid"] == os.getpid()
+    lock.touch()
+    with pytest.raises(st.LockHeld, match="still writing its lock"):
+        with store.lock("abc"):
+            pass

@@ -1,6 +1,7 @@
 """fpirhc.sweep: config composition (in-process) and real multiruns in subprocesses (slow)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -467,7 +468,7 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     assert p.stdout.strip() == str(len(PAPER_SCENARIOS))
     # Hydra's plugin-author suites against the wheel's plugins (found by Hydra's scan of the installed package)
     import shutil as _sh
-    _sh.copy(REPO / "tests" / "test_hydra_suites.py", work / "test_hydra_suites.py")
+    _sh.copy(REPO / "tests" / "hydra_suites.py", work / "test_hydra_suites.py")
     p = subprocess.run([str(py), "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:warnings", "test_hydra_suites.py",
                         "-k", "discovered or chunked-2 or fpirhc-sweeper"], cwd=work, capture_output=True, text=True,
                        env=ENV, timeout=1200)
@@ -492,7 +493,8 @@ def test_main_in_process_with_the_serial_launcher(tmp_path, monkeypatch, capsys)
     assert main(["+horizon=6,10", *QUICK, "hydra/launcher=serial", "store=s", "fail_at_horizon=6",
                  "force=true"]) == 1
     assert main(["+horizon=2", "store=s"]) == 2
-    assert st.read_runs(tmp_path / "s").set_index("horizon").status.to_dict() == {6: "failed", 10: "ok"}
+    # the forced recompute of horizon 6 failed: its stored result is kept, not hidden by a failed row
+    assert st.read_runs(tmp_path / "s").set_index("horizon").status.to_dict() == {6: "ok", 10: "ok"}
 
 
 @pytest.mark.slow
@@ -640,3 +642,46 @@ def test_a_dead_array_task_does_not_stop_the_wait_for_the_others(tmp_path):
     assert [r.status for r in out[:2]] == [JobStatus.FAILED] * 2 and out[0].overrides == ["+horizon=6"]
     assert "array task 7_0 ended without results" in str(out[0]._return_value)
     assert "CANCELLED" in str(out[1]._return_value) and out[1].working_dir == str(tmp_path / "1")
+
+
+@pytest.mark.slow
+def test_dask_against_a_scheduler_and_two_worker_processes_on_loopback(tmp_path):
+    """The cluster path for real: a dask scheduler and two worker processes started here on 127.0.0.1 (as on
+    a cluster: ``dask scheduler`` / ``dask worker``), the sweep sent to the scheduler's address; every run is
+    computed by those workers and stored; a cached rerun starts nothing; the processes are stopped by id."""
+    pytest.importorskip("distributed", reason="the [dask] extra (in [dev], so CI runs this)")
+    import socket
+
+    from distributed import Client
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", str(port), "--no-dashboard"], env=ENV, cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                                           "--nworkers", "1", "--nthreads", "1", "--no-dashboard", "--no-nanny"],
+                                          env=ENV, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.DEVNULL, start_new_session=True))
+        with Client(address, timeout=120) as client:
+            client.wait_for_workers(2, timeout=300)
+            workers = set(client.run(os.getpid).values())
+        assert workers == {p.pid for p in procs[1:]}
+        args = ["+horizon=6,10,20", *QUICK, "hydra.launcher.backend=dask", f"hydra.launcher.address={address}",
+                f"store={tmp_path / 's'}"]
+        p = sweep(tmp_path, *args, timeout=900)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert "ok 3 / cached 0 / diverged 0 / failed 0" in p.stdout
+        runs = st.read_runs(tmp_path / "s")
+        assert sorted(runs.horizon) == [6, 10, 20] and set(runs.pid) <= workers
+        p = sweep(tmp_path, *args)
+        assert p.returncode == 0 and "ok 0 / cached 3" in p.stdout
+    finally:
+        for proc in procs:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=60)

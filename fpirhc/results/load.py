@@ -15,6 +15,8 @@ scenario preset), :func:`run_config` (the config a runs row was made with).
 """
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Mapping, Optional
@@ -93,13 +95,23 @@ def check_files(runs: pd.DataFrame, store=None, datasets=("steps", "horizons")) 
 
     st = _store.Store(_store.resolve_store(store))
     out = runs.copy()
-    if not len(out) or "run_id" not in out.columns:
-        return out
-    bad = st.unreadable(out, datasets)
-    for i, rid in zip(out.index, out["run_id"]):
+    bad = st.unreadable(out, datasets) if len(out) and "run_id" in out.columns else {}
+    for i, rid in zip(out.index, out["run_id"] if bad else ()):
         if rid in bad:
             out.loc[i, "status"] = UNREADABLE
             out.loc[i, "error"] = bad[rid]
+    lost = []  # runs whose runs file cannot be read: counted as unreadable, never left out
+    for row, why in st.lost_rows():
+        if row is None:
+            warnings.warn(f"fpirhc.store: {why}; python -m fpirhc.store verify lists it", stacklevel=2)
+            continue
+        lost.append({k: v for k, v in row.items() if not str(k).startswith("_file")} |
+                    {"status": UNREADABLE, "error": why})
+    if lost:
+        extra = pd.DataFrame(lost)
+        if len(out.columns):
+            extra = extra[[c for c in extra.columns if c in out.columns or c in ("run_id", "status", "error")]]
+        out = pd.concat([out, extra], ignore_index=True, sort=False) if len(out) else extra
     return out
 
 

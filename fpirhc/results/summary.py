@@ -121,6 +121,11 @@ def summary_table(runs: pd.DataFrame, by: Sequence[str] = ("scenario", "horizon"
     return out
 
 
+def fmt_or_na(v) -> str:
+    """:func:`_fmt`, with 'n/a' for a value not measured (the claims' text never has an empty placeholder)."""
+    return _fmt(v) or "n/a"
+
+
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return ""
@@ -202,6 +207,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (KeyError, ValueError) as e:  # a malformed --where or a column no run has: bad input, one line
         print(f"error: --where: {e.args[0] if isinstance(e, KeyError) else e}", file=sys.stderr)
         return 2
+    if not a.no_check:  # before anything else: the runs of an unreadable runs file are counted, not dropped
+        runs = check_files(runs if runs is not None else pd.DataFrame(), path)
     if runs is None or not len(runs):
         print(f"no runs in store {path}" + (f" match --where {' '.join(a.where)}" if a.where else ""), file=sys.stderr)
         return 1
@@ -218,8 +225,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: --pool {','.join(unknown)}: no such config column; allowed: "
               f"{', '.join(config_columns(runs))}", file=sys.stderr)
         return 2
-    if not a.no_check:
-        runs = check_files(runs, path)
     try:
         table = summary_table(runs, by=by, metrics=metrics, agg=a.agg, include=include, pool=pool,
                               split=not a.strict)

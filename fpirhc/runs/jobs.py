@@ -204,12 +204,23 @@ def _run_locked(todo: list, store: Store, code: str, why: dict, outs: dict):
                 _say(f"job {s.num} stale    {s.shown}: run {s.run_id} in the store: {why[s.num]}; recomputing")
             outcome, item = _compute(s)
             outs[s.num] = outcome
+            if outcome["status"] == "failed" and _has_result(store, s.run_id):
+                _say(f"job {s.num} failed   {s.shown}: the stored result of run {s.run_id} is kept (a failed "
+                     f"recompute does not replace it; the runs row has no traceback, here it is)\n"
+                     f"{outcome.get('traceback', '')}", level=logging.ERROR)
+                continue
             pending.append(item)
             waiting.append(s)
             if len(pending) >= COMMIT_RUNS or time.time() - last >= COMMIT_SECONDS:
                 _commit(store, pending, waiting, outs)
                 pending, waiting, last = [], [], time.time()
         _commit(store, pending, waiting, outs)
+
+
+def _has_result(store: Store, rid: str) -> bool:
+    """The store's newest row of ``rid`` is a result (ok or diverged), which a failed recompute must not hide."""
+    row = store.catalog().get(rid)
+    return bool(row) and row.get("status") in ("ok", "diverged")
 
 
 def _commit(store: Store, pending: list, waiting: list, outs: dict):
@@ -256,7 +267,7 @@ def _compute(spec: JobSpec):
         row = result_row(sim, None, status="failed", error=err, traceback=tb, started=started, finished=_now(),
                          overrides=spec.overrides)
         _say(f"job {num} failed   {shown}: {err} (traceback in the runs row; wall {time.time() - t0:.2f}s)")
-        return {**out, "status": "failed", "error": err, "wall_time": time.time() - t0}, \
+        return {**out, "status": "failed", "error": err, "traceback": tb, "wall_time": time.time() - t0}, \
             BatchItem(rid, {**row, **level})
     status = result.status.value
     row = result_row(sim, result, status=status, error=result.message, started=started, finished=_now(),

@@ -8,8 +8,10 @@ An existing lock is stale (taken over) when
 
 * its holder is on this host and its pid is dead, or is alive but started after the lock was written
   (the pid was reused);
-* it has no readable holder (an empty lock left by an older fpirhc, or a damaged one) and is older than
-  :data:`UNWRITTEN_GRACE` seconds: a younger one may be a lock an older writer created and is writing;
+* it is empty (left by an older fpirhc, which created a lock and then wrote it) and older than
+  :data:`UNWRITTEN_GRACE` seconds: a younger one may be being written;
+* it holds bytes that are no holder (damaged): a lock is linked into place complete, so this is never a write
+  in progress;
 * its holder is on another host and the lock has not been touched for :data:`LEASE` seconds: a holder
   touches its locks every :data:`HEARTBEAT` seconds while it holds them (a background thread; a lock is one
   inode however many runs' names link to it, so one touch renews them all), so a lock whose holder died on
@@ -31,7 +33,7 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["LockHeld", "hold", "hold_many", "holder", "UNWRITTEN_GRACE", "LEASE", "HEARTBEAT"]
+__all__ = ["LockHeld", "hold", "hold_many", "holder", "is_held", "UNWRITTEN_GRACE", "LEASE", "HEARTBEAT"]
 
 UNWRITTEN_GRACE = 60.0
 """Seconds an empty/unreadable lock is honoured (it may be being written by an older fpirhc)."""
@@ -124,6 +126,8 @@ def holder(path: Path):
 def _stale(held, st, me: dict, force: bool) -> str:
     """Why the lock is stale ('' if it is held)."""
     if held is None:
+        if st.st_size:  # bytes that are no holder: never a write in progress (a lock is linked complete)
+            return "its content is no holder (damaged)"
         age = time.time() - st.st_mtime
         return f"no holder written, {age:.0f}s old" if age > UNWRITTEN_GRACE else ""
     same_host = held.get("host") == me["host"]
@@ -141,6 +145,18 @@ def _stale(held, st, me: dict, force: bool) -> str:
     if force and not same_host:
         return "force=true"
     return ""
+
+
+def is_held(path: Path) -> bool:
+    """True while the lock file ``path`` exists and would be honoured (its holder live, or within its lease)."""
+    try:
+        held, st = holder(Path(path))
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True
+    me = {"pid": os.getpid(), "host": socket.gethostname(), "time": time.time()}
+    return not _stale(held, st, me, force=False)
 
 
 def _write_temp(d: Path, me: dict) -> Path:

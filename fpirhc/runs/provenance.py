@@ -41,9 +41,10 @@ def _json_default(v):
 _GIT: dict = {}
 
 
-SIMULATION_MODULES = ("method/*.py", "runs/config.py", "runs/plants.py", "runs/scenarios.py", "runs/simulate.py")
+SIMULATION_MODULES = ("method/*.py", "runs/config.py", "runs/plants.py", "runs/scenarios.py", "runs/simulate.py",
+                      "runs/validate.py")
 """The sources whose code decides a run's numbers (globs under the package; the store, sweep and analysis code
-does not)."""
+does not), and the validation a stored run passed (a cached job's config is not validated again)."""
 
 
 def source_fingerprint(patterns=None) -> str:

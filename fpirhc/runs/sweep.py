@@ -256,23 +256,48 @@ LOCKED_EXIT = 3
 """Exit code of a sweep whose only shortfall is runs other live jobs hold and have not stored yet."""
 
 
-def _locked_not_stored(outcomes: dict, store: Path) -> int:
-    """How many of the ``locked`` jobs' runs the store still lacks now that the sweep is over (said in one line):
-    a lock's holder that finished meanwhile has stored its run, one that is still computing has not."""
+LOCKED_WAIT = 3600.0
+"""Seconds the end of a sweep waits for the runs other live jobs hold (they are computing them)."""
+
+
+def _locked_not_stored(outcomes: dict, store: Path, wait: float = None) -> int:
+    """How many of the ``locked`` jobs' runs the store lacks once their holders are done (said in one line).
+
+    A run another live job holds is being computed: the sweep waits (at most :data:`LOCKED_WAIT`; Ctrl-C stops
+    the wait) until it is stored or its lock is no longer honoured (the holder ended without storing it, died,
+    or let its lease run out). Only the runs still missing then count.
+    """
+    from .locks import is_held
+    from .store import Store
+
     rids = {o.get("run_id") for o in outcomes.values() if o.get("status") == "locked"} - {None}
     if not rids:
         return 0
-    try:
-        from .store import Store
+    s = Store(store)
 
-        rows = Store(store).catalog().rows
-    except Exception:  # noqa: BLE001 - an unreadable store: none can be called stored
-        rows = {}
-    missing = sorted(r for r in rids if (rows.get(r) or {}).get("status") not in ("ok", "diverged"))
+    def missing_now() -> list:
+        try:
+            rows = s.catalog().rows
+        except Exception:  # noqa: BLE001 - an unreadable store: none can be called stored
+            rows = {}
+        return sorted(r for r in rids if (rows.get(r) or {}).get("status") not in ("ok", "diverged"))
+
+    missing, deadline, said = missing_now(), time.time() + (LOCKED_WAIT if wait is None else wait), False
+    try:
+        while missing and time.time() < deadline and any(is_held(s._lockfile(r)) for r in missing):
+            if not said:
+                print(f"[{PROG}] waiting for {len(missing)} run(s) other live jobs are computing (their locks are "
+                      f"held; Ctrl-C stops waiting)", flush=True)
+                said = True
+            time.sleep(0.5)
+            missing = missing_now()
+    except KeyboardInterrupt:
+        pass
+    missing = missing_now()
     if missing:
-        print(f"[{PROG}] {len(missing)} locked run(s) not in the store yet (another live job holds their lock and "
-              f"is still computing them; rerun when it ends and they are cached): {', '.join(missing[:5])}"
-              f"{' ...' if len(missing) > 5 else ''} (exit {LOCKED_EXIT})", flush=True)
+        print(f"[{PROG}] {len(missing)} locked run(s) not in the store (their lock's holder ended without storing "
+              f"them, or is still computing them after the wait; rerun to compute or reuse them): "
+              f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''} (exit {LOCKED_EXIT})", flush=True)
     return len(missing)
 
 

@@ -1,4 +1,7 @@
-"""Hydra's own plugin-author suites (``hydra.test_utils.launcher_common_tests``) run against fpirhc's plugins, as
+"""(Run in a process of its own by tests/test_hydra_plugins.py: the suites' Hydra apps must not share a process
+with the other tests, whose Hydra runs leave state behind.)
+
+Hydra's own plugin-author suites (``hydra.test_utils.launcher_common_tests``) run against fpirhc's plugins, as
 Hydra's plugins run them: the chunked submitit launcher (one and two configs per array task) with the launcher
 suite and the integration suite, and ``hydra/sweeper=fpirhc`` with the batched-sweeper suite. Hydra's
 ``basic`` launcher and ``submitit_local`` are the controls (they pass the same suites unchanged).
@@ -15,7 +18,6 @@ from hydra.plugins.sweeper import Sweeper
 from hydra.test_utils.launcher_common_tests import BatchedSweeperTestSuite, IntegrationTestSuite, LauncherTestSuite
 
 pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-pytestmark = pytest.mark.slow
 
 CHUNKED = "submitit_local_chunked"
 LOCAL = ["hydra.launcher.timeout_min=2"]
