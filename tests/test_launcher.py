@@ -268,3 +268,70 @@ def test_the_pool_launcher_refuses_another_apps_task_at_setup():
     launcher = PoolLauncher(n_jobs=2)
     launcher.setup(hydra_context=None, task_function=run_job, config=OmegaConf.create({"a": 1}))
     assert launcher.task_function is run_job and launcher.config.a == 1
+
+
+def _slow_job_1(original, spec):
+    from fpirhc.runs import jobs
+
+    if spec.num == 1:  # a runaway: it notes itself as started, then never ends by itself
+        jobs._mark(spec.num)
+        import time
+        time.sleep(600)
+    return original(spec)
+
+
+def _kills_its_worker(original, spec):
+    if spec.num == 1:
+        from fpirhc.runs import jobs
+
+        jobs._mark(spec.num)
+        os._exit(3)
+    return original(spec)
+
+
+def test_a_job_past_job_timeout_is_killed_stored_failed_and_the_others_finish(tmp_path, monkeypatch, capsys):
+    """``hydra.launcher.job_timeout``: a job that runs past it has its worker killed; it is stored as failed with
+    the reason, its lock released; the pool is replaced and every other job (those in its chunk too) ends ok."""
+    import functools
+
+    from fpirhc.runs import jobs
+
+    monkeypatch.setattr(jobs, "_compute", functools.partial(_slow_job_1, jobs._compute))
+    specs = [spec(i, tmp_path, h) for i, h in enumerate((6, 8, 10, 12))]
+    out = L.run_specs(specs, n_jobs=2, backend="fork", job_timeout=3.0)
+    L.shutdown()
+    assert sorted(out) == [0, 1, 2, 3]
+    assert out[1]["status"] == "failed" and "exceeded job_timeout=3 s" in out[1]["error"]
+    assert {out[i]["status"] for i in (0, 2, 3)} == {"ok"}
+    runs = st.read_runs(tmp_path).set_index("horizon")
+    assert runs.loc[8, "status"] == "failed" and "exceeded job_timeout=3 s" in runs.loc[8, "error"]
+    assert set(runs.loc[[6, 10, 12], "status"]) == {"ok"} and len(runs) == 4
+    assert not list((tmp_path / "locks").glob("*.lock"))  # the killed worker's lock was taken over, released
+    assert "exceeded job_timeout=3 s" in capsys.readouterr().out
+
+
+def test_a_job_that_kills_its_worker_runs_once_more_alone_then_is_lost_and_the_rest_finish(tmp_path, monkeypatch,
+                                                                                           capsys):
+    """The job a dead worker was computing is run once more on its own; dying again it is lost (said); the jobs
+    that were lost with it only as bystanders run again as they were and end ok."""
+    import functools
+
+    from fpirhc.runs import jobs
+
+    monkeypatch.setattr(jobs, "_compute", functools.partial(_kills_its_worker, jobs._compute))
+    specs = [spec(i, tmp_path, h) for i, h in enumerate((6, 8, 10, 12))]
+    out = L.run_specs(specs, n_jobs=2, backend="fork")
+    L.shutdown()
+    said = capsys.readouterr()
+    assert 1 not in out and "a worker died twice running jobs 1:" in said.out + said.err
+    assert sorted(out) == [0, 2, 3] and {o["status"] for o in out.values()} == {"ok"}
+    assert sorted(st.read_runs(tmp_path).horizon) == [6, 10, 12]
+    # the same with job 1 sharing its chunk with job 0 (the chunk was lost twice, job 0 with it)
+    from fpirhc.runs import pool
+    from fpirhc.runs.jobs import run_chunk_in_worker
+
+    specs = [spec(i, tmp_path / "b", h) for i, h in enumerate((6, 8, 10, 12))]
+    got = list(pool._fork_results(iter([specs[:2], specs[2:]]), 2, run_chunk_in_worker, pool.Chunker(2)))
+    L.shutdown()
+    done = {o["num"]: o["status"] for _, outs in got if outs for o in outs}
+    assert done == {0: "ok", 2: "ok", 3: "ok"} and [c[0].num for c, outs in got if outs is None] == [1]

@@ -170,6 +170,8 @@ BAD = [  # (arguments, text the one-line message must contain)
     (["hydra.launcher.n_jobs=1.5"], "hydra.launcher.n_jobs=1.5 must be an integer >= 1, or -1"),
     (["hydra.launcher.n_jobs=two"], "hydra.launcher.n_jobs='two' must be an integer >= 1, or -1"),
     (["hydra.launcher.batch_size=0"], "hydra.launcher.batch_size=0 must be an integer >= 1 or auto"),
+    (["hydra.launcher.job_timeout=-1"], "hydra.launcher.job_timeout=-1 must be a number of seconds > 0, or null"),
+    (["hydra.launcher.job_timeout=soon"], "hydra.launcher.job_timeout='soon' must be a number of seconds > 0"),
 ]
 
 

@@ -29,7 +29,7 @@ from .joblog import say as _say
 from .store import Store, code_fingerprint, result_row, run_id
 
 __all__ = ["JobSpec", "execute", "execute_chunk", "run_chunk_in_worker", "run_job", "job_key", "cached_outcome", "job_logging", "LOGGER", "OUTCOME_FILE", "JOB_LOG",
-           "deferred_jobs", "QUEUED"]
+           "deferred_jobs", "QUEUED", "store_failure", "RUNNING"]
 
 OUTCOME_FILE = "fpirhc_job.json"
 """Written by :func:`run_job` (Hydra's launchers) into the job's folder; the driver collects them."""
@@ -203,6 +203,7 @@ def _run_locked(todo: list, store: Store, code: str, why: dict, outs: dict):
             if why.get(s.num):
                 _say(f"job {s.num} stale    {s.shown}: run {s.run_id} in the store: {why[s.num]}; recomputing")
             outcome, item = _compute(s)
+            _mark(None)
             outs[s.num] = outcome
             if outcome["status"] == "failed" and _has_result(store, s.run_id):
                 _say(f"job {s.num} failed   {s.shown}: the stored result of run {s.run_id} is kept (a failed "
@@ -244,6 +245,40 @@ def _decimate(columns, every: int):
     return columns.iloc[::every].reset_index(drop=True)
 
 
+RUNNING: dict = {"dir": None}
+"""In a fork-pool worker: the folder where it notes the job it is computing (``<dir>/<pid>``: ``num start``), so
+that the driver knows which job a dead worker took with it and can stop one past ``job_timeout``."""
+
+
+def _mark(num: Optional[int]) -> None:
+    d = RUNNING["dir"]
+    if d is None:
+        return
+    with contextlib.suppress(OSError):
+        with open(os.path.join(d, str(os.getpid())), "w") as f:
+            f.write("" if num is None else f"{num} {time.time()}")
+
+
+def store_failure(spec: JobSpec, error: str, seconds: float) -> bool:
+    """Record ``spec``'s run as ``failed`` with ``error`` (a job its worker did not survive: the driver writes it),
+    unless the store holds a result of it (which a failed recompute never hides); True if written."""
+    from .batch import BatchItem
+
+    store = _store_of(spec.store)
+    try:
+        with store.lock_many([spec.run_id], force=False) as refused:
+            if refused or _has_result(store, spec.run_id):
+                return False
+            now = _now()
+            row = result_row(spec.config, None, status="failed", error=error, traceback="", finished=now,
+                             started=now - __import__("pandas").Timedelta(seconds=seconds), overrides=spec.overrides)
+            store.write_batch([BatchItem(spec.run_id, {**row, "record": spec.record,
+                                                       "record_every": int(spec.record_every)})])
+            return True
+    except Exception:  # noqa: BLE001 - reported as failed all the same
+        return False
+
+
 def _compute(spec: JobSpec):
     """Simulate one job: ``(outcome, BatchItem to commit)``; a failure is a ``failed`` row with its traceback."""
     from .batch import BatchItem
@@ -252,6 +287,7 @@ def _compute(spec: JobSpec):
 
     num, shown, sim, rid = spec.num, spec.shown, spec.config, spec.run_id
     started = _now()
+    _mark(num)
     _say(f"job {num} start    {shown} (run {rid}, pid {os.getpid()})")
     bar = HorizonBar(f"[{PROG}] job {num}") if spec.progress else None
     t0 = time.time()

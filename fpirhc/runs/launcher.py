@@ -28,14 +28,14 @@ from typing import Callable, Iterable, Optional, Sequence
 
 from . import pool as _pool
 from .jobs import BULK_AGE, JOB_LOG, JobSpec, cached_outcome, job_key
-from .joblog import job_logging
+from .joblog import LOGGER, job_logging
 from .joblog import route as _route
 from .store import Store, code_fingerprint
 
 __all__ = ["launch", "prepared", "is_prepared", "run_specs", "warm_up", "fork_early", "shutdown", "outcomes",
            "DEFAULTS", "PER_JOB_LOGS", "SORT_LIMIT"]
 
-DEFAULTS = dict(n_jobs=2, backend="fork", address=None, batch_size=1, progress=None)
+DEFAULTS = dict(n_jobs=2, backend="fork", address=None, batch_size=1, progress=None, job_timeout=None)
 """The launcher's keys and defaults (``conf/hydra/launcher/parallel.yaml`` sets the same)."""
 PER_JOB_LOGS = 1000
 """A sweep of at most this many jobs gets a log file per job; a larger one, a log file per chunk."""
@@ -142,7 +142,8 @@ def _estimator(store: Store) -> Callable:
 
 def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", address: Optional[str] = None,
               batch_size=1, progress: Optional[bool] = None, out: Optional[dict] = None,
-              total: Optional[int] = None, compose: Optional[Callable] = None, stores: Optional[dict] = None) -> dict:
+              total: Optional[int] = None, compose: Optional[Callable] = None, stores: Optional[dict] = None,
+              job_timeout: Optional[float] = None) -> dict:
     """Run jobs (steps 1-3 of the module docstring); returns ``{num: outcome}`` (``out``, filled as jobs end).
 
     ``specs`` may be a lazy iterable (``total`` jobs, for the progress bar); a spec without its config (found
@@ -151,7 +152,7 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
     pool itself breaks (a dask scheduler unreachable) the error is logged and the jobs without an outcome
     are left out: the sweep reports them ``lost``.
     """
-    from .jobs import LOGGER, run_chunk_in_worker
+    from .jobs import run_chunk_in_worker
     from .progress import SweepBar
 
     out = {} if out is None else out
@@ -205,8 +206,14 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
     try:
         try:
             logs.__enter__()
+            if job_timeout and backend != "fork":
+                with job_logging():
+                    LOGGER.warning(f"hydra.launcher.job_timeout applies to the fork pool only; ignored on {backend}")
+                job_timeout = None
             for chunk, outs in _pool.dispatch(todo, n_jobs, backend, run_chunk_in_worker, chunker, address,
-                                              batch_size):
+                                              batch_size, job_timeout):
+                if outs is not None and any(o.get("timeout") for o in outs):
+                    _timed_out(chunk, outs)
                 if outs is None:  # lost twice with a dead worker
                     with job_logging():
                         LOGGER.error(f"a worker died twice running jobs {', '.join(str(s.num) for s in chunk)}: "
@@ -224,6 +231,22 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
         if bar:
             bar.close()
     return out
+
+
+def _timed_out(chunk: list, outs: list) -> None:
+    """Jobs whose worker was killed past ``job_timeout``: each stored as ``failed`` with the reason (its lock,
+    left by the dead worker, is taken over and released), and said."""
+    from .jobs import store_failure
+
+    specs = {s.num: s for s in chunk}
+    for o in outs:
+        s = specs.get(o["num"])
+        if not o.get("timeout") or s is None:
+            continue
+        stored = store_failure(s, o["error"], float(o.get("wall_time") or 0.0))
+        with job_logging(s.log_file):
+            LOGGER.error(f"job {s.num} failed   {s.shown}: {o['error']}"
+                         f"{'' if stored else ' (not stored: the store holds a result of it, kept)'}")
 
 
 # --------------------------------------------------------------------------------------------- Hydra side
@@ -300,7 +323,8 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     single = total == 1 and initial_job_idx == 0
     done = run_specs(specs(), n_jobs=int(opts["n_jobs"]), backend=str(opts["backend"]), address=opts["address"],
                      batch_size=opts["batch_size"], progress=opts["progress"] if not single else False,
-                     out=_STATE["outcomes"], total=total, compose=factory, stores=stores)
+                     out=_STATE["outcomes"], total=total, compose=factory, stores=stores,
+                     job_timeout=opts.get("job_timeout"))
     returns = []
     for i, o in enumerate(job_overrides):
         num = initial_job_idx + i

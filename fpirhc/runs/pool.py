@@ -87,14 +87,17 @@ class Chunker:
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")
 
 
-def one_thread_env():
+def one_thread_env(running_dir: Optional[str] = None):
     """In a fork worker: the BLAS libraries it loads later (scipy's, for the kernels' LAPACK calls) start
-    with one thread, as loky's workers do; those the driver had loaded are limited around the fork."""
+    with one thread, as loky's workers do; those the driver had loaded are limited around the fork. The worker
+    notes the job it computes in ``running_dir`` (:data:`fpirhc.runs.jobs.RUNNING`)."""
     for k in _THREAD_VARS:
         os.environ[k] = "1"
+    from . import jobs
     from .joblog import forget_logging
 
     forget_logging()  # the driver's logging blocks are not this worker's
+    jobs.RUNNING["dir"] = running_dir
 
 
 def fork_pool(n_workers: int):
@@ -107,8 +110,48 @@ def fork_pool(n_workers: int):
         if pool is not None:
             pool[1].shutdown(wait=True)
         _STATE["fork"] = pool = (n_workers, ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("fork"),
-                                                                initializer=one_thread_env))
+                                                                initializer=one_thread_env,
+                                                                initargs=(_running_dir(),)))
     return pool[1]
+
+
+def _running_dir() -> str:
+    """This driver's folder of the workers' notes of the job each computes (made once per process)."""
+    import tempfile
+
+    d = _STATE.get("running")
+    if d is None or _STATE.get("running_pid") != os.getpid() or not os.path.isdir(d):
+        base = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+        d = _STATE["running"] = tempfile.mkdtemp(prefix="fpirhc-running-", dir=base)
+        _STATE["running_pid"] = os.getpid()
+    return d
+
+
+def _running() -> dict:
+    """``{worker pid: (job num, started epoch)}`` of the jobs the fork pool's workers note they are computing."""
+    d, out = _STATE.get("running"), {}
+    if not d or not os.path.isdir(d):
+        return out
+    for name in os.listdir(d):
+        try:
+            num, t0 = open(os.path.join(d, name)).read().split()
+            out[int(name)] = (int(num), float(t0))
+        except (OSError, ValueError):
+            continue
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a dead child not yet reaped is a zombie: dead all the same
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def has_fork_pool() -> bool:
@@ -126,9 +169,14 @@ def shutdown_fork(kill: bool = False):
             pool[1].shutdown(wait=True, cancel_futures=True)
 
 
-def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker) -> Iterator[tuple]:
-    """Yield ``(chunk, outcomes or None)`` as chunks finish on the fork pool (None: lost with a dead worker,
-    twice). In flight: at most 2 x workers chunks; a broken pool is replaced and its chunks run once more."""
+def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
+                  job_timeout: Optional[float] = None) -> Iterator[tuple]:
+    """Yield ``(chunk, outcomes or None)`` as chunks finish on the fork pool. In flight: at most 2 x workers
+    chunks. A dead worker breaks the pool: it is replaced, and of the chunks it lost, the job a dead worker was
+    computing (its note, :func:`_running`) runs once more on its own (``(chunk, None)``, lost, if it kills its
+    worker again) while the others run again as they were; a job past ``job_timeout`` seconds has its worker
+    killed and comes back ``failed`` (outcome ``timeout``). Without any note of who died, every lost chunk runs
+    once more and is lost the second time."""
     from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
@@ -137,21 +185,40 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker)
     inflight: dict = {}
     retry: deque = deque()
     tried: set = set()
+    deaths: dict = {}
+    timed_out: dict = {}
     source = iter(chunks)
     exhausted = False
-
-    def give_up(chunk) -> bool:
-        """A chunk lost with a broken pool: run it once more (False), or, lost a second time, give it up."""
-        if id(chunk) in tried:
-            return True
-        tried.add(id(chunk))
-        retry.append(chunk)
-        return False
 
     def submit(pool, chunk):
         with threadpool_limits(1):  # forked workers inherit one BLAS thread (two workers on two cores)
             f = pool.submit(run, chunk)
         inflight[f] = (chunk, time.perf_counter())
+
+    def lost(chunks_lost: list, culprits: set) -> Iterator[tuple]:
+        for chunk in chunks_lost:
+            mine = [s for s in chunk if s.num in culprits or s.num in timed_out]
+            nums = {s.num for s in mine}
+            if not culprits:  # nobody noted: the old rule, the whole chunk once more
+                key = tuple(s.num for s in chunk)
+                if key in tried:
+                    yield chunk, None
+                else:
+                    tried.add(key)
+                    retry.append(chunk)
+                continue
+            rest = [s for s in chunk if s.num not in nums]
+            if rest:
+                retry.append(rest)  # they did not kill the worker: they run again as they were
+            for spec in mine:
+                if spec.num in timed_out:
+                    yield [spec], [_timeout_outcome(spec, job_timeout, timed_out.pop(spec.num))]
+                    continue
+                deaths[spec.num] = deaths.get(spec.num, 0) + 1
+                if deaths[spec.num] >= 2:
+                    yield [spec], None
+                else:
+                    retry.append([spec])  # once more, on its own
 
     while True:
         pool = fork_pool(n_workers)
@@ -171,25 +238,48 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker)
             pass
         if not inflight:
             return
-        done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-        broken = False
+        done, _ = wait(list(inflight), timeout=1.0 if job_timeout else None, return_when=FIRST_COMPLETED)
+        if job_timeout:
+            now = time.time()
+            for pid, (num, t0) in _running().items():
+                if now - t0 > job_timeout and _alive(pid) and num not in timed_out:
+                    timed_out[num] = now - t0
+                    with contextlib.suppress(OSError):
+                        os.kill(pid, 9)
+        broken, gone = False, []
         for f in done:
             chunk, t0 = inflight.pop(f)
             try:
                 outs = f.result()
             except BrokenProcessPool:
                 broken = True
-                if give_up(chunk):
-                    yield chunk, None
+                gone.append(chunk)
                 continue
             chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
             yield chunk, outs
         if broken:
             for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
                 inflight.pop(f)
-                if give_up(chunk):
-                    yield chunk, None
+                gone.append(chunk)
             shutdown_fork(kill=True)
+            notes = _running()
+            culprits = {num for pid, (num, _) in notes.items() if not _alive(pid)}
+            _clear_notes()
+            yield from lost(gone, culprits | set(timed_out))
+
+
+def _timeout_outcome(spec, limit: float, seconds: float) -> dict:
+    return {"num": spec.num, "overrides": spec.overrides, "status": "failed", "run_id": spec.run_id, "pid": None,
+            "error": f"exceeded job_timeout={limit:g} s (ran {seconds:.1f} s; its worker was killed and replaced)",
+            "wall_time": seconds, "timeout": True}
+
+
+def _clear_notes():
+    d = _STATE.get("running")
+    if d and os.path.isdir(d):
+        for name in os.listdir(d):
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(d, name))
 
 
 def _joblib_results(chunks: Iterator[list], n_workers: int, backend: str, run, chunker: Chunker,
@@ -224,13 +314,17 @@ def _joblib_results(chunks: Iterator[list], n_workers: int, backend: str, run, c
 
 
 def dispatch(jobs: Iterable, n_jobs: int, backend: str, run, chunker: Chunker, address: Optional[str] = None,
-             batch_size=1) -> Iterator[tuple]:
+             batch_size=1, job_timeout: Optional[float] = None) -> Iterator[tuple]:
     """``(chunk, outcomes or None)`` for chunks of ``jobs`` as they finish, run by ``run(chunk)`` on the backend.
 
-    With one worker (and not dask) the chunks run here, one after the other.
+    With one worker (and not dask) the chunks run here, one after the other (with a ``job_timeout``: on a
+    fork pool of one worker, which can be killed).
     """
     chunks = chunker.chunks(iter(jobs))
     workers = pool_size(n_jobs)
+    if backend == "fork" and job_timeout:
+        yield from _fork_results(chunks, workers, run, chunker, job_timeout)
+        return
     if backend != "dask" and workers == 1:
         for chunk in chunks:
             t0 = time.perf_counter()

@@ -231,6 +231,9 @@ def _check_launcher_option(name: str, v):
         raise SweepError(f"hydra.launcher.batch_size={v!r} must be an integer >= 1 or auto")
     if name == "progress" and v is not None and not isinstance(v, bool):
         raise SweepError(f"hydra.launcher.progress={v!r} must be true, false or null")
+    if name == "job_timeout" and v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                                                    or not 0 < v < 1e9):
+        raise SweepError(f"hydra.launcher.job_timeout={v!r} must be a number of seconds > 0, or null (no limit)")
     if name == "backend" and v == "dask":
         import importlib.util
         if importlib.util.find_spec("distributed") is None:

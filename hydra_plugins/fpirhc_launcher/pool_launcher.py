@@ -13,16 +13,18 @@ class PoolLauncher(Launcher):
 
     Keys (``hydra.launcher.<key>``): ``n_jobs`` (2; -1 = all cores), ``backend`` (fork, loky,
     threading, dask), ``address`` (dask scheduler; null = a LocalCluster of ``n_jobs`` workers),
-    ``batch_size`` (joblib's; 1), ``progress`` (sweep progress bar; null = when the sweep has several jobs).
+    ``batch_size`` (joblib's; 1), ``progress`` (sweep progress bar; null = when the sweep has several jobs),
+    ``job_timeout`` (seconds a job may run on the fork pool before its worker is killed and it is ``failed``;
+    null = no limit).
     """
 
     def __init__(self, **params: Any) -> None:
         self.params = {k: (OmegaConf.to_container(v, resolve=True) if OmegaConf.is_config(v) else v)
                        for k, v in params.items()}
-        unknown = sorted(set(self.params) - {"n_jobs", "backend", "address", "batch_size", "progress"})
+        unknown = sorted(set(self.params) - {"n_jobs", "backend", "address", "batch_size", "progress", "job_timeout"})
         if unknown:
             raise ValueError(f"hydra.launcher: unknown key(s) {', '.join(unknown)} for the fpirhc pool launcher; "
-                             f"allowed: n_jobs, backend, address, batch_size, progress")
+                             f"allowed: n_jobs, backend, address, batch_size, progress, job_timeout")
         self.config: Optional[DictConfig] = None
         self.task_function: Optional[TaskFunction] = None
         self.hydra_context: Optional[HydraContext] = None
