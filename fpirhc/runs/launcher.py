@@ -246,7 +246,8 @@ def _log_file(sweep_dir: Path, num: int, total: int, chunk_first: Optional[int] 
 
 
 def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
-    """``Launcher.launch`` of the pool launcher: one ``JobReturn`` per job, status string as return value."""
+    """``Launcher.launch`` of the pool launcher: one ``JobReturn`` per job, its status as return value (its
+    objective value during a search: :func:`fpirhc.runs.tune.return_values`)."""
     from hydra.core.utils import JobReturn, JobStatus
 
     sweep_dir = Path(str(launcher.config.hydra.sweep.dir))
@@ -288,10 +289,10 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     done = run_specs(specs(), n_jobs=int(opts["n_jobs"]), backend=str(opts["backend"]), address=opts["address"],
                      batch_size=opts["batch_size"], progress=opts["progress"] if not single else False,
                      out=_STATE["outcomes"], total=total, compose=factory, stores=stores)
-    returns = []
-    for i, o in enumerate(job_overrides):
-        num = initial_job_idx + i
-        status = str(done.get(num, {}).get("status", "lost"))
-        returns.append(JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(num)), task_name="fpirhc_sweep",
-                                 status=JobStatus.COMPLETED, _return_value=status))
-    return returns
+    from .tune import return_values
+
+    # the status of each job; during a search (hydra/sweeper=optuna) its objective value, read from its runs row
+    values = return_values([done.get(initial_job_idx + i, {"num": initial_job_idx + i, "overrides": list(o)})
+                            for i, o in enumerate(job_overrides)])
+    return [JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(initial_job_idx + i)), task_name="fpirhc_sweep",
+                      status=JobStatus.COMPLETED, _return_value=v) for i, (o, v) in enumerate(zip(job_overrides, values))]

@@ -110,7 +110,8 @@ def _sim_keys() -> set:
 def _values(o) -> list:
     if o.is_sweep_override():
         if not o.is_discrete_sweep():
-            raise SweepError(f"{o.key_or_group}: only comma lists and range() sweeps are supported, got {o.input_line!r}")
+            raise SweepError(f"{o.key_or_group}: a grid takes comma lists and range() sweeps, got {o.input_line!r}; "
+                             f"interval() is a search: add hydra/sweeper=optuna (fpirhc.runs.tune)")
         return list(o.sweep_iterator())
     return [o.value()]
 

@@ -62,6 +62,7 @@ from . import hydra as _hydra
 from .jobs import OUTCOME_FILE, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, plan, prepare
 from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
+from . import tune as _tune
 
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
 
@@ -271,7 +272,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     cli = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     _hydra.register_configs()
-    task = hydra.main(config_path=str(_hydra.conf_dir()), config_name="config", version_base="1.3")(run_job)
+    task = hydra.main(config_path=str(_hydra.conf_dir()), config_name="config", version_base="1.3")(_tune.trial_task)
     if any(a in ("-h", "--help") for a in argv):
         try:
             sp = plan([a for a in argv if a not in ("-h", "--help")])
@@ -287,8 +288,9 @@ def main(argv: Optional[list[str]] = None) -> int:
         return 0
     store = resolve_store(_arg(_merge_store(argv), "store"))
     commit = git_commit() or ""
+    study = _tune.is_study(argv)  # hydra/sweeper=optuna: a search (fpirhc.runs.tune), not a grid
     try:
-        sp = plan(argv, store=str(store), git_commit=commit, progress=None)
+        sp = (_tune.plan_study if study else plan)(argv, store=str(store), git_commit=commit, **({} if study else {"progress": None}))
     except SweepError as e:
         print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr, flush=True)
         return 2
@@ -301,6 +303,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     if why:
         print(f"{PROG}: error: store={store} cannot be written: {why}", file=sys.stderr, flush=True)
         return 2
+    if study:  # the study's SQLite file goes beside the runs (a mistyped study is refused above, nothing made)
+        _tune.studies_dir(store).mkdir(parents=True, exist_ok=True)
     args = [a for a in args if a.split("=", 1)[0] != "store"] + [f"store={_quote(str(store))}"]
     sweep_dir = next((a.split("=", 1)[1] for a in args if a.startswith("hydra.sweep.dir=")), None)
     if sweep_dir is None or "${" in sweep_dir:
@@ -308,22 +312,28 @@ def main(argv: Optional[list[str]] = None) -> int:
         sweep_dir = str(Path("multirun", stamp).absolute())
         args = [a for a in args if not a.startswith("hydra.sweep.dir=")] + [f"hydra.sweep.dir={_quote(sweep_dir)}"]
     sweep_dir = Path(sweep_dir.strip("'\"")).absolute()
-    saved = {k: os.environ.get(k) for k in ("FPIRHC_GIT_COMMIT", _PROGRESS_ENV)}
+    saved = {k: os.environ.get(k) for k in ("FPIRHC_GIT_COMMIT", _PROGRESS_ENV, _tune.OBJECTIVE_ENV)}
     saved_argv = sys.argv
     os.environ["FPIRHC_GIT_COMMIT"] = commit
     os.environ[_PROGRESS_ENV] = "1" if sp.count == 1 else "0"
+    if study:
+        sp.objective.store = str(store)
+        os.environ[_tune.OBJECTIVE_ENV] = sp.objective.env()
     dup = ""
     if sp.jobs is not None:
         ids = {j.run_id for j in sp.jobs}
         dup = f" ({len(sp.jobs) - len(ids)} duplicate configs)" if len(ids) < len(sp.jobs) else ""
-    print(f"[{PROG}] {sp.count} job(s){dup} -> store {store}; Hydra logs {sweep_dir}", flush=True)
+    what = f"study {sp.name}: {sp.count} trial(s) to run ({sp.done} of {sp.n_trials} done before)" if study else \
+        f"{sp.count} job(s){dup}"
+    print(f"[{PROG}] {what} -> store {store}; Hydra logs {sweep_dir}", flush=True)
     t0 = time.time()
     hydra_code = 0
     with _launcher.prepared(sp.composer) as outcomes:
         try:
             _start_pool_early(args, _first_specs(sp))
             sys.argv = [PROG] + args
-            task()
+            if sp.count:  # a study with every trial done already only reports
+                task()
         except SystemExit as e:  # Hydra reports its own errors and exits 1
             hydra_code = 1 if e.code not in (0, None) else 0
         finally:
@@ -335,7 +345,10 @@ def main(argv: Optional[list[str]] = None) -> int:
                     os.environ[k] = v
         found = _collect(sweep_dir, outcomes)
     _compact(store)
-    code = max(_summary(sp, found, store, time.time() - t0, sweep_dir), hydra_code)
+    if study:
+        code = max(_tune.report(sp, found, time.time() - t0), hydra_code)
+    else:
+        code = max(_summary(sp, found, store, time.time() - t0, sweep_dir), hydra_code)
     if cli:
         _launcher.shutdown()  # the process ends: stop the idle pool workers now rather than at exit
     return code

@@ -1,0 +1,428 @@
+"""Searches, not only grids: Hydra's Optuna sweeper over fpirhc's jobs (``hydra/sweeper=optuna``, issue 24).
+
+    python -m fpirhc.sweep hydra/sweeper=optuna hydra.sweeper.n_trials=8 "cost.A_c=interval(0.0005,0.005)" T=0.2
+    python -m fpirhc.sweep sweep=tune_fig9                      # a named search (sweeps/tune_*.yaml)
+
+The sweep driver (:mod:`fpirhc.runs.sweep`) asks :func:`plan_study` instead of :func:`fpirhc.runs.prepare.plan`
+when the command line selects the Optuna sweeper. It
+
+1. takes out the objective keys: ``objective=METRIC`` (a runs-table column, or a derived metric of
+   :data:`DERIVED`), ``objective=[M1,M2]`` (several: a multi-objective study, its Pareto front),
+   ``objective.direction=minimize|maximize`` (one per metric) and ``objective.failed=V`` (the value a trial
+   gets when its run diverged or failed, or its metric is not a finite number; default: the worst, +inf when
+   minimising, -inf when maximising);
+2. checks the search space (``interval()``, ``int(interval())``, ``tag(log, interval())``, ``choice()``,
+   ``range()``, comma lists): finite bounds, low < high, low > 0 on a log scale; and then every corner of it
+   (each interval's two ends, every choice, a range's ends) through the grid validation, so a value the
+   config refuses is refused here, before anything runs (one line, exit 2, the store untouched);
+3. names the study (``hydra.sweeper.study_name``, else the named search's name, else ``study-<hash of the
+   search>``) and keeps it in ``<store>/studies/<name>.db`` (SQLite): running the same command again resumes
+   it. ``hydra.sweeper.n_trials`` counts the study's trials in all: a resumed study runs only those missing,
+   and a trial a killed study left running is asked again first, with the same parameters.
+
+Every trial is an ordinary job of the store (same run id, a stored run is ``cached`` and not recomputed). Its
+value is read from its runs row (:func:`return_values`: the launcher's ``JobReturn.return_value``), so a
+cached trial returns its stored metric. The objective travels to the jobs in the environment
+(:data:`OBJECTIVE_ENV`), which the serial, submitit and Slurm launchers' processes inherit.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import logging
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+from .prepare import PROG, SweepError, _merge_sweep, _normalise, plan
+
+__all__ = ["is_study", "plan_study", "StudyPlan", "Objective", "return_values", "trial_task", "study_storage",
+           "studies_dir", "load_study", "DERIVED", "OBJECTIVE_ENV", "report"]
+
+OBJECTIVE_ENV = "FPIRHC_OBJECTIVE"
+LOGGER = logging.getLogger(PROG)
+DERIVED = {"fidelity_score": ("fpirhc.results.study:fidelity_score", "maximize"),
+           "fidelity_decades": ("fpirhc.results.study:fidelity_decades", "minimize")}
+"""Objectives that are not runs-table columns: name -> (``module:function`` of a runs row, default direction).
+Named by a dotted path, resolved when a trial's value is read (as Hydra's ``_target_``), so that the runs layer
+never imports the results layer that defines them."""
+_OWN = ("n_trials", "n_jobs", "storage", "study_name", "direction")
+_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,100}$")
+
+
+def _key(a: str) -> str:
+    return a.split("=", 1)[0].lstrip("+~")
+
+
+def _val(a: str) -> str:
+    return a.split("=", 1)[1].strip().strip("'\"") if "=" in a else ""
+
+
+def is_study(args: list) -> bool:
+    """True when the command line (or its named sweep) selects ``hydra/sweeper=optuna``."""
+    try:
+        return any(_key(a) == "hydra/sweeper" and _val(a) == "optuna" for a in _merge_sweep(list(args)))
+    except SweepError:
+        return False
+
+
+@dataclass
+class Objective:
+    """The metrics a trial is scored by, their directions and the value of a trial without one."""
+
+    metrics: list
+    directions: list
+    failed: list
+    store: str = ""
+    storage: str = ""
+    study: str = ""
+
+    def env(self) -> str:
+        return json.dumps(self.__dict__)
+
+    @classmethod
+    def from_env(cls) -> Optional["Objective"]:
+        raw = os.environ.get(OBJECTIVE_ENV)
+        return cls(**json.loads(raw)) if raw else None
+
+
+@dataclass
+class StudyPlan:
+    """A validated search: the overrides for Hydra, the job composer, the study and its objective.
+
+    ``count``: the trials this command runs (``n_trials`` minus those the study already finished);
+    ``corners``: the combos the search space was validated on (also the pool's warm-up jobs)."""
+
+    args: list
+    composer: object
+    count: int
+    name: str
+    storage: str
+    objective: Objective
+    n_trials: int
+    done: int = 0
+    corners: list = field(default_factory=list)
+    jobs: Optional[list] = None
+
+    def combos(self):
+        return iter(list(c) for c in self.corners)
+
+
+def _list(v: str) -> list:
+    v = v.strip()
+    if v.startswith("[") and v.endswith("]"):
+        v = v[1:-1]
+    return [x.strip().strip("'\"") for x in v.split(",") if x.strip()]
+
+
+def _number(key: str, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise SweepError(f"{key}: the bounds must be finite numbers, got {v!r}")
+    return v
+
+
+def _corners(o) -> list:
+    """The values of search override ``o`` that decide whether the configs of its space are valid."""
+    from hydra.core.override_parser.types import IntervalSweep, RangeSweep
+
+    key, v = o.key_or_group, o.value()
+    if isinstance(v, IntervalSweep):
+        lo, hi = _number(key, v.start), _number(key, v.end)
+        if not lo < hi:
+            raise SweepError(f"{key}: interval({lo}, {hi}) needs low < high ({o.input_line!r})")
+        bad = sorted(set(v.tags) - {"log"})
+        if bad:
+            raise SweepError(f"{key}: unknown tag(s) {', '.join(bad)} ({o.input_line!r}); allowed: log")
+        if "log" in v.tags and lo <= 0:
+            raise SweepError(f"{key}: a log-scale interval needs low > 0, got interval({lo}, {hi})")
+        return [lo, hi]
+    if isinstance(v, RangeSweep):
+        lo, hi, step = (_number(key, x) for x in (v.start, v.stop, v.step))
+        if step <= 0 or not lo < hi:
+            raise SweepError(f"{key}: range({lo}, {hi}, {step}) needs low < high and a step > 0")
+        return [lo, hi]  # Optuna's sweeper samples range(a, b) from a to b, both ends included
+    return list(o.sweep_iterator())
+
+
+def _fmt(v) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else repr(v) if isinstance(v, float) else str(v)
+
+
+def metric_names(store: str, dof: int = 2) -> set:
+    """The objectives a trial can be scored by: the summary metrics of a run (``summarize`` of a 4-step table,
+    so the list is the summary's own), ``wall_time``, ``loop_seconds``, the store's numeric runs columns and
+    :data:`DERIVED`."""
+    import numpy as np
+
+    from ..method.result import summarize
+
+    steps = {"t": np.arange(4.0)}
+    for j in range(1, dof + 1):
+        for k in ("q", "qN", "F", "d1q", "r", "F_opt", "lam"):
+            steps[f"{k}{j}"] = np.arange(4.0) + j
+    hz = {"grad_before": np.ones(2), "grad_after": np.ones(2), "eigenvalues": [np.ones(2)] * 2,
+          "opt_status": np.array(["ok", "ok"])}
+    names = set(summarize(steps, hz, dof, 0.01)) | {"wall_time", "loop_seconds"} | set(DERIVED)
+    try:
+        from .store import Store
+        runs = Store(store).runs()
+        names |= {c for c in runs.columns if str(runs[c].dtype).startswith(("float", "int"))}
+    except Exception:  # noqa: BLE001 - an empty or new store: the summary's names
+        pass
+    return names
+
+
+def _objective(opts: dict, args: list, store: str, dof: int) -> Objective:
+    import difflib
+
+    metrics = _list(opts.get("objective", "rms_error")) or ["rms_error"]
+    known = metric_names(store, dof)
+    for m in metrics:
+        if m not in known:
+            near = difflib.get_close_matches(m, sorted(known), n=3, cutoff=0.6)
+            raise SweepError(f"objective={m!r} is not a runs-table column nor a derived metric"
+                             + (f" (did you mean {', '.join(near)}?)" if near else "")
+                             + f"; e.g. rms_error, delay_q1, max_abs_F, {', '.join(DERIVED)}")
+    raw = opts.get("objective.direction") or next((_val(a) for a in args if _key(a) == "hydra.sweeper.direction"), "")
+    dirs = _list(raw) if raw else [DERIVED.get(m, ("", "minimize"))[1] for m in metrics]
+    if len(dirs) == 1 and len(metrics) > 1:
+        dirs = dirs * len(metrics)
+    if len(dirs) != len(metrics) or any(d not in ("minimize", "maximize") for d in dirs):
+        raise SweepError(f"objective.direction={raw!r}: one of minimize, maximize for each of {', '.join(metrics)}")
+    failed = []
+    for d, f in zip(dirs, _list(opts.get("objective.failed", "worst")) * len(metrics)):
+        if f == "worst":
+            failed.append(math.inf if d == "minimize" else -math.inf)
+            continue
+        try:
+            x = float(f)
+        except ValueError:
+            x = math.nan
+        if math.isnan(x):
+            raise SweepError(f"objective.failed={f!r} must be a number or worst (nan would stop the study)")
+        failed.append(x)
+    return Objective(metrics, dirs, failed[:len(metrics)], store=store)
+
+
+def studies_dir(store) -> Path:
+    return Path(store) / "studies"
+
+
+def study_storage(store, name: str) -> str:
+    """The SQLite storage URL of study ``name`` of ``store``: ``<store>/studies/<name>.db``."""
+    return f"sqlite:///{(studies_dir(store) / f'{name}.db').absolute()}"
+
+
+def load_study(storage: str, name: str):
+    """The stored Optuna study, or None if there is none of that name."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    try:
+        return optuna.load_study(study_name=name, storage=storage)
+    except KeyError:
+        return None
+
+
+def _resume(storage: str, name: str, obj: Objective) -> int:
+    """Trials the stored study already finished; its stale running trials asked again (enqueued)."""
+    from optuna.trial import TrialState
+
+    path = storage[len("sqlite:///"):] if storage.startswith("sqlite:///") else None
+    if path is not None and not Path(path).is_file():
+        return 0
+    study = load_study(storage, name)
+    if study is None:
+        return 0
+    have = [d.name.lower() for d in study.directions]
+    if have != obj.directions or study.user_attrs.get("objective", obj.metrics) != obj.metrics:
+        raise SweepError(f"study {name!r} in {storage} optimises {study.user_attrs.get('objective')} ({have}), "
+                         f"not {obj.metrics} ({obj.directions}); set another hydra.sweeper.study_name")
+    done = 0
+    for t in study.get_trials(deepcopy=False):
+        if t.state == TrialState.RUNNING:  # a killed study's trial: failed, and asked again first
+            study._storage.set_trial_state(t._trial_id, TrialState.FAIL)
+            study.enqueue_trial(dict(t.params))
+        elif t.state in (TrialState.COMPLETE, TrialState.PRUNED):
+            done += 1
+    return done
+
+
+def plan_study(argv: list, store: str, git_commit: Optional[str] = None) -> StudyPlan:
+    """Validate a search's command line (module docstring, steps 1-3); raises :class:`SweepError`."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        import optuna  # noqa: F401
+        import hydra_plugins.hydra_optuna_sweeper  # noqa: F401
+    except ImportError:
+        raise SweepError("hydra/sweeper=optuna needs optuna and hydra-optuna-sweeper: pip install 'fpirhc[tune]'") from None
+    named = next((_val(a) for a in argv if _key(a) == "sweep"), None)
+    args = _normalise(_merge_sweep([a for a in argv if a not in ("-m", "--multirun")]))
+    opts = {_key(a): _val(a) for a in args if _key(a).split(".")[0] == "objective"}
+    bad = sorted(set(opts) - {"objective", "objective.direction", "objective.failed"})
+    if bad:
+        raise SweepError(f"unknown key {bad[0]!r}; the objective keys are objective, objective.direction, objective.failed")
+    args = [a for a in args if _key(a).split(".")[0] != "objective"]
+    last = {_key(a): i for i, a in enumerate(args)}  # the same key twice: the last one wins, as in a grid
+    args = [a for i, a in enumerate(args) if last[_key(a)] == i]
+    sweeper = {_key(a)[len("hydra.sweeper."):]: _val(a) for a in args if _key(a).startswith("hydra.sweeper.")}
+    parser = OverridesParser.create()
+    grid, search = [], []
+    for a in args:
+        try:
+            o = parser.parse_overrides([a])[0]
+        except HydraException as e:
+            raise SweepError(f"cannot parse {a!r}: {' '.join(str(e).split())}") from None
+        k = o.key_or_group
+        if o.is_sweep_override() and not k.startswith(("hydra.", "hydra/")):
+            search.append(k)
+            grid.append(f"{o.get_key_element()}=" + ",".join(_fmt(v) for v in _corners(o)))
+        elif not (k.startswith("hydra.sweeper.") and k[len("hydra.sweeper."):] in _OWN):
+            grid.append(a)
+    if not search:
+        raise SweepError("hydra/sweeper=optuna needs a search space, e.g. \"cost.A_c=interval(0.0005,0.005)\"")
+    ints = {}
+    for k in ("n_trials", "n_jobs"):
+        v = sweeper.get(k, "20" if k == "n_trials" else "2")
+        if not re.fullmatch(r"\d+", v) or int(v) < 1:
+            raise SweepError(f"hydra.sweeper.{k}={v!r} must be an integer >= 1")
+        ints[k] = int(v)
+    sp = plan(grid, store=store, git_commit=git_commit, progress=None)
+    dof = max([int(j.config.plant.dof) for j in sp.jobs or []] + [2])
+    obj = _objective(opts, args, store, dof)
+    what = json.dumps([sorted(a for a in args if not _key(a).startswith(("hydra.", "hydra/", "store"))), obj.metrics])
+    name = sweeper.get("study_name") or named or "study-" + hashlib.sha256(what.encode()).hexdigest()[:8]
+    if not _NAME.match(name):
+        raise SweepError(f"hydra.sweeper.study_name={name!r}: letters, digits, '_', '.', '-' only")
+    storage = sweeper.get("storage") or study_storage(store, name)
+    obj.storage, obj.study = storage, name
+    done = _resume(storage, name, obj)
+    remaining = max(0, ints["n_trials"] - done)
+    keep = [a for a in args if not (_key(a).startswith("hydra.sweeper.") and _key(a)[len("hydra.sweeper."):] in _OWN)]
+    dirs = obj.directions[0] if len(obj.directions) == 1 else "[" + ",".join(obj.directions) + "]"
+    hydra_args = keep + [f"hydra.sweeper.n_trials={max(remaining, 1)}", f"hydra.sweeper.n_jobs={ints['n_jobs']}",
+                         f"hydra.sweeper.study_name={name}", f"hydra.sweeper.storage='{storage}'",
+                         f"hydra.sweeper.direction={dirs}"]
+    return StudyPlan(hydra_args, sp.composer, remaining, name, storage, obj, ints["n_trials"], done,
+                     corners=list(sp.combos()) if sp.jobs is not None else [])
+
+
+# --------------------------------------------------------------------------------------------- trial values
+def _derived(name: str):
+    mod, fn = DERIVED[name][0].split(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
+def _value(row: Optional[dict], metric: str) -> float:
+    if row is None or row.get("status") != "ok":
+        return math.nan
+    try:
+        v = _derived(metric)(row) if metric in DERIVED else row.get(metric)
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _tag_trials(obj: Objective, outcomes: list, values: list) -> None:
+    """Write each trial's run id, status and values into its Optuna trial (user attributes), matched by the
+    parameters the sweeper launched it with."""
+    study = load_study(obj.storage, obj.study)
+    if study is None:
+        return
+    from optuna.trial import TrialState
+
+    if "objective" not in study.user_attrs:
+        study.set_user_attr("objective", obj.metrics)
+    running = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.RUNNING]
+    for o, v in zip(outcomes, values):
+        shown = set(o.get("overrides") or [])
+        for t in running:
+            if all(any(s.split("=", 1)[0].lstrip("+") == k.lstrip("+") and s.endswith(f"={p}") for s in shown)
+                   for k, p in t.params.items()):
+                for k, x in (("run_id", o.get("run_id")), ("status", o.get("status")), ("job", o.get("num"))):
+                    study._storage.set_trial_user_attr(t._trial_id, k, x)
+                running.remove(t)
+                break
+
+
+def return_values(outcomes: list) -> list:
+    """Each job's ``JobReturn.return_value``: its status (a grid sweep), or, during a search, its objective
+    value(s) read from its runs row (a list when there are several metrics); a run that is not ``ok`` or a
+    metric that is not finite gets ``objective.failed``."""
+    obj = Objective.from_env()
+    if obj is None:
+        return [str(o.get("status", "lost")) for o in outcomes]
+    rows = {}
+    rids = [o.get("run_id") for o in outcomes if o.get("run_id") and o.get("status") in ("ok", "cached")]
+    if rids:
+        from .store import Store
+        runs = Store(obj.store).runs(where={"run_id": rids})
+        rows = {r["run_id"]: r for r in runs.to_dict("records")}
+    out = []
+    for o in outcomes:
+        vals = [_value(rows.get(o.get("run_id")), m) for m in obj.metrics]
+        vals = [v if math.isfinite(v) else f for v, f in zip(vals, obj.failed)]
+        out.append(vals[0] if len(vals) == 1 else vals)
+        shown = " ".join(f"{m}={v:.6g}" for m, v in zip(obj.metrics, vals))
+        LOGGER.info(f"trial (job {o.get('num')}) {o.get('status', 'lost'):<8} {' '.join(o.get('overrides') or [])}"
+                    f" -> {shown}")
+    try:
+        _tag_trials(obj, outcomes, out)
+    except Exception as e:  # noqa: BLE001 - the attributes only help the report; the values are told anyway
+        LOGGER.warning(f"could not tag the trials of study {obj.study}: {type(e).__name__}: {e}")
+    return out
+
+
+def trial_task(cfg):
+    """The Hydra task of ``python -m fpirhc.sweep``: :func:`fpirhc.runs.jobs.run_job`, returning the trial's
+    objective value during a search (Hydra's serial, submitit and Slurm launchers), its status otherwise."""
+    from .jobs import OUTCOME_FILE, _job_context, run_job
+
+    status = run_job(cfg)
+    if Objective.from_env() is None:
+        return status
+    _, _, outdir = _job_context()
+    try:
+        outcome = json.loads((Path(outdir) / OUTCOME_FILE).read_text())
+    except (OSError, TypeError, ValueError):
+        outcome = {"status": status}
+    return return_values([outcome])[0]
+
+
+# --------------------------------------------------------------------------------------------- the end
+def report(sp: StudyPlan, outcomes: dict, wall: float) -> int:
+    """Print this command's trials and the study's best trial (or Pareto front); the sweep's exit code."""
+    from optuna.trial import TrialState
+
+    obj = sp.objective
+    print(f"[{PROG}] study {sp.name}: {len(outcomes)} trial(s) run now ({wall:.1f}s), {sp.done} before; "
+          f"storage {sp.storage}", flush=True)
+    counts: dict = {}
+    for num in sorted(outcomes):
+        o = outcomes[num]
+        counts[o.get("status")] = counts.get(o.get("status"), 0) + 1
+        print(f"  job {num:<3} {str(o.get('status')):<8} {o.get('run_id') or '-':<16} "
+              f"{' '.join(o.get('overrides') or [])}", flush=True)
+    study = load_study(sp.storage, sp.name)
+    if study is not None:
+        done = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
+        print(f"[{PROG}] study {sp.name}: {len(done)} complete trial(s) of {sp.n_trials}; objective "
+              + ", ".join(f"{m} ({d})" for m, d in zip(obj.metrics, obj.directions)), flush=True)
+        if done:
+            best = [study.best_trial] if len(obj.metrics) == 1 else study.best_trials
+            label = "best trial" if len(obj.metrics) == 1 else f"Pareto front ({len(best)} trials)"
+            print(f"[{PROG}] {label}:", flush=True)
+            for t in best:
+                vals = " ".join(f"{m}={v:.6g}" for m, v in zip(obj.metrics, t.values))
+                ps = " ".join(f"{k}={_fmt(v)}" for k, v in t.params.items())
+                print(f"  trial {t.number:<3} {vals}  {ps}  (run {t.user_attrs.get('run_id', '-')})", flush=True)
+    print(f"[{PROG}] " + " / ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: str(kv[0]))),
+          flush=True)
+    bad = sum(v for k, v in counts.items() if k not in ("ok", "cached", "diverged", "locked"))
+    return 1 if bad else 0
