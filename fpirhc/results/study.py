@@ -24,7 +24,7 @@ from typing import Optional, Sequence
 import numpy as np
 import pandas as pd
 
-from ..runs.tune import load_study, studies_dir, study_storage
+from ..runs.studies import load_study, studies_dir, study_storage
 from .fidelity import INSIDE, MISSING, fidelity_table
 
 __all__ = ["fidelity_score", "fidelity_decades", "study_frames", "importances", "best_trials", "write_study", "main"]

@@ -1,29 +1,16 @@
 """Searches, not only grids: Hydra's Optuna sweeper over fpirhc's jobs (``hydra/sweeper=optuna``, issue 24).
 
     python -m fpirhc.sweep hydra/sweeper=optuna hydra.sweeper.n_trials=8 "cost.A_c=interval(0.0005,0.005)" T=0.2
-    python -m fpirhc.sweep sweep=tune_fig9                      # a named search (sweeps/tune_*.yaml)
 
-The sweep driver (:mod:`fpirhc.runs.sweep`) asks :func:`plan_study` instead of :func:`fpirhc.runs.prepare.plan`
-when the command line selects the Optuna sweeper. It
-
-1. takes out the objective keys: ``objective=METRIC`` (a runs-table column, or a derived metric of
-   :data:`DERIVED`), ``objective=[M1,M2]`` (several: a multi-objective study, its Pareto front),
-   ``objective.direction=minimize|maximize`` (one per metric) and ``objective.failed=V`` (the value a trial
-   gets when its run diverged or failed, or its metric is not a finite number; default: the worst, +inf when
-   minimising, -inf when maximising);
-2. checks the search space (``interval()``, ``int(interval())``, ``tag(log, interval())``, ``choice()``,
-   ``range()``, comma lists): finite bounds, low < high, low > 0 on a log scale; and then every corner of it
-   (each interval's two ends, every choice, a range's ends) through the grid validation, so a value the
-   config refuses is refused here, before anything runs (one line, exit 2, the store untouched);
-3. names the study (``hydra.sweeper.study_name``, else the named search's name, else ``study-<hash of the
-   search>``) and keeps it in ``<store>/studies/<name>.db`` (SQLite): running the same command again resumes
-   it. ``hydra.sweeper.n_trials`` counts the study's trials in all: a resumed study runs only those missing,
-   and a trial a killed study left running is asked again first, with the same parameters.
-
-Every trial is an ordinary job of the store (same run id, a stored run is ``cached`` and not recomputed). Its
-value is read from its runs row (:func:`return_values`: the launcher's ``JobReturn.return_value``), so a
-cached trial returns its stored metric. The objective travels to the jobs in the environment
-(:data:`OBJECTIVE_ENV`), which the serial, submitit and Slurm launchers' processes inherit.
+:func:`plan_study` (the driver calls it instead of :func:`fpirhc.runs.prepare.plan` for a search) takes out the
+objective keys (``objective=METRIC`` or ``[M1,M2]``: a runs-table column or one of :data:`DERIVED`;
+``objective.direction``; ``objective.failed``: the value of a trial whose run is not ok or whose metric is not
+finite, default the worst, +-inf), checks the search space (finite bounds, low < high, low > 0 on a log scale)
+and validates its corners as a grid, and names the study kept in ``<store>/studies/<name>.db``: the same command
+resumes it, running only the trials ``hydra.sweeper.n_trials`` still lacks (a trial a killed study left running
+is asked again first). Every trial is an ordinary job; its value is read from its runs row (:func:`return_values`,
+the launcher's ``JobReturn.return_value``), so a cached trial returns its stored metric. The objective reaches
+the jobs' processes in the environment (:data:`OBJECTIVE_ENV`). docs/DESIGN.md section 8.
 """
 from __future__ import annotations
 
@@ -39,6 +26,7 @@ from pathlib import Path
 from typing import Optional
 
 from .prepare import PROG, SweepError, _merge_sweep, _normalise, plan
+from .studies import load_study, resume, studies_dir, study_storage
 
 __all__ = ["is_study", "plan_study", "StudyPlan", "Objective", "return_values", "trial_task", "study_storage",
            "studies_dir", "load_study", "DERIVED", "OBJECTIVE_ENV", "report"]
@@ -81,7 +69,7 @@ class Objective:
     storage: str = ""
     study: str = ""
 
-    def env(self) -> str:
+    def env(self) -> str:  # json writes +-inf as Infinity and reads it back
         return json.dumps(self.__dict__)
 
     @classmethod
@@ -113,10 +101,7 @@ class StudyPlan:
 
 
 def _list(v: str) -> list:
-    v = v.strip()
-    if v.startswith("[") and v.endswith("]"):
-        v = v[1:-1]
-    return [x.strip().strip("'\"") for x in v.split(",") if x.strip()]
+    return [x.strip().strip("'\"") for x in v.strip().strip("[]").split(",") if x.strip()]
 
 
 def _number(key: str, v) -> float:
@@ -208,50 +193,6 @@ def _objective(opts: dict, args: list, store: str, dof: int) -> Objective:
     return Objective(metrics, dirs, failed[:len(metrics)], store=store)
 
 
-def studies_dir(store) -> Path:
-    return Path(store) / "studies"
-
-
-def study_storage(store, name: str) -> str:
-    """The SQLite storage URL of study ``name`` of ``store``: ``<store>/studies/<name>.db``."""
-    return f"sqlite:///{(studies_dir(store) / f'{name}.db').absolute()}"
-
-
-def load_study(storage: str, name: str):
-    """The stored Optuna study, or None if there is none of that name."""
-    import optuna
-
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    try:
-        return optuna.load_study(study_name=name, storage=storage)
-    except KeyError:
-        return None
-
-
-def _resume(storage: str, name: str, obj: Objective) -> int:
-    """Trials the stored study already finished; its stale running trials asked again (enqueued)."""
-    from optuna.trial import TrialState
-
-    path = storage[len("sqlite:///"):] if storage.startswith("sqlite:///") else None
-    if path is not None and not Path(path).is_file():
-        return 0
-    study = load_study(storage, name)
-    if study is None:
-        return 0
-    have = [d.name.lower() for d in study.directions]
-    if have != obj.directions or study.user_attrs.get("objective", obj.metrics) != obj.metrics:
-        raise SweepError(f"study {name!r} in {storage} optimises {study.user_attrs.get('objective')} ({have}), "
-                         f"not {obj.metrics} ({obj.directions}); set another hydra.sweeper.study_name")
-    done = 0
-    for t in study.get_trials(deepcopy=False):
-        if t.state == TrialState.RUNNING:  # a killed study's trial: failed, and asked again first
-            study._storage.set_trial_state(t._trial_id, TrialState.FAIL)
-            study.enqueue_trial(dict(t.params))
-        elif t.state in (TrialState.COMPLETE, TrialState.PRUNED):
-            done += 1
-    return done
-
-
 def plan_study(argv: list, store: str, git_commit: Optional[str] = None) -> StudyPlan:
     """Validate a search's command line (module docstring, steps 1-3); raises :class:`SweepError`."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -302,7 +243,7 @@ def plan_study(argv: list, store: str, git_commit: Optional[str] = None) -> Stud
         raise SweepError(f"hydra.sweeper.study_name={name!r}: letters, digits, '_', '.', '-' only")
     storage = sweeper.get("storage") or study_storage(store, name)
     obj.storage, obj.study = storage, name
-    done = _resume(storage, name, obj)
+    done = resume(storage, name, obj.metrics, obj.directions)
     remaining = max(0, ints["n_trials"] - done)
     keep = [a for a in args if not (_key(a).startswith("hydra.sweeper.") and _key(a)[len("hydra.sweeper."):] in _OWN)]
     dirs = obj.directions[0] if len(obj.directions) == 1 else "[" + ",".join(obj.directions) + "]"
@@ -404,8 +345,7 @@ def report(sp: StudyPlan, outcomes: dict, wall: float) -> int:
     print(f"[{PROG}] study {sp.name}: {len(outcomes)} trial(s) run now ({wall:.1f}s), {sp.done} before; "
           f"storage {sp.storage}", flush=True)
     counts: dict = {}
-    for num in sorted(outcomes):
-        o = outcomes[num]
+    for num, o in sorted(outcomes.items()):
         counts[o.get("status")] = counts.get(o.get("status"), 0) + 1
         print(f"  job {num:<3} {str(o.get('status')):<8} {o.get('run_id') or '-':<16} "
               f"{' '.join(o.get('overrides') or [])}", flush=True)
