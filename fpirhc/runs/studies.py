@@ -32,8 +32,9 @@ def load_study(storage: str, name: str):
         return None
 
 
-def resume(storage: str, name: str, metrics: list, directions: list) -> int:
-    """Trials the stored study already finished; its stale running trials asked again (enqueued)."""
+def resume(storage: str, name: str, metrics: list, directions: list, fix: bool = True) -> int:
+    """Trials the stored study already finished; its stale running trials asked again (enqueued) if ``fix``
+    (not for ``--help``: a study running meanwhile keeps its trials)."""
     from optuna.trial import TrialState
 
     path = storage[len("sqlite:///"):] if storage.startswith("sqlite:///") else None
@@ -48,7 +49,7 @@ def resume(storage: str, name: str, metrics: list, directions: list) -> int:
                          f"not {metrics} ({directions}); set another hydra.sweeper.study_name")
     done = 0
     for t in study.get_trials(deepcopy=False):
-        if t.state == TrialState.RUNNING:  # a killed study's trial: failed, and asked again first
+        if t.state == TrialState.RUNNING and fix:  # a killed study's trial: failed, and asked again first
             study._storage.set_trial_state(t._trial_id, TrialState.FAIL)
             study.enqueue_trial(dict(t.params))
         elif t.state in (TrialState.COMPLETE, TrialState.PRUNED):

@@ -275,7 +275,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     task = hydra.main(config_path=str(_hydra.conf_dir()), config_name="config", version_base="1.3")(_tune.trial_task)
     if any(a in ("-h", "--help") for a in argv):
         try:
-            sp = plan([a for a in argv if a not in ("-h", "--help")])
+            rest = [a for a in argv if a not in ("-h", "--help")]
+            sp = _tune.plan_study(rest, str(resolve_store(_arg(_merge_store(rest), "store"))), fix=False) \
+                if _tune.is_study(rest) else plan(rest)
             jobs = sp.jobs if sp.jobs is not None else [_first_job(sp)]
             print(_hydra.help_text(sp.args, jobs, count=sp.count))
         except SweepError as e:

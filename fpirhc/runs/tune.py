@@ -193,7 +193,7 @@ def _objective(opts: dict, args: list, store: str, dof: int) -> Objective:
     return Objective(metrics, dirs, failed[:len(metrics)], store=store)
 
 
-def plan_study(argv: list, store: str, git_commit: Optional[str] = None) -> StudyPlan:
+def plan_study(argv: list, store: str, git_commit: Optional[str] = None, fix: bool = True) -> StudyPlan:
     """Validate a search's command line (module docstring, steps 1-3); raises :class:`SweepError`."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
@@ -243,7 +243,7 @@ def plan_study(argv: list, store: str, git_commit: Optional[str] = None) -> Stud
         raise SweepError(f"hydra.sweeper.study_name={name!r}: letters, digits, '_', '.', '-' only")
     storage = sweeper.get("storage") or study_storage(store, name)
     obj.storage, obj.study = storage, name
-    done = resume(storage, name, obj.metrics, obj.directions)
+    done = resume(storage, name, obj.metrics, obj.directions, fix=fix)
     remaining = max(0, ints["n_trials"] - done)
     keep = [a for a in args if not (_key(a).startswith("hydra.sweeper.") and _key(a)[len("hydra.sweeper."):] in _OWN)]
     dirs = obj.directions[0] if len(obj.directions) == 1 else "[" + ",".join(obj.directions) + "]"
