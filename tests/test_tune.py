@@ -200,16 +200,51 @@ def test_multi_objective_study_returns_a_pareto_front_and_the_study_report(tmp_p
 
 
 def test_diverged_trials_get_the_documented_value(tmp_path, monkeypatch):
-    """return_values: a run that is not ok gets objective.failed (default: the worst, +inf when minimising)."""
+    """return_values: a run that is not ok gets objective.failed; by default the worst value the study's ok trials
+    scored, or +-FALLBACK before there is one (finite: the multi-objective TPE cannot take +-inf)."""
     from fpirhc.runs import tune
 
-    obj = tune.Objective(["rms_error"], ["minimize"], [math.inf], store=str(tmp_path))
+    obj = tune.Objective(["rms_error"], ["minimize"], [None], store=str(tmp_path))
     monkeypatch.setenv(tune.OBJECTIVE_ENV, obj.env())
     outs = [{"num": 0, "status": "diverged", "run_id": "x"}, {"num": 1, "status": "failed", "run_id": None},
             {"num": 2, "status": "lost"}]
-    assert tune.return_values(outs) == [math.inf] * 3
-    obj = tune.Objective(["fidelity_score", "rms_error"], ["maximize", "minimize"], [-1.0, 1e9], store=str(tmp_path))
+    assert tune.return_values(outs) == [tune.FALLBACK] * 3
+    obj = tune.Objective(["fidelity_score", "rms_error"], ["maximize", "minimize"], [-1.0, None], store=str(tmp_path))
     monkeypatch.setenv(tune.OBJECTIVE_ENV, obj.env())
-    assert tune.return_values(outs[:1]) == [[-1.0, 1e9]]
+    assert tune.return_values(outs[:1]) == [[-1.0, tune.FALLBACK]]
+    (tmp_path / "studies").mkdir()
+    storage = study_storage(tmp_path, "w")
+    study = optuna.create_study(study_name="w", storage=storage, directions=["maximize", "minimize"])
+    for vals, attrs in (([0.5, 2.0], {"status": "ok"}), ([0.25, 1.0], {"status": "cached"}),
+                        ([-7.0, 9.0], {"status": "diverged", "failed_value": True})):
+        t = study.ask()
+        for k, v in attrs.items():
+            t.set_user_attr(k, v)
+        study.tell(t, vals)
+    obj = tune.Objective(["fidelity_score", "rms_error"], ["maximize", "minimize"], [None, None], store=str(tmp_path),
+                         storage=storage, study="w")
+    monkeypatch.setenv(tune.OBJECTIVE_ENV, obj.env())
+    assert tune.return_values(outs[:1]) == [[pytest.approx(0.225), pytest.approx(2.2)]]  # the ok trials' worst, 10 % worse
     monkeypatch.delenv(tune.OBJECTIVE_ENV)
     assert tune.return_values(outs) == ["diverged", "failed", "lost"]  # a grid sweep: the statuses, as before
+
+
+def test_a_diverging_multi_objective_search_goes_on(tmp_path):
+    """Trials that diverge (fig7, gradient rule per DoF, horizons chained from the optimised points) get finite
+    failed values, worse than every ok trial, off the Pareto front, and the multi-objective TPE sampler keeps
+    going past its random start-up trials (it broke on +-inf)."""
+    p = sweep(tmp_path, *SEARCH, "optimizer.rule=gradient", "optimizer.block=dof", "chain=choice(optimized,plant)",
+              "optimizer.warm_start=choice(none,shift)", "tracking.integral_ref=choice(track,nominal)",
+              "objective=[rms_error,max_abs_F]", "hydra.sweeper.n_trials=14", "hydra.sweeper.sampler.n_startup_trials=4",
+              "hydra.sweeper.study_name=div", "scenario=fig7", "T=0.2", "optimizer.iterations=21")
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    _, trials = trials_of(tmp_path / "results", "div")
+    assert len([t for t in trials if t.state.name == "COMPLETE"]) == 14
+    assert all(math.isfinite(v) for t in trials for v in t.values)
+    bad = [t for t in trials if t.user_attrs.get("failed_value")]
+    assert bad and all(t.user_attrs["status"] in ("diverged", "cached", "locked") for t in bad), \
+        [(t.params, t.user_attrs) for t in trials]
+    ok = [t for t in trials if not t.user_attrs.get("failed_value")]
+    assert ok and all(t.values[i] > max(o.values[i] for o in ok) for t in bad for i in (0, 1))  # worse than any ok
+    front = {t.number for t in load_study(study_storage(tmp_path / "results", "div"), "div").best_trials}
+    assert front and not front & {t.number for t in bad}

@@ -121,6 +121,7 @@ def _plot(trials: pd.DataFrame, metrics: list, dirs: list, imp: pd.DataFrame, pa
         ax[0].set_title("optimisation history")
     else:
         front = best_trials(trials, metrics, dirs)
+        ok = ok[np.isfinite(ok[metrics[:2]].to_numpy(float)).all(axis=1)]  # failed trials score +-inf
         ax[0].plot(ok[metrics[0]], ok[metrics[1]], "o", alpha=0.5, label="trial")
         ax[0].plot(front[metrics[0]], front[metrics[1]], "s", color="C3", label="Pareto front")
         ax[0].set_xlabel(f"{metrics[0]} ({dirs[0]})")

@@ -5,7 +5,7 @@
 :func:`plan_study` (the driver calls it instead of :func:`fpirhc.runs.prepare.plan` for a search) takes out the
 objective keys (``objective=METRIC`` or ``[M1,M2]``: a runs-table column or one of :data:`DERIVED`;
 ``objective.direction``; ``objective.failed``: the value of a trial whose run is not ok or whose metric is not
-finite, default the worst, +-inf), checks the search space (finite bounds, low < high, low > 0 on a log scale)
+finite, default the study's worst so far), checks the search space (finite bounds, low < high, low > 0 on a log scale)
 and validates its corners as a grid, and names the study kept in ``<store>/studies/<name>.db``: the same command
 resumes it, running only the trials ``hydra.sweeper.n_trials`` still lacks (a trial a killed study left running
 is asked again first). Every trial is an ordinary job; its value is read from its runs row (:func:`return_values`,
@@ -181,14 +181,15 @@ def _objective(opts: dict, args: list, store: str, dof: int) -> Objective:
     failed = []
     for d, f in zip(dirs, _list(opts.get("objective.failed", "worst")) * len(metrics)):
         if f == "worst":
-            failed.append(math.inf if d == "minimize" else -math.inf)
+            failed.append(None)  # the study's worst so far (:func:`_worst`)
             continue
         try:
             x = float(f)
         except ValueError:
             x = math.nan
-        if math.isnan(x):
-            raise SweepError(f"objective.failed={f!r} must be a number or worst (nan would stop the study)")
+        if not math.isfinite(x):
+            raise SweepError(f"objective.failed={f!r} must be a finite number or worst (nan stops the study; "
+                             f"+-inf breaks the multi-objective TPE sampler)")
         failed.append(x)
     return Objective(metrics, dirs, failed[:len(metrics)], store=store)
 
@@ -270,9 +271,9 @@ def _value(row: Optional[dict], metric: str) -> float:
         return math.nan
 
 
-def _tag_trials(obj: Objective, outcomes: list, values: list) -> None:
-    """Write each trial's run id, status and values into its Optuna trial (user attributes), matched by the
-    parameters the sweeper launched it with."""
+def _tag_trials(obj: Objective, outcomes: list, penalised: list) -> None:
+    """Write each trial's run id, status and whether it got the failed value into its Optuna trial (user
+    attributes), matched by the parameters the sweeper launched it with."""
     study = load_study(obj.storage, obj.study)
     if study is None:
         return
@@ -281,21 +282,43 @@ def _tag_trials(obj: Objective, outcomes: list, values: list) -> None:
     if "objective" not in study.user_attrs:
         study.set_user_attr("objective", obj.metrics)
     running = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.RUNNING]
-    for o, v in zip(outcomes, values):
+    for o, pen in zip(outcomes, penalised):
         shown = set(o.get("overrides") or [])
         for t in running:
             if all(any(s.split("=", 1)[0].lstrip("+") == k.lstrip("+") and s.endswith(f"={p}") for s in shown)
                    for k, p in t.params.items()):
-                for k, x in (("run_id", o.get("run_id")), ("status", o.get("status")), ("job", o.get("num"))):
+                for k, x in (("run_id", o.get("run_id")), ("status", o.get("status")), ("job", o.get("num")),
+                             ("failed_value", pen)):
                     study._storage.set_trial_user_attr(t._trial_id, k, x)
                 running.remove(t)
                 break
 
 
+FALLBACK = 1e12
+"""A failed trial's value (+ when minimising, - when maximising) while the study has no ok trial to compare with."""
+
+
+def _worst(obj: Objective) -> list:
+    """Per metric, the worst value among the study's complete trials whose runs were ok (or cached), made worse
+    by a tenth of its magnitude (at least 1e-6), so that a failed trial is never tied with an ok one; else
+    :data:`FALLBACK`. Finite on purpose: Optuna 2.10's multi-objective TPE turns +-inf into NaN weights."""
+    study = load_study(obj.storage, obj.study) if obj.storage else None
+    rows = [t.values for t in (study.get_trials(deepcopy=False) if study is not None else [])
+            if t.state.name == "COMPLETE" and t.user_attrs.get("status") in ("ok", "cached") and t.values
+            and not t.user_attrs.get("failed_value")]
+    out = []
+    for i, d in enumerate(obj.directions):
+        v = [r[i] for r in rows if math.isfinite(r[i])]
+        sign = 1.0 if d == "minimize" else -1.0
+        w = (max(v) if d == "minimize" else min(v)) if v else None
+        out.append(sign * FALLBACK if w is None else w + sign * max(0.1 * abs(w), 1e-6))
+    return out
+
+
 def return_values(outcomes: list) -> list:
     """Each job's ``JobReturn.return_value``: its status (a grid sweep), or, during a search, its objective
     value(s) read from its runs row (a list when there are several metrics); a run that is not ``ok`` or a
-    metric that is not finite gets ``objective.failed``."""
+    metric that is not finite gets ``objective.failed`` (default: the study's worst so far, :func:`_worst`)."""
     obj = Objective.from_env()
     if obj is None:
         return [str(o.get("status", "lost")) for o in outcomes]
@@ -305,16 +328,19 @@ def return_values(outcomes: list) -> list:
         from .store import Store
         runs = Store(obj.store).runs(where={"run_id": rids})
         rows = {r["run_id"]: r for r in runs.to_dict("records")}
-    out = []
+    out, worst, penalised = [], None, []
     for o in outcomes:
         vals = [_value(rows.get(o.get("run_id")), m) for m in obj.metrics]
-        vals = [v if math.isfinite(v) else f for v, f in zip(vals, obj.failed)]
+        penalised.append(not all(math.isfinite(v) for v in vals))
+        if penalised[-1]:
+            worst = worst if worst is not None else _worst(obj)
+            vals = [v if math.isfinite(v) else (f if f is not None else w) for v, f, w in zip(vals, obj.failed, worst)]
         out.append(vals[0] if len(vals) == 1 else vals)
         shown = " ".join(f"{m}={v:.6g}" for m, v in zip(obj.metrics, vals))
         LOGGER.info(f"trial (job {o.get('num')}) {o.get('status', 'lost'):<8} {' '.join(o.get('overrides') or [])}"
                     f" -> {shown}")
     try:
-        _tag_trials(obj, outcomes, out)
+        _tag_trials(obj, outcomes, penalised)
     except Exception as e:  # noqa: BLE001 - the attributes only help the report; the values are told anyway
         LOGGER.warning(f"could not tag the trials of study {obj.study}: {type(e).__name__}: {e}")
     return out
