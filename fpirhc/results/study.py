@@ -6,7 +6,7 @@ A study (``python -m fpirhc.sweep hydra/sweeper=optuna ...``, :mod:`fpirhc.runs.
 history and the parameter importances, and draws them in one matplotlib figure.
 
 Parameter importances: the share of the objective's variance among the complete trials with a finite value that
-the parameter's groups explain (one-way ANOVA eta^2; a numeric parameter grouped in quartiles of its values, a
+the parameter's groups explain, trials that scored ``objective.failed`` left out (one-way ANOVA eta^2; a numeric parameter grouped in quartiles of its values, a
 categorical one by value). Unlike Optuna's fANOVA it needs no scikit-learn and no forest: with a handful of trials
 it is a rough guide, and the report says on how many trials it rests.
 
@@ -66,6 +66,7 @@ def study_frames(store, name: str) -> tuple:
         r.update({m: float(v) for m, v in zip(metrics, vals)})
         r.update({f"param:{k}": v for k, v in t.params.items()})
         r.update({k: t.user_attrs.get(k) for k in ("run_id", "status")})
+        r["failed_value"] = bool(t.user_attrs.get("failed_value"))  # scored objective.failed (run not ok)
         rows.append(r)
     return pd.DataFrame(rows), metrics, dirs
 
@@ -85,6 +86,8 @@ def best_trials(trials: pd.DataFrame, metrics: list, dirs: list, top: int = 5) -
 def importances(trials: pd.DataFrame, metric: str) -> pd.DataFrame:
     """eta^2 of each parameter for ``metric`` (module docstring); columns parameter, importance, n_trials."""
     ok = trials[(trials["state"] == "COMPLETE")]
+    if "failed_value" in ok:
+        ok = ok[~ok["failed_value"].astype(bool)]  # a penalty is not a measurement
     ok = ok[np.isfinite(ok[metric].to_numpy(float))]
     y = ok[metric].to_numpy(float)
     out = []
@@ -121,8 +124,11 @@ def _plot(trials: pd.DataFrame, metrics: list, dirs: list, imp: pd.DataFrame, pa
         ax[0].set_title("optimisation history")
     else:
         front = best_trials(trials, metrics, dirs)
-        ok = ok[np.isfinite(ok[metrics[:2]].to_numpy(float)).all(axis=1)]  # failed trials score +-inf
-        ax[0].plot(ok[metrics[0]], ok[metrics[1]], "o", alpha=0.5, label="trial")
+        ok = ok[np.isfinite(ok[metrics[:2]].to_numpy(float)).all(axis=1)]
+        bad = ok["failed_value"].astype(bool) if "failed_value" in ok else np.zeros(len(ok), bool)
+        ax[0].plot(ok[metrics[0]][~bad], ok[metrics[1]][~bad], "o", alpha=0.5, label="trial")
+        if bad.any():
+            ax[0].plot(ok[metrics[0]][bad], ok[metrics[1]][bad], "x", color="grey", label="run not ok (failed value)")
         ax[0].plot(front[metrics[0]], front[metrics[1]], "s", color="C3", label="Pareto front")
         ax[0].set_xlabel(f"{metrics[0]} ({dirs[0]})")
         ax[0].set_ylabel(f"{metrics[1]} ({dirs[1]})")
@@ -149,12 +155,15 @@ def write_study(store, name: str, out=None, echo=print, top: int = 5) -> dict:
     best = best_trials(trials, metrics, dirs, top)
     params = [c for c in trials.columns if c.startswith("param:")]
     cols = ["number", *metrics, *params, "status", "run_id"]
-    echo(("best trials:" if len(metrics) == 1 else f"Pareto front ({len(best)} trials):"))
-    echo(best[cols].to_string(index=False))
+    shown = best.assign(trials=best.groupby("run_id")["number"].transform("size")).drop_duplicates("run_id")
+    what = f"{len(best)} trials, {len(shown)} distinct runs"
+    echo((f"best trials ({what}):" if len(metrics) == 1 else f"Pareto front ({what}):"))
+    echo(shown[cols + ["trials"]].to_string(index=False))
     echo("history:")
     echo(trials[["number", "state", *metrics, *params, "status"]].to_string(index=False))
     imp = importances(trials, metrics[0])
-    echo(f"parameter importances for {metrics[0]} (eta^2 over {n_complete} complete trials):")
+    echo(f"parameter importances for {metrics[0]} (eta^2 over the {int(imp['n_trials'].max()) if len(imp) else 0} "
+         f"complete trials with a measured value):")
     echo(imp.to_string(index=False))
     fig = out / f"{name}.png"
     _plot(trials, metrics, dirs, imp, fig)
