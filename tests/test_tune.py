@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -134,6 +136,9 @@ def test_resumed_study_runs_only_the_missing_trials(search):
     assert len(trials) == 6 and all(t.state.name == "COMPLETE" for t in trials)
     for t in trials[:4]:  # the first four untouched, not run again
         assert (t.params, t.values, t.user_attrs.get("run_id")) == before[t.number]
+    # nor asked again: the seeded sampler of a resumed study does not replay its first draws (seed + trials so far)
+    assert all(t.params not in [p for p, _, _ in before.values()] for t in trials[4:])
+    assert all(t.user_attrs["status"] == "ok" for t in trials[4:])
     assert "2 trial(s) to run (4 of 6 done before)" in second.stdout
     assert len(stored(cwd / "results")) == len({t.user_attrs["run_id"] for t in trials})
 
@@ -166,6 +171,40 @@ def test_a_killed_trial_is_asked_again_and_cached_trials_return_the_stored_value
         rid = t.user_attrs["run_id"]
         assert t.values == [float(runs.loc[rid, "rms_error"])]
     assert "cached 3" in p.stdout
+
+
+def test_a_study_killed_mid_batch_resumes_with_the_same_name(tmp_path):
+    """The driver killed (SIGKILL to its process group) while a batch of two trials is writing its runs: the
+    same command again fails the two trials left RUNNING, asks their parameters first and completes the study."""
+    args = [*SEARCH, "cost.A_c=tag(log, interval(0.0005, 0.005))", "hydra.sweeper.study_name=killed", *QUICK]
+    first = sweep(tmp_path, *args, "hydra.sweeper.n_trials=2")
+    assert first.returncode == 0, first.stderr[-2000:]
+    storage = study_storage(tmp_path / "results", "killed")
+    proc = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", *args, "hydra.sweeper.n_trials=4"], cwd=tmp_path,
+                            env={**ENV, st.WRITE_DELAY_ENV: "60"}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline, running = time.time() + 600, []
+        while time.time() < deadline and len(running) < 2 and proc.poll() is None:
+            time.sleep(0.5)
+            study = load_study(storage, "killed")
+            running = [t for t in study.get_trials(deepcopy=False) if t.state.name == "RUNNING"]
+        assert len(running) == 2, "the second batch never started"
+        time.sleep(2.0)  # into the (delayed) write of their runs
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    asked = [dict(t.params) for t in running]
+    again = sweep(tmp_path, *args, "hydra.sweeper.n_trials=4")
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "2 trial(s) to run (2 of 4 done before)" in again.stdout
+    _, trials = trials_of(tmp_path / "results", "killed")
+    assert [t.state.name for t in trials] == ["COMPLETE", "COMPLETE", "FAIL", "FAIL", "COMPLETE", "COMPLETE"]
+    assert [dict(t.params) for t in trials[4:]] == asked  # the killed trials' parameters, asked first
+    runs = stored(tmp_path / "results")
+    assert len(runs) == 4 and all(t.user_attrs["run_id"] in runs.index for t in trials if t.state.name == "COMPLETE")
 
 
 def test_multi_objective_study_returns_a_pareto_front_and_the_study_report(tmp_path):

@@ -32,26 +32,26 @@ def load_study(storage: str, name: str):
         return None
 
 
-def resume(storage: str, name: str, metrics: list, directions: list, fix: bool = True) -> int:
-    """Trials the stored study already finished; its stale running trials asked again (enqueued) if ``fix``
-    (not for ``--help``: a study running meanwhile keeps its trials)."""
+def resume(storage: str, name: str, metrics: list, directions: list, fix: bool = True) -> tuple:
+    """``(finished, all)`` trials of the stored study; its stale running trials asked again (enqueued) if
+    ``fix`` (not for ``--help``: a study running meanwhile keeps its trials)."""
     from optuna.trial import TrialState
 
     path = storage[len("sqlite:///"):] if storage.startswith("sqlite:///") else None
     if path is not None and not Path(path).is_file():
-        return 0
+        return 0, 0
     study = load_study(storage, name)
     if study is None:
-        return 0
+        return 0, 0
     have = [d.name.lower() for d in study.directions]
     if have != directions or study.user_attrs.get("objective", metrics) != metrics:
         raise SweepError(f"study {name!r} in {storage} optimises {study.user_attrs.get('objective')} ({have}), "
                          f"not {metrics} ({directions}); set another hydra.sweeper.study_name")
-    done = 0
-    for t in study.get_trials(deepcopy=False):
+    done, trials = 0, study.get_trials(deepcopy=False)
+    for t in trials:
         if t.state == TrialState.RUNNING and fix:  # a killed study's trial: failed, and asked again first
             study._storage.set_trial_state(t._trial_id, TrialState.FAIL)
             study.enqueue_trial(dict(t.params))
         elif t.state in (TrialState.COMPLETE, TrialState.PRUNED):
             done += 1
-    return done
+    return done, len(trials)

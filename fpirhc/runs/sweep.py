@@ -292,7 +292,10 @@ def main(argv: Optional[list[str]] = None) -> int:
     commit = git_commit() or ""
     study = _tune.is_study(argv)  # hydra/sweeper=optuna: a search (fpirhc.runs.tune), not a grid
     try:
-        sp = (_tune.plan_study if study else plan)(argv, store=str(store), git_commit=commit, **({} if study else {"progress": None}))
+        if study:
+            sp = _tune.plan_study(argv, store=str(store), git_commit=commit)
+        else:
+            sp = plan(argv, store=str(store), git_commit=commit, progress=None)
     except SweepError as e:
         print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr, flush=True)
         return 2

@@ -244,9 +244,12 @@ def plan_study(argv: list, store: str, git_commit: Optional[str] = None, fix: bo
         raise SweepError(f"hydra.sweeper.study_name={name!r}: letters, digits, '_', '.', '-' only")
     storage = sweeper.get("storage") or study_storage(store, name)
     obj.storage, obj.study = storage, name
-    done = resume(storage, name, obj.metrics, obj.directions, fix=fix)
+    done, had = resume(storage, name, obj.metrics, obj.directions, fix=fix)
     remaining = max(0, ints["n_trials"] - done)
     keep = [a for a in args if not (_key(a).startswith("hydra.sweeper.") and _key(a)[len("hydra.sweeper."):] in _OWN)]
+    seed = sweeper.get("sampler.seed")
+    if had and seed is not None and re.fullmatch(r"-?\d+", seed):  # a resumed sampler must not replay its first draws
+        keep = [a for a in keep if _key(a) != "hydra.sweeper.sampler.seed"] + [f"hydra.sweeper.sampler.seed={int(seed) + had}"]
     dirs = obj.directions[0] if len(obj.directions) == 1 else "[" + ",".join(obj.directions) + "]"
     hydra_args = keep + [f"hydra.sweeper.n_trials={max(remaining, 1)}", f"hydra.sweeper.n_jobs={ints['n_jobs']}",
                          f"hydra.sweeper.study_name={name}", f"hydra.sweeper.storage='{storage}'",
