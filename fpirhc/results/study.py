@@ -5,10 +5,11 @@ A study (``python -m fpirhc.sweep hydra/sweeper=optuna ...``, :mod:`fpirhc.runs.
 :func:`write_study` prints the best trials (or the Pareto front of a multi-objective study), the optimisation
 history and the parameter importances, and draws them in one matplotlib figure.
 
-Parameter importances: the share of the objective's variance among the complete trials with a finite value that
-the parameter's groups explain, trials that scored ``objective.failed`` left out (one-way ANOVA eta^2; a numeric parameter grouped in quartiles of its values, a
-categorical one by value). Unlike Optuna's fANOVA it needs no scikit-learn and no forest: with a handful of trials
-it is a rough guide, and the report says on how many trials it rests.
+Parameter importances: the share of the objective's variance among the complete trials with a measured value
+(trials that scored ``objective.failed`` left out) that the parameter's groups explain: one-way ANOVA eta^2, a
+numeric parameter grouped in quartiles of its values, a categorical one by value. Unlike Optuna's fANOVA it needs
+no scikit-learn and no forest: with a handful of trials it is a rough guide, and the report says on how many
+trials it rests.
 
 The derived objectives :func:`fidelity_score` and :func:`fidelity_decades` score one runs row against the paper's
 figure axes (:mod:`fpirhc.results.fidelity`).

@@ -292,7 +292,7 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     from .tune import return_values
 
     # the status of each job; during a search (hydra/sweeper=optuna) its objective value, read from its runs row
-    values = return_values([done.get(initial_job_idx + i, {"num": initial_job_idx + i, "overrides": list(o)})
-                            for i, o in enumerate(job_overrides)])
-    return [JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(initial_job_idx + i)), task_name="fpirhc_sweep",
-                      status=JobStatus.COMPLETED, _return_value=v) for i, (o, v) in enumerate(zip(job_overrides, values))]
+    nums = [initial_job_idx + i for i in range(total)]
+    values = return_values([done.get(n, {"num": n, "overrides": list(o)}) for n, o in zip(nums, job_overrides)])
+    return [JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(n)), task_name="fpirhc_sweep",
+                      status=JobStatus.COMPLETED, _return_value=v) for n, o, v in zip(nums, job_overrides, values)]

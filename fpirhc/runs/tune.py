@@ -96,7 +96,7 @@ class StudyPlan:
     corners: list = field(default_factory=list)
     jobs: Optional[list] = None
 
-    def combos(self):
+    def combos(self):  # as SweepPlan.combos: the jobs the driver may warm the pool with
         return iter(list(c) for c in self.corners)
 
 
@@ -105,7 +105,7 @@ def _list(v: str) -> list:
 
 
 def _number(key: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
         raise SweepError(f"{key}: the bounds must be finite numbers, got {v!r}")
     return v
 
@@ -119,9 +119,8 @@ def _corners(o) -> list:
         lo, hi = _number(key, v.start), _number(key, v.end)
         if not lo < hi:
             raise SweepError(f"{key}: interval({lo}, {hi}) needs low < high ({o.input_line!r})")
-        bad = sorted(set(v.tags) - {"log"})
-        if bad:
-            raise SweepError(f"{key}: unknown tag(s) {', '.join(bad)} ({o.input_line!r}); allowed: log")
+        if set(v.tags) - {"log"}:
+            raise SweepError(f"{key}: unknown tag(s) {', '.join(sorted(set(v.tags) - {'log'}))}; allowed: log")
         if "log" in v.tags and lo <= 0:
             raise SweepError(f"{key}: a log-scale interval needs low > 0, got interval({lo}, {hi})")
         return [lo, hi]
@@ -154,7 +153,7 @@ def metric_names(store: str, dof: int = 2) -> set:
     names = set(summarize(steps, hz, dof, 0.01)) | {"wall_time", "loop_seconds"} | set(DERIVED)
     try:
         from .store import Store
-        runs = Store(store).runs()
+        runs = Store(store).runs()  # a store's own columns (a plant of more DoFs, later metrics)
         names |= {c for c in runs.columns if str(runs[c].dtype).startswith(("float", "int"))}
     except Exception:  # noqa: BLE001 - an empty or new store: the summary's names
         pass
@@ -203,13 +202,14 @@ def plan_study(argv: list, store: str, git_commit: Optional[str] = None, fix: bo
         import optuna  # noqa: F401
         import hydra_plugins.hydra_optuna_sweeper  # noqa: F401
     except ImportError:
-        raise SweepError("hydra/sweeper=optuna needs optuna and hydra-optuna-sweeper: pip install 'fpirhc[tune]'") from None
+        raise SweepError("hydra/sweeper=optuna needs optuna and hydra-optuna-sweeper: "
+                         "pip install 'fpirhc[tune]'") from None
     named = next((_val(a) for a in argv if _key(a) == "sweep"), None)
     args = _normalise(_merge_sweep([a for a in argv if a not in ("-m", "--multirun")]))
     opts = {_key(a): _val(a) for a in args if _key(a).split(".")[0] == "objective"}
     bad = sorted(set(opts) - {"objective", "objective.direction", "objective.failed"})
     if bad:
-        raise SweepError(f"unknown key {bad[0]!r}; the objective keys are objective, objective.direction, objective.failed")
+        raise SweepError(f"unknown key {bad[0]!r}; allowed: objective, objective.direction, objective.failed")
     args = [a for a in args if _key(a).split(".")[0] != "objective"]
     last = {_key(a): i for i, a in enumerate(args)}  # the same key twice: the last one wins, as in a grid
     args = [a for i, a in enumerate(args) if last[_key(a)] == i]
@@ -249,7 +249,8 @@ def plan_study(argv: list, store: str, git_commit: Optional[str] = None, fix: bo
     keep = [a for a in args if not (_key(a).startswith("hydra.sweeper.") and _key(a)[len("hydra.sweeper."):] in _OWN)]
     seed = sweeper.get("sampler.seed")
     if had and seed is not None and re.fullmatch(r"-?\d+", seed):  # a resumed sampler must not replay its first draws
-        keep = [a for a in keep if _key(a) != "hydra.sweeper.sampler.seed"] + [f"hydra.sweeper.sampler.seed={int(seed) + had}"]
+        keep = [a for a in keep if _key(a) != "hydra.sweeper.sampler.seed"]
+        keep.append(f"hydra.sweeper.sampler.seed={int(seed) + had}")
     dirs = obj.directions[0] if len(obj.directions) == 1 else "[" + ",".join(obj.directions) + "]"
     hydra_args = keep + [f"hydra.sweeper.n_trials={max(remaining, 1)}", f"hydra.sweeper.n_jobs={ints['n_jobs']}",
                          f"hydra.sweeper.study_name={name}", f"hydra.sweeper.storage='{storage}'",
@@ -374,10 +375,11 @@ def report(sp: StudyPlan, outcomes: dict, wall: float) -> int:
     print(f"[{PROG}] study {sp.name}: {len(outcomes)} trial(s) run now ({wall:.1f}s), {sp.done} before; "
           f"storage {sp.storage}", flush=True)
     counts: dict = {}
-    for num, o in sorted(outcomes.items()):
+    for num, o in sorted(outcomes.items()):  # a row per trial up to 50 (as a grid's summary); the rest: the study
         counts[o.get("status")] = counts.get(o.get("status"), 0) + 1
-        print(f"  job {num:<3} {str(o.get('status')):<8} {o.get('run_id') or '-':<16} "
-              f"{' '.join(o.get('overrides') or [])}", flush=True)
+        if len(outcomes) <= 50 or o.get("status") not in ("ok", "cached", "diverged", "locked"):
+            print(f"  job {num:<3} {str(o.get('status')):<8} {o.get('run_id') or '-':<16} "
+                  f"{' '.join(o.get('overrides') or [])}", flush=True)
     study = load_study(sp.storage, sp.name)
     if study is not None:
         done = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
@@ -385,8 +387,8 @@ def report(sp: StudyPlan, outcomes: dict, wall: float) -> int:
               + ", ".join(f"{m} ({d})" for m, d in zip(obj.metrics, obj.directions)), flush=True)
         if done:
             best = [study.best_trial] if len(obj.metrics) == 1 else study.best_trials
-            label = "best trial" if len(obj.metrics) == 1 else f"Pareto front ({len(best)} trials)"
-            print(f"[{PROG}] {label}:", flush=True)
+            print(f"[{PROG}] " + ("best trial:" if len(best) == 1 and len(obj.metrics) == 1 else
+                                  f"Pareto front ({len(best)} trials):"), flush=True)
             for t in best:
                 vals = " ".join(f"{m}={v:.6g}" for m, v in zip(obj.metrics, t.values))
                 ps = " ".join(f"{k}={_fmt(v)}" for k, v in t.params.items())
