@@ -275,7 +275,8 @@ def _log_file(sweep_dir: Path, num: int, total: int, chunk_first: Optional[int] 
 
 
 def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
-    """``Launcher.launch`` of the pool launcher: one ``JobReturn`` per job, status string as return value."""
+    """``Launcher.launch`` of the pool launcher: one ``JobReturn`` per job, its status as return value (its
+    objective value during a search: :func:`fpirhc.runs.tune.return_values`)."""
     from hydra.core.utils import JobReturn, JobStatus
 
     sweep_dir = Path(str(launcher.config.hydra.sweep.dir))
@@ -325,10 +326,10 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
                      batch_size=opts["batch_size"], progress=opts["progress"] if not single else False,
                      out=_STATE["outcomes"], total=total, compose=factory, stores=stores,
                      job_timeout=opts.get("job_timeout"))
-    returns = []
-    for i, o in enumerate(job_overrides):
-        num = initial_job_idx + i
-        status = str(done.get(num, {}).get("status", "lost"))
-        returns.append(JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(num)), task_name="fpirhc_sweep",
-                                 status=JobStatus.COMPLETED, _return_value=status))
-    return returns
+    from .tune import return_values
+
+    # the status of each job; during a search (hydra/sweeper=optuna) its objective value, read from its runs row
+    nums = [initial_job_idx + i for i in range(total)]
+    values = return_values([done.get(n, {"num": n, "overrides": list(o)}) for n, o in zip(nums, job_overrides)])
+    return [JobReturn(overrides=list(o), working_dir=str(sweep_dir / str(n)), task_name="fpirhc_sweep",
+                      status=JobStatus.COMPLETED, _return_value=v) for n, o, v in zip(nums, job_overrides, values)]
