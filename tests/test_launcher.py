@@ -265,9 +265,12 @@ def test_the_pool_launcher_refuses_another_apps_task_at_setup():
     with pytest.raises(ValueError, match=r"runs python -m fpirhc.sweep's own jobs, not the task .*my_app;") as e:
         PoolLauncher(n_jobs=2).setup(hydra_context=None, task_function=my_app, config=OmegaConf.create())
     assert "\n" not in str(e.value)
-    launcher = PoolLauncher(n_jobs=2)
-    launcher.setup(hydra_context=None, task_function=run_job, config=OmegaConf.create({"a": 1}))
-    assert launcher.task_function is run_job and launcher.config.a == 1
+    from fpirhc.runs.tune import trial_task
+
+    for task in (run_job, trial_task):  # the sweep's own tasks (a grid, a search)
+        launcher = PoolLauncher(n_jobs=2)
+        launcher.setup(hydra_context=None, task_function=task, config=OmegaConf.create({"a": 1}))
+        assert launcher.task_function is task and launcher.config.a == 1
 
 
 def _slow_job_1(original, spec):
@@ -324,7 +327,8 @@ def test_a_job_that_kills_its_worker_runs_once_more_alone_then_is_lost_and_the_r
     L.shutdown()
     said = capsys.readouterr()
     assert 1 not in out and "a worker died twice running jobs 1:" in said.out + said.err
-    assert sorted(out) == [0, 2, 3] and {o["status"] for o in out.values()} == {"ok"}
+    # a chunk-mate committed before the death is found complete when its chunk runs again: cached
+    assert sorted(out) == [0, 2, 3] and {o["status"] for o in out.values()} <= {"ok", "cached"}
     assert sorted(st.read_runs(tmp_path).horizon) == [6, 10, 12]
     # the same with job 1 sharing its chunk with job 0 (the chunk was lost twice, job 0 with it)
     from fpirhc.runs import pool
@@ -334,4 +338,24 @@ def test_a_job_that_kills_its_worker_runs_once_more_alone_then_is_lost_and_the_r
     got = list(pool._fork_results(iter([specs[:2], specs[2:]]), 2, run_chunk_in_worker, pool.Chunker(2)))
     L.shutdown()
     done = {o["num"]: o["status"] for _, outs in got if outs for o in outs}
-    assert done == {0: "ok", 2: "ok", 3: "ok"} and [c[0].num for c, outs in got if outs is None] == [1]
+    assert sorted(done) == [0, 2, 3] and set(done.values()) <= {"ok", "cached"}
+    assert [c[0].num for c, outs in got if outs is None] == [1]
+    assert sorted(st.read_runs(tmp_path / "b").horizon) == [6, 10, 12]
+
+
+def test_job_messages_print_after_the_logger_was_used_outside_a_block(capsys):
+    """The CI failure of two launcher tests: a job run outside any logging block (a test calling ``execute``)
+    asked the logger whether INFO was enabled while the root's level said no, and the logger cached that answer;
+    a block then set the level by assignment, which keeps the cache, and every INFO message of the next tests was
+    dropped. The block sets it with ``setLevel``, which clears the cache."""
+    import logging
+
+    from fpirhc.runs import joblog
+
+    logging.getLogger().setLevel(logging.WARNING)
+    joblog.LOGGER.info("outside any block: dropped, and cached as disabled")
+    assert not joblog.LOGGER.isEnabledFor(logging.INFO)
+    with joblog.job_logging():
+        joblog.LOGGER.info("inside the block")
+    assert "[fpirhc.sweep] inside the block" in capsys.readouterr().out
+    assert not joblog.LOGGER.isEnabledFor(logging.INFO)  # restored with the level (the cache cleared again)

@@ -287,3 +287,24 @@ def test_a_diverging_multi_objective_search_goes_on(tmp_path):
     assert ok and all(t.values[i] > max(o.values[i] for o in ok) for t in bad for i in (0, 1))  # worse than any ok
     front = {t.number for t in load_study(study_storage(tmp_path / "results", "div"), "div").best_trials}
     assert front and not front & {t.number for t in bad}
+
+
+@pytest.mark.parametrize("launcher", [["hydra/launcher=serial"],
+                                      ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"]],
+                         ids=["serial", "submitit_local"])
+def test_a_search_under_hydras_own_launchers_tells_each_trials_stored_metric(tmp_path, launcher):
+    """The search through the Hydra task (run_job) instead of the pool launcher: each trial's value is the
+    rms_error its runs row holds."""
+    if "submitit" in launcher[0]:
+        pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    args = ["hydra/sweeper=optuna", "hydra.sweeper.n_jobs=2", "hydra.sweeper.sampler.seed=3", *launcher,
+            "cost.A_c=tag(log, interval(0.0005, 0.005))", "hydra.sweeper.study_name=own", "hydra.sweeper.n_trials=2",
+            *QUICK]
+    p = sweep(tmp_path, *args)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    _, trials = trials_of(tmp_path / "results", "own")
+    runs = stored(tmp_path / "results")
+    assert len(trials) == 2 and len(runs) == 2
+    for t in trials:
+        rid = t.user_attrs.get("run_id")
+        assert rid in runs.index and t.values == [pytest.approx(float(runs.loc[rid, "rms_error"]), rel=1e-12)]

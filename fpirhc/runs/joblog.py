@@ -72,13 +72,18 @@ class _Console(logging.StreamHandler):
         pass
 
 
+def _restore(saved: tuple) -> None:
+    LOGGER.propagate = saved[0]
+    LOGGER.setLevel(saved[1])
+
+
 def forget_logging() -> None:
     """In a forked worker: drop the handlers and blocks inherited from the driver (they would print twice)."""
     with _ACTIVE_LOCK:
         for h in list(LOGGER.handlers):
             LOGGER.removeHandler(h)
         if "saved" in _ACTIVE:
-            LOGGER.propagate, LOGGER.level = _ACTIVE["saved"]
+            _restore(_ACTIVE["saved"])
         _ACTIVE.clear()
         _ROUTERS.clear()
 
@@ -122,7 +127,8 @@ def job_logging(log_file: Optional[str] = None, console=True):
     with _ACTIVE_LOCK:
         if not _ACTIVE:
             _ACTIVE["saved"] = LOGGER.propagate, LOGGER.level
-            LOGGER.propagate, LOGGER.level = False, logging.INFO
+            LOGGER.propagate = False
+            LOGGER.setLevel(logging.INFO)  # setLevel, not .level: it clears the loggers' isEnabledFor caches
         _ACTIVE["n"] = _ACTIVE.get("n", 0) + 1
         for h in handlers:
             h.addFilter(lambda record: record.thread == me)
@@ -140,7 +146,7 @@ def job_logging(log_file: Optional[str] = None, console=True):
             _ROUTERS.pop(me, None)
             _ACTIVE["n"] -= 1
             if not _ACTIVE["n"]:
-                LOGGER.propagate, LOGGER.level = _ACTIVE.pop("saved")
+                _restore(_ACTIVE.pop("saved"))
                 _ACTIVE.clear()
 
 

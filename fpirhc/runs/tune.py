@@ -353,10 +353,10 @@ def return_values(outcomes: list) -> list:
 def trial_task(cfg):
     """The Hydra task of ``python -m fpirhc.sweep``: :func:`fpirhc.runs.jobs.run_job`, returning the trial's
     objective value during a search (Hydra's serial, submitit and Slurm launchers), its status otherwise."""
-    from .jobs import OUTCOME_FILE, _job_context, run_job
+    from .jobs import OUTCOME_FILE, QUEUED, _job_context, run_job
 
     status = run_job(cfg)
-    if Objective.from_env() is None:
+    if Objective.from_env() is None or status == QUEUED:  # queued: a chunk task sets the value once it has run
         return status
     _, _, outdir = _job_context()
     try:

@@ -37,13 +37,14 @@ if SlurmQueueConf is not None:
             task queues its job, and the task's jobs then run as one chunk whose runs are committed as batches
             (:func:`fpirhc.runs.jobs.deferred_jobs`); each JobReturn then carries its job's final status."""
             from fpirhc.runs.jobs import QUEUED, deferred_jobs
+            from fpirhc.runs.tune import return_values
 
             with deferred_jobs() as done:
                 returns = [self._one(k, *p) for k, p in enumerate(chunk)]
             for r in returns:
-                if getattr(r, "_return_value", None) == QUEUED:
+                if getattr(r, "_return_value", None) == QUEUED:  # its status (a search: its objective value)
                     num = int(r.hydra_cfg.hydra.job.num)
-                    r._return_value = str(done.get(num, {}).get("status", "lost"))
+                    r._return_value = return_values([done.get(num, {"num": num, "status": "lost"})])[0]
             return returns
 
         def _one(self, k: int, sweep_overrides, job_dir_key, job_num, job_id, singleton_state):

@@ -7,6 +7,10 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
 
+FPIRHC_TASKS = ("fpirhc.runs.jobs.run_job", "fpirhc.runs.tune.trial_task")
+"""The Hydra tasks of ``python -m fpirhc.sweep`` (a grid; a search), the only ones this launcher serves."""
+
+
 class PoolLauncher(Launcher):
     """Runs prepared fpirhc jobs on a persistent joblib pool (fpirhc's task only: another app's task is refused
     at setup, since the jobs are fpirhc configs, never calls of the task function).
@@ -31,7 +35,7 @@ class PoolLauncher(Launcher):
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         name = f"{getattr(task_function, '__module__', '?')}.{getattr(task_function, '__qualname__', '?')}"
-        if name != "fpirhc.runs.jobs.run_job":  # it runs fpirhc's prepared jobs, never the task it is given
+        if name not in FPIRHC_TASKS:  # it runs fpirhc's prepared jobs, never the task it is given
             raise ValueError(f"hydra/launcher=parallel is fpirhc's pool launcher: it runs python -m fpirhc.sweep's "
                              f"own jobs, not the task {name}; choose another launcher (basic, joblib, "
                              f"submitit_local) for this app")
