@@ -256,7 +256,7 @@ def test_the_pool_launcher_refuses_another_apps_task_at_setup():
     would turn that app's jobs into fpirhc simulations, so it refuses the task in one line before any job."""
     from omegaconf import OmegaConf
 
-    from fpirhc.runs.jobs import run_job
+    from fpirhc.runs.task import run_job
     from hydra_plugins.fpirhc_launcher.pool_launcher import PoolLauncher
 
     def my_app(cfg):

@@ -1,4 +1,4 @@
-"""One sweep job: a validated config into the store (:func:`execute`), and the Hydra task around it (:func:`run_job`).
+"""One sweep job: a validated config into the store (:func:`execute`); a chunk of them (:func:`execute_chunk`).
 
 A job = a :class:`JobSpec` (picklable: the config ``prepare()`` composed and validated, its run id and the
 runner options). :func:`execute` never raises: run id -> ``cached`` if the store already holds a complete
@@ -6,33 +6,30 @@ runner options). :func:`execute` never raises: run id -> ``cached`` if the store
 other code, else it takes the run's lock, simulates and writes steps, horizons and the runs row (status ok /
 diverged / failed, with the traceback of a failure). It returns the outcome dict the sweep summary shows.
 
-A chunk of jobs (a pool worker's, a chunked submitit array task's: :func:`deferred_jobs`) runs as one
-:func:`execute_chunk`: its runs are committed as batches, not one by one. Messages: :mod:`fpirhc.runs.joblog`.
+A chunk of jobs (a pool worker's, a chunked submitit array task's: :func:`fpirhc.runs.task.deferred_jobs`) runs
+as one :func:`execute_chunk`: its runs are committed as batches, not one by one. The Hydra task around a job:
+:mod:`fpirhc.runs.task`; its messages: :mod:`fpirhc.runs.joblog`.
 """
 from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import json
 import logging
 import os
 import time
 import traceback
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Optional
 
 from .config import SimulationConfig
 from .joblog import LOGGER, PROG, job_logging
 from .joblog import route as _route
 from .joblog import say as _say
-from .store import Store, code_fingerprint, result_row, run_id
+from .store import Store, code_fingerprint, result_row
 
-__all__ = ["JobSpec", "execute", "execute_chunk", "run_chunk_in_worker", "run_job", "job_key", "cached_outcome", "job_logging", "LOGGER", "OUTCOME_FILE", "JOB_LOG",
-           "deferred_jobs", "QUEUED", "store_failure", "RUNNING"]
+__all__ = ["JobSpec", "execute", "execute_chunk", "run_chunk_in_worker", "job_key", "cached_outcome", "job_logging",
+           "LOGGER", "JOB_LOG", "store_failure", "RUNNING"]
 
-OUTCOME_FILE = "fpirhc_job.json"
-"""Written by :func:`run_job` (Hydra's launchers) into the job's folder; the driver collects them."""
 JOB_LOG = "job.log"
 """The per-job log file of the pool launcher: ``<sweep dir>/<num>/job.log``."""
 _GIT_ENV = "FPIRHC_GIT_COMMIT"
@@ -322,89 +319,6 @@ def _compute(spec: JobSpec):
 def job_key(num: int, overrides) -> tuple:
     """How the driver and the pool launcher name a job: its number and its task overrides (no hydra/store)."""
     return (num,) + tuple(o for o in overrides if not o.startswith(("hydra.", "hydra/", "store=")))
-
-
-# --------------------------------------------------------------------------------------------- Hydra task
-def _job_context():
-    try:
-        from hydra.core.hydra_config import HydraConfig
-        hc = HydraConfig.get()
-        task = [o for o in hc.overrides.task if not o.startswith(("store=", "force="))]
-        return int(hc.job.num), task, Path(hc.runtime.output_dir)
-    except Exception:  # noqa: BLE001 - called outside Hydra
-        return 0, [], None
-
-
-def run_job(cfg) -> str:
-    """Hydra task (serial, submitit and Slurm launchers): compose-side glue around :func:`execute`.
-
-    Writes the outcome to ``<job dir>/fpirhc_job.json`` for the driver. Never raises; returns the status.
-    """
-    from . import hydra as _hydra
-
-    num, overrides, outdir = _job_context()
-    try:
-        opts = _hydra.runner_options(cfg)
-        sim = _hydra.job_config(cfg)
-        progress = opts.get("progress")
-        if progress is None:
-            progress = os.environ.get(_PROGRESS_ENV) == "1"
-        spec = JobSpec(num, overrides, sim, run_id(sim), str(opts["store"]), bool(opts["force"]), progress,
-                       opts.get("fail_at_horizon"), record=opts.get("record") or "full",
-                       record_every=int(opts.get("record_every") or 1))
-        queue = _DEFERRED.get("jobs")
-        if queue is not None:  # in a chunk task: the job runs with the chunk's others (deferred_jobs)
-            spec.log_file = str(outdir / JOB_LOG) if outdir is not None else None
-            queue.append((spec, outdir))
-            return QUEUED
-        outcome = execute(spec)
-    except Exception as e:  # noqa: BLE001 - e.g. a config that does not compose into a SimulationConfig
-        outcome = {"num": num, "overrides": overrides, "status": "failed", "run_id": None, "pid": os.getpid(),
-                   "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc(), "wall_time": 0.0}
-        _say(f"job {num} failed   {' '.join(overrides)}: {outcome['error']}", level=logging.ERROR)
-    if outdir is not None:
-        write_outcome(outdir, outcome)
-    return str(outcome["status"])
-
-
-QUEUED = "queued"
-""":func:`run_job`'s return inside :func:`deferred_jobs` (the job's status once the chunk has run)."""
-_DEFERRED: dict = {}
-
-
-@contextlib.contextmanager
-def deferred_jobs():
-    """A chunk task (one array task of the chunked submitit launchers): inside, :func:`run_job` only composes
-    and queues its job; on exit the queued jobs run as chunks of one store each (:func:`execute_chunk`: their
-    runs committed as batches, one lock take for all), each job's outcome file is written, and the dict
-    yielded is filled with ``{num: outcome}``. The jobs queued before an exception still run."""
-    done: dict = {}
-    queue = _DEFERRED["jobs"] = []
-    try:
-        yield done
-    finally:
-        _DEFERRED.pop("jobs", None)
-        by_store: dict = {}
-        for spec, outdir in queue:
-            by_store.setdefault(spec.store, []).append((spec, outdir))
-        for items in by_store.values():
-            specs = [sp for sp, _ in items]
-            with job_logging(specs[0].log_file):
-                outs = execute_chunk(specs)
-            for (spec, outdir), o in zip(items, outs):
-                done[spec.num] = o
-                if outdir is not None:
-                    write_outcome(outdir, o)
-
-
-def write_outcome(outdir: Path, outcome: dict):
-    try:
-        outdir.mkdir(parents=True, exist_ok=True)
-        tmp = outdir / f".{OUTCOME_FILE}.tmp"
-        tmp.write_text(json.dumps(outcome, default=str))
-        os.replace(tmp, outdir / OUTCOME_FILE)
-    except OSError:
-        pass
 
 
 # --------------------------------------------------------------------------------------------- pool workers

@@ -60,7 +60,7 @@ from pathlib import Path
 from typing import Optional
 
 from . import hydra as _hydra
-from .jobs import OUTCOME_FILE, run_job
+from .task import OUTCOME_FILE, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, plan, prepare
 from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
 from . import tune as _tune

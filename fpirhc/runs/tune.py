@@ -351,9 +351,9 @@ def return_values(outcomes: list) -> list:
 
 
 def trial_task(cfg):
-    """The Hydra task of ``python -m fpirhc.sweep``: :func:`fpirhc.runs.jobs.run_job`, returning the trial's
+    """The Hydra task of ``python -m fpirhc.sweep``: :func:`fpirhc.runs.task.run_job`, returning the trial's
     objective value during a search (Hydra's serial, submitit and Slurm launchers), its status otherwise."""
-    from .jobs import OUTCOME_FILE, QUEUED, _job_context, run_job
+    from .task import OUTCOME_FILE, QUEUED, _job_context, run_job
 
     status = run_job(cfg)
     if Objective.from_env() is None or status == QUEUED:  # queued: a chunk task sets the value once it has run

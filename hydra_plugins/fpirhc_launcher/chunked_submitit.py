@@ -35,8 +35,8 @@ if SlurmQueueConf is not None:
         def run_chunk(self, chunk: List[tuple]) -> list:
             """One array task: each config composed and set up exactly as the plain launcher does; fpirhc's own
             task queues its job, and the task's jobs then run as one chunk whose runs are committed as batches
-            (:func:`fpirhc.runs.jobs.deferred_jobs`); each JobReturn then carries its job's final status."""
-            from fpirhc.runs.jobs import QUEUED, deferred_jobs
+            (:func:`fpirhc.runs.task.deferred_jobs`); each JobReturn then carries its job's final status."""
+            from fpirhc.runs.task import QUEUED, deferred_jobs
             from fpirhc.runs.tune import return_values
 
             with deferred_jobs() as done:

@@ -7,7 +7,7 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
 
-FPIRHC_TASKS = ("fpirhc.runs.jobs.run_job", "fpirhc.runs.tune.trial_task")
+FPIRHC_TASKS = ("fpirhc.runs.task.run_job", "fpirhc.runs.tune.trial_task")
 """The Hydra tasks of ``python -m fpirhc.sweep`` (a grid; a search), the only ones this launcher serves."""
 
 
