@@ -16,6 +16,7 @@ import pytest
 
 import fpirhc
 from fpirhc.runs import config as C
+from fpirhc.runs import validate as V
 from fpirhc.runs.config import ConfigError, SimulationConfig, flatten
 from fpirhc.runs.scenarios import scenario_config
 
@@ -97,7 +98,7 @@ def test_non_finite_value_in_a_built_config_rejected_by_validate(key):
         except ValueError:  # the settings class itself refused it (its own range check): also before launch
             continue
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-            C.validate(cfg)
+            V.validate(cfg)
         with pytest.raises(ConfigError):
             fpirhc.simulate_config(cfg)
 

@@ -1,7 +1,7 @@
 """Configuration: one dataclass per group, the same classes for the library and for Hydra.
 
 ``SimulationConfig`` is the whole run; its groups ``plant``, ``cost``, ``optimizer`` and ``tracking``
-mirror the ``conf/`` folders. :func:`validate` checks a config and raises :class:`ConfigError` with a
+mirror the ``conf/`` folders. :func:`fpirhc.runs.validate.validate` checks a config and raises :class:`ConfigError` with a
 one-line message naming the key and what is allowed; :func:`apply_overrides` applies
 ``{"optimizer.iterations": 5}``-style overrides and rejects unknown keys. Every numeric key (int, float or
 list of floats; :func:`numeric_keys`) must be finite: both functions reject nan, inf and -inf by the field's
@@ -23,7 +23,7 @@ from .plants import MAX_DOF, PLANTS, SIZED_PLANTS, plant_dof, plant_order
 
 __all__ = ["ConfigError", "PlantConfig", "CostConfig", "OptimizerConfig", "TrackingConfig", "ConstraintConfig",
            "SimulationConfig", "PLANTS", "SIZED_PLANTS", "MAX_DOF", "CONTROLLERS", "LATER_KEYS", "plant_order",
-           "plant_dof", "validate", "apply_overrides", "to_dict", "from_dict", "flatten", "numeric_keys"]
+           "plant_dof", "apply_overrides", "to_dict", "from_dict", "flatten", "numeric_keys"]
 
 CONTROLLERS = ("rhc", "none")
 """'rhc': the FPI-based adaptive RHC; 'none': free motion (paper Figs. 2-3)."""
@@ -342,14 +342,6 @@ def flatten(config: SimulationConfig) -> dict:
         else:
             out[k] = list(v) if isinstance(v, (list, tuple)) else v
     return out
-
-
-def validate(config: SimulationConfig) -> SimulationConfig:
-    """Check every value; raise :class:`ConfigError` with a one-line message, else return ``config``
-    (:func:`fpirhc.runs.validate.validate`: types, ranges, lengths and the resources the run needs)."""
-    from .validate import validate as _validate  # the checks need this module's classes: imported on first use
-
-    return _validate(config)
 
 
 def _canonical(c: SimulationConfig) -> SimulationConfig:

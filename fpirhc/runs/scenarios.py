@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from .config import (ConfigError, CostConfig, OptimizerConfig, PlantConfig, SimulationConfig, TrackingConfig,
                      apply_overrides)
-from .config import validate as _validate_values
+from .validate import validate as _validate_values
 
 __all__ = ["SCENARIOS", "DEFAULT_SCENARIO", "PAPER_FIGURES", "scenario_config", "validate"]
 
@@ -73,7 +73,7 @@ def scenario_config(scenario: str = DEFAULT_SCENARIO, **overrides) -> Simulation
 
 
 def validate(config: SimulationConfig) -> SimulationConfig:
-    """:func:`fpirhc.runs.config.validate` plus the scenario name (a preset, or ``custom``)."""
+    """:func:`fpirhc.runs.validate.validate` plus the scenario name (a preset, or ``custom``)."""
     if not (config.scenario in SCENARIOS or config.scenario == "custom"):
         raise ConfigError(f"scenario={config.scenario!r} unknown; allowed: {', '.join(SCENARIOS)}")
     return _validate_values(config)

@@ -1,7 +1,7 @@
 """Validation of a :class:`~fpirhc.runs.config.SimulationConfig`: types, physical ranges, list lengths, and the
 resources a run needs, each refused with a one-line :class:`~fpirhc.runs.config.ConfigError` naming the key.
 
-:func:`validate` (re-exported as :func:`fpirhc.runs.config.validate`) checks, beyond the finite values that
+:func:`validate` checks, beyond the finite values that
 :mod:`fpirhc.runs.config` checks by type:
 
 - **ranges** a physical plant needs: masses > 0; springs, dampings, separators and the coupling >= 0 (their
