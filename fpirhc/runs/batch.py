@@ -152,16 +152,16 @@ def _temp_owner(name: str) -> tuple:
 
 def dead_temp(name: str) -> bool:
     """True if ``name`` is a hidden temp file of a writer on this host whose pid is gone."""
-    from .locks import _pid_alive
+    from .locks import pid_alive
 
     host, pid = _temp_owner(name)
-    return pid is not None and (host is None or host == _HOST) and not _pid_alive(pid)
+    return pid is not None and (host is None or host == _HOST) and not pid_alive(pid)
 
 
 def clean_dead_temps(store) -> int:
     """Delete the hidden temp files that writers on this host left when they died (their pid is gone);
     returns how many. A live writer's, or another host's, are left alone."""
-    from .locks import _pid_alive
+    from .locks import pid_alive
 
     n = 0
     for ds in ("runs", "steps", "horizons", "index"):
@@ -170,7 +170,7 @@ def clean_dead_temps(store) -> int:
             continue
         for p in d.iterdir():
             host, pid = _temp_owner(p.name)
-            if pid is None or (host is not None and host != _HOST) or _pid_alive(pid):
+            if pid is None or (host is not None and host != _HOST) or pid_alive(pid):
                 continue
             with contextlib.suppress(OSError):
                 p.unlink()

@@ -86,7 +86,8 @@ class LockHeld(RuntimeError):
     """Another live job holds the lock of this run."""
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """True if process ``pid`` runs on this host (a zombie, dead but not yet reaped, counts as dead)."""
     if pid <= 0:
         return False
     try:
@@ -95,7 +96,10 @@ def _pid_alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def _pid_started_after(pid: int, t: float) -> bool:
@@ -135,7 +139,7 @@ def _stale(held, st, me: dict, force: bool) -> str:
         pid, t = int(held.get("pid")), float(held.get("time", 0.0))
     except (TypeError, ValueError):
         return "unreadable holder"
-    if same_host and not _pid_alive(pid):
+    if same_host and not pid_alive(pid):
         return f"pid {pid} is dead"
     if same_host and _pid_started_after(pid, t):
         return f"pid {pid} was reused"

@@ -21,6 +21,8 @@ import time
 from collections import deque
 from typing import Callable, Iterable, Iterator, Optional
 
+from .locks import pid_alive
+
 __all__ = ["dispatch", "Chunker", "CHUNK_SECONDS", "MAX_CHUNK", "pool_size", "fork_pool", "shutdown_fork",
            "one_thread_env"]
 
@@ -141,19 +143,6 @@ def _running() -> dict:
     return out
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # a dead child not yet reaped is a zombie: dead all the same
-        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
-
-
 def has_fork_pool() -> bool:
     return _STATE["fork"] is not None
 
@@ -242,7 +231,7 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
         if job_timeout:
             now = time.time()
             for pid, (num, t0) in _running().items():
-                if now - t0 > job_timeout and _alive(pid) and num not in timed_out:
+                if now - t0 > job_timeout and pid_alive(pid) and num not in timed_out:
                     timed_out[num] = now - t0
                     with contextlib.suppress(OSError):
                         os.kill(pid, 9)
@@ -263,7 +252,7 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
                 gone.append(chunk)
             shutdown_fork(kill=True)
             notes = _running()
-            culprits = {num for pid, (num, _) in notes.items() if not _alive(pid)}
+            culprits = {num for pid, (num, _) in notes.items() if not pid_alive(pid)}
             _clear_notes()
             yield from lost(gone, culprits | set(timed_out))
 
