@@ -250,11 +250,25 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
             for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
                 inflight.pop(f)
                 gone.append(chunk)
-            shutdown_fork(kill=True)
+            dead = _died_by_themselves(pool)  # before the survivors are killed below
             notes = _running()
-            culprits = {num for pid, (num, _) in notes.items() if not pid_alive(pid)}
+            culprits = {num for pid, (num, _) in notes.items() if pid in dead}
+            shutdown_fork(kill=True)
             _clear_notes()
             yield from lost(gone, culprits | set(timed_out))
+
+
+def _died_by_themselves(pool) -> set:
+    """The pids of a broken pool's workers that died of their own (exit, crash, SIGKILL), not those the pool
+    terminated after it broke (SIGTERM) or that still run: what each was computing is what killed it."""
+    import signal
+
+    procs = dict(getattr(pool, "_processes", None) or {})
+    deadline = time.monotonic() + 5.0
+    for p in procs.values():  # the pool terminates its survivors as it breaks: their exit codes come at once
+        with contextlib.suppress(Exception):
+            p.join(max(0.0, deadline - time.monotonic()))
+    return {pid for pid, p in procs.items() if p.exitcode is not None and p.exitcode != -signal.SIGTERM}
 
 
 def _timeout_outcome(spec, limit: float, seconds: float) -> dict:
