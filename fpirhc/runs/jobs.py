@@ -266,9 +266,11 @@ def store_failure(spec: JobSpec, error: str, seconds: float) -> bool:
         with store.lock_many([spec.run_id], force=False) as refused:
             if refused or _has_result(store, spec.run_id):
                 return False
+            import pandas as pd
+
             now = _now()
             row = result_row(spec.config, None, status="failed", error=error, traceback="", finished=now,
-                             started=now - __import__("pandas").Timedelta(seconds=seconds), overrides=spec.overrides)
+                             started=now - pd.Timedelta(seconds=seconds), overrides=spec.overrides)
             store.write_batch([BatchItem(spec.run_id, {**row, "record": spec.record,
                                                        "record_every": int(spec.record_every)})])
             return True
