@@ -2,9 +2,11 @@
 
 A sweep asks of each of its jobs whether the store already has it (the cached decision) and, for the jobs it
 computes, how long they took last time. Reading the runs table once (:func:`fpirhc.runs.index.read_runs_table`:
-the index segments plus the runs files they do not cover) and keeping the few columns those questions need
-costs about a second for 100,000 runs; each later :meth:`Catalog.refresh` lists ``runs/`` and reads only the
-files that appeared since (a concurrent sweep's batches), or everything again if a file changed or vanished.
+the index segments plus the runs files they do not cover) costs a fraction of a second for 100,000 runs; a row
+becomes a dict of the few columns those questions need only when it is asked for (:class:`_Rows`). Each later
+:meth:`Catalog.refresh` lists ``runs/`` and ``index/`` and reads only the files that appeared since (a concurrent
+sweep's batches), or everything again if a file changed or vanished. A process has one catalog per store
+(:meth:`Catalog.of`), shared by all its :class:`~fpirhc.runs.store.Store` objects of that folder.
 
 The data files a row names are verified against the SHA-256 recorded in the row (:meth:`Catalog.damage`),
 each file hashed once per process while its size, modification time and inode stay the same; every row read is
@@ -15,13 +17,15 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
+import pyarrow as pa
 
 from .checksums import check_rows
-from .index import _read_fresh, commit_key, latest_rows, read_runs_table, scan_runs
+from .index import _read_fresh, commit_key, latest_rows, read_runs_table, scan_runs, scan_segments
 from .tables import check_file, combine
 
 __all__ = ["Catalog", "KEY_COLUMNS", "data_path", "RECORD_LEVELS", "covers"]
@@ -76,16 +80,103 @@ def _sha(path: Path) -> Optional[str]:
     return _HASHED[key]
 
 
+class _Rows(Mapping):
+    """``{run id: row}`` of a catalog: the rows of one runs table, made dicts of the :data:`KEY_COLUMNS` only when
+    asked for, and the rows absorbed since (a sweep's new batches), which win over the table's.
+
+    A store of 100,000 runs thus costs its table read and its run ids, not 100,000 dicts, for a job that asks
+    about one run. The first :data:`ONE_BY_ONE` rows asked for are made one at a time (each checked against its
+    own ``row_check``); after that every row of the table is made and checked at once (a sweep's cached decisions,
+    a verify of the whole store), which is the cheaper way for many.
+    """
+
+    ONE_BY_ONE = 64
+
+    def __init__(self, table: Optional[pa.Table] = None):
+        self._table = table if table is not None and table.num_rows else None
+        ids = self._table.column("run_id").to_pylist() if self._table is not None else []
+        self._pos = dict(zip(ids, range(len(ids))))  # read_runs_table gives one row per run id (latest_rows)
+        self._made: dict = {}
+        self._new: dict = {}
+        self._n_new = 0  # absorbed run ids the table does not have
+
+    def __len__(self):
+        return len(self._pos) + self._n_new
+
+    def __iter__(self):
+        yield from self._pos
+        yield from (r for r in self._new if r not in self._pos)
+
+    def __contains__(self, rid):
+        return rid in self._new or rid in self._pos
+
+    def __getitem__(self, rid):
+        row = self._new.get(rid)
+        if row is not None:
+            return row
+        row = self._made.get(rid)
+        if row is not None:
+            return row
+        i = self._pos[rid]  # KeyError for a run the store does not have
+        if len(self._made) < self.ONE_BY_ONE:
+            row = _rows_of(self._table.slice(i, 1))[0]
+        else:
+            self._make_all()
+            row = self._made[rid]
+        self._made[rid] = row
+        return row
+
+    def _make_all(self):
+        if self._table is not None and len(self._made) < len(self._pos):
+            self._made = dict(zip(self._pos, _rows_of(self._table)))
+
+    def put(self, row: dict):
+        """Absorb ``row`` (a newer commit of its run wins; an older one is ignored)."""
+        rid = row["run_id"]
+        old = self.get(rid)
+        if old is None or _newer(row, old):
+            if rid not in self._new and rid not in self._pos:
+                self._n_new += 1
+            self._new[rid] = row
+
+
+def _rows_of(table: pa.Table) -> list:
+    """The :data:`KEY_COLUMNS` of every row of a runs table as dicts, each row checked against its own checksum
+    (the whole row, not only these columns): a damaged one carries ``_row_damage``."""
+    n = table.num_rows
+    cols = [table.column(c).to_pylist() if c in table.column_names else [None] * n for c in KEY_COLUMNS]
+    rows = [dict(zip(KEY_COLUMNS, vals)) for vals in zip(*cols)]
+    for row, damaged in zip(rows, check_rows(table)):
+        if damaged:
+            row["_row_damage"] = "runs row damaged (its values do not match its checksum)"
+    return rows
+
+
+_SHARED: dict = {}
+"""{real path of a store: Catalog} of this process (:meth:`Catalog.of`)."""
+
+
 class Catalog:
     """The newest runs row of each run id of a store (the :data:`KEY_COLUMNS`), refreshed incrementally."""
 
     def __init__(self, store):
         self.path = Path(store)
-        self.rows: dict = {}
+        self.rows: _Rows = _Rows()
         self.lost: dict = {}
         """``{runs file stem: why}`` of the runs files that could not be read (their runs are not in ``rows``)."""
         self._files: Optional[dict] = None
+        self._segments: Optional[dict] = None
         self._at = 0.0
+
+    @classmethod
+    def of(cls, store) -> "Catalog":
+        """This process's one catalog of ``store`` (every :class:`~fpirhc.runs.store.Store` of the same folder
+        shares it, so a sweep's driver, its in-process job and its checks read the runs table once)."""
+        key = os.path.realpath(store)
+        cat = _SHARED.get(key)
+        if cat is None:
+            cat = _SHARED[key] = cls(store)
+        return cat
 
     def __len__(self):
         return len(self.rows)
@@ -97,34 +188,29 @@ class Catalog:
     def _absorb(self, table):
         if table is None or not table.num_rows:
             return
-        cols = {c: table.column(c).to_pylist() if c in table.column_names else [None] * table.num_rows
-                for c in KEY_COLUMNS}
-        bad = check_rows(table)  # each row against its own checksum (the whole row, not only these columns)
-        for vals, damaged in zip(zip(*(cols[c] for c in KEY_COLUMNS)), bad):
-            row = dict(zip(KEY_COLUMNS, vals))
-            if damaged:
-                row["_row_damage"] = "runs row damaged (its values do not match its checksum)"
-            old = self.rows.get(row["run_id"])
-            if old is None or _newer(row, old):
-                self.rows[row["run_id"]] = row
+        for row in _rows_of(table):
+            self.rows.put(row)
 
     def refresh(self, force: bool = False, max_age: float = 0.0) -> "Catalog":
         """Bring the catalog up to date with the store's runs files (cheap when nothing changed); with
-        ``max_age``, not if it was brought up to date less than that many seconds ago."""
+        ``max_age``, not if it was brought up to date less than that many seconds ago.
+
+        New runs files are read alone; a runs file changed or gone, or an index segment written, changed or
+        merged since (a compaction, or a damaged copy rewritten), makes it read the whole runs table again."""
         import time
 
         now = time.monotonic()
         if not force and max_age > 0 and self._files is not None and now - self._at < max_age:
             return self
         self._at = now
-        files = scan_runs(self.path)
-        if not force and self._files is not None and files == self._files:
+        files, segs = scan_runs(self.path), scan_segments(self.path)
+        if not force and self._files is not None and files == self._files and segs == self._segments:
             return self
         old = self._files
-        if force or old is None or any(files.get(s) != ident for s, ident in old.items()):
-            self.rows, self.lost = {}, {}
+        if force or old is None or segs != self._segments or any(files.get(s) != ident for s, ident in old.items()):
+            self.lost = {}
             table, left = read_runs_table(self.path, with_file=True, lost=self.lost)
-            self._absorb(table)
+            self.rows = _Rows(table)
             for t in left:
                 self._absorb(t)
         else:  # only new files: read them alone
@@ -132,7 +218,7 @@ class Catalog:
             self._absorb(latest_rows(table))
             for t in left:
                 self._absorb(t)
-        self._files = files
+        self._files, self._segments = files, segs
         return self
 
     def damage(self, row: dict, datasets=("steps", "horizons")) -> str:

@@ -130,10 +130,15 @@ def write_file(table: pa.Table, dest: Path, delay: float = 0.0) -> tuple[str, in
     return write_tables([table], dest, delay)
 
 
+THREADED_BYTES = 4 << 20
+"""A Parquet file larger than this is decoded by pyarrow's threads (an index segment of many runs); smaller ones
+(a batch, a run) faster without."""
+
+
 def parquet_read(data, columns=None) -> pa.Table:
     """Decode Parquet bytes (or a buffer) with every page's CRC checked (a flipped bit fails the read)."""
-    return pq.ParquetFile(pa.BufferReader(data), page_checksum_verification=True).read(columns=columns,
-                                                                                      use_threads=False)
+    return pq.ParquetFile(pa.BufferReader(data), page_checksum_verification=True).read(
+        columns=columns, use_threads=len(data) > THREADED_BYTES)
 
 
 def _file_bytes(path: Path) -> tuple:

@@ -32,7 +32,7 @@ import pyarrow.compute as pc
 from .tables import combine, read_file, write_file
 
 __all__ = ["INDEX_DIR", "INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line",
-           "latest_rows", "MAX_SEGMENTS", "segments", "read_index", "indexed_rows"]
+           "latest_rows", "MAX_SEGMENTS", "segments", "read_index", "indexed_rows", "scan_segments"]
 
 INDEX_DIR = Path("index")
 INDEX_FILE = INDEX_DIR / "runs.parquet"
@@ -65,6 +65,16 @@ def scan_runs(store) -> dict:
                         out[name[:-8]] = _identity(e.stat())
     except FileNotFoundError:
         pass
+    return out
+
+
+def scan_segments(store) -> dict:
+    """``{segment name: (ino, mtime_ns, size)}`` of the index segments (a compaction, or a segment rewritten,
+    changes it)."""
+    out = {}
+    for p in _segment_paths(store):
+        with contextlib.suppress(FileNotFoundError):
+            out[p.name] = _identity(os.stat(p))
     return out
 
 

@@ -128,8 +128,9 @@ def shutdown():
 def _estimator(store: Store) -> Callable:
     """``estimate(spec)``: wall seconds of a previous computation of the run (any status), if the store had one
     when the sweep started (the catalog is not refreshed for it: the workers' new batches say nothing of the
-    jobs still to run, and reading them per estimate cost the driver milliseconds per job)."""
-    rows = dict(store.catalog(max_age=BULK_AGE).rows)
+    jobs still to run, and reading them per estimate cost the driver milliseconds per job). The rows are not
+    copied: a row becomes a dict only when a job to run asks for it (one new job into 100,000 runs)."""
+    rows = store.catalog(max_age=BULK_AGE).rows
 
     def estimate(spec) -> Optional[float]:
         row = rows.get(spec.run_id)

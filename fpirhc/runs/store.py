@@ -49,6 +49,7 @@ from typing import Iterable, Optional
 import pandas as pd
 import pyarrow.compute as pc
 
+from . import filters as _filters
 from . import tables as _tables
 from .batch import BatchItem, write_batch as _write_batch
 from .catalog import Catalog, covers, data_path
@@ -190,7 +191,7 @@ class Store:
         """The newest row of every run (:class:`~fpirhc.runs.catalog.Catalog`), refreshed on each call (with
         ``max_age``: unless it was less than that many seconds ago)."""
         if self._catalog is None:
-            self._catalog = Catalog(self.path)
+            self._catalog = Catalog.of(self.path)
         return self._catalog.refresh(max_age=max_age)
 
     def run_row(self, rid: str) -> Optional[dict]:
@@ -250,40 +251,48 @@ class Store:
         """
         return self._runs(where, filters, with_file=False)
 
-    def _runs(self, where, filters, with_file: bool) -> pd.DataFrame:
+    def _runs(self, where, filters, with_file: bool, tables: Optional[list] = None) -> pd.DataFrame:
+        """The runs frame; ``tables``: filled with the Arrow tables it was made from (after the push-down)."""
         filters = {**(where or {}), **filters}
         table, left = read_runs_table(self.path, with_file=with_file)
         if table is not None and filters:
             names = set(table.column_names).union(*(t.column_names for t in left))
-            _tables.check_columns(names, filters, empty=False)
-            table = _tables.push_down(table, filters)
-        out = _tables.filter_frame(_tables.runs_frame(table, left), filters)
-        return out.sort_values(["run_id"], kind="stable").reset_index(drop=True)
+            _filters.check_columns(names, filters, empty=False)
+            table = _filters.push_down(table, filters)
+        if tables is not None:
+            tables.extend(t for t in [table, *left] if t is not None)
+        out = _filters.filter_frame(_tables.runs_frame(table, left, sort=True), filters)
+        return out.reset_index(drop=True)
 
     def _dataset(self, dataset: str, run_ids, where, filters) -> pd.DataFrame:
-        sel = self._runs(where, filters, with_file=True)
+        read: list = []
+        sel = self._runs(where, filters, with_file=True, tables=read)
         if run_ids is not None:
             want = list(dict.fromkeys(_as_list(run_ids)))
             pos = {r: i for i, r in enumerate(want)}
             sel = sel[sel["run_id"].isin(pos)]
             sel = sel.iloc[sorted(range(len(sel)), key=lambda i: pos[sel["run_id"].iloc[i]])]
         by_file: dict = {}
-        checks: dict = {}
-        known = self.catalog().rows  # the slices' checksums as ints (pandas may hold them as floats)
+        checks, own = {}, {}  # the slices' checksums as ints, from the very rows selected (pandas may hold floats)
+        for t in read:
+            if f"{dataset}_check" in t.column_names and "_file" in t.column_names:
+                for rid, f, c in zip(*(t.column(k).to_pylist() for k in ("run_id", "_file", f"{dataset}_check"))):
+                    if isinstance(c, int):
+                        own[(rid, f)] = c
         for row in sel.to_dict("records"):
             if row.get("status") == "failed":
                 continue  # a failed run has no tables
             batch = row.get("batch")
-            if isinstance(batch, str) and batch and not row.get(f"{dataset}_sha256"):
-                continue  # not recorded at this run's level
+            sha = row.get(f"{dataset}_sha256")
+            if isinstance(batch, str) and batch and not (isinstance(sha, str) and sha):
+                continue  # not recorded at this run's level (null: None, or NaN where pandas made the column float)
             p = data_path(self.path, dataset, row)
             if not p.exists():
                 warnings.warn(f"fpirhc.store: run {row['run_id']} has no {dataset} file ({p})", stacklevel=3)
                 continue
             by_file.setdefault(p, []).append(row["run_id"])
-            c = (known.get(row["run_id"]) or {}).get(f"{dataset}_check")
-            if isinstance(c, int) and (known[row["run_id"]].get("_file") == row.get("_file")):
-                checks[row["run_id"]] = c
+            if (row["run_id"], row.get("_file")) in own:
+                checks[row["run_id"]] = own[(row["run_id"], row.get("_file"))]
         out = _tables.read_runs_data(by_file, stacklevel=4, order=sel["run_id"].tolist(), checks=checks)
         if out is None:
             return pd.DataFrame({"run_id": pd.Series(dtype="str")})

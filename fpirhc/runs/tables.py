@@ -8,8 +8,8 @@ unified with the others (a value typed differently) is converted on its own and 
 from __future__ import annotations
 
 import datetime as _dt
-import difflib
 import warnings
+from itertools import islice
 from typing import Iterable, Optional
 
 import numpy as np
@@ -20,8 +20,7 @@ import pyarrow.compute as pc
 from .files import (COLUMNS_KEY, ROW_GROUP_ROWS, _conform, _file_bytes, _first_line, _nulls_untyped,  # noqa: F401
                     check_file, parquet_read, read_file, run_columns, unreadable_reason, write_file, write_tables)
 
-__all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file", "write_tables", "parquet_read", "check_file", "read_file", "combine", "to_frame", "filter_frame", "check_columns",
-           "push_down", "RUN_FIRST", "RUN_LAST"]
+__all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file", "write_tables", "parquet_read", "check_file", "read_file", "combine", "runs_frame", "RUN_FIRST", "RUN_LAST"]
 
 RUN_FIRST = ["run_id", "status", "error"]
 RUN_LAST = ["record", "record_every", "loop_seconds", "started", "finished", "pid", "host", "version", "git_commit", "code",
@@ -232,81 +231,63 @@ def combine(tables: Iterable[pa.Table]) -> tuple[Optional[pa.Table], list]:
         return keep[0], left + keep[1:]
 
 
-def to_frame(table: Optional[pa.Table], leftovers: list = ()) -> pd.DataFrame:
-    """pandas from :func:`combine`'s result: list<double> cells become tuples only in runs tables."""
-    frames = [t.to_pandas() for t in ([table] if table is not None else []) + list(leftovers)]
+def _is_list(t) -> bool:
+    return pa.types.is_list(t) or pa.types.is_large_list(t)
+
+
+def _tuples(col) -> list:
+    """A list column as a Python list of tuples of floats (None for a null cell), converted in Arrow: a list of
+    numbers per cell flattened once, not one ndarray per cell turned into a tuple element by element."""
+    arr = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    if isinstance(arr, pa.ChunkedArray):  # no chunks: no rows
+        return []
+    inner = arr.type.value_type
+    if not (pa.types.is_floating(inner) or pa.types.is_integer(inner)):
+        return [None if v is None else tuple(float(x) for x in v) for v in arr.to_pylist()]
+    flat = pc.list_flatten(arr).cast(pa.float64()).to_numpy(zero_copy_only=False).tolist()
+    lens = pc.list_value_length(arr).fill_null(0).to_numpy(zero_copy_only=False)
+    nulls = arr.null_count
+    if len(lens) and not nulls and (lens == lens[0]).all() and lens[0] > 0:
+        it = iter(flat)
+        return list(zip(*[it] * int(lens[0])))
+    it = iter(flat)
+    out = [tuple(islice(it, int(n))) for n in lens]
+    if nulls:
+        for i in np.flatnonzero(np.asarray(arr.is_null().to_numpy(zero_copy_only=False), dtype=bool)):
+            out[i] = None
+    return out
+
+
+def _runs_part(t: pa.Table) -> pd.DataFrame:
+    """One runs table as pandas, its list columns as tuples (:func:`_tuples`), its columns in its order."""
+    lists = [f.name for f in t.schema if _is_list(f.type)]
+    if not lists:
+        return t.to_pandas()
+    df = t.drop_columns(lists).to_pandas() if len(lists) < t.num_columns else pd.DataFrame(index=range(t.num_rows))
+    for name in lists:
+        df.insert(t.column_names.index(name), name, pd.Series(_tuples(t.column(name)), index=df.index, dtype=object))
+    return df
+
+
+def runs_frame(table: Optional[pa.Table], leftovers: list = (), sort: bool = False) -> pd.DataFrame:
+    """The runs table as pandas: list columns as tuples of floats, columns in the store's order; with ``sort``, the
+    rows ordered by run id (stable; sorted in Arrow before the conversion when there is one table)."""
+    parts = ([table] if table is not None else []) + list(leftovers)
+    if sort and len(parts) == 1 and "run_id" in parts[0].column_names and parts[0].num_rows > 1:
+        parts = [parts[0].take(pc.sort_indices(parts[0], sort_keys=[("run_id", "ascending")]))]
+        sort = False
+    frames = [_runs_part(t) for t in parts]
     if not frames:
-        return pd.DataFrame()
-    return frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True, sort=False)
-
-
-def runs_frame(table: Optional[pa.Table], leftovers: list = ()) -> pd.DataFrame:
-    """The runs table as pandas: list columns as tuples of floats, columns in the store's order."""
-    out = to_frame(table, leftovers)
+        return pd.DataFrame({c: pd.Series(dtype="object") for c in RUN_FIRST})
+    out = frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True, sort=False)
     if not len(out.columns):
         return pd.DataFrame({c: pd.Series(dtype="object") for c in RUN_FIRST})
-    lists = {f.name for t in ([table] if table is not None else []) + list(leftovers) for f in t.schema
-             if pa.types.is_list(f.type) or pa.types.is_large_list(f.type)}
-    for c in out.columns:
-        if c in lists:
-            out[c] = [tuple(float(x) for x in v) if isinstance(v, np.ndarray) else v for v in out[c]]
+    if sort and "run_id" in out.columns:
+        out = out.sort_values(["run_id"], kind="stable").reset_index(drop=True)
     order = [c for c in RUN_FIRST if c in out] + \
             [c for c in out.columns if c not in RUN_FIRST and c not in RUN_LAST] + \
             [c for c in RUN_LAST if c in out]
-    return out[order]
-
-
-# --------------------------------------------------------------------------------------------- filters
-def check_columns(columns, filters: dict, empty: bool):
-    """KeyError (with a did-you-mean) for a filter on a column that no run has (unless no runs at all)."""
-    if empty:
-        return
-    for key in filters:
-        if key not in columns:
-            near = difflib.get_close_matches(key, [str(c) for c in columns], n=1)
-            hint = f" (did you mean {near[0]!r}?)" if near else ""
-            raise KeyError(f"no runs column {key!r}{hint}; dotted names go in where={{...}}")
-
-
-def push_down(table: pa.Table, filters: dict) -> pa.Table:
-    """Apply the scalar / list-of-scalars filters in Arrow (exactness: :func:`filter_frame` runs after)."""
-    mask = None
-    for key, value in filters.items():
-        if key not in table.column_names or isinstance(value, tuple):
-            continue
-        col = table.column(key)
-        if pa.types.is_list(col.type) or pa.types.is_null(col.type):
-            continue
-        try:
-            if isinstance(value, (list, set, frozenset, np.ndarray)) and not isinstance(value, str):
-                values = list(value)
-                if any(isinstance(v, (list, tuple, dict)) for v in values):
-                    continue
-                m = pc.is_in(col, value_set=pa.array(values).cast(col.type))
-            else:
-                m = pc.equal(col, pa.scalar(value).cast(col.type))
-        except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError, TypeError, ValueError):
-            continue  # types Arrow will not compare exactly: pandas does it
-        m = pc.fill_null(m, False)
-        mask = m if mask is None else pc.and_(mask, m)
-    return table if mask is None else table.filter(mask)
-
-
-def filter_frame(df: pd.DataFrame, filters: dict) -> pd.DataFrame:
-    """``column=value`` / ``column=[values]`` / ``column=(tuple)`` filters on a runs DataFrame."""
-    check_columns(df.columns, filters, not len(df))
-    for key, value in filters.items():
-        if key not in df.columns:
-            return df
-        col = df[key]
-        if isinstance(value, (list, set, frozenset, np.ndarray)) and not isinstance(value, str):
-            mask = col.isin(list(value))
-        elif isinstance(value, tuple):
-            mask = col.map(lambda v, t=tuple(float(x) for x in value): v == t)
-        else:
-            mask = col == value
-        df = df[mask.fillna(False).astype(bool)]
-    return df
+    return out if order == list(out.columns) else out[order]
 
 
 def _drop_damaged(t: pa.Table, want: dict, path, stacklevel: int) -> pa.Table:

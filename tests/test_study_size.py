@@ -1,0 +1,206 @@
+"""The runner and store at study size (issue 22): one catalog per store and process, rows made only when asked
+for (one at a time, then all at once), each checked against its own checksum either way; a rewritten index segment
+read again; the runs frame's list columns converted in Arrow equal to the per-cell conversion; chunks sized by the
+jobs' simulation, not by a one-job chunk's commit."""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from fpirhc.bench.store_bench import _base_result, build_store
+from fpirhc.runs import catalog as cat
+from fpirhc.runs import index as ix
+from fpirhc.runs import store as st
+from fpirhc.runs import tables
+from fpirhc.runs.jobs import JobSpec, execute_chunk
+from fpirhc.runs.scenarios import scenario_config
+
+
+@pytest.fixture(scope="module")
+def base():
+    return _base_result(20)
+
+
+@pytest.fixture()
+def fresh(monkeypatch):
+    """No catalog shared with the other tests of this process."""
+    monkeypatch.setattr(cat, "_SHARED", {})
+
+
+def reference_rows(path) -> dict:
+    """Independent reference: every runs file read with pyarrow, the last committed row of each run id."""
+    files = sorted((path / "runs").glob("[!.]*.parquet"), key=lambda p: ix.commit_key(p.stem))
+    out = {}
+    for p in files:
+        for row in pq.read_table(p).to_pylist():
+            out[row["run_id"]] = {**row, "_file": p.stem}
+    return out
+
+
+def counting(monkeypatch, module, name):
+    calls = []
+    real = getattr(module, name)
+
+    def wrapped(*a, **k):
+        calls.append(a)
+        return real(*a, **k)
+    monkeypatch.setattr(module, name, wrapped)
+    return calls
+
+
+def test_stores_of_one_folder_share_one_catalog_read_once(tmp_path, base, fresh, monkeypatch):
+    build_store(tmp_path / "s", 30, result=base, batch=10, steps_rows=20, threads=1)
+    ix.compact(tmp_path / "s")
+    reads = counting(monkeypatch, cat, "read_runs_table")
+    a = st.Store(tmp_path / "s").catalog()
+    b = st.Store(str(tmp_path / "s") + "/").catalog()
+    (tmp_path / "link").symlink_to(tmp_path / "s")
+    c = st.Store(tmp_path / "link").catalog()
+    assert a is b is c and len(reads) == 1
+    assert len(a) == 30 and set(a.rows) == set(reference_rows(tmp_path / "s"))
+    # a new batch is read alone (no full read); a compaction (new segments) makes it read everything again
+    build_store(tmp_path / "s", 35, start=30, result=base, batch=5, steps_rows=20, threads=1)
+    assert len(st.Store(tmp_path / "s").catalog()) == 35 and len(reads) == 1
+    ix.compact(tmp_path / "s")
+    assert len(st.Store(tmp_path / "s").catalog()) == 35 and len(reads) == 2
+
+
+def test_rows_are_made_when_asked_one_by_one_then_all_at_once(tmp_path, base, fresh, monkeypatch):
+    n = cat._Rows.ONE_BY_ONE + 40
+    build_store(tmp_path, n, result=base, batch=25, steps_rows=20, threads=1)
+    ix.compact(tmp_path)
+    want = reference_rows(tmp_path)
+    made = counting(monkeypatch, cat, "_rows_of")
+    rows = st.Store(tmp_path).catalog().rows
+    assert made == [] and len(rows) == n and set(rows) == set(want)  # nothing made for the listing
+    ids = sorted(want)
+    for k, rid in enumerate(ids[:cat._Rows.ONE_BY_ONE]):
+        row = rows[rid]
+        assert {c: row[c] for c in cat.KEY_COLUMNS} == {c: want[rid].get(c) for c in cat.KEY_COLUMNS}
+        assert "_row_damage" not in row
+        assert len(made) == k + 1 and made[-1][0].num_rows == 1  # one row made per row asked for
+    assert rows[ids[0]] is rows[ids[0]] and len(made) == cat._Rows.ONE_BY_ONE  # asked again: not made again
+    row = rows[ids[-1]]  # one more: every row at once
+    assert len(made) == cat._Rows.ONE_BY_ONE + 1 and made[-1][0].num_rows == n
+    assert {c: row[c] for c in cat.KEY_COLUMNS} == {c: want[ids[-1]].get(c) for c in cat.KEY_COLUMNS}
+    assert all(rows[r]["status"] == want[r]["status"] for r in ids) and len(made) == cat._Rows.ONE_BY_ONE + 1
+    assert rows.get("no-such-run") is None and "no-such-run" not in rows
+
+
+@pytest.mark.parametrize("one_by_one", [cat._Rows.ONE_BY_ONE, 0], ids=["alone", "in-bulk"])
+def test_a_damaged_row_is_found_whether_made_alone_or_in_bulk(tmp_path, base, fresh, monkeypatch, one_by_one):
+    monkeypatch.setattr(cat._Rows, "ONE_BY_ONE", one_by_one)
+    build_store(tmp_path, 20, result=base, batch=20, steps_rows=20, threads=1)
+    f = next((tmp_path / "runs").glob("*.parquet"))
+    t = pq.read_table(f)
+    i = t.column_names.index("rms_error")
+    vals = t.column(i).to_pylist()
+    vals[7] = vals[7] * 0.954  # a valid file (CRCs and all), one value changed, its row_check kept
+    pq.write_table(t.set_column(i, t.schema.field(i), pa.array(vals, pa.float64())), f, write_page_checksum=True)
+    rows = st.Store(tmp_path).catalog().rows
+    bad = t.column("run_id")[7].as_py()
+    assert "checksum" in rows[bad]["_row_damage"]
+    good = [r for r in t.column("run_id").to_pylist() if r != bad]
+    assert not any("_row_damage" in rows[r] for r in good)
+    ok, why = st.Store(tmp_path).check(bad)
+    assert not ok and "runs row damaged" in why
+
+
+def test_a_rewritten_index_segment_is_read_again(tmp_path, base, fresh):
+    build_store(tmp_path, 10, result=base, batch=10, steps_rows=20, threads=1)
+    ix.compact(tmp_path)
+    s = st.Store(tmp_path)
+    rid = sorted(s.catalog().rows)[3]
+    assert s.check(rid) == (True, "")
+    seg = next((tmp_path / "index").glob("seg-*.parquet"))
+    t = pq.read_table(seg)
+    i = t.column_names.index("rms_error")
+    vals = [x + (1e-9 if r == rid else 0.0) for x, r in zip(t.column(i).to_pylist(), t.column("run_id").to_pylist())]
+    t = t.set_column(i, t.schema.field(i), pa.array(vals, pa.float64()))
+    pq.write_table(t.replace_schema_metadata(pq.read_schema(seg).metadata), seg, write_page_checksum=True)
+    ok, why = st.Store(tmp_path).check(rid)  # the same shared catalog: it sees the segment changed
+    assert not ok and "runs row damaged" in why
+
+
+def per_cell(table: pa.Table) -> pd.DataFrame:
+    """Independent reference for the list columns: pandas' conversion, each ndarray cell made a tuple of floats."""
+    df = table.to_pandas()
+    for f in table.schema:
+        if pa.types.is_list(f.type):
+            df[f.name] = [tuple(float(x) for x in v) if isinstance(v, np.ndarray) else v for v in df[f.name]]
+    return df
+
+
+def test_runs_frame_list_columns_equal_the_per_cell_conversion():
+    rng = np.random.default_rng(3)
+    n = 50
+    ragged = [None if i % 7 == 3 else list(rng.standard_normal(i % 4)) for i in range(n)]
+    table = pa.table({
+        "run_id": pa.array([f"r{(i * 37) % n:03d}" for i in range(n)]),
+        "status": pa.array(["ok"] * n),
+        "plant.m": pa.array([[1.0, 2.0 + i] for i in range(n)], pa.list_(pa.float64())),
+        "q0_offset": pa.array(ragged, pa.list_(pa.float64())),
+        "counts": pa.array([[i, i + 1, i + 2] for i in range(n)], pa.list_(pa.int64())),
+        "empty": pa.array([[] for _ in range(n)], pa.list_(pa.float64())),
+        "rms_error": pa.array(rng.standard_normal(n)),
+    })
+    got = tables.runs_frame(table)
+    want = per_cell(table)
+    assert list(got.columns) == ["run_id", "status", "plant.m", "q0_offset", "counts", "empty", "rms_error"]
+    for c in want.columns:
+        assert got[c].tolist() == want[c].tolist(), c
+    assert got["counts"].iloc[0] == (0.0, 1.0, 2.0) and isinstance(got["counts"].iloc[0][0], float)
+    assert got["q0_offset"].iloc[3] is None and got["empty"].iloc[0] == ()
+    # sorted in Arrow (one table) equals pandas' stable sort; with a leftover table, sorted in pandas
+    srt = tables.runs_frame(table, sort=True)
+    ref = want.sort_values("run_id", kind="stable").reset_index(drop=True)
+    for c in ref.columns:
+        assert srt[c].tolist() == ref[c].tolist(), c
+    two = tables.runs_frame(table.slice(0, 20), [table.slice(20)], sort=True)
+    for c in ref.columns:
+        assert two[c].tolist() == ref[c].tolist(), c
+
+
+def test_steps_of_a_store_with_summary_runs_skip_them_without_a_warning(tmp_path, base):
+    build_store(tmp_path, 6, result=base, batch=6, steps_rows=20, threads=1)
+    cfg = scenario_config("fig9", T=0.02)
+    rid = st.run_id(cfg)
+    out = execute_chunk([JobSpec(0, [], cfg, rid, str(tmp_path), record="summary")])
+    assert out[0]["status"] == "ok"
+    ix.compact(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # before: "run ... has no steps file" (its null checksum read as NaN)
+        steps = st.read_steps(tmp_path)
+    assert rid not in set(steps.run_id) and steps.run_id.nunique() == 6
+
+
+def test_chunks_grow_when_commits_are_slow(tmp_path, monkeypatch):
+    """Before: a one-job chunk reported its whole time (its commit's fsyncs included) as the job's, so with commits
+    slower than half the chunk target every chunk stayed one job (a 10,000-job sweep on a busy disk: 10,000
+    batches). Now the pool sizes chunks by the jobs' simulation time; the chunk's total is ``chunk_time``."""
+    from fpirhc.runs import launcher as L
+    from fpirhc.runs import pool
+
+    delay = 0.6 * pool.CHUNK_SECONDS  # a commit alone costs more than half a chunk's target
+    cfg = scenario_config("fig9", T=0.02, **{"optimizer.iterations": 1})
+    execute_chunk([JobSpec(0, [], cfg, st.run_id(cfg), str(tmp_path / "warm"))])  # kernels loaded in this process
+    monkeypatch.setenv(st.WRITE_DELAY_ENV, str(delay))
+    one = execute_chunk([JobSpec(0, [], cfg, st.run_id(cfg), str(tmp_path / "one"))])[0]
+    assert one["status"] == "ok" and one["chunk_time"] >= delay > one["wall_time"] > 0
+    n = 40
+    specs = []
+    for i in range(n):
+        c = scenario_config("fig9", T=0.02, **{"optimizer.iterations": 1, "cost.M": 1.0 + i})
+        specs.append(JobSpec(i, [f"cost.M={1.0 + i}"], c, st.run_id(c), str(tmp_path / "many")))
+    out = L.run_specs(specs, n_jobs=2, backend="fork", progress=False)
+    L.shutdown()
+    assert len(out) == n and {o["status"] for o in out.values()} == {"ok"}
+    batches = len(list((tmp_path / "many" / "runs").glob("[!.]*.parquet")))
+    # before: 40 batches of one job. Now the first 2 x workers chunks are one job each (no cost known yet), then
+    # chunks of several, down to a share of what is left (9, 6, 4, ... so the workers finish together): ~17
+    assert batches <= n // 2, batches
