@@ -204,3 +204,25 @@ def test_chunks_grow_when_commits_are_slow(tmp_path, monkeypatch):
     # before: 40 batches of one job. Now the first 2 x workers chunks are one job each (no cost known yet), then
     # chunks of several, down to a share of what is left (9, 6, 4, ... so the workers finish together): ~17
     assert batches <= n // 2, batches
+
+
+def test_a_cached_rerun_loads_no_numba(tmp_path):
+    """The driver loads numba only to warm the kernels up before jobs run (before: composing a config imported
+    the Jacobian module and numba with it, ~0.4-0.9 s of every sweep's start, a cached rerun's included)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    env.pop(st.STORE_ENV, None)
+    args = [sys.executable, "-X", "importtime", "-m", "fpirhc.sweep", "scenario=fig9", "T=0.02", "+horizon=6,8",
+            "optimizer.iterations=1", f"store={tmp_path / 's'}", f"hydra.sweep.dir={tmp_path / 'mr'}",
+            "hydra.launcher.n_jobs=2"]
+    first = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+    assert first.returncode == 0 and "ok 2 / cached 0" in first.stdout, first.stdout + first.stderr
+    again = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0 and "ok 0 / cached 2" in again.stdout, again.stdout + again.stderr
+    imported = {ln.rsplit("|", 1)[-1].strip() for ln in again.stderr.splitlines() if ln.startswith("import time:")}
+    assert "fpirhc.runs.sweep" in imported and "numba" not in imported
+    assert "numba" in {ln.rsplit("|", 1)[-1].strip() for ln in first.stderr.splitlines()
+                       if ln.startswith("import time:")}  # the first sweep ran jobs: it did load it

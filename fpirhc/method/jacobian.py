@@ -22,14 +22,11 @@ import numpy as np
 
 from ._compile import Kernel, as_c
 from ._eigen_kernels import gram_eigenvalues
+from .settings import JACOBIAN_MODES
 
 __all__ = ["JACOBIAN_MODES", "coloring", "coloured_columns", "jtj_eigenvalues"]
 
 _gram_eigenvalues = Kernel(gram_eigenvalues)
-
-JACOBIAN_MODES = ("full", "coloured", "auto", "exact")
-"""``optimizer.jacobian``: the paper's forward differences (full, coloured, whichever is cheaper) or the exact J."""
-
 
 @lru_cache(maxsize=64)
 def coloring(D: int, K: int, n: int) -> tuple[np.ndarray, np.ndarray]:

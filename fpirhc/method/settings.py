@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .jacobian import JACOBIAN_MODES
-
-__all__ = ["OptimizerSettings", "TrackingSettings", "ConstraintSettings", "STEP_RULES", "ITERATIVE_RULES",
+__all__ = ["JACOBIAN_MODES", "OptimizerSettings", "TrackingSettings", "ConstraintSettings", "STEP_RULES", "ITERATIVE_RULES",
            "CONVERGING_RULES", "BLOCKS", "WARM_STARTS", "HESSIANS", "TRACK_MODES", "TRACK_TARGETS", "INTEGRAL_REFS",
            "INTEGRAL_FROM", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES", "CHAINS", "constraint_conflict"]
 
 # ---- the horizon optimisation (fpirhc.method.optimizer) ---------------------------------------------------
+JACOBIAN_MODES = ("full", "coloured", "auto", "exact")
+"""``optimizer.jacobian``: the paper's forward differences (full, coloured, whichever is cheaper) or the exact J
+(:mod:`fpirhc.method.jacobian`). Here, not there, so that composing a config does not load numba."""
 ITERATIVE_RULES = ("transpose", "newton", "lm", "gradient", "newton_bounded")
 """The rules that iterate with the finite-difference Jacobian (fpirhc's own solvers)."""
 CONVERGING_RULES = ("shooting", "ipopt")

@@ -167,6 +167,9 @@ class Catalog:
         self._files: Optional[dict] = None
         self._segments: Optional[dict] = None
         self._at = 0.0
+        self._verified: set = set()
+        """``(dataset, batch, sha256, bytes)`` of the batch files verified since the last listing: a batch's
+        runs share its files, so a sweep's cached decisions hash and stat each file once, not once a run."""
 
     @classmethod
     def of(cls, store) -> "Catalog":
@@ -203,6 +206,7 @@ class Catalog:
         if not force and max_age > 0 and self._files is not None and now - self._at < max_age:
             return self
         self._at = now
+        self._verified = set()  # data files are verified again after every listing
         files, segs = scan_runs(self.path), scan_segments(self.path)
         if not force and self._files is not None and files == self._files and segs == self._segments:
             return self
@@ -233,10 +237,13 @@ class Catalog:
             return ""
         for ds in datasets:
             sha, size = row.get(f"{ds}_sha256"), row.get(f"{ds}_bytes")
-            path = data_path(self.path, ds, row)
             if isinstance(row.get("batch"), str) and row.get("batch"):
                 if not sha:
                     continue  # not recorded at this run's level
+                key = (ds, row["batch"], sha, size)
+                if key in self._verified:
+                    continue  # this batch file verified since the last listing (the other runs of its batch)
+                path = data_path(self.path, ds, row)
                 if not path.exists():
                     return f"{ds} file missing"
                 if size is not None and os.path.getsize(path) != int(size):
@@ -244,7 +251,9 @@ class Catalog:
                     return f"{ds} file {'truncated' if n < int(size) else 'damaged'} ({n} of {int(size)} bytes)"
                 if _sha(path) != sha:
                     return f"{ds} file damaged (checksum)"
+                self._verified.add(key)
                 continue
+            path = data_path(self.path, ds, row)
             why = check_file(path, sha, size)  # a first-layout run: its own files
             if why:
                 return f"{ds} file {why}"
