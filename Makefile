@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MPLBACKEND ?= Agg
 
-.PHONY: venv sweep summary paper readings study test test-fast clean
+.PHONY: venv sweep summary paper readings study test test-fast test-slurm clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -46,6 +46,14 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
+
+# the Slurm path against a real single-node Slurm on 127.0.0.1: scripts/slurm-local.sh starts it (installing
+# slurm-wlm, slurmdbd, munge and mariadb-server with apt the first time: root), tests/test_slurm.py runs (failing,
+# not skipping, without a Slurm), and Slurm is stopped again by its PIDs, also when a test fails
+test-slurm: $(STAMP)
+	nice -n 5 scripts/slurm-local.sh start || { scripts/slurm-local.sh stop; exit 1; }
+	eval "$$(scripts/slurm-local.sh env)" && FPIRHC_REQUIRE_SLURM=1 nice -n 5 $(BIN)/python -m pytest -q -n 0 -rP \
+	  tests/test_slurm.py; rc=$$?; scripts/slurm-local.sh stop; exit $$rc
 
 clean:
 	rm -rf $(VENV) results multirun outputs paper_out .pytest_cache
