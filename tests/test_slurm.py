@@ -252,3 +252,72 @@ def test_a_slurm_job_loads_the_compiled_kernels_instead_of_compiling_them(slurm,
     print(f"\nslurm job {job} of a T=0.2 fig9 run: {elapsed} s in Slurm (sacct), run wall {wall:.2f} s, "
           f"sweep {p.wall:.1f} s end to end; {len(loaded)} kernels loaded from the cache, 0 compiled; "
           f"load {os.getloadavg()[0]:.2f}")
+
+
+def test_a_task_cancelled_after_committing_a_run_reports_that_run_as_the_store_holds_it(slurm, tmp_path):
+    """A chunk commits what it has computed every few seconds (fpirhc.runs.jobs.COMMIT_SECONDS), but its jobs'
+    outcome files are written when the whole chunk ends: a task killed between a commit and its end leaves runs
+    in the store that the summary must not call lost. Job 0 (T=40, ~6 s) is committed, then the task is
+    cancelled while job 1 (T=400, ~1 min) computes: job 0 is reported ok as stored, job 1 lost, exit 1."""
+    store = tmp_path / "s"
+    args = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", "T=40,400", "optimizer.iterations=100", "record=summary", *SLURM, "hydra.launcher.chunk_size=2",
+            f"store={store}"]
+    p = subprocess.Popen(args, cwd=tmp_path, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)
+    job = None
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and p.poll() is None and not list((store / "runs").glob("*.parquet")):
+            time.sleep(0.2)
+        assert list((store / "runs").glob("*.parquet")), "no batch committed"
+        (job,) = slurm_jobs(next(tmp_path.glob("multirun/*/*")))  # one task: submitted as a plain job
+        c = subprocess.run(["scancel", job], env=slurm, capture_output=True, text=True, timeout=30)
+        assert c.returncode == 0, c.stderr
+        out, _ = p.communicate(timeout=600)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+            p.wait(timeout=30)
+        if job is not None:
+            subprocess.run(["scancel", job.split("_")[0]], env=slurm, capture_output=True, timeout=30)
+    runs = st.read_runs(store)
+    assert runs['T'].tolist() == [40.0] and runs.status.tolist() == ["ok"], out
+    rows = {int(m[0]): (m[1], m[2]) for m in re.findall(r"^  (\d+)\s+(\w+)\s+(\S+)", out, re.M)}
+    assert rows == {0: ("ok", runs.run_id[0]), 1: ("lost", "-")}, out
+    assert p.returncode == 1, out
+
+
+def test_scancel_of_one_job_without_chunks_waits_for_the_others(slurm, tmp_path):
+    """The same with ``chunk_size=1`` (Hydra's own submitit launcher: one array task per job): job 0 (long) is
+    cancelled as soon as it runs, job 1 (~20 s) runs on and is stored; the summary says so, exit 1."""
+    store = tmp_path / "s"
+    args = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", "T=400,150", "optimizer.iterations=100",
+            "record=summary", *SLURM, f"store={store}"]
+    p = subprocess.Popen(args, cwd=tmp_path, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)
+    array = None
+    try:
+        deadline = time.time() + 120
+        while array is None and time.time() < deadline and p.poll() is None:
+            ids = [f.name[:-2] for f in tmp_path.glob("multirun/*/*/.submitit/*_0") if re.fullmatch(r"\d+_0", f.name)]
+            q = subprocess.run(["squeue", "-h", "-r", "-o", "%i %t", "-j", ids[0]], env=slurm, capture_output=True,
+                               text=True, timeout=30) if ids else None
+            if q is not None and f"{ids[0]}_0 R" in q.stdout.splitlines():
+                array = ids[0]
+            else:
+                time.sleep(0.2)
+        assert array is not None, "the array task did not start running"
+        c = subprocess.run(["scancel", f"{array}_0"], env=slurm, capture_output=True, text=True, timeout=30)
+        assert c.returncode == 0, c.stderr
+        out, _ = p.communicate(timeout=600)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+            p.wait(timeout=30)
+        if array is not None:
+            subprocess.run(["scancel", array], env=slurm, capture_output=True, timeout=30)
+    runs = st.read_runs(store)
+    assert runs['T'].tolist() == [150.0] and runs.status.tolist() == ["ok"], out
+    rows = {int(m[0]): m[1] for m in re.findall(r"^  (\d+)\s+(\w+)\s", out, re.M)}
+    assert rows == {0: "lost", 1: "ok"}, out
+    assert p.returncode == 1, out

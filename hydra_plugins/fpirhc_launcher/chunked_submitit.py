@@ -6,6 +6,7 @@ composing its K configs one after the other as the plain launcher does, then run
 them as one chunk (their runs committed as batches, as a pool worker's are).
 """
 import logging
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, List, Sequence
@@ -65,8 +66,12 @@ if SlurmQueueConf is not None:
                            job_dir_key=job_dir_key, job_subdir_key="hydra.sweep.subdir")
 
         def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
-            if self.chunk_size == 1:
-                return self._BASE.launch(self, job_overrides, initial_job_idx)
+            """Submit the jobs as submitit's launcher does (``chunk_size`` 1: each job its own array task running
+            the plain launcher's ``__call__``; else ``chunk_size`` jobs per task), then wait for every task
+            (:func:`_gather`; submitit's own launcher stopped at the first task that ended without results, and
+            the driver reported the jobs still running as lost)."""
+            import os
+
             import submitit
             from hydra.core.singleton import Singleton
             from hydra.core.utils import filter_overrides
@@ -83,34 +88,94 @@ if SlurmQueueConf is not None:
                                           if k not in ("submitit_folder", "max_num_timeout")})
             sweep_dir = Path(str(self.config.hydra.sweep.dir))
             sweep_dir.mkdir(parents=True, exist_ok=True)
+            if "mode" in self.config.hydra.sweep:
+                os.chmod(sweep_dir, mode=int(str(self.config.hydra.sweep.mode), 8))
             job_params = []
             for i, overrides in enumerate(job_overrides):
                 idx = initial_job_idx + i
                 log.info(f"\t#{idx} : {' '.join(filter_overrides(overrides))}")
                 job_params.append((list(overrides), "hydra.sweep.dir", idx, f"job_id_for_{idx}", Singleton.get_state()))
             chunks = [job_params[i:i + self.chunk_size] for i in range(0, len(job_params), self.chunk_size)]
-            log.info(f"Submitit '{self._EXECUTOR}': {len(job_params)} jobs in {len(chunks)} array tasks "
-                     f"(chunk_size={self.chunk_size}), sweep output dir {sweep_dir}")
-            tasks = executor.map_array(_ChunkTask(self), chunks)
-            return _gather(tasks, chunks, sweep_dir)
+            since = time.time()
+            if self.chunk_size == 1:
+                log.info(f"Submitit '{self._EXECUTOR}' sweep output dir : {sweep_dir}")
+                tasks = executor.map_array(self, *zip(*job_params))
+            else:
+                log.info(f"Submitit '{self._EXECUTOR}': {len(job_params)} jobs in {len(chunks)} array tasks "
+                         f"(chunk_size={self.chunk_size}), sweep output dir {sweep_dir}")
+                tasks = executor.map_array(_ChunkTask(self), chunks)
+            return _gather(tasks, chunks, sweep_dir, stored=lambda p, why: self._stored(p, why, since))
 
-    def _gather(tasks, chunks, sweep_dir: Path) -> list:
+        def _stored(self, p: tuple, why: str, since: float):
+            """The outcome of job ``p`` of a task that ended without results, if the task had committed its run
+            before it ended (a chunk commits every few seconds, its outcome files only at its end), else None.
+            The job's run id is read from the config the task composed for it (``<job dir>/.hydra/config.yaml``;
+            none: the job never started)."""
+            from datetime import datetime, timezone
+
+            from omegaconf import OmegaConf
+
+            from fpirhc.runs import hydra as _hydra
+            from fpirhc.runs.store import Store, run_id
+
+            composed = Path(str(self.config.hydra.sweep.dir)) / str(p[2]) / ".hydra" / "config.yaml"
+            if not composed.is_file():
+                return None
+            try:
+                cfg = OmegaConf.load(composed)
+                opts, rid = _hydra.runner_options(cfg), run_id(_hydra.job_config(cfg))
+                stores = self.__dict__.setdefault("_stores", {})  # one catalog per store for all the dead jobs
+                store = stores.setdefault(str(opts["store"]), Store(str(opts["store"])))
+                row = store.catalog(max_age=1.0).get(rid)
+                if not row or row.get("status") not in ("ok", "diverged") or row.get("started") is None:
+                    return None
+                started = row["started"] if row["started"].tzinfo else row["started"].replace(tzinfo=timezone.utc)
+                if started < datetime.fromtimestamp(since, timezone.utc):
+                    return None  # stored before this sweep (the task would have called it cached, or recomputed it)
+                full = store.run_row(rid) or {}
+            except Exception as e:  # noqa: BLE001 - not an fpirhc job, an unreadable store: the job stays lost
+                log.warning(f"job {p[2]}: its run not looked up in the store ({type(e).__name__}: {e})")
+                return None
+            return {"num": int(p[2]), "overrides": [o for o in p[0] if not o.startswith(("store=", "force="))],
+                    "status": row["status"], "run_id": rid, "pid": full.get("pid"),
+                    "rms_error": full.get("rms_error"), "wall_time": full.get("wall_time"),
+                    "error": f"{why} ended without results after committing this run"}
+
+    def _gather(tasks, chunks, sweep_dir: Path, stored=None) -> list:
         """Every task's JobReturns, waiting for each task in turn; a task that ended without results (cancelled,
         killed, out of time) gives its jobs FAILED returns carrying why, after the other tasks have been
-        waited for (one dead task used to abort the wait: the others' jobs, still running, were called lost)."""
+        waited for (one dead task used to abort the wait: the others' jobs, still running, were called lost).
+        ``stored(job params, why)``: the outcome of such a job whose run the task committed before it ended
+        (written as the job's outcome file, so that the summary reports the run the store holds), or None."""
         from hydra.core.utils import JobReturn, JobStatus
+
+        from fpirhc.runs.task import OUTCOME_FILE, write_outcome
+        from fpirhc.runs.tune import return_values
 
         returns, dead = [], []
         for task, chunk in zip(tasks, chunks):
             try:
-                returns.extend(task.results()[0])
+                r = task.results()[0]  # a chunk task's list of JobReturns, or the plain launcher's one
+                returns.extend(r if isinstance(r, list) else [r])
             except Exception as e:  # noqa: BLE001 - submitit's UncompletedJobError, a failed job's exception
                 why = " ".join(f"{type(e).__name__}: {e}".split())[:300]
-                log.error(f"array task {task.job_id} ended without results ({len(chunk)} jobs): {why}")
                 dead.append(task.job_id)
                 err = RuntimeError(f"array task {task.job_id} ended without results: {why}")
-                returns.extend(JobReturn(overrides=list(p[0]), status=JobStatus.FAILED, _return_value=err,
-                                         working_dir=str(sweep_dir / str(p[2]))) for p in chunk)
+                kept = 0
+                for p in chunk:
+                    job_dir = sweep_dir / str(p[2])
+                    o = stored(p, f"array task {task.job_id}") if stored is not None and \
+                        not (job_dir / OUTCOME_FILE).is_file() else None
+                    if o is None:
+                        returns.append(JobReturn(overrides=list(p[0]), status=JobStatus.FAILED, _return_value=err,
+                                                 working_dir=str(job_dir)))
+                        continue
+                    kept += 1
+                    write_outcome(job_dir, o)
+                    returns.append(JobReturn(overrides=list(p[0]), status=JobStatus.COMPLETED,
+                                             _return_value=return_values([o])[0], working_dir=str(job_dir)))
+                log.error(f"array task {task.job_id} ended without results ({len(chunk)} jobs"
+                          f"{f', {kept} of them committed before it ended' if kept else ''}): {why}")
         if dead:
             log.error(f"{len(dead)} of {len(tasks)} array tasks ended without results: {', '.join(dead)}")
         return returns
