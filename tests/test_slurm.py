@@ -321,3 +321,39 @@ def test_scancel_of_one_job_without_chunks_waits_for_the_others(slurm, tmp_path)
     rows = {int(m[0]): m[1] for m in re.findall(r"^  (\d+)\s+(\w+)\s", out, re.M)}
     assert rows == {0: "lost", 1: "ok"}, out
     assert p.returncode == 1, out
+
+
+def test_a_dead_tasks_job_whose_run_was_committed_gets_its_outcome_file(tmp_path):
+    """No Slurm needed: ``_gather``'s contract for a task that ended without results. The job ``stored`` finds
+    in the store gets a COMPLETED return and its outcome file (what the driver's summary reads); the job it does
+    not find stays FAILED with no outcome file (the summary: lost); a job whose own outcome file exists is not
+    looked up (its file is what the task wrote)."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    import json
+
+    from hydra.core.utils import JobStatus
+    from hydra_plugins.fpirhc_launcher.chunked_submitit import _gather
+
+    from fpirhc.runs.task import OUTCOME_FILE, write_outcome
+
+    class Dead:
+        job_id = "9_0"
+
+        def results(self):
+            raise RuntimeError("Job 9_0 has not produced any output (state: CANCELLED)")
+
+    chunk = [(["T=1"], "k", 0, "j0", {}), (["T=2"], "k", 1, "j1", {}), (["T=3"], "k", 2, "j2", {})]
+    write_outcome(tmp_path / "2", {"num": 2, "status": "ok", "run_id": "c"})
+    asked = []
+
+    def stored(p, why):
+        asked.append(p[2])
+        return {"num": p[2], "status": "ok", "run_id": "a", "error": f"{why} ended"} if p[2] == 0 else None
+
+    out = _gather([Dead()], [chunk], tmp_path, stored=stored)
+    assert asked == [0, 1]
+    assert [r.status for r in out] == [JobStatus.COMPLETED, JobStatus.FAILED, JobStatus.FAILED]
+    assert out[0].return_value == "ok" and "CANCELLED" in str(out[1]._return_value)
+    assert json.loads((tmp_path / "0" / OUTCOME_FILE).read_text())["error"] == "array task 9_0 ended"
+    assert not (tmp_path / "1" / OUTCOME_FILE).exists()
+    assert json.loads((tmp_path / "2" / OUTCOME_FILE).read_text())["run_id"] == "c"

@@ -104,9 +104,10 @@ if SlurmQueueConf is not None:
                 log.info(f"Submitit '{self._EXECUTOR}': {len(job_params)} jobs in {len(chunks)} array tasks "
                          f"(chunk_size={self.chunk_size}), sweep output dir {sweep_dir}")
                 tasks = executor.map_array(_ChunkTask(self), chunks)
-            return _gather(tasks, chunks, sweep_dir, stored=lambda p, why: self._stored(p, why, since))
+            stores: dict = {}  # one catalog per store for all the jobs of dead tasks (not on self: it is pickled)
+            return _gather(tasks, chunks, sweep_dir, stored=lambda p, why: self._stored(p, why, since, stores))
 
-        def _stored(self, p: tuple, why: str, since: float):
+        def _stored(self, p: tuple, why: str, since: float, stores: dict):
             """The outcome of job ``p`` of a task that ended without results, if the task had committed its run
             before it ended (a chunk commits every few seconds, its outcome files only at its end), else None.
             The job's run id is read from the config the task composed for it (``<job dir>/.hydra/config.yaml``;
@@ -124,7 +125,6 @@ if SlurmQueueConf is not None:
             try:
                 cfg = OmegaConf.load(composed)
                 opts, rid = _hydra.runner_options(cfg), run_id(_hydra.job_config(cfg))
-                stores = self.__dict__.setdefault("_stores", {})  # one catalog per store for all the dead jobs
                 store = stores.setdefault(str(opts["store"]), Store(str(opts["store"])))
                 row = store.catalog(max_age=1.0).get(rid)
                 if not row or row.get("status") not in ("ok", "diverged") or row.get("started") is None:
