@@ -226,3 +226,19 @@ def test_a_cached_rerun_loads_no_numba(tmp_path):
     assert "fpirhc.runs.sweep" in imported and "numba" not in imported
     assert "numba" in {ln.rsplit("|", 1)[-1].strip() for ln in first.stderr.splitlines()
                        if ln.startswith("import time:")}  # the first sweep ran jobs: it did load it
+
+
+def test_the_warm_up_marker_is_per_checkout(tmp_path, monkeypatch):
+    """numba keeps the kernels compiled from each source path apart: a second checkout of the same sources (same
+    cache folder) is not warm because the first one is (before: one marker per folder, so every worker of the
+    second checkout compiled the same kernels)."""
+    from fpirhc.runs import warm
+
+    monkeypatch.setattr("fpirhc.method._cache.CACHE_DIR", str(tmp_path))
+    here = warm._marker()
+    assert here.parent == tmp_path and here.name.startswith("warmed-up-") and not warm.kernels_cached()
+    here.touch()
+    assert warm.kernels_cached()
+    monkeypatch.setattr(warm, "__file__", str(tmp_path / "other-checkout" / "fpirhc" / "runs" / "warm.py"))
+    other = warm._marker()
+    assert other.parent == tmp_path and other != here and not warm.kernels_cached()

@@ -560,35 +560,35 @@ def test_a_store_that_cannot_be_written_stops_the_sweep_before_anything_starts(t
 
 def test_kernels_warmed_once_in_the_driver_before_a_multi_job_pool_starts(tmp_path, monkeypatch):
     from fpirhc.runs import jobs as _jobs
-    from fpirhc.runs import sweep as _sweep
+    from fpirhc.runs import warm as _warm
     calls = []
-    monkeypatch.setattr(_sweep, "_warm_kernels", lambda: calls.append(os.getpid()) or 1.0)
-    monkeypatch.setattr(_sweep, "_WARM", {})
+    monkeypatch.setattr(_warm, "_warm_kernels", lambda: calls.append(os.getpid()) or 1.0)
+    monkeypatch.setattr(_warm, "_WARM", {})
     cfgs = [apply_overrides(SCENARIOS["fig9"], {"T": 0.05, "horizon": h}) for h in (6, 7)]
     specs = [_jobs.JobSpec(i, [], c, st.run_id(c), str(tmp_path / "s")) for i, c in enumerate(cfgs)]
-    _sweep._start_pool_early(["hydra/launcher=serial"], specs)      # one job at a time: no warm-up
-    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs[:1])  # a single job to compute
+    _warm.start_pool_early(["hydra/launcher=serial"], specs)      # one job at a time: no warm-up
+    _warm.start_pool_early(["hydra.launcher.backend=threading"], specs[:1])  # a single job to compute
     assert calls == []
-    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
-    _sweep._start_pool_early(["hydra.launcher.backend=threading"], specs)
+    _warm.start_pool_early(["hydra.launcher.backend=threading"], specs)
+    _warm.start_pool_early(["hydra.launcher.backend=threading"], specs)
     assert calls == [os.getpid()]                                    # once, in this (the driver's) process
 
 
 def test_fork_pool_starts_early_once_the_kernel_cache_is_written(tmp_path, monkeypatch):
     from fpirhc.runs import jobs as _jobs
     from fpirhc.runs import launcher as _launcher
-    from fpirhc.runs import sweep as _sweep
+    from fpirhc.runs import warm as _warm
     warmed, forked = [], []
-    monkeypatch.setattr(_sweep, "_warm_kernels", lambda: warmed.append(os.getpid()) or 1.0)
-    monkeypatch.setattr(_sweep, "_WARM", {})
+    monkeypatch.setattr(_warm, "_warm_kernels", lambda: warmed.append(os.getpid()) or 1.0)
+    monkeypatch.setattr(_warm, "_WARM", {})
     monkeypatch.setattr(_launcher, "fork_early", lambda n, config=None: forked.append((n, config)))
     cfgs = [apply_overrides(SCENARIOS["fig9"], {"T": 0.05, "horizon": h}) for h in (6, 7)]
     specs = [_jobs.JobSpec(i, [], c, st.run_id(c), str(tmp_path / "s")) for i, c in enumerate(cfgs)]
-    monkeypatch.setattr(_sweep, "kernels_cached", lambda: False)  # a cold cache: compile once, here
-    _sweep._start_pool_early([], specs)
+    monkeypatch.setattr(_warm, "kernels_cached", lambda: False)  # a cold cache: compile once, here
+    _warm.start_pool_early([], specs)
     assert warmed == [os.getpid()] and forked == []
-    monkeypatch.setattr(_sweep, "kernels_cached", lambda: True)   # written: the workers load it themselves
-    _sweep._start_pool_early([], specs)
+    monkeypatch.setattr(_warm, "kernels_cached", lambda: True)   # written: the workers load it themselves
+    _warm.start_pool_early([], specs)
     assert warmed == [os.getpid()] and forked == [(2, cfgs[0])]
 
 

@@ -99,7 +99,7 @@ def warm_up(n_jobs: int, config=None):
 def fork_early(n_jobs: int, config=None):
     """Fork the pool's workers now and have each load the kernels (a few steps of ``config``) while the
     driver sets up Hydra; the jobs then queue behind that warm-up. For a machine whose kernel cache is
-    written (otherwise the driver compiles first, once: :func:`fpirhc.runs.sweep.warm_kernels`)."""
+    written (otherwise the driver compiles first, once: :func:`fpirhc.runs.warm.warm_kernels`)."""
     from threadpoolctl import threadpool_limits
 
     from .jobs import warm_worker

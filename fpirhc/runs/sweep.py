@@ -50,7 +50,6 @@ steps/horizons file (to kill a job mid-write).
 """
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import json
 import os
@@ -62,8 +61,9 @@ from typing import Optional
 from . import hydra as _hydra
 from .task import OUTCOME_FILE, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, plan, prepare
-from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
+from .store import check_writable, git_commit, resolve_store
 from . import tune as _tune
+from .warm import _LOOK_AHEAD, _arg, start_pool_early
 
 __all__ = ["main", "prepare", "run_job", "Job", "SweepError", "load_sweep", "available_sweeps"]
 
@@ -72,108 +72,10 @@ _PASSTHROUGH_FLAGS = ("-h", "--help", "--hydra-help", "--version", "--cfg", "-c"
                       "--shell-completion", "-sc", "--resolve", "--package", "-p", "--config-path", "-cp",
                       "--config-name", "-cn", "--config-dir", "-cd", "--experimental-rerun")
 _STATUSES = ("ok", "cached", "diverged", "failed")
-POOL_LAUNCHER = "parallel"
-"""The ``hydra/launcher`` option of the pool launcher (the default in conf/config.yaml)."""
 
 
 def _quote(v: str) -> str:
     return "'" + v.replace("\\", "\\\\").replace("'", "\\'") + "'"
-
-
-def _arg(args: list[str], key: str) -> Optional[str]:
-    v = next((a.split("=", 1)[1] for a in args if a.split("=", 1)[0] == key), None)
-    return None if v is None else v.strip("'\"")
-
-
-def _pool_settings(args: list[str]) -> Optional[dict]:
-    """n_jobs and backend of the pool launcher if this sweep uses it, else None."""
-    if (_arg(args, "hydra/launcher") or POOL_LAUNCHER) != POOL_LAUNCHER:
-        return None
-    import yaml
-
-    conf = yaml.safe_load((_hydra.conf_dir() / "hydra" / "launcher" / f"{POOL_LAUNCHER}.yaml").read_text()) or {}
-    n_jobs = _arg(args, "hydra.launcher.n_jobs")
-    return {"n_jobs": int(n_jobs) if n_jobs is not None else int(conf.get("n_jobs", 2)),
-            "backend": _arg(args, "hydra.launcher.backend") or conf.get("backend", "fork")}
-
-
-def _start_pool_early(args: list[str], specs):
-    """If at least two jobs will be computed on a local pool of several workers, start it while Hydra sets up.
-
-    ``specs``: the sweep's first jobs (an iterable; at most :data:`_LOOK_AHEAD` are looked at). The fork pool,
-    once this machine's kernel cache is written (:func:`kernels_cached`): its workers are forked now and each
-    loads the kernels, in parallel with the driver. Otherwise the kernels are compiled or loaded here, once
-    (:func:`warm_kernels`: workers started before the cache is written would each compile them), and a loky
-    pool's workers start.
-    """
-    pool = _pool_settings(args)
-    if pool is None or pool["n_jobs"] == 1 or (pool["backend"] == "dask" and _arg(args, "hydra.launcher.address")):
-        return
-    code, todo, store = code_fingerprint(), [], None
-    for i, s in enumerate(specs):
-        if i >= _LOOK_AHEAD:
-            break
-        store = store or Store(s.store)
-        if s.force or not store.is_complete(s.run_id, code, s.record, s.record_every):
-            todo.append(s)
-            if len(todo) == 2:
-                if pool["backend"] == "fork" and kernels_cached():
-                    from .launcher import fork_early
-                    fork_early(pool["n_jobs"], todo[0].config)
-                    return
-                warm_kernels()
-                if pool["backend"] == "loky":
-                    from .launcher import warm_up
-                    warm_up(pool["n_jobs"], todo[0].config)
-                return
-
-
-_LOOK_AHEAD = 64
-
-
-_WARM: dict = {}
-
-
-def _warm_kernels() -> float:
-    """:func:`fpirhc.method.warmup.warm_up`, imported when called (the driver loads numba only to warm up)."""
-    from ..method.warmup import warm_up
-
-    return warm_up()
-
-
-_CACHED_MARK = "warmed-up"
-"""A file in the kernel cache folder, written after a warm-up there succeeded (:func:`kernels_cached`)."""
-
-
-def kernels_cached() -> bool:
-    """True when this version's kernels are compiled on this machine (or are not compiled at all)."""
-    from ..method._cache import CACHE_DIR
-
-    return CACHE_DIR is None or (Path(CACHE_DIR) / _CACHED_MARK).is_file()
-
-
-def warm_kernels() -> Optional[float]:
-    """Compile (first time on a machine) or load the method's kernels in this process, once; seconds taken.
-
-    Called before the workers start, so they load the on-disk cache instead of each compiling the same
-    kernels (:mod:`fpirhc.method.warmup`); a failure only warns.
-    """
-    if "done" in _WARM:
-        return _WARM.get("done")
-    try:
-        _WARM["done"] = secs = float(_warm_kernels())
-    except Exception as e:  # noqa: BLE001 - a head start only; the jobs compile what they need
-        _WARM["done"] = None
-        print(f"[{PROG}] warning: kernel warm-up failed: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
-        return None
-    if secs > 0.05:
-        print(f"[{PROG}] kernels compiled/loaded once before the workers start ({secs:.1f}s)", flush=True)
-    from ..method._cache import CACHE_DIR
-
-    if CACHE_DIR is not None:
-        with contextlib.suppress(OSError):
-            (Path(CACHE_DIR) / _CACHED_MARK).touch()
-    return secs
 
 
 def _collect(sweep_dir: Path, found: dict) -> dict:
@@ -387,7 +289,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     hydra_code = 0
     with _launcher.prepared(sp.composer) as outcomes:
         try:
-            _start_pool_early(args, _first_specs(sp))
+            start_pool_early(args, _first_specs(sp))
             sys.argv = [PROG] + args
             if sp.count:  # a study with every trial done already only reports
                 task()
