@@ -96,10 +96,13 @@ def test_figures_carry_version_and_run_ids(paper_run):
         plt.close(fig)
 
 
-def _set_metric(store: Path, rid: str, **values):
-    """Edit run ``rid``'s row in its runs file (a batch may hold other runs' rows too)."""
+def _set_metric(store: Path, rid: str, keep_check: bool = True, **values):
+    """Edit run ``rid``'s row in its runs file (a batch may hold other runs' rows too); with ``keep_check``
+    its row checksum is recomputed (a stored result that says something else), else it is left as written
+    (a damaged row)."""
     import pyarrow.compute as pc
 
+    from fpirhc.runs.checksums import ROW_CHECK, row_checks
     from fpirhc.runs.store import Store
 
     path = store / "runs" / f"{Store(store).catalog().rows[rid]['_file']}.parquet"
@@ -109,6 +112,9 @@ def _set_metric(store: Path, rid: str, **values):
         i = table.schema.get_field_index(k)
         typ = table.schema.field(k).type
         table = table.set_column(i, k, pc.if_else(mine, pa.scalar(v, typ), table.column(k)))
+    if keep_check:
+        i = table.schema.get_field_index(ROW_CHECK)
+        table = table.set_column(i, ROW_CHECK, pa.array(row_checks(table).view("int64"), pa.int64()))
     pq.write_table(table, path)
 
 
@@ -151,6 +157,30 @@ def test_claims_verdicts_come_from_the_store(paper_run, tmp_path):
         want = A.NOT_MEASURABLE  # issue 28: at T = 0.1 the preset never reaches its PID switch (t_switch = 1 s)
     assert _verdict((tmp_path / "out" / "claims.md").read_text(),
                     "PID from the start diverges, PD then PID does not") == want
+
+
+def test_a_damaged_row_feeds_no_claim_and_is_named(paper_run, tmp_path):
+    """Issue 28: a runs row changed after it was written (its checksum no longer matches its values) is left out
+    of the paper, which names it; the claim only it could measure is "not measurable". Before, the changed
+    number decided the verdict (the paper did not check its runs as the summary does)."""
+    import shutil
+
+    root, store, out1, *_ = paper_run
+    claim = "adaptivity improves tracking under model error"
+    runs = Store(store).runs()
+    a5, n5 = A.select_run(runs, "fig5", T), A.select_run(runs, "fig5_nonadaptive", T)
+    before = _verdict((out1 / "claims.md").read_text(), claim)
+    assert before in (A.SUPPORTED, A.CONTRADICTED)
+    copy = tmp_path / "store"
+    shutil.copytree(store, copy)
+    _set_metric(copy, a5["run_id"], keep_check=False,
+                rms_error=(0.5 if before == A.CONTRADICTED else 2.0) * float(n5["rms_error"]))
+    res = _paper("--store", str(copy), "--out", str(tmp_path / "out"), "--T", str(T), "--no-run", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "left out 1 damaged run(s)" in res.stdout and a5["run_id"] in res.stdout, res.stdout
+    assert _verdict((tmp_path / "out" / "claims.md").read_text(), claim) == A.NOT_MEASURABLE
+    results = pd.read_csv(tmp_path / "out" / "results.csv")
+    assert a5["run_id"] not in set(results["run_id"].dropna())
 
 
 def test_summary_cli_on_the_swept_store(paper_run):

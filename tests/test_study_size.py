@@ -242,3 +242,40 @@ def test_the_warm_up_marker_is_per_checkout(tmp_path, monkeypatch):
     monkeypatch.setattr(warm, "__file__", str(tmp_path / "other-checkout" / "fpirhc" / "runs" / "warm.py"))
     other = warm._marker()
     assert other.parent == tmp_path and other != here and not warm.kernels_cached()
+
+
+@pytest.mark.parametrize("record, every", [("full", 1), ("full", 10), ("horizons", 1), ("summary", 1)])
+def test_the_stored_bytes_estimate_bounds_what_a_run_stores(tmp_path, record, every):
+    """The disk check's estimate (runs.validate.stored_bytes) is an upper estimate of the bytes a run writes at
+    each level, and not a wild one (within 4x), measured on a real fig9 run."""
+    from fpirhc.runs.validate import stored_bytes
+
+    cfgs = [scenario_config("fig9", T=0.5, **{"cost.M": m}) for m in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0)]
+    out = execute_chunk([JobSpec(i, [], c, st.run_id(c), str(tmp_path), record=record, record_every=every)
+                         for i, c in enumerate(cfgs)])  # one batch of 8 runs, as a sweep's chunk writes
+    assert {o["status"] for o in out} == {"ok"}
+    ix.compact(tmp_path)  # the index copy of the rows counts too
+    actual = sum(p.stat().st_size for p in tmp_path.rglob("*.parquet"))
+    est = sum(stored_bytes(c, record, every) for c in cfgs)
+    assert actual <= est <= 4 * actual, (actual, est)
+
+
+def test_a_sweep_too_big_for_the_disk_is_refused_before_anything_runs_but_a_cached_rerun_is_not(tmp_path, monkeypatch,
+                                                                                              capsys):
+    import collections
+    import shutil
+
+    from fpirhc.runs.sweep import main
+
+    monkeypatch.chdir(tmp_path)
+    args = ["scenario=fig9", "T=0.05", "optimizer.iterations=1", "cost.M=1,2", f"store={tmp_path / 's'}",
+            "hydra/launcher=serial"]
+    assert main(args) == 0 and "ok 2 / cached 0" in capsys.readouterr().out
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(2 ** 30, 2 ** 30 - 2 ** 16, 2 ** 16))  # 64 KiB free
+    assert main(args) == 0 and "ok 0 / cached 2" in capsys.readouterr().out  # nothing new to store: not refused
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert main([*args[:3], "cost.M=3,4,5", *args[4:]]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the 3 run(s) not yet stored would take ~" in err[0] and "64 KiB free" in err[0], err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing made, nothing run

@@ -115,6 +115,19 @@ def check_files(runs: pd.DataFrame, store=None, datasets=("steps", "horizons")) 
     return out
 
 
+def trusted(runs: pd.DataFrame, store=None) -> tuple[pd.DataFrame, dict]:
+    """``(runs without the damaged ones, {run id: why})``: the runs of ``runs`` whose row and tables are the ones
+    written (:func:`check_files`); a result computed from the others would be computed from numbers nobody
+    stored, so the paper's figures, tables and claims leave them out (a claim they alone could measure becomes
+    "not measurable"), and say which."""
+    if not len(runs) or "run_id" not in runs.columns:
+        return runs, {}
+    checked = check_files(runs, store)
+    bad = checked[checked["status"] == UNREADABLE]
+    why = {str(r): str(e) for r, e in zip(bad["run_id"], bad["error"]) if r in set(runs["run_id"])}
+    return (runs[~runs["run_id"].isin(why)].reset_index(drop=True) if why else runs), why
+
+
 def runs_row(result, run_id: str) -> dict:
     """One runs-table row (the store contract's columns, without provenance) for a ``Result``."""
     row = {"run_id": run_id, "status": result.status.value, "error": result.message or None}

@@ -35,7 +35,7 @@ from typing import Optional, Sequence
 from .. import __version__
 from .claims import claims_markdown, evaluate_claims
 from .figures import FIGURES, _footer, _plt, plot_figure
-from .load import Frames, load, select_run
+from .load import Frames, load, select_run, trusted
 from .paper_tables import (PAPER_REPORTS, RESULT_COLUMNS, RULE_RUNS, RULES, SHOOTING_ITERATIONS, STEP_COLUMNS,
                            _extra_rows, _rule_rows, comparison_table, results_markdown, results_table,
                            rule_overrides, step_numbers, table1_markdown)
@@ -131,7 +131,11 @@ def write_outputs(store=None, out="paper_out", T=None, echo=print) -> dict:
         runs = frames.runs
         selected = {s: select_run(runs, s, Tsel) for s in PAPER_SCENARIOS}
     else:
-        runs = load(store, steps=False, horizons=False).runs
+        runs, damaged = trusted(load(store, steps=False, horizons=False).runs, store)
+        if damaged:
+            shown = "; ".join(f"{r}: {w}" for r, w in sorted(damaged.items())[:5])
+            echo(f"left out {len(damaged)} damaged run(s), not the ones written ({shown}"
+                 f"{'; ...' if len(damaged) > 5 else ''}); python -m fpirhc.store verify --repair recomputes them")
         selected = {s: select_run(runs, s, Tsel) for s in PAPER_SCENARIOS}
         ids = {str(r["run_id"]) for r in selected.values() if r is not None}
         for s, rule in RULE_RUNS:

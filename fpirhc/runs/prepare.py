@@ -14,7 +14,7 @@ from . import hydra as _hydra
 from . import config as _config
 from .config import ConfigError, SimulationConfig, apply_overrides, flatten
 from .quoting import quote_hint
-from .validate import n_jobs_problem
+from .validate import n_jobs_problem, stored_bytes
 from .catalog import RECORD_LEVELS
 
 __all__ = ["prepare", "plan", "SweepPlan", "Job", "SweepError", "load_sweep", "available_sweeps", "PROG", "FULL_CHECK"]
@@ -282,6 +282,8 @@ class SweepPlan:
     ``elements``: per key, the ``key=value`` strings Hydra's basic sweeper makes of it (one for a fixed key);
     the jobs are their cartesian product in this order, numbered from 0 (as Hydra numbers them).
     ``jobs``: every job, composed, when the sweep has at most :data:`FULL_CHECK` jobs (else None).
+    ``sample``: ``(run id, estimated stored bytes, record level)`` of the jobs composed to check them (every job,
+    or the pairs sample), for the disk-space check.
     """
 
     args: list
@@ -289,6 +291,7 @@ class SweepPlan:
     count: int
     composer: object
     jobs: Optional[list] = None
+    sample: list = field(default_factory=list)
 
     def combos(self) -> Iterator[list]:
         return (list(c) for c in itertools.product(*self.elements))
@@ -373,6 +376,9 @@ def plan(args: list[str], store: Optional[str] = None, git_commit: Optional[str]
         jobs = []
         for num, combo in enumerate(combos):
             job = _compose_job(composer, num, combo, count)
+            level = str(job.options.get("record") or "full")
+            sp.sample.append((job.run_id, stored_bytes(job.config, level, int(job.options.get("record_every") or 1)),
+                              level))
             if count <= full_check:
                 jobs.append(job)
         sp.jobs = jobs if count <= full_check else None

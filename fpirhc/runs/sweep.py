@@ -61,7 +61,7 @@ from typing import Optional
 from . import hydra as _hydra
 from .task import OUTCOME_FILE, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, plan, prepare
-from .store import check_writable, git_commit, resolve_store
+from .store import Store, check_writable, git_commit, resolve_store
 from . import tune as _tune
 from .warm import _LOOK_AHEAD, _arg, start_pool_early
 
@@ -171,7 +171,6 @@ def _locked_not_stored(outcomes: dict, store: Path, wait: float = None) -> int:
     or let its lease run out). Only the runs still missing then count.
     """
     from .locks import is_held
-    from .store import Store
 
     rids = {o.get("run_id") for o in outcomes.values() if o.get("status") == "locked"} - {None}
     if not rids:
@@ -262,6 +261,10 @@ def main(argv: Optional[list[str]] = None) -> int:
     if why:
         print(f"{PROG}: error: store={store} cannot be written: {why}", file=sys.stderr, flush=True)
         return 2
+    why = "" if study else _disk_problem(sp, store)
+    if why:
+        print(f"{PROG}: error: {why}", file=sys.stderr, flush=True)
+        return 2
     if study:  # the study's SQLite file goes beside the runs (a mistyped study is refused above, nothing made)
         _tune.studies_dir(store).mkdir(parents=True, exist_ok=True)
     args = [a for a in args if a.split("=", 1)[0] != "store"] + [f"store={_quote(str(store))}"]
@@ -311,6 +314,22 @@ def main(argv: Optional[list[str]] = None) -> int:
     if cli:
         _launcher.shutdown()  # the process ends: stop the idle pool workers now rather than at exit
     return code
+
+
+def _disk_problem(sp, store: Path) -> str:
+    """'' or why the sweep's runs not yet stored would not fit on the store's disk: the bytes estimated for its
+    composed jobs (all, or the checked sample scaled to the sweep) that the store does not hold yet."""
+    from .validate import disk_problem
+
+    if not sp.sample:
+        return ""
+    rows = Store(store).catalog().rows
+    new = [(b, level) for rid, b, level in sp.sample if (rows.get(rid) or {}).get("status") not in ("ok", "diverged")]
+    n_new = round(len(new) / len(sp.sample) * sp.count)
+    if not n_new:
+        return ""
+    need = sum(b for b, _ in new) / len(new) * n_new
+    return disk_problem(store, need, n_new, "record=" + "/".join(sorted({level for _, level in new})))
 
 
 def _first_job(sp) -> Job:

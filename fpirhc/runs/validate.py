@@ -28,7 +28,7 @@ from ..method.settings import CHAINS, constraint_conflict
 from .config import CONTROLLERS, ConfigError, SimulationConfig, _check_finite, _numeric_keys
 from .plants import MAX_DOF, PLANTS, SIZED_PLANTS, plant_dof, plant_order
 
-__all__ = ["validate", "run_needs", "n_jobs_problem", "MAX_ITERATIONS", "MEMORY_SHARE", "max_workers",
+__all__ = ["validate", "run_needs", "stored_bytes", "disk_problem", "n_jobs_problem", "MAX_ITERATIONS", "MEMORY_SHARE", "max_workers",
            "machine_memory", "COST_DECADES"]
 
 MAX_ITERATIONS = 10 ** 9
@@ -263,6 +263,52 @@ def run_needs(c: SimulationConfig) -> tuple:
         return need, (f"optimizer.iterations={c.optimizer.iterations} x {horizons:.3g} horizons = {iters:.3g} solver "
                       f"iterations (allowed: <= {MAX_ITERATIONS:.0e}); lower optimizer.iterations or T")
     return need, ""
+
+
+STORED_FACTOR = 1.5
+"""The Parquet bytes a run's records take, as a multiple of their float64 size (an upper estimate: the pages,
+the columns not counted; measured 1.3x for steps and 0.5x for horizons, compressed)."""
+ROW_BYTES = 16 * 2 ** 10
+"""The bytes of a run's runs row, its index copy and its share of its batch's file footers (an upper estimate:
+4.4 KiB a run in batches of a sweep; a run alone in its batch takes 43 KiB, a sweep of one job is no disk risk)."""
+DISK_SHARE = 0.9
+"""A sweep whose new runs would take more than this share of its store's free disk space is refused."""
+
+
+def stored_bytes(c: SimulationConfig, record: str = "full", record_every: int = 1) -> float:
+    """An upper estimate of the bytes one run of ``c`` stores at recording level ``record`` / ``record_every``
+    (steps every ``record_every``-th step at ``full``, horizons at ``full`` and ``horizons``, the runs row always)."""
+    D, n = plant_dof(c.plant), plant_order(c.plant.name)
+    out = float(ROW_BYTES)
+    if record == "full":
+        out += STORED_FACTOR * (c.T / c.dt / max(int(record_every), 1) + 1) * 8 * (8 * D + 4)
+    if record in ("full", "horizons") and c.controller != "none":
+        ratio = round(c.horizon_dt / c.dt) if c.horizon_dt else 1
+        K = c.horizon - n
+        x_size = 3 * K * D
+        horizons = c.T / ((c.replan_every or K * ratio) * c.dt)
+        out += STORED_FACTOR * horizons * 8 * (2 * x_size + (x_size if c.optimizer.record_eigenvalues else 0) + 16)
+    return out
+
+
+def disk_problem(store, need: float, n_new: int, level: str) -> str:
+    """'' or why a sweep whose ``n_new`` runs not yet stored need ~``need`` bytes cannot be stored in ``store``
+    (more than :data:`DISK_SHARE` of the free space of its disk), in one line."""
+    import shutil
+    from pathlib import Path
+
+    where = Path(store).absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        return ""
+    if need <= DISK_SHARE * free:
+        return ""
+    return (f"store={store}: the {n_new} run(s) not yet stored would take ~{_size(need)} at {level} (an upper "
+            f"estimate), more than {DISK_SHARE:.0%} of the {_size(free)} free on its disk; record fewer steps "
+            f"(record_every=K, record=horizons or record=summary) or free space")
 
 
 def _size(b: float) -> str:
