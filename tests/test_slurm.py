@@ -257,11 +257,14 @@ def test_a_slurm_job_loads_the_compiled_kernels_instead_of_compiling_them(slurm,
 def test_a_task_cancelled_after_committing_a_run_reports_that_run_as_the_store_holds_it(slurm, tmp_path):
     """A chunk commits what it has computed every few seconds (fpirhc.runs.jobs.COMMIT_SECONDS), but its jobs'
     outcome files are written when the whole chunk ends: a task killed between a commit and its end leaves runs
-    in the store that the summary must not call lost. Job 0 (T=40, ~6 s) is committed, then the task is
-    cancelled while job 1 (T=400, ~1 min) computes: job 0 is reported ok as stored, job 1 lost, exit 1."""
+    in the store that the summary must not call lost. Job 0 (T=150: ~14 s on a quiet machine, longer than the
+    commit interval, so the chunk commits it before job 1 starts) is committed, then the task is cancelled while
+    job 1 (T=1500, ~2 min) computes: job 0 is reported ok as stored, job 1 lost, exit 1. (With T=40 for job 0 the
+    test passed only on a loaded machine: on a quiet one job 0 took 3.8 s, under the 5 s commit interval, and
+    the chunk committed both runs together at its end, before the cancel.)"""
     store = tmp_path / "s"
-    args = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", "T=40,400", "optimizer.iterations=100", "record=summary", *SLURM, "hydra.launcher.chunk_size=2",
-            f"store={store}"]
+    args = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", "T=150,1500", "optimizer.iterations=100",
+            "record=summary", *SLURM, "hydra.launcher.chunk_size=2", f"store={store}"]
     p = subprocess.Popen(args, cwd=tmp_path, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          start_new_session=True)
     job = None
@@ -281,7 +284,7 @@ def test_a_task_cancelled_after_committing_a_run_reports_that_run_as_the_store_h
         if job is not None:
             subprocess.run(["scancel", job.split("_")[0]], env=slurm, capture_output=True, timeout=30)
     runs = st.read_runs(store)
-    assert runs['T'].tolist() == [40.0] and runs.status.tolist() == ["ok"], out
+    assert runs['T'].tolist() == [150.0] and runs.status.tolist() == ["ok"], out
     rows = {int(m[0]): (m[1], m[2]) for m in re.findall(r"^  (\d+)\s+(\w+)\s+(\S+)", out, re.M)}
     assert rows == {0: ("ok", runs.run_id[0]), 1: ("lost", "-")}, out
     assert p.returncode == 1, out
