@@ -279,3 +279,22 @@ def test_a_sweep_too_big_for_the_disk_is_refused_before_anything_runs_but_a_cach
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "the 3 run(s) not yet stored would take ~" in err[0] and "64 KiB free" in err[0], err
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing made, nothing run
+
+
+def test_a_T_cut_to_whole_horizons_is_said_and_matches_the_loop(capsys):
+    """Issue 27: the closed loop runs whole horizons, so T is cut to the last whole one; the sweep now says so
+    (before: silently, T=0.31 and T=0.32 at horizon=20 both stopped at 306 steps)."""
+    from fpirhc.runs.prepare import plan
+    from fpirhc.runs.simulate import simulate_config
+    from fpirhc.runs.sweep import _whole_horizons
+    from fpirhc.runs.validate import simulated_steps
+
+    sp = plan(["scenario=fig9", "+horizon=20", "T=0.31,0.32,0.36"], full_check=1000)
+    lines = _whole_horizons(sp)
+    assert len(lines) == 2 and all("simulates 0.306 s: whole horizons of 18 steps" in ln for ln in lines), lines
+    assert lines[0].startswith("note: T=0.31 ") and lines[1].startswith("note: T=0.32 ")  # 0.36 = 20 whole horizons
+    for T, N, every in ((0.05, 20, 0), (0.05, 6, 0), (0.047, 10, 3)):
+        cfg = scenario_config("fig9", T=T, horizon=N, replan_every=every, **{"optimizer.iterations": 1})
+        asked, done, step = simulated_steps(cfg)
+        result = simulate_config(cfg)
+        assert result.summary["n_steps"] == done and asked == round(T / 1e-3), (T, N, every)

@@ -288,6 +288,8 @@ def main(argv: Optional[list[str]] = None) -> int:
     what = f"study {sp.name}: {sp.count} trial(s) to run ({sp.done} of {sp.n_trials} done before)" if study else \
         f"{sp.count} job(s){dup}"
     print(f"[{PROG}] {what} -> store {store}; Hydra logs {sweep_dir}", flush=True)
+    for line in ([] if study else _whole_horizons(sp)):
+        print(f"[{PROG}] {line}", flush=True)
     t0 = time.time()
     hydra_code = 0
     with _launcher.prepared(sp.composer) as outcomes:
@@ -324,12 +326,22 @@ def _disk_problem(sp, store: Path) -> str:
     if not sp.sample:
         return ""
     rows = Store(store).catalog().rows
-    new = [(b, level) for rid, b, level in sp.sample if (rows.get(rid) or {}).get("status") not in ("ok", "diverged")]
+    new = [(b, level) for rid, b, level, *_ in sp.sample if (rows.get(rid) or {}).get("status") not in ("ok", "diverged")]
     n_new = round(len(new) / len(sp.sample) * sp.count)
     if not n_new:
         return ""
     need = sum(b for b, _ in new) / len(new) * n_new
     return disk_problem(store, need, n_new, "record=" + "/".join(sorted({level for _, level in new})))
+
+
+def _whole_horizons(sp) -> list:
+    """One line per distinct T a job of the sweep does not simulate in full: the closed loop runs whole
+    horizons (:func:`fpirhc.runs.validate.simulated_steps`), so T is cut to the last whole one. Said, not
+    silent; the run id stays that of the T asked for (changing it would re-key stored runs: see docs/DESIGN.md)."""
+    cuts = sorted({(T, done * dt, step, dt) for *_, T, dt, (asked, done, step) in sp.sample if done != asked})
+    lines = [f"note: T={T:g} simulates {t:.6g} s: whole horizons of {step} steps of dt={dt:g} (the last partial "
+             f"horizon is not run; T={(t + step * dt):.6g} runs one more)" for T, t, step, dt in cuts[:3]]
+    return lines + ([f"note: ... and {len(cuts) - 3} more T values cut to whole horizons"] if len(cuts) > 3 else [])
 
 
 def _first_job(sp) -> Job:

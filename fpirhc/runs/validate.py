@@ -28,7 +28,7 @@ from ..method.settings import CHAINS, constraint_conflict
 from .config import CONTROLLERS, ConfigError, SimulationConfig, _check_finite, _numeric_keys
 from .plants import MAX_DOF, PLANTS, SIZED_PLANTS, plant_dof, plant_order
 
-__all__ = ["validate", "run_needs", "stored_bytes", "disk_problem", "n_jobs_problem", "MAX_ITERATIONS", "MEMORY_SHARE", "max_workers",
+__all__ = ["validate", "run_needs", "simulated_steps", "stored_bytes", "disk_problem", "n_jobs_problem", "MAX_ITERATIONS", "MEMORY_SHARE", "max_workers",
            "machine_memory", "COST_DECADES"]
 
 MAX_ITERATIONS = 10 ** 9
@@ -263,6 +263,18 @@ def run_needs(c: SimulationConfig) -> tuple:
         return need, (f"optimizer.iterations={c.optimizer.iterations} x {horizons:.3g} horizons = {iters:.3g} solver "
                       f"iterations (allowed: <= {MAX_ITERATIONS:.0e}); lower optimizer.iterations or T")
     return need, ""
+
+
+def simulated_steps(c: SimulationConfig) -> tuple:
+    """``(steps asked for, steps simulated, replanning span)``: the closed loop runs whole horizons, so it
+    simulates ``round(T / dt)`` steps cut down to a multiple of ``replan_every`` (the horizon's span K r when 0),
+    as :meth:`fpirhc.method.closed_loop.ClosedLoop.run` does; a run without a controller simulates them all."""
+    asked = int(round(c.T / c.dt))
+    if c.controller == "none":
+        return asked, asked, 1
+    ratio = round(c.horizon_dt / c.dt) if c.horizon_dt else 1
+    step = c.replan_every or (c.horizon - plant_order(c.plant.name)) * ratio
+    return asked, asked // step * step, step
 
 
 STORED_FACTOR = 1.5
