@@ -196,7 +196,13 @@ def test_full_disk_fails_the_job_and_leaves_nothing_half_done(small_disk, tmp_pa
     s = small_disk / "s"
     assert sweep(tmp_path, *QUICK, f"store={s}").returncode == 0
     filler = _fill(small_disk, leave)
-    p = sweep(tmp_path, *QUICK, "T=0.12", f"store={s}")
+    before = sorted((q.relative_to(s), q.stat().st_size) for q in s.rglob("*") if q.is_file())
+    refused = sweep(tmp_path, *QUICK, "T=0.12", f"store={s}")  # the disk check sees it before anything runs
+    assert refused.returncode == 2 and "free on its disk" in refused.stderr, refused.stdout + refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1 and not job_lines(refused)
+    assert sorted((q.relative_to(s), q.stat().st_size) for q in s.rglob("*") if q.is_file()) == before
+    # a disk that fills while a job runs (another writer, an estimate too low): the job's own handling
+    p = sweep(tmp_path, *QUICK, "T=0.12", f"store={s}", env={NO_DISK_CHECK: "1"})
     lines = job_lines(p)
     assert p.returncode == 1 and any("No space left on device" in ln for ln in said(p, "failed")), lines
     assert "ok 0 / cached 0 / diverged 0 / failed 1" in p.stdout, p.stdout
@@ -207,6 +213,9 @@ def test_full_disk_fails_the_job_and_leaves_nothing_half_done(small_disk, tmp_pa
     q = sweep(tmp_path, *QUICK, "T=0.12", f"store={s}")
     assert q.returncode == 0, q.stdout + q.stderr
     verified(s, 2, capsys)
+
+
+NO_DISK_CHECK = "FPIRHC_TEST_NO_DISK_CHECK"
 
 
 def test_enospc_injected_in_the_writer_and_the_lock(copy, monkeypatch, capsys):

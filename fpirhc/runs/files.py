@@ -136,9 +136,13 @@ THREADED_BYTES = 4 << 20
 
 
 def parquet_read(data, columns=None) -> pa.Table:
-    """Decode Parquet bytes (or a buffer) with every page's CRC checked (a flipped bit fails the read)."""
-    return pq.ParquetFile(pa.BufferReader(data), page_checksum_verification=True).read(
-        columns=columns, use_threads=len(data) > THREADED_BYTES)
+    """Decode Parquet bytes (or a buffer) with every page's CRC checked (a flipped bit fails the read);
+    ``columns``: only those of them the file has (the others are not asked for)."""
+    f = pq.ParquetFile(pa.BufferReader(data), page_checksum_verification=True)
+    if columns is not None:
+        have = set(f.schema_arrow.names)
+        columns = [c for c in columns if c in have]
+    return f.read(columns=columns, use_threads=len(data) > THREADED_BYTES)
 
 
 def _file_bytes(path: Path) -> tuple:
@@ -180,7 +184,8 @@ def _first_line(e) -> str:
     return s.splitlines()[0][:120] if s else ""
 
 
-def read_file(path: Path, stacklevel: int = 4, warn: bool = True) -> tuple[Optional[pa.Table], Optional[os.stat_result]]:
+def read_file(path: Path, stacklevel: int = 4, warn: bool = True,
+              columns=None) -> tuple[Optional[pa.Table], Optional[os.stat_result]]:
     """``(table, stat)`` of one Parquet file (stat of the very file read), or ``(None, None)`` with a warning.
 
     Every page's CRC is checked. ``warn=False``: a missing file raises FileNotFoundError, any other failure
@@ -191,7 +196,7 @@ def read_file(path: Path, stacklevel: int = 4, warn: bool = True) -> tuple[Optio
             st = os.fstat(f.fileno())
             data = f.read()
         # one small file: a buffer and no threads is ~2x faster than pq.read_table(path)
-        return parquet_read(data), st
+        return parquet_read(data, columns), st
     except FileNotFoundError:
         if not warn:
             raise

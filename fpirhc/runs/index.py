@@ -40,6 +40,8 @@ INDEX_FILE = INDEX_DIR / "runs.parquet"
 FORMATS = ("1", "2")
 _META_KEY = b"fpirhc_runs_index"
 _ID_COLS = ("_file", "_file_ino", "_file_mtime_ns", "_file_size")
+_KEY_COLS = ("run_id", "status") + _ID_COLS
+"""What compaction reads of the segments to decide (the rows of files gone or superseded, what is covered)."""
 MAX_SEGMENTS = 4
 """More segments than this after a compaction: the smallest are merged into one."""
 
@@ -99,9 +101,9 @@ def read_index(store) -> Optional[pa.Table]:
     return combine(tables)[0] if tables else None
 
 
-def _load_segment(p: Path) -> Optional[pa.Table]:
+def _load_segment(p: Path, columns=None) -> Optional[pa.Table]:
     try:
-        t, _ = read_file(p, stacklevel=6, warn=False)
+        t, _ = read_file(p, stacklevel=6, warn=False, columns=columns)
     except FileNotFoundError:  # merged away by a concurrent compaction
         return None
     if t is None:
@@ -166,14 +168,15 @@ def _read_fresh(store, stems, bad: Optional[dict] = None) -> list:
     return [t for t in tables if t is not None]
 
 
-def _gather(store, files: dict, bad: Optional[list] = None, lost: Optional[dict] = None):
+def _gather(store, files: dict, bad: Optional[list] = None, lost: Optional[dict] = None, columns=None):
     """``(segments [(path, rows, valid rows)], fresh tables)``: every committed row once per file, with identity.
 
     ``bad``: filled with the paths of segments that could not be used (unreadable, of an unknown format);
-    ``lost``: with ``{stem: why}`` of the runs files that could not be read."""
+    ``lost``: with ``{stem: why}`` of the runs files that could not be read; ``columns``: only these columns of
+    the segments (the fresh runs files are read whole)."""
     segs, have = [], set()
     for p in _segment_paths(store):
-        t = _load_segment(p)
+        t = _load_segment(p, columns)
         if t is None:
             if bad is not None and p.exists():
                 bad.append(p)
@@ -261,10 +264,19 @@ def compact(store) -> dict:
     store = Path(store)
     files = scan_runs(store)
     bad: list = []
-    segs, fresh = _gather(store, files, bad) if files else ([], [])
+    # the segments' key columns only (a 100,000-row segment is read whole only if it is merged or rewritten)
+    segs, fresh = _gather(store, files, bad, columns=_KEY_COLS) if files else ([], [])
     removed = _remove_superseded(store, [v for _, _, v in segs if v.num_rows] + fresh)
+    gone = pa.array(sorted(removed), pa.string())
+
+    def whole(p, v):  # segment p's rows of v, all columns (None: merged away by a concurrent compaction)
+        t = _load_segment(p)
+        if t is None:
+            return None
+        t = _valid_rows(t, files)
+        return t.filter(pc.invert(pc.is_in(t.column("_file"), value_set=gone))) if removed else t
+
     if removed:  # their rows leave the index now
-        gone = pa.array(sorted(removed), pa.string())
         segs = [(p, n, v.filter(pc.invert(pc.is_in(v.column("_file"), value_set=gone)))) for p, n, v in segs]
         fresh = [t for t in fresh if t.num_rows and t.column("_file")[0].as_py() not in removed]
     reused = sum(v.num_rows for _, _, v in segs)
@@ -272,19 +284,22 @@ def compact(store) -> dict:
     stale = [(p, n, v) for p, n, v in segs if v.num_rows < n]
     written, merged = None, 0
     left_out = 0
+    new_rows = None
     if fresh:
         table, left = combine(fresh)
         left_out = len(left)
         if table is not None:
             written = _write_segment(store, table)
             written_rows = table.num_rows
+            new_rows = table
             segs.append((written, table.num_rows, table))
     if len(segs) > MAX_SEGMENTS or (stale and len(segs) > 1):
         # merge the smallest segments (and every segment with rows of changed or deleted files) into one
         by_size = sorted(segs, key=lambda s: s[2].num_rows)
         take = by_size[: max(2, len(segs) - MAX_SEGMENTS + 1)]
         take += [s for s in stale if s not in take]
-        table, _ = combine([v for _, _, v in take])
+        parts = [new_rows if p == written else whole(p, v) for p, _, v in take]
+        table, _ = combine([t for t in parts if t is not None])
         if table is not None and table.num_rows:
             _write_segment(store, table)
         for p, _, _ in take:
@@ -293,7 +308,8 @@ def compact(store) -> dict:
         merged = len(take)
     elif stale:  # a lone segment with dead rows: rewrite it
         p, _, v = stale[0]
-        if v.num_rows:
+        v = whole(p, v) if v.num_rows else v
+        if v is not None and v.num_rows:
             _write_segment(store, v)
         with contextlib.suppress(OSError):
             p.unlink()

@@ -318,12 +318,16 @@ def main(argv: Optional[list[str]] = None) -> int:
     return code
 
 
+NO_DISK_CHECK_ENV = "FPIRHC_TEST_NO_DISK_CHECK"
+"""Set (tests only): no disk-space check before a sweep, so that a test can fill a disk under a running job."""
+
+
 def _disk_problem(sp, store: Path) -> str:
     """'' or why the sweep's runs not yet stored would not fit on the store's disk: the bytes estimated for its
     composed jobs (all, or the checked sample scaled to the sweep) that the store does not hold yet."""
     from .validate import disk_problem
 
-    if not sp.sample:
+    if not sp.sample or os.environ.get(NO_DISK_CHECK_ENV):
         return ""
     rows = Store(store).catalog().rows
     new = [(b, level) for rid, b, level, *_ in sp.sample if (rows.get(rid) or {}).get("status") not in ("ok", "diverged")]
