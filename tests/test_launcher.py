@@ -22,9 +22,9 @@ from fpirhc.runs.sweep import main
 QUICK = ["scenario=fig9", "T=0.1", "optimizer.iterations=1"]
 
 
-@pytest.fixture(autouse=True)
-def _no_numba(monkeypatch):
-    monkeypatch.setenv("FPIRHC_NUMBA", "0")
+# the jobs run the compiled kernels, loaded once in this process before any pool forks (tests/conftest.py); an
+# FPIRHC_NUMBA=0 set here had no effect (fpirhc.method reads it at import, at collection)
+pytestmark = pytest.mark.usefixtures("kernels")
 
 
 def spec(num, store, horizon, **kw):

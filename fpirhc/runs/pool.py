@@ -179,10 +179,15 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
     source = iter(chunks)
     exhausted = False
 
-    def submit(pool, chunk):
-        with threadpool_limits(1):  # forked workers inherit one BLAS thread (two workers on two cores)
-            f = pool.submit(run, chunk)
+    def submit(pool, chunk) -> bool:
+        try:
+            with threadpool_limits(1):  # forked workers inherit one BLAS thread (two workers on two cores)
+                f = pool.submit(run, chunk)
+        except BrokenProcessPool:  # a worker died since the pool was made: this chunk never started, it is
+            retry.appendleft(chunk)  # the next pool's first (not a try: it was never run)
+            return False
         inflight[f] = (chunk, time.perf_counter())
+        return True
 
     def lost(chunks_lost: list, culprits: set) -> Iterator[tuple]:
         for chunk in chunks_lost:
@@ -211,22 +216,26 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
 
     while True:
         pool = fork_pool(n_workers)
-        try:
-            while len(inflight) < 2 * n_workers:
-                if retry:
-                    submit(pool, retry.popleft())
-                    continue
-                if exhausted:
-                    break
+        refused = False
+        while len(inflight) < 2 * n_workers:
+            if retry:
+                chunk = retry.popleft()
+            elif exhausted:
+                break
+            else:
                 chunk = next(source, None)
                 if chunk is None:
                     exhausted = True
                     break
-                submit(pool, chunk)
-        except BrokenProcessPool:
-            pass
+            if not submit(pool, chunk):
+                refused = True
+                break
         if not inflight:
-            return
+            if not refused:
+                return
+            shutdown_fork(kill=True)  # broken with nothing of ours in it (a worker died idle): a new pool
+            _clear_notes()
+            continue
         done, _ = wait(list(inflight), timeout=1.0 if job_timeout else None, return_when=FIRST_COMPLETED)
         if job_timeout:
             now = time.time()
@@ -258,17 +267,34 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
             yield from lost(gone, culprits | set(timed_out))
 
 
-def _died_by_themselves(pool) -> set:
+def _died_by_themselves(pool, grace: float = 5.0) -> set:
     """The pids of a broken pool's workers that died of their own (exit, crash, SIGKILL), not those the pool
-    terminated after it broke (SIGTERM) or that still run: what each was computing is what killed it."""
+    terminated after it broke (SIGTERM) or that still run after ``grace`` seconds: what each was computing is
+    what killed it.
+
+    A worker has ended when its sentinel is ready; its exit code is read until it is known. The pool's manager
+    thread joins the same workers meanwhile: when it reaps one first, ``exitcode`` reads None here (``waitpid``
+    fails with ECHILD) until that thread stores the status. Read once (``join``, then ``exitcode``), the worker
+    that had died of its own was missed in about 1 of 200 breaks, and its job was not known as the culprit."""
     import signal
+    from multiprocessing.connection import wait as ready
 
     procs = dict(getattr(pool, "_processes", None) or {})
-    deadline = time.monotonic() + 5.0
-    for p in procs.values():  # the pool terminates its survivors as it breaks: their exit codes come at once
-        with contextlib.suppress(Exception):
-            p.join(max(0.0, deadline - time.monotonic()))
-    return {pid for pid, p in procs.items() if p.exitcode is not None and p.exitcode != -signal.SIGTERM}
+    deadline = time.monotonic() + grace
+    codes: dict = {}
+    while len(codes) < len(procs):
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        waiting = {p.sentinel: pid for pid, p in procs.items() if pid not in codes}
+        ended = ready(list(waiting), timeout=left)
+        for sentinel in ended:
+            code = procs[waiting[sentinel]].exitcode
+            if code is not None:
+                codes[waiting[sentinel]] = code
+        if ended and len(codes) < len(procs):
+            time.sleep(0.002)  # ended, status not stored yet by the thread that reaped it
+    return {pid for pid, code in codes.items() if code != -signal.SIGTERM}
 
 
 def _timeout_outcome(spec, limit: float, seconds: float) -> dict:
