@@ -1,5 +1,9 @@
 """Hydra's plugin-author suites against fpirhc's plugins (tests/hydra_suites.py), in a pytest process of their own:
-every case passes, the controls (Hydra's basic and submitit_local launchers, its basic sweeper) included."""
+every case passes, the controls (Hydra's basic and submitit_local launchers, its basic sweeper) included.
+
+The chunked launcher at two configs a task and ``hydra/sweeper=fpirhc`` (21 of the 72 cases) run against the
+installed wheel instead, in tests/test_sweep.py::test_built_wheel_runs_from_another_directory (the same code, the
+shipped install): each case runs once in ``make test`` (this test: 124 s -> 67 s at load 1-2; the wheel's: 51 s -> 49 s)."""
 from __future__ import annotations
 
 import os
@@ -11,6 +15,8 @@ from pathlib import Path
 import pytest
 
 HERE = Path(__file__).resolve().parent
+WHEEL_CASES = "chunked-2 or fpirhc-sweeper"
+"""The suites' cases run against the built wheel (tests/test_sweep.py), not here."""
 
 
 @pytest.mark.slow
@@ -19,7 +25,8 @@ def test_hydras_plugin_suites_pass_for_fpirhcs_plugins(tmp_path):
     env = {**os.environ, "FPIRHC_NUMBA": "0", "PYTHONUNBUFFERED": "1"}
     env.pop("PYTEST_XDIST_WORKER", None)
     p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:warnings",
-                        "-p", "no:xdist", str(HERE / "hydra_suites.py"), "--rootdir", str(tmp_path)],
+                        "-p", "no:xdist", str(HERE / "hydra_suites.py"), "--rootdir", str(tmp_path),
+                        "-k", f"not ({WHEEL_CASES})"],
                        cwd=tmp_path, capture_output=True, text=True, env=env, timeout=1800)
     tail = p.stdout[-4000:] + p.stderr[-2000:]
-    assert p.returncode == 0 and re.search(r"\b72 passed\b", p.stdout) and "failed" not in p.stdout, tail
+    assert p.returncode == 0 and re.search(r"\b51 passed, 21 deselected\b", p.stdout) and "failed" not in p.stdout, tail

@@ -468,7 +468,8 @@ def test_built_wheel_runs_from_another_directory(tmp_path):
     p = subprocess.run([str(py), "-c", "from fpirhc.runs.sweep import prepare; print(len(prepare(['sweep=paper'])[1]))"],
                        cwd=work, capture_output=True, text=True, env=ENV, check=True)
     assert p.stdout.strip() == str(len(PAPER_SCENARIOS))
-    # Hydra's plugin-author suites against the wheel's plugins (found by Hydra's scan of the installed package)
+    # Hydra's plugin-author suites against the wheel's plugins (found by Hydra's scan of the installed package);
+    # the only run of the chunked-2 and fpirhc-sweeper cases (tests/test_hydra_plugins.py runs the others)
     import shutil as _sh
     _sh.copy(REPO / "tests" / "hydra_suites.py", work / "test_hydra_suites.py")
     p = subprocess.run([str(py), "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:warnings", "test_hydra_suites.py",
