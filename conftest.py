@@ -11,6 +11,8 @@ from __future__ import annotations
 
 
 def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):  # pytest-xdist >= 3.8: keep the order below (LONG_FIRST)
+        config.option.loadscopereorder = False
     if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
         return  # an xdist worker (the controller has warmed up), or a serial run: it compiles as it goes, once
     from fpirhc.method._cache import ENABLED
@@ -26,9 +28,9 @@ def pytest_configure(config):
 LONG_FIRST = ("test_bench.py", "test_sweep.py", "test_tune.py", "test_hydra_plugins.py", "test_faults_28.py",
               "test_faults.py", "test_paper.py", "test_index.py", "test_readings.py", "test_runner.py")
 """The test files that take longest (their subprocess sweeps, the bench's quick run, Hydra's suites), longest first
-as measured in one ``make test`` (``--durations``): they start first. ``make test`` passes xdist
-``--no-loadscope-reorder``, whose default order (files with the most tests first) started them last: the one-test
-Hydra suites (124 s) was the last file handed out, and one worker ran it while the other sat idle."""
+as measured in one ``make test`` (``--durations``): they start first. xdist's own order (``--loadscope-reorder``,
+its default since 3.5 and switchable since 3.8, turned off above: files with the most tests first) started them
+last: the one-test Hydra suites (124 s) was the last file handed out, one worker running it while the other idled."""
 
 
 def pytest_collection_modifyitems(config, items):
