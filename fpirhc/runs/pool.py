@@ -286,15 +286,20 @@ def _died_by_themselves(pool, grace: float = 5.0) -> set:
         left = deadline - time.monotonic()
         if left <= 0:
             break
-        waiting = {p.sentinel: pid for pid, p in procs.items() if pid not in codes}
-        ended = ready(list(waiting), timeout=left)
+        try:
+            waiting = {p.sentinel: pid for pid, p in procs.items() if pid not in codes}
+            ended = ready(list(waiting), timeout=left)
+        except (OSError, ValueError):  # a worker's handle closed under us: what is known is the answer
+            with contextlib.suppress(Exception):
+                codes.update({pid: p.exitcode for pid, p in procs.items() if pid not in codes})
+            break
         for sentinel in ended:
             code = procs[waiting[sentinel]].exitcode
             if code is not None:
                 codes[waiting[sentinel]] = code
         if ended and len(codes) < len(procs):
             time.sleep(0.002)  # ended, status not stored yet by the thread that reaped it
-    return {pid for pid, code in codes.items() if code != -signal.SIGTERM}
+    return {pid for pid, code in codes.items() if code is not None and code != -signal.SIGTERM}
 
 
 def _timeout_outcome(spec, limit: float, seconds: float) -> dict:
