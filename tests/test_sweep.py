@@ -198,11 +198,16 @@ def listing(path: Path):
     return sorted((str(p.relative_to(path)), p.stat().st_size, p.stat().st_mtime_ns) for p in path.rglob("*"))
 
 
+HT = "T=0.5"
+"""The simulated time of the three-horizon sweep and of the launchers' runs compared with it (T=1 took twice as
+long: fig9 at N = 20 with 5 iterations, interpreted, 13 s a run; at 0.5 s the jobs still overlap in time)."""
+
+
 @pytest.fixture(scope="module")
 def horizon_sweep(tmp_path_factory):
     """python -m fpirhc.sweep +horizon=6,10,20 (joblib, 2 workers) into <cwd>/results."""
     cwd = tmp_path_factory.mktemp("sweep")
-    p = sweep(cwd, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5")
+    p = sweep(cwd, "+horizon=6,10,20", "scenario=fig9", HT, "optimizer.iterations=5")
     return cwd, p
 
 
@@ -212,9 +217,9 @@ def test_three_parallel_jobs_land_in_the_store(horizon_sweep):
     assert p.returncode == 0, p.stdout + p.stderr
     runs = st.read_runs(cwd / "results")
     assert sorted(runs.horizon) == [6, 10, 20] and set(runs.status) == {"ok"}
-    assert (runs["T"] == 1.0).all() and (runs["optimizer.iterations"] == 5).all()
+    assert (runs["T"] == 0.5).all() and (runs["optimizer.iterations"] == 5).all()
     assert (runs["cost.alpha_c"] == 8.0).all() and (runs.scenario == "fig9").all()  # rest = the preset
-    assert runs.rms_error.notna().all() and runs.n_steps.between(980, 1001).all()  # whole horizons
+    assert runs.rms_error.notna().all() and runs.n_steps.between(480, 501).all()  # whole horizons
     # the jobs ran in 2 worker processes, at the same time
     assert runs.pid.nunique() == 2 and os.getpid() not in set(runs.pid)
     iv = sorted(zip(runs.started, runs.finished, runs.pid))
@@ -249,13 +254,13 @@ def test_rerun_is_cached_and_force_recomputes(horizon_sweep):
     cwd, p0 = horizon_sweep
     assert p0.returncode == 0
     before = listing(cwd / "results")
-    p = sweep(cwd, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5")
+    p = sweep(cwd, "+horizon=6,10,20", "scenario=fig9", HT, "optimizer.iterations=5")
     assert p.returncode == 0, p.stderr
     assert p.stdout.count("already has a complete ok result") == 3
     assert "ok 0 / cached 3 / diverged 0 / failed 0" in p.stdout
     assert listing(cwd / "results") == before
     old = st.read_runs(cwd / "results").set_index("run_id")
-    p = sweep(cwd, "+horizon=6,10", "scenario=fig9", "T=1", "optimizer.iterations=5", "force=true")
+    p = sweep(cwd, "+horizon=6,10", "scenario=fig9", HT, "optimizer.iterations=5", "force=true")
     assert p.returncode == 0, p.stderr
     assert "ok 2 / cached 0" in p.stdout
     new = st.read_runs(cwd / "results").set_index("run_id")
@@ -351,7 +356,7 @@ def test_bad_input_exits_2_with_one_line_and_touches_nothing(tmp_path):
 def test_submitit_local_gives_the_same_runs_table(horizon_sweep, tmp_path):
     cwd, p0 = horizon_sweep
     assert p0.returncode == 0
-    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", HT, "optimizer.iterations=5",
               "hydra/launcher=submitit_local", f"store={tmp_path / 'sub'}")
     assert p.returncode == 0, p.stdout + p.stderr
     a = st.read_runs(cwd / "results")
@@ -377,7 +382,7 @@ def test_dask_backend_on_a_local_cluster_gives_the_same_runs_table(horizon_sweep
     pytest.importorskip("distributed", reason="the [dask] extra (in [dev], so CI runs this)")
     cwd, p0 = horizon_sweep
     assert p0.returncode == 0
-    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", HT, "optimizer.iterations=5",
               "hydra.launcher.backend=dask", f"store={tmp_path / 'dask'}")
     assert p.returncode == 0, p.stdout + p.stderr
     assert "ok 3 / cached 0 / diverged 0 / failed 0" in p.stdout and "3/3 jobs" in p.stderr
@@ -385,7 +390,7 @@ def test_dask_backend_on_a_local_cluster_gives_the_same_runs_table(horizon_sweep
     _same_runs_table(a, b)
     assert os.getpid() not in set(b.pid) and not set(b.pid) & set(a.pid)  # dask's own worker processes
     assert "[HYDRA]" not in p.stdout  # distributed's chatter kept out
-    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", HT, "optimizer.iterations=5",
               "hydra.launcher.backend=dask", f"store={tmp_path / 'dask'}")
     assert p.returncode == 0 and "ok 0 / cached 3" in p.stdout  # cached: found without starting a cluster
 
@@ -394,7 +399,7 @@ def test_dask_backend_on_a_local_cluster_gives_the_same_runs_table(horizon_sweep
 def test_chunked_submitit_packs_configs_into_array_tasks(horizon_sweep, tmp_path):
     cwd, p0 = horizon_sweep
     assert p0.returncode == 0
-    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", "T=1", "optimizer.iterations=5",
+    p = sweep(tmp_path, "+horizon=6,10,20", "scenario=fig9", HT, "optimizer.iterations=5",
               "hydra/launcher=submitit_local_chunked", "hydra.launcher.chunk_size=2", f"store={tmp_path / 'sub'}")
     assert p.returncode == 0, p.stdout + p.stderr
     assert "3 jobs in 2 array tasks (chunk_size=2)" in p.stdout + p.stderr
