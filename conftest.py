@@ -19,7 +19,7 @@ def pytest_configure(config):
 
     if not ENABLED:
         return
-    from fpirhc.runs.sweep import kernels_cached, warm_kernels
+    from fpirhc.runs.warm import kernels_cached, warm_kernels
 
     if not kernels_cached():
         warm_kernels()
