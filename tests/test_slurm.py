@@ -187,6 +187,42 @@ def test_chunk_size_2_packs_jobs_into_array_tasks_each_job_its_own_hydra_job_id(
     assert {s for s, _ in acc.values()} == {"COMPLETED"}, acc
 
 
+def _sweep_then_scancel(args, tmp_path, slurm, target) -> tuple:
+    """Start the sweep ``args``; poll ``target()`` (every 0.2 s, for at most 300 s) until it names the Slurm job
+    to cancel, ``scancel`` it, wait for the driver: ``(process, its output, the job cancelled)``. The driver's
+    process group and the job's array are stopped whatever happens."""
+    p = subprocess.Popen(args, cwd=tmp_path, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)
+    job = None
+    try:
+        deadline = time.time() + 300
+        while job is None and time.time() < deadline and p.poll() is None:
+            job = target()
+            if job is None:
+                time.sleep(0.2)
+        assert job is not None, "nothing to cancel (the sweep ended, or 300 s passed)"
+        c = subprocess.run(["scancel", job], env=slurm, capture_output=True, text=True, timeout=30)
+        assert c.returncode == 0, c.stderr
+        out, _ = p.communicate(timeout=600)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+            p.wait(timeout=30)
+        if job is not None:
+            subprocess.run(["scancel", job.split("_")[0]], env=slurm, capture_output=True, timeout=30)
+    return p, out, job
+
+
+def _task_0_running(tmp_path, slurm):
+    """``<array>_0`` once Slurm runs array task 0 of the sweep in ``tmp_path`` (to be killed mid-job), else None."""
+    ids = [f.name[:-2] for f in tmp_path.glob("multirun/*/*/.submitit/*_0") if re.fullmatch(r"\d+_0", f.name)]
+    if not ids:
+        return None
+    q = subprocess.run(["squeue", "-h", "-r", "-o", "%i %t", "-j", ids[0]], env=slurm, capture_output=True,
+                       text=True, timeout=30)
+    return f"{ids[0]}_0" if f"{ids[0]}_0 R" in q.stdout.splitlines() else None
+
+
 def test_scancel_of_one_array_task_loses_its_jobs_keeps_the_others_and_exits_1(slurm, tmp_path):
     """Task 0 (two long jobs) is cancelled as soon as it runs; task 1 (two jobs of a few seconds) runs on.
     The driver waits for task 1, stores its runs, reports task 0's jobs lost, and exits 1 (README: a job lost);
@@ -194,29 +230,8 @@ def test_scancel_of_one_array_task_loses_its_jobs_keeps_the_others_and_exits_1(s
     store = tmp_path / "s"
     args = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", "T=60,3", "+horizon=6,10", *SLURM,
             "hydra.launcher.chunk_size=2", f"store={store}"]
-    p = subprocess.Popen(args, cwd=tmp_path, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         start_new_session=True)
-    array = None
-    try:
-        deadline = time.time() + 120
-        while array is None and time.time() < deadline and p.poll() is None:
-            ids = [f.name[:-2] for f in tmp_path.glob("multirun/*/*/.submitit/*_0") if re.fullmatch(r"\d+_0", f.name)]
-            q = subprocess.run(["squeue", "-h", "-r", "-o", "%i %t", "-j", ids[0]], env=slurm, capture_output=True,
-                               text=True, timeout=30) if ids else None
-            if q is not None and f"{ids[0]}_0 R" in q.stdout.splitlines():  # running: killed mid-chunk
-                array = ids[0]
-            else:
-                time.sleep(0.2)
-        assert array is not None, "the array task did not start running"
-        c = subprocess.run(["scancel", f"{array}_0"], env=slurm, capture_output=True, text=True, timeout=30)
-        assert c.returncode == 0, c.stderr
-        out, _ = p.communicate(timeout=600)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-            p.wait(timeout=30)
-        if array is not None:
-            subprocess.run(["scancel", array], env=slurm, capture_output=True, timeout=30)
+    p, out, task = _sweep_then_scancel(args, tmp_path, slurm, lambda: _task_0_running(tmp_path, slurm))
+    array = task.split("_")[0]
     assert p.returncode == 1, out
     assert re.search(rf"array task {array}_0 ended without results \(2 jobs\).*CANCELLED", out), out
     rows = {int(m[0]): m[1] for m in re.findall(r"^  (\d+)\s+(\w+)\s", out, re.M)}
@@ -265,24 +280,13 @@ def test_a_task_cancelled_after_committing_a_run_reports_that_run_as_the_store_h
     store = tmp_path / "s"
     args = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", "T=150,1500", "optimizer.iterations=100",
             "record=summary", *SLURM, "hydra.launcher.chunk_size=2", f"store={store}"]
-    p = subprocess.Popen(args, cwd=tmp_path, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         start_new_session=True)
-    job = None
-    try:
-        deadline = time.time() + 300
-        while time.time() < deadline and p.poll() is None and not list((store / "runs").glob("*.parquet")):
-            time.sleep(0.2)
-        assert list((store / "runs").glob("*.parquet")), "no batch committed"
-        (job,) = slurm_jobs(next(tmp_path.glob("multirun/*/*")))  # one task: submitted as a plain job
-        c = subprocess.run(["scancel", job], env=slurm, capture_output=True, text=True, timeout=30)
-        assert c.returncode == 0, c.stderr
-        out, _ = p.communicate(timeout=600)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-            p.wait(timeout=30)
-        if job is not None:
-            subprocess.run(["scancel", job.split("_")[0]], env=slurm, capture_output=True, timeout=30)
+    def committed():  # the one task (submitted as a plain job) once its chunk has committed a batch
+        if not list((store / "runs").glob("*.parquet")):
+            return None
+        (job,) = slurm_jobs(next(tmp_path.glob("multirun/*/*")))
+        return job
+
+    p, out, _ = _sweep_then_scancel(args, tmp_path, slurm, committed)
     runs = st.read_runs(store)
     assert runs['T'].tolist() == [150.0] and runs.status.tolist() == ["ok"], out
     rows = {int(m[0]): (m[1], m[2]) for m in re.findall(r"^  (\d+)\s+(\w+)\s+(\S+)", out, re.M)}
@@ -296,29 +300,7 @@ def test_scancel_of_one_job_without_chunks_waits_for_the_others(slurm, tmp_path)
     store = tmp_path / "s"
     args = [sys.executable, "-m", "fpirhc.sweep", "scenario=fig9", "T=400,150", "optimizer.iterations=100",
             "record=summary", *SLURM, f"store={store}"]
-    p = subprocess.Popen(args, cwd=tmp_path, env=slurm, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         start_new_session=True)
-    array = None
-    try:
-        deadline = time.time() + 120
-        while array is None and time.time() < deadline and p.poll() is None:
-            ids = [f.name[:-2] for f in tmp_path.glob("multirun/*/*/.submitit/*_0") if re.fullmatch(r"\d+_0", f.name)]
-            q = subprocess.run(["squeue", "-h", "-r", "-o", "%i %t", "-j", ids[0]], env=slurm, capture_output=True,
-                               text=True, timeout=30) if ids else None
-            if q is not None and f"{ids[0]}_0 R" in q.stdout.splitlines():
-                array = ids[0]
-            else:
-                time.sleep(0.2)
-        assert array is not None, "the array task did not start running"
-        c = subprocess.run(["scancel", f"{array}_0"], env=slurm, capture_output=True, text=True, timeout=30)
-        assert c.returncode == 0, c.stderr
-        out, _ = p.communicate(timeout=600)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-            p.wait(timeout=30)
-        if array is not None:
-            subprocess.run(["scancel", array], env=slurm, capture_output=True, timeout=30)
+    p, out, _ = _sweep_then_scancel(args, tmp_path, slurm, lambda: _task_0_running(tmp_path, slurm))
     runs = st.read_runs(store)
     assert runs['T'].tolist() == [150.0] and runs.status.tolist() == ["ok"], out
     rows = {int(m[0]): m[1] for m in re.findall(r"^  (\d+)\s+(\w+)\s", out, re.M)}
