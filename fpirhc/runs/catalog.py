@@ -85,12 +85,13 @@ class _Rows(Mapping):
     asked for, and the rows absorbed since (a sweep's new batches), which win over the table's.
 
     A store of 100,000 runs thus costs its table read and its run ids, not 100,000 dicts, for a job that asks
-    about one run. The first :data:`ONE_BY_ONE` rows asked for are made one at a time (each checked against its
-    own ``row_check``); after that every row of the table is made and checked at once (a sweep's cached decisions,
-    a verify of the whole store), which is the cheaper way for many.
+    about one run. The first rows asked for are made one at a time (each checked against its own ``row_check``:
+    ~5 ms a row of 150 columns), :data:`ONE_BY_ONE` plus one per 1,000 rows of the table; after that every row
+    is made and checked at once (a sweep's cached decisions, a verify of the whole store; ~0.1 s per 10,000
+    rows), which is the cheaper way for many.
     """
 
-    ONE_BY_ONE = 64
+    ONE_BY_ONE = 8
 
     def __init__(self, table: Optional[pa.Table] = None):
         self._table = table if table is not None and table.num_rows else None
@@ -118,7 +119,7 @@ class _Rows(Mapping):
         if row is not None:
             return row
         i = self._pos[rid]  # KeyError for a run the store does not have
-        if len(self._made) < self.ONE_BY_ONE:
+        if len(self._made) < self.ONE_BY_ONE + len(self._pos) // 1000:
             row = _rows_of(self._table.slice(i, 1))[0]
         else:
             self._make_all()

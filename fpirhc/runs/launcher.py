@@ -22,6 +22,7 @@ sweep of more than :data:`PER_JOB_LOGS` jobs logs a chunk of jobs to one file, `
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 from pathlib import Path
 from typing import Callable, Iterable, Optional, Sequence
@@ -271,8 +272,8 @@ def _compose_spec(launcher, num: int, overrides: list) -> JobSpec:
 
 def _log_file(sweep_dir: Path, num: int, total: int, chunk_first: Optional[int] = None) -> str:
     if total <= PER_JOB_LOGS:
-        return str(sweep_dir / str(num) / JOB_LOG)
-    return str(sweep_dir / "logs" / f"{num - num % 100}.log")
+        return os.path.join(sweep_dir, str(num), JOB_LOG)
+    return os.path.join(sweep_dir, "logs", f"{num - num % 100}.log")  # str joins: one per job of 100,000
 
 
 def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: int):
