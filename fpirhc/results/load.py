@@ -124,7 +124,8 @@ def trusted(runs: pd.DataFrame, store=None) -> tuple[pd.DataFrame, dict]:
         return runs, {}
     checked = check_files(runs, store)
     bad = checked[checked["status"] == UNREADABLE]
-    why = {str(r): str(e) for r, e in zip(bad["run_id"], bad["error"]) if r in set(runs["run_id"])}
+    mine = set(runs["run_id"])  # not the rows check_files adds for runs files it cannot read
+    why = {str(r): str(e) for r, e in zip(bad["run_id"], bad["error"]) if r in mine}
     return (runs[~runs["run_id"].isin(why)].reset_index(drop=True) if why else runs), why
 
 

@@ -269,36 +269,34 @@ def compact(store) -> dict:
     removed = _remove_superseded(store, [v for _, _, v in segs if v.num_rows] + fresh)
     gone = pa.array(sorted(removed), pa.string())
 
-    def whole(p, v):  # segment p's rows of v, all columns (None: merged away by a concurrent compaction)
-        t = _load_segment(p)
-        if t is None:
-            return None
-        t = _valid_rows(t, files)
+    def live(t):  # t without the rows of the superseded files just removed
         return t.filter(pc.invert(pc.is_in(t.column("_file"), value_set=gone))) if removed else t
 
+    def whole(p):  # segment p's valid, live rows, all columns (None: merged away by a concurrent compaction)
+        t = _load_segment(p)
+        return None if t is None else live(_valid_rows(t, files))
+
     if removed:  # their rows leave the index now
-        segs = [(p, n, v.filter(pc.invert(pc.is_in(v.column("_file"), value_set=gone)))) for p, n, v in segs]
+        segs = [(p, n, live(v)) for p, n, v in segs]
         fresh = [t for t in fresh if t.num_rows and t.column("_file")[0].as_py() not in removed]
     reused = sum(v.num_rows for _, _, v in segs)
     written_rows = 0
     stale = [(p, n, v) for p, n, v in segs if v.num_rows < n]
     written, merged = None, 0
     left_out = 0
-    new_rows = None
     if fresh:
         table, left = combine(fresh)
         left_out = len(left)
         if table is not None:
             written = _write_segment(store, table)
             written_rows = table.num_rows
-            new_rows = table
             segs.append((written, table.num_rows, table))
     if len(segs) > MAX_SEGMENTS or (stale and len(segs) > 1):
         # merge the smallest segments (and every segment with rows of changed or deleted files) into one
         by_size = sorted(segs, key=lambda s: s[2].num_rows)
         take = by_size[: max(2, len(segs) - MAX_SEGMENTS + 1)]
         take += [s for s in stale if s not in take]
-        parts = [new_rows if p == written else whole(p, v) for p, _, v in take]
+        parts = [v if p == written else whole(p) for p, _, v in take]  # the new segment's v is whole already
         table, _ = combine([t for t in parts if t is not None])
         if table is not None and table.num_rows:
             _write_segment(store, table)
@@ -308,7 +306,7 @@ def compact(store) -> dict:
         merged = len(take)
     elif stale:  # a lone segment with dead rows: rewrite it
         p, _, v = stale[0]
-        v = whole(p, v) if v.num_rows else v
+        v = whole(p) if v.num_rows else v
         if v is not None and v.num_rows:
             _write_segment(store, v)
         with contextlib.suppress(OSError):

@@ -156,9 +156,11 @@ def execute_chunk(specs: list, store: Optional[Store] = None) -> list:
             else:
                 os.environ[_GIT_ENV] = saved_git
     result = [outs[s.num] for s in specs]
-    if len(specs) == 1:  # the whole chunk's time beside the job's own (``wall_time``: its simulation): the pool
-        result[0]["chunk_time"] = time.time() - t_start  # sizes chunks by the latter, or one-job chunks, costed
-    return result                                        # with their commit, would stay one job each
+    # a one-job chunk's whole time (its checks, lock and commit) beside the job's own ``wall_time`` (its simulation):
+    # the pool sizes chunks by the latter; costed with their commit, one-job chunks would stay one job each
+    if len(specs) == 1:
+        result[0]["chunk_time"] = time.time() - t_start
+    return result
 
 
 _STORES: dict = {}

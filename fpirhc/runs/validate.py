@@ -231,24 +231,37 @@ def machine_memory() -> int:
     return total
 
 
+def _layout(c: SimulationConfig) -> tuple:
+    """``(D, order, replanning span in plant steps, unknowns a horizon)`` of a run as the closed loop lays it out:
+    a horizon every ``replan_every`` plant steps (K r when 0, K = horizon - order constrained points of r = horizon_dt
+    / dt plant steps each), q, F and lambda at each of the K points per DoF."""
+    D, n = plant_dof(c.plant), plant_order(c.plant.name)
+    ratio = round(c.horizon_dt / c.dt) if c.horizon_dt else 1
+    K = c.horizon - n
+    return D, n, c.replan_every or K * ratio, 3 * K * D
+
+
+def _record_bytes(c: SimulationConfig, D: int, x_size: int) -> tuple:
+    """``(bytes a step, bytes a horizon)`` of a run's records in float64: t, horizon, q, q', qN, r, F per DoF and a
+    few more a step; F_opt, lambda_opt, the eigenvalues (if recorded) and the statistics a horizon."""
+    return 8 * (8 * D + 4), 8 * (2 * x_size + (x_size if c.optimizer.record_eigenvalues else 0) + 16)
+
+
 def run_needs(c: SimulationConfig) -> tuple:
     """``(bytes, why not)``: the memory a run's records and matrices need, and '' or the one-line reason it
     cannot run here (too much memory for :data:`MEMORY_SHARE` of :func:`machine_memory`, or more than
     :data:`MAX_ITERATIONS` solver iterations), naming the key to change."""
-    D, n = plant_dof(c.plant), plant_order(c.plant.name)
+    D, n, step, x_size = _layout(c)
+    per_step, per_horizon = _record_bytes(c, D, x_size)
     steps = c.T / c.dt + 1
-    step_bytes = steps * 8 * (8 * D + 4)  # t, horizon, q, q', qN, r, F per DoF and a few more, float64
+    step_bytes = steps * per_step
     if c.controller == "none":
         horizons, x_size, solver = 0.0, 0, 0.0
     else:
-        ratio = round(c.horizon_dt / c.dt) if c.horizon_dt else 1
-        span = (c.horizon - n) * ratio
-        horizons = c.T / ((c.replan_every or span) * c.dt)
-        K = c.horizon - n
-        x_size = 3 * K * D  # q, F and lambda at the K constraints
+        horizons = c.T / (step * c.dt)
         dense = c.optimizer.rule != "shooting" or c.optimizer.record_eigenvalues
         solver = (3 * 8.0 * x_size ** 2) if dense else 64.0 * x_size * n * D
-    horizon_bytes = horizons * 8 * (2 * x_size + (x_size if c.optimizer.record_eigenvalues else 0) + 16)
+    horizon_bytes = horizons * per_horizon
     nominal = (steps + (c.horizon + 1) * (c.replan_every or 1)) * 8 * n * D
     need = step_bytes + horizon_bytes + nominal + solver
     have = machine_memory()
@@ -272,8 +285,7 @@ def simulated_steps(c: SimulationConfig) -> tuple:
     asked = int(round(c.T / c.dt))
     if c.controller == "none":
         return asked, asked, 1
-    ratio = round(c.horizon_dt / c.dt) if c.horizon_dt else 1
-    step = c.replan_every or (c.horizon - plant_order(c.plant.name)) * ratio
+    step = _layout(c)[2]
     return asked, asked // step * step, step
 
 
@@ -290,16 +302,13 @@ DISK_SHARE = 0.9
 def stored_bytes(c: SimulationConfig, record: str = "full", record_every: int = 1) -> float:
     """An upper estimate of the bytes one run of ``c`` stores at recording level ``record`` / ``record_every``
     (steps every ``record_every``-th step at ``full``, horizons at ``full`` and ``horizons``, the runs row always)."""
-    D, n = plant_dof(c.plant), plant_order(c.plant.name)
+    D, _, step, x_size = _layout(c)
+    per_step, per_horizon = _record_bytes(c, D, x_size)
     out = float(ROW_BYTES)
     if record == "full":
-        out += STORED_FACTOR * (c.T / c.dt / max(int(record_every), 1) + 1) * 8 * (8 * D + 4)
+        out += STORED_FACTOR * (c.T / c.dt / max(int(record_every), 1) + 1) * per_step
     if record in ("full", "horizons") and c.controller != "none":
-        ratio = round(c.horizon_dt / c.dt) if c.horizon_dt else 1
-        K = c.horizon - n
-        x_size = 3 * K * D
-        horizons = c.T / ((c.replan_every or K * ratio) * c.dt)
-        out += STORED_FACTOR * horizons * 8 * (2 * x_size + (x_size if c.optimizer.record_eigenvalues else 0) + 16)
+        out += STORED_FACTOR * c.T / (step * c.dt) * per_horizon
     return out
 
 
