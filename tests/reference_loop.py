@@ -23,10 +23,10 @@ def run_reference(loop, T, nominal, z0=None):
     """(records dict (S, D) arrays and 'Z' (S, n, D), horizon rows, diverged) of ``loop`` (a ClosedLoop)."""
     n, D, N, dt, r = loop.model.order, loop.model.dof, loop.N, loop.dt, loop.ratio
     K, step = N - n, loop.replan_every
-    n_h = int(round(T / dt)) // step
+    S = int(round(T / dt))  # every plant step of T: the last horizon applied for what is left of T
+    n_h = -(-S // step)
     qN = as_c(nominal[:, 0, :])
     z = as_c(np.array(nominal[0] if z0 is None else z0, float))
-    S = n_h * step
     rec = {k: np.full((S, D), np.nan) for k in
            ("r", "r_des", "r_def", "r_est", "q_track", "q_opt", "q_est", "F", "F_opt", "lam")}
     Zrec = np.full((S, n, D), np.nan)
@@ -44,6 +44,7 @@ def run_reference(loop, T, nominal, z0=None):
         prev = None
         for h in range(n_h):
             k0 = h * step
+            made = min(step, S - k0)  # the steps this horizon applies
             start = z
             if loop.chain != "plant" and prev is not None:
                 pts = prev[1][step:step + n] if loop.chain == "estimated" else prev[0][step:step + n]
@@ -76,8 +77,8 @@ def run_reference(loop, T, nominal, z0=None):
                     track = q_opt.copy()
                     track[n:] -= hp.residuals(sol.x).T / (hp.S[n, n] * hp.weights)
                 prev = (q_opt, q_est, F_opt, lam)
-            diffs = fine.differences(track)[:step]
-            refs = qN[k0:k0 + step] if loop.tracking.integral_ref == "nominal" else diffs[:, 0]
+            diffs = fine.differences(track)[:made]
+            refs = qN[k0:k0 + made] if loop.tracking.integral_ref == "nominal" else diffs[:, 0]
             hrows.append(dict(
                 grad_before=sol.grad_before if sol else np.nan, grad_after=sol.grad_after if sol else np.nan,
                 iterations=sol.iterations if sol else 0, residual_norm=sol.residual_norm if sol else np.nan,
@@ -86,14 +87,15 @@ def run_reference(loop, T, nominal, z0=None):
                 F_opt=np.asarray(F_opt, float).ravel().copy(), lambda_opt=np.asarray(lam, float).ravel().copy(),
                 eigenvalues=(sol.eigenvalues.copy() if sol is not None and sol.eigenvalues is not None
                              else np.zeros(0))))
-            rows = slice(k0, k0 + step)
-            rec["r_est"][rows], rec["q_track"][rows] = diffs[:, n], track[:step]
+            rows = slice(k0, k0 + made)
+            rec["r_est"][rows], rec["q_track"][rows] = diffs[:, n], track[:made]
             if target != "nominal":
-                rec["q_est"][rows] = q_est[:step]
-            rec["q_opt"][k0 + on_grid] = q_opt[grid_points]
-            rec["F_opt"][rows], rec["lam"][rows] = F_opt.T[held], lam.T[held]
+                rec["q_est"][rows] = q_est[:made]
+            mine = on_grid < made
+            rec["q_opt"][k0 + on_grid[mine]] = q_opt[grid_points[mine]]
+            rec["F_opt"][rows], rec["lam"][rows] = F_opt.T[held[:made]], lam.T[held[:made]]
             if direct:
-                done, diverged = open_loop(loop.exact.function, loop.exact.p, z, as_c(F_opt.T[held]), dt,
+                done, diverged = open_loop(loop.exact.function, loop.exact.p, z, as_c(F_opt.T[held[:made]]), dt,
                                            loop.bound, Zrec[rows], rec["r"][rows], rec["F"][rows])
             else:
                 done, diverged = tracker.run(loop.exact, z, as_c(diffs), as_c(refs), k0, loop.bound, Zrec[rows],

@@ -211,7 +211,7 @@ def test_every_step_rule_runs_on_chains_and_records_keep_their_meaning(scenario)
         r = fpirhc.simulate(scenario, T=0.1, **{"plant.dof": D, "optimizer.rule": rule})
         assert r.status.value == "ok", (rule, r.message)
         assert r.horizons.eigenvalues.iloc[0].shape == ((N - n) * 3 * D,)
-        assert len(r.horizons) == 100 // (N - n) and {f"q{j}" for j in range(1, D + 1)} <= set(r.steps.columns)
+        assert len(r.horizons) == -(-100 // (N - n)) and {f"q{j}" for j in range(1, D + 1)} <= set(r.steps.columns)
         if rule in ("shooting", "ipopt"):
             # converged to the round-off floor of the residuals, ~ eps |q| / dt^n (4e-9 for n = 2, 4e-6 for n = 3:
             # the constraints are in units of q^(n)); shooting polishes its residuals, IPOPT stops at its tol

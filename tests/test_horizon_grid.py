@@ -83,10 +83,10 @@ def test_direct_mode_applies_exactly_the_optimal_forces(hdt):
 @pytest.mark.parametrize("hdt, replan", [(0.0, 1), (0.0, 3), (5e-3, 7), (5e-3, 20)])
 def test_a_horizon_starts_every_replan_every_steps(hdt, replan):
     res, _ = _run(horizon=6, horizon_dt=hdt, replan_every=replan, T=0.2)
-    n_h = 200 // replan
-    assert len(res.horizons) == n_h and len(res.steps) == n_h * replan
+    n_h = -(-200 // replan)  # every step of T is simulated: a last horizon of 200 mod replan steps (3: 2, 7: 4)
+    assert len(res.horizons) == n_h and len(res.steps) == 200
     np.testing.assert_allclose(res.horizons["t"].to_numpy(), np.arange(n_h) * replan * 1e-3, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(res.steps["horizon"].to_numpy(), np.arange(n_h * replan) // replan)
+    np.testing.assert_array_equal(res.steps["horizon"].to_numpy(), np.arange(200) // replan)
 
 
 @pytest.mark.parametrize("overrides, message", [

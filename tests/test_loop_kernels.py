@@ -89,6 +89,17 @@ def test_compiled_loop_equals_python_loop(case):
         assert set(res.horizons["opt_status"]) == {"skipped"}
 
 
+@pytest.mark.parametrize("case", ["shooting", "coarse", "direct_coarse", "chain_estimated", "warm"])
+def test_a_last_horizon_cut_to_fit_T_equals_the_python_loop(case):
+    """T = 0.243 s is not whole horizons (4, 12 or 8 plant steps): both loops simulate its 243 steps, the last
+    horizon planned whole and applied for the 3 (or 3 of 12, 3 of 8) steps left, mid-way through a force held
+    for 2 plant steps on the coarse grids."""
+    cfg = scenario_config("fig9", T=0.243, **CASES[case])
+    loop, Znom, z0 = _loop_for(cfg)
+    res = _compare(loop, cfg.T, Znom, z0)
+    assert len(res.steps) == 243 and len(res.horizons) == -(-243 // loop.replan_every)
+
+
 def test_divergence_stops_both_at_the_same_step():
     """fig9 with the paper's printed '+' sign in the tracker diverges; both loops stop at the same step."""
     cfg = scenario_config("fig9", T=1.0, **{"tracking.sign": 1.0})

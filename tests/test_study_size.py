@@ -4,6 +4,7 @@ read again; the runs frame's list columns converted in Arrow equal to the per-ce
 jobs' simulation, not by a one-job chunk's commit."""
 from __future__ import annotations
 
+import os
 import warnings
 
 import numpy as np
@@ -228,13 +229,14 @@ def test_a_cached_rerun_loads_no_numba(tmp_path):
                        if ln.startswith("import time:")}  # the first sweep ran jobs: it did load it
 
 
-def test_the_warm_up_marker_is_per_checkout(tmp_path, monkeypatch):
-    """numba keeps the kernels compiled from each source path apart: a second checkout of the same sources (same
-    cache folder) is not warm because the first one is (before: one marker per folder, so every worker of the
-    second checkout compiled the same kernels)."""
+def test_the_warm_up_marker_is_per_checkout_where_numba_keeps_a_copy_per_path(tmp_path, monkeypatch):
+    """Where numba keeps the kernels compiled from each source path apart (numba < 0.68: ``SHARED`` False), a
+    second checkout of the same sources is not warm because the first one is (before: one marker per folder,
+    so every worker of the second checkout compiled the same kernels). Where they are shared: one marker."""
     from fpirhc.runs import warm
 
     monkeypatch.setattr("fpirhc.method._cache.CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr("fpirhc.method._cache.SHARED", False)
     here = warm._marker()
     assert here.parent == tmp_path and here.name.startswith("warmed-up-") and not warm.kernels_cached()
     here.touch()
@@ -242,6 +244,51 @@ def test_the_warm_up_marker_is_per_checkout(tmp_path, monkeypatch):
     monkeypatch.setattr(warm, "__file__", str(tmp_path / "other-checkout" / "fpirhc" / "runs" / "warm.py"))
     other = warm._marker()
     assert other.parent == tmp_path and other != here and not warm.kernels_cached()
+    monkeypatch.setattr("fpirhc.method._cache.SHARED", True)
+    assert warm._marker() == tmp_path / "warmed-up"
+
+
+_CALL_KERNEL = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import fpirhc
+from fpirhc.method import _cache
+from fpirhc.method._compile import ipow
+assert ipow(2.0, 3.0) == 8.0
+s = ipow.stats
+print(fpirhc.__file__, _cache.CACHE_DIR, sum(s.cache_hits.values()), sum(s.cache_misses.values()))
+"""
+
+
+@pytest.mark.skipif(not __import__("fpirhc.method._cache", fromlist=["SHARED"]).SHARED,
+                    reason="numba < 0.68 keeps a compiled copy per checkout path")
+def test_two_checkouts_of_the_same_sources_share_one_compiled_copy(tmp_path):
+    """Issue 27: a kernel compiled from one checkout is loaded, not compiled, from another checkout of the same
+    sources at another path (before: numba filed it under a hash of its folder's path, so every worktree and
+    clone compiled its own copy: a Slurm job of a second checkout spent minutes compiling)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import fpirhc
+
+    src = Path(fpirhc.__file__).parent
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "PYTHONPATH", "FPIRHC_NUMBA")}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
+    seen = []
+    for name in ("checkout-a", "checkout-b"):
+        shutil.copytree(src, tmp_path / name / "fpirhc", ignore=shutil.ignore_patterns("__pycache__"))
+        p = subprocess.run([sys.executable, "-c", _CALL_KERNEL, str(tmp_path / name)], capture_output=True, text=True,
+                           env=env, timeout=600)
+        assert p.returncode == 0, p.stderr[-2000:]
+        where, cache, hits, misses = p.stdout.split()
+        assert where.startswith(str(tmp_path / name)) and cache.startswith(str(tmp_path / "cache")), p.stdout
+        seen.append((cache, int(hits), int(misses)))
+    (cache_a, hits_a, misses_a), (cache_b, hits_b, misses_b) = seen
+    assert cache_a == cache_b and (hits_a, misses_a) == (0, 1), seen  # one version folder; a compiles
+    assert (hits_b, misses_b) == (1, 0), seen  # b loads a's copy
+    assert [p.name for p in Path(cache_a).iterdir() if p.is_dir()] == ["method"]
 
 
 @pytest.mark.parametrize("record, every", [("full", 1), ("full", 10), ("horizons", 1), ("summary", 1)])
@@ -281,20 +328,37 @@ def test_a_sweep_too_big_for_the_disk_is_refused_before_anything_runs_but_a_cach
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before  # nothing made, nothing run
 
 
-def test_a_T_cut_to_whole_horizons_is_said_and_matches_the_loop(capsys):
-    """Issue 27: the closed loop runs whole horizons, so T is cut to the last whole one; the sweep now says so
-    (before: silently, T=0.31 and T=0.32 at horizon=20 both stopped at 306 steps)."""
-    from fpirhc.runs.prepare import plan
+def test_a_run_simulates_T_whole_its_last_horizon_cut_to_fit():
+    """Issue 27: a run simulates round(T / dt) plant steps; the last horizon is planned whole and applied only
+    for what is left of T (before: T was cut down to whole horizons, so T=0.31 and T=0.32 at horizon=20 both
+    stopped at 306 steps under two run ids). The cut run is the whole-horizon run's prefix, bit for bit: the
+    loop is causal, so the steps before T cannot depend on whether the last horizon runs to its end."""
     from fpirhc.runs.simulate import simulate_config
-    from fpirhc.runs.sweep import _whole_horizons
-    from fpirhc.runs.validate import simulated_steps
 
-    sp = plan(["scenario=fig9", "+horizon=20", "T=0.31,0.32,0.36"], full_check=1000)
-    lines = _whole_horizons(sp)
-    assert len(lines) == 2 and all("simulates 0.306 s: whole horizons of 18 steps" in ln for ln in lines), lines
-    assert lines[0].startswith("note: T=0.31 ") and lines[1].startswith("note: T=0.32 ")  # 0.36 = 20 whole horizons
     for T, N, every in ((0.05, 20, 0), (0.05, 6, 0), (0.047, 10, 3)):
         cfg = scenario_config("fig9", T=T, horizon=N, replan_every=every, **{"optimizer.iterations": 1})
-        asked, done, step = simulated_steps(cfg)
-        result = simulate_config(cfg)
-        assert result.summary["n_steps"] == done and asked == round(T / 1e-3), (T, N, every)
+        res = simulate_config(cfg)
+        assert res.summary["n_steps"] == round(T / 1e-3), (T, N, every)
+        span = every or N - 2
+        assert len(res.horizons) == -(-round(T / 1e-3) // span), (T, N, every)  # the cut horizon is recorded
+    whole = simulate_config(scenario_config("fig9", T=0.324, horizon=20))  # 18 horizons of 18 steps
+    cut = simulate_config(scenario_config("fig9", T=0.31, horizon=20))
+    other = simulate_config(scenario_config("fig9", T=0.32, horizon=20))
+    assert (len(whole.steps), len(cut.steps), len(other.steps)) == (324, 310, 320)
+    num = [c for c in whole.steps.columns if whole.steps[c].dtype.kind == "f"]
+    assert len(num) > 5
+    np.testing.assert_array_equal(cut.steps[num].to_numpy(), whole.steps[num].to_numpy()[:310])
+    assert cut.summary["rms_error"] != other.summary["rms_error"]
+
+
+def test_a_T_that_is_not_whole_plant_steps_is_refused_in_one_line():
+    """One run id per distinct simulation: T = 0.3105 and 0.3104 would both simulate 310 steps of dt = 1 ms."""
+    from fpirhc.runs.config import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        scenario_config("fig9", T=0.3105)
+    msg = str(e.value)
+    assert "\n" not in msg and "T=0.3105 is not a whole number of plant steps of dt=0.001" in msg, msg
+    assert scenario_config("fig9", T=0.3).T == 0.3  # 299.99999999999994 steps in floating point: whole
+
+

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["ENABLED", "CACHE_DIR", "NO_KERNELS"]
+__all__ = ["ENABLED", "CACHE_DIR", "NO_KERNELS", "SHARED"]
 
 NO_KERNELS = ("__init__.py", "_ipopt.py", "closed_loop.py", "result.py", "warmup.py")
 """The method's modules that define no compiled function and that no compiled function reads from (Python glue:
@@ -47,3 +47,22 @@ def _cache_dir() -> str:
 
 CACHE_DIR = _cache_dir() if ENABLED else None
 """The folder of the compiled kernels of this version of the sources (None when not compiling)."""
+
+SHARED_FROM = (0, 68)
+"""The numba version from which the kernels of every checkout of the same sources share one compiled copy
+(:func:`fpirhc.method._compile.share_across_checkouts`): numba stamps a cached function with a hash of its
+source file's contents (before: its modification time, which differs between checkouts)."""
+
+
+def _shared() -> bool:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return tuple(int(x) for x in version("numba").split(".")[:2]) >= SHARED_FROM
+    except (PackageNotFoundError, ValueError):
+        return False
+
+
+SHARED = ENABLED and _shared()
+"""True when every checkout of this version of the sources loads one compiled copy of the kernels, in
+``CACHE_DIR/method`` (known without loading numba); False: numba keeps a copy per checkout path."""

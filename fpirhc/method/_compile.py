@@ -34,7 +34,40 @@ __all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "c_fun
            "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky", "cholesky_n", "cho_solve", "cho_solve_n", "solve_small",
            "matmul_into", "as_c"]
 
-from ._cache import CACHE_DIR, ENABLED
+from ._cache import CACHE_DIR, ENABLED, SHARED
+
+
+def share_across_checkouts() -> bool:
+    """Put the kernels of this folder, whatever the checkout's path, in one cache folder of this version of the
+    sources (``CACHE_DIR/method``): numba's own locators file a function under a hash of its source's folder
+    path, so every worktree or clone compiled its own copy of the same kernels. Safe because the version folder
+    is named by a hash of every kernel source (:mod:`fpirhc.method._cache`) and numba checks each function
+    against a hash of its file's contents (:data:`fpirhc.method._cache.SHARED`). Uses numba's locator
+    classes (``numba.core.caching``); False, and numba's own behaviour, where they are not as expected."""
+    try:
+        from numba.core import caching
+
+        base, impl = caching.UserProvidedCacheLocator, caching.CacheImpl
+        impl._locator_classes.insert  # noqa: B018 - the list numba consults, checked before anything changes
+    except (ImportError, AttributeError):
+        return False
+    here = os.path.dirname(os.path.abspath(__file__))
+
+    class CheckoutFreeLocator(base):
+        def __init__(self, py_func, py_file):
+            super().__init__(py_func, py_file)
+            self._cache_path = os.path.join(CACHE_DIR, "method")
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if os.path.dirname(os.path.abspath(py_file)) != here:
+                return None  # another package's function: numba's own locators
+            return super().from_function(py_func, py_file)
+
+    if not any(c.__name__ == CheckoutFreeLocator.__name__ for c in impl._locator_classes):
+        impl._locator_classes.insert(0, CheckoutFreeLocator)
+    return True
+
 
 if ENABLED:
     if "numba" not in sys.modules:  # numba reads its cache folder once, when it is first imported
@@ -43,6 +76,9 @@ if ENABLED:
     import numba.core.errors
     import numba.extending
     from numba import types as _t
+
+    if SHARED:
+        share_across_checkouts()
 
     # plants are passed to the kernels as first-class functions, which numba labels experimental
     warnings.filterwarnings("ignore", category=numba.NumbaExperimentalFeatureWarning)

@@ -104,6 +104,7 @@ def horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, 
     DK = D * K
     span = K * r
     k0 = h * step
+    m = min(step, Zrec.shape[0] - k0)  # the plant steps this horizon applies: fewer in a last one cut to fit T
     dt = tc[9]
     stat_rec, F_rec, lam_rec, eig_rec, neig_rec = hrec
     stat_rec[h, :] = stats
@@ -147,11 +148,11 @@ def horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, 
         prev[2][:] = x[DK:2 * DK]
         prev[3][:] = x[2 * DK:]
         prev[4][0] = 1.0
-        for s in range(0, step, r):  # the plant steps that are points of the horizon's grid
+        for s in range(0, m, r):  # the plant steps that are points of the horizon's grid
             Q_opt[k0 + s] = q_opt[s // r]
     diffs = np.empty((span, n + 1, D))
     hk.differences_into(track, S_dt, diffs)
-    for s in range(step):
+    for s in range(m):
         R_est[k0 + s] = diffs[s, n]
         Q_track[k0 + s] = track[s]
         for j in range(D):
@@ -159,16 +160,16 @@ def horizon_end(plants, consts, plan, tracker, qN, z, prev, rec, Zrec, hrec, h, 
             Lam_rec[k0 + s, j] = lam_rec[h, j * K + s // r]
         if target != 0:
             Q_est[k0 + s] = prev[1][s]
-    rows = slice(k0, k0 + step)
+    rows = slice(k0, k0 + m)
     if plan[DIRECT] != 0:  # classical RHC: the optimal forces, held for r plant steps, go to the plant
-        Fseq = np.empty((step, D))
-        for s in range(step):
+        Fseq = np.empty((m, D))
+        for s in range(m):
             Fseq[s] = F_opt_rec[k0 + s]
         return open_loop_into(xf, xp, z, Fseq, dt, bound, Zrec[rows], rec[0][rows], rec[7][rows])
-    refs = np.empty((step, D))
-    for s in range(step):
+    refs = np.empty((m, D))
+    for s in range(m):
         refs[s] = qN[k0 + s] if plan[INT_NOMINAL] != 0 else diffs[s, 0]
-    return track_steps(mf, mp, xf, xp, tc, pd, pid, z, diffs[:step], refs, k0, state, bound, Zrec[rows],
+    return track_steps(mf, mp, xf, xp, tc, pd, pid, z, diffs[:m], refs, k0, state, bound, Zrec[rows],
                        rec[0][rows], rec[1][rows], rec[2][rows], rec[7][rows])
 
 

@@ -113,7 +113,7 @@ class ClosedLoop:
 
     def nominal_steps(self, T: float) -> int:
         """How many nominal states :meth:`run` needs for ``T`` seconds."""
-        n_h = int(round(T / self.dt)) // self.replan_every
+        n_h = -(-int(round(T / self.dt)) // self.replan_every)
         return (n_h - 1) * self.replan_every + max((self.N - 1) * self.ratio + 1, self.span + self.model.order) + 1
 
     def run(self, T: float, nominal: np.ndarray, z0=None, progress: Optional[ProgressFn] = None,
@@ -122,12 +122,12 @@ class ClosedLoop:
         t_wall = time.perf_counter()
         n, D, N, dt = self.model.order, self.model.dof, self.N, self.dt
         K, step, span = N - n, self.replan_every, self.span
-        n_h = int(round(T / dt)) // step
+        S = int(round(T / dt))  # plant steps: the last horizon is planned whole and applied for what is left of T
+        n_h = -(-S // step)
         if nominal.shape[0] < self.nominal_steps(T):
             raise ValueError(f"nominal has {nominal.shape[0]} points; needs {self.nominal_steps(T)}")
         qN = as_c(nominal[:, 0, :])
         z = as_c(np.array(nominal[0] if z0 is None else z0, float))  # advanced in place by the tracker
-        S = n_h * step
         rec = tuple(np.full((S, D), np.nan) for _ in _STEP_RECORDS)
         Zrec = np.full((S, n, D), np.nan)
         hrec = (np.full((n_h, lk.N_STATS), np.nan), np.full((n_h, D * K), np.nan), np.full((n_h, D * K), np.nan),

@@ -14,7 +14,7 @@ from . import hydra as _hydra
 from . import config as _config
 from .config import ConfigError, SimulationConfig, apply_overrides, flatten
 from .quoting import quote_hint
-from .validate import n_jobs_problem, simulated_steps, stored_bytes
+from .validate import n_jobs_problem, stored_bytes
 from .catalog import RECORD_LEVELS
 
 __all__ = ["prepare", "plan", "SweepPlan", "Job", "SweepError", "load_sweep", "available_sweeps", "PROG", "FULL_CHECK"]
@@ -282,8 +282,8 @@ class SweepPlan:
     ``elements``: per key, the ``key=value`` strings Hydra's basic sweeper makes of it (one for a fixed key);
     the jobs are their cartesian product in this order, numbered from 0 (as Hydra numbers them).
     ``jobs``: every job, composed, when the sweep has at most :data:`FULL_CHECK` jobs (else None).
-    ``sample``: ``(run id, estimated stored bytes, record level, T, dt, (steps asked, simulated, span))`` of the
-    jobs composed to check them (every job, or the pairs sample): the disk-space check, the whole-horizons note.
+    ``sample``: ``(run id, estimated stored bytes, record level)`` of the
+    jobs composed to check them (every job, or the pairs sample): the disk-space check.
     """
 
     args: list
@@ -378,7 +378,7 @@ def plan(args: list[str], store: Optional[str] = None, git_commit: Optional[str]
             job = _compose_job(composer, num, combo, count)
             level = str(job.options.get("record") or "full")
             sp.sample.append((job.run_id, stored_bytes(job.config, level, int(job.options.get("record_every") or 1)),
-                              level, job.config.T, job.config.dt, simulated_steps(job.config)))
+                              level))
             if count <= full_check:
                 jobs.append(job)
         sp.jobs = jobs if count <= full_check else None

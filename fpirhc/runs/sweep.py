@@ -288,8 +288,6 @@ def main(argv: Optional[list[str]] = None) -> int:
     what = f"study {sp.name}: {sp.count} trial(s) to run ({sp.done} of {sp.n_trials} done before)" if study else \
         f"{sp.count} job(s){dup}"
     print(f"[{PROG}] {what} -> store {store}; Hydra logs {sweep_dir}", flush=True)
-    for line in ([] if study else _whole_horizons(sp)):
-        print(f"[{PROG}] {line}", flush=True)
     t0 = time.time()
     hydra_code = 0
     with _launcher.prepared(sp.composer) as outcomes:
@@ -300,6 +298,8 @@ def main(argv: Optional[list[str]] = None) -> int:
                 task()
         except SystemExit as e:  # Hydra reports its own errors and exits 1
             hydra_code = 1 if e.code not in (0, None) else 0
+        except KeyboardInterrupt:  # Ctrl-C: what finished is stored; the summary below says what did not run
+            hydra_code = INTERRUPTED_EXIT
         finally:
             sys.argv = saved_argv
             for k, v in saved.items():
@@ -313,9 +313,16 @@ def main(argv: Optional[list[str]] = None) -> int:
         code = max(_tune.report(sp, found, time.time() - t0), hydra_code)
     else:
         code = max(_summary(sp, found, store, time.time() - t0, sweep_dir), hydra_code)
+    if hydra_code == INTERRUPTED_EXIT:
+        print(f"[{PROG}] interrupted (exit {INTERRUPTED_EXIT}): the runs finished are stored; the same command "
+              f"again reuses them and runs the rest", file=sys.stderr, flush=True)
     if cli:
         _launcher.shutdown()  # the process ends: stop the idle pool workers now rather than at exit
     return code
+
+
+INTERRUPTED_EXIT = 130
+"""The exit code of a sweep stopped by Ctrl-C (SIGINT), as a shell reports a process killed by it (128 + 2)."""
 
 
 NO_DISK_CHECK_ENV = "FPIRHC_TEST_NO_DISK_CHECK"
@@ -336,16 +343,6 @@ def _disk_problem(sp, store: Path) -> str:
         return ""
     need = sum(b for b, _ in new) / len(new) * n_new
     return disk_problem(store, need, n_new, "record=" + "/".join(sorted({level for _, level in new})))
-
-
-def _whole_horizons(sp) -> list:
-    """One line per distinct T a job of the sweep does not simulate in full: the closed loop runs whole
-    horizons (:func:`fpirhc.runs.validate.simulated_steps`), so T is cut to the last whole one. Said, not
-    silent; the run id stays that of the T asked for (changing it would re-key stored runs: see docs/DESIGN.md)."""
-    cuts = sorted({(T, done * dt, step, dt) for *_, T, dt, (asked, done, step) in sp.sample if done != asked})
-    lines = [f"note: T={T:g} simulates {t:.6g} s: whole horizons of {step} steps of dt={dt:g} (the last partial "
-             f"horizon is not run; T={(t + step * dt):.6g} runs one more)" for T, t, step, dt in cuts[:3]]
-    return lines + ([f"note: ... and {len(cuts) - 3} more T values cut to whole horizons"] if len(cuts) > 3 else [])
 
 
 def _first_job(sp) -> Job:

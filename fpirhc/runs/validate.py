@@ -28,7 +28,7 @@ from ..method.settings import CHAINS, constraint_conflict
 from .config import CONTROLLERS, ConfigError, SimulationConfig, _check_finite, _numeric_keys
 from .plants import MAX_DOF, PLANTS, SIZED_PLANTS, plant_dof, plant_order
 
-__all__ = ["validate", "run_needs", "simulated_steps", "stored_bytes", "disk_problem", "n_jobs_problem", "MAX_ITERATIONS", "MEMORY_SHARE", "max_workers",
+__all__ = ["validate", "run_needs", "stored_bytes", "disk_problem", "n_jobs_problem", "MAX_ITERATIONS", "MEMORY_SHARE", "max_workers",
            "machine_memory", "COST_DECADES"]
 
 MAX_ITERATIONS = 10 ** 9
@@ -77,6 +77,9 @@ def validate(config: SimulationConfig) -> SimulationConfig:
     _check(c.dt > 0, f"dt={c.dt!r} must be > 0")
     _check(c.T > 0, f"T={c.T!r} must be > 0")
     _check(c.T >= c.horizon * c.dt, f"T={c.T} shorter than one horizon ({c.horizon} x dt={c.dt})")
+    steps = c.T / c.dt  # a run simulates round(T / dt) plant steps: one T per simulation, so one run id per simulation
+    _check(abs(steps - round(steps)) <= 1e-9 * max(1.0, steps),
+           f"T={c.T:g} is not a whole number of plant steps of dt={c.dt:g}: use T={round(steps) * c.dt:g}")
     _check(c.bound > 0, f"bound={c.bound!r} must be > 0")
     _check(len(p.m) >= 1, "plant.m has no entries; allowed: one mass per oscillator")
     for name in ("m", "k", "L0", "b", "a", "factor_m", "factor_k", "factor_L0", "factor_b", "factor_a"):
@@ -276,17 +279,6 @@ def run_needs(c: SimulationConfig) -> tuple:
         return need, (f"optimizer.iterations={c.optimizer.iterations} x {horizons:.3g} horizons = {iters:.3g} solver "
                       f"iterations (allowed: <= {MAX_ITERATIONS:.0e}); lower optimizer.iterations or T")
     return need, ""
-
-
-def simulated_steps(c: SimulationConfig) -> tuple:
-    """``(steps asked for, steps simulated, replanning span)``: the closed loop runs whole horizons, so it
-    simulates ``round(T / dt)`` steps cut down to a multiple of ``replan_every`` (the horizon's span K r when 0),
-    as :meth:`fpirhc.method.closed_loop.ClosedLoop.run` does; a run without a controller simulates them all."""
-    asked = int(round(c.T / c.dt))
-    if c.controller == "none":
-        return asked, asked, 1
-    step = _layout(c)[2]
-    return asked, asked // step * step, step
 
 
 STORED_FACTOR = 1.5

@@ -88,15 +88,18 @@ _CACHED_MARK = "warmed-up"
 
 
 def _marker() -> Optional[Path]:
-    """This checkout's warm-up marker (None when not compiling). numba keeps the kernels compiled from each source
-    path apart, so a second checkout of the same sources (another worktree, a clean clone) compiles its own: a
-    marker per cache folder alone took it for warm and let every worker of it compile the same kernels."""
+    """The warm-up marker (None when not compiling): one per version of the sources where every checkout shares
+    the compiled kernels (:data:`fpirhc.method._cache.SHARED`); else one per checkout, because numba then keeps
+    the kernels compiled from each source path apart and a marker per cache folder alone took a second checkout
+    for warm and let every worker of it compile the same kernels."""
     import hashlib
 
-    from ..method._cache import CACHE_DIR
+    from ..method._cache import CACHE_DIR, SHARED
 
     if CACHE_DIR is None:
         return None
+    if SHARED:  # one compiled copy for every checkout of these sources: one marker
+        return Path(CACHE_DIR) / _CACHED_MARK
     where = str(Path(__file__).resolve().parent.parent / "method")
     return Path(CACHE_DIR) / f"{_CACHED_MARK}-{hashlib.sha256(where.encode()).hexdigest()[:12]}"
 
