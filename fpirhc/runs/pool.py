@@ -19,70 +19,20 @@ import contextlib
 import os
 import time
 from collections import deque
-from typing import Callable, Iterable, Iterator, Optional
+from typing import Iterable, Iterator, Optional
 
+from .chunks import CHUNK_SECONDS, MAX_CHUNK, Chunker  # re-exported: the pool's chunks
 from .locks import pid_alive
 
 __all__ = ["dispatch", "Chunker", "CHUNK_SECONDS", "MAX_CHUNK", "pool_size", "fork_pool", "shutdown_fork",
            "one_thread_env"]
 
-CHUNK_SECONDS = 0.5
-"""Target compute per chunk (s)."""
-MAX_CHUNK = 128
-"""Most jobs in one chunk."""
 _STATE: dict = {"fork": None}
 
 
 def pool_size(n_jobs: int) -> int:
     from joblib import cpu_count
     return max(1, cpu_count() + 1 + n_jobs) if n_jobs < 0 else int(n_jobs)
-
-
-class Chunker:
-    """Cuts a stream of jobs into chunks of about :data:`CHUNK_SECONDS` of compute each.
-
-    ``estimate(spec)``: seconds the job took before (from the store), or None; ``observe(seconds, n)`` after a
-    chunk of ``n`` jobs took that long. Until a cost is known, chunks hold one job each (the first chunks
-    measure it); with ``remaining`` known, a chunk is never more than a share of what is left, so the
-    workers finish together.
-    """
-
-    def __init__(self, workers: int, remaining: Optional[int] = None, estimate: Optional[Callable] = None):
-        self.workers, self.remaining, self.estimate = max(1, workers), remaining, estimate
-        self.mean: Optional[float] = None
-        self._n = 0
-        self._secs = 0.0
-
-    def observe(self, seconds: float, n: int):
-        if n > 0:
-            self._n += n
-            self._secs += max(seconds, 0.0)
-            self.mean = self._secs / self._n
-
-    def size(self) -> int:
-        if self.mean is None:
-            return 1
-        k = int(CHUNK_SECONDS / max(self.mean, 1e-4))
-        if self.remaining is not None:
-            k = min(k, max(1, self.remaining // (2 * self.workers)))
-        return max(1, min(MAX_CHUNK, k))
-
-    def chunks(self, jobs: Iterator) -> Iterator[list]:
-        """Chunks of ``jobs`` (a job with an estimate above the target goes alone)."""
-        it = iter(jobs)
-        while True:
-            k = self.size()
-            chunk = []
-            for s in it:
-                chunk.append(s)
-                est = self.estimate(s) if self.estimate is not None else None
-                if len(chunk) >= k or (est is not None and est >= CHUNK_SECONDS):
-                    break
-            if not chunk:
-                return
-            if self.remaining is not None:
-                self.remaining -= len(chunk)
-            yield chunk
 
 
 # --------------------------------------------------------------------------------------------- the fork pool
@@ -93,8 +43,12 @@ def one_thread_env(running_dir: Optional[str] = None):
     """In a fork worker: the BLAS libraries it loads later (scipy's, for the kernels' LAPACK calls) start
     with one thread, as loky's workers do; those the driver had loaded are limited around the fork. The worker
     notes the job it computes in ``running_dir`` (:data:`fpirhc.runs.jobs.RUNNING`)."""
+    import signal
+
     for k in _THREAD_VARS:
         os.environ[k] = "1"
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the driver decides
+    # (:func:`_drain`), so a worker finishes and commits its chunk instead of losing it to a KeyboardInterrupt
     from . import jobs
     from .joblog import forget_logging
 
@@ -214,57 +168,87 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
                 else:
                     retry.append([spec])  # once more, on its own
 
-    while True:
-        pool = fork_pool(n_workers)
-        refused = False
-        while len(inflight) < 2 * n_workers:
-            if retry:
-                chunk = retry.popleft()
-            elif exhausted:
-                break
-            else:
-                chunk = next(source, None)
-                if chunk is None:
-                    exhausted = True
+    try:
+        while True:
+            pool = fork_pool(n_workers)
+            refused = False
+            while len(inflight) < 2 * n_workers:
+                if retry:
+                    chunk = retry.popleft()
+                elif exhausted:
                     break
-            if not submit(pool, chunk):
-                refused = True
-                break
-        if not inflight:
-            if not refused:
-                return
-            shutdown_fork(kill=True)  # broken with nothing of ours in it (a worker died idle): a new pool
-            _clear_notes()
-            continue
-        done, _ = wait(list(inflight), timeout=1.0 if job_timeout else None, return_when=FIRST_COMPLETED)
-        if job_timeout:
-            now = time.time()
-            for pid, (num, t0) in _running().items():
-                if now - t0 > job_timeout and pid_alive(pid) and num not in timed_out:
-                    timed_out[num] = now - t0
-                    with contextlib.suppress(OSError):
-                        os.kill(pid, 9)
-        broken, gone = False, []
-        for f in done:
-            chunk, t0 = inflight.pop(f)
-            try:
-                outs = f.result()
-            except BrokenProcessPool:
-                broken = True
-                gone.append(chunk)
+                else:
+                    chunk = next(source, None)
+                    if chunk is None:
+                        exhausted = True
+                        break
+                if not submit(pool, chunk):
+                    refused = True
+                    break
+            if not inflight:
+                if not refused:
+                    return
+                shutdown_fork(kill=True)  # broken with nothing of ours in it (a worker died idle): a new pool
+                _clear_notes()
                 continue
-            chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
-            yield chunk, outs
-        if broken:
-            for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
-                inflight.pop(f)
-                gone.append(chunk)
-            dead = _died_by_themselves(pool)  # before the survivors are killed below
-            notes = _running()
-            culprits = {num for pid, (num, _) in notes.items() if pid in dead}
-            shutdown_fork(kill=True)
-            _clear_notes()
-            yield from lost(gone, culprits | set(timed_out))
+            done, _ = wait(list(inflight), timeout=1.0 if job_timeout else None, return_when=FIRST_COMPLETED)
+            if job_timeout:
+                now = time.time()
+                for pid, (num, t0) in _running().items():
+                    if now - t0 > job_timeout and pid_alive(pid) and num not in timed_out:
+                        timed_out[num] = now - t0
+                        with contextlib.suppress(OSError):
+                            os.kill(pid, 9)
+            broken, gone = False, []
+            for f in done:
+                chunk, t0 = inflight.pop(f)
+                try:
+                    outs = f.result()
+                except BrokenProcessPool:
+                    broken = True
+                    gone.append(chunk)
+                    continue
+                chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
+                yield chunk, outs
+            if broken:
+                for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
+                    inflight.pop(f)
+                    gone.append(chunk)
+                dead = _died_by_themselves(pool)  # before the survivors are killed below
+                notes = _running()
+                culprits = {num for pid, (num, _) in notes.items() if pid in dead}
+                shutdown_fork(kill=True)
+                _clear_notes()
+                yield from lost(gone, culprits | set(timed_out))
+    except KeyboardInterrupt:  # Ctrl-C: what is in flight is finished and stored, then the sweep stops
+        yield from _drain(inflight, chunker)
+        raise
+
+
+def _drain(inflight: dict, chunker: Chunker) -> Iterator[tuple]:
+    """After a Ctrl-C: no more chunks are handed out; those in flight (their workers ignore SIGINT) are waited
+    for and yielded, so that what they computed is committed and counted. A second Ctrl-C kills the workers:
+    their chunks' uncommitted runs are lost, as a killed batch's are (a rerun computes them)."""
+    import sys
+    from concurrent.futures import wait
+
+    print(f"[fpirhc.sweep] interrupted: finishing the {len(inflight)} chunk(s) in flight "
+          f"({sum(len(c) for c, _ in inflight.values())} job(s)) so that their runs are stored; Ctrl-C again abandons "
+          f"them", file=sys.stderr, flush=True)
+    try:
+        done, _ = wait(list(inflight))
+    except KeyboardInterrupt:
+        shutdown_fork(kill=True)
+        _clear_notes()
+        raise
+    for f in done:
+        chunk, _ = inflight.pop(f)
+        try:
+            outs = f.result()
+        except Exception:  # noqa: BLE001 - a broken pool: its chunks are not stored, a rerun computes them
+            continue
+        chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
+        yield chunk, outs
 
 
 def _died_by_themselves(pool, grace: float = 5.0) -> set:

@@ -1,0 +1,63 @@
+"""Ctrl-C on a sweep: what finished is stored and said, nothing half done, a rerun runs only the rest.
+
+A terminal's Ctrl-C sends SIGINT to the whole foreground process group: the driver and its fork workers.
+Before, the driver died with a KeyboardInterrupt traceback and the chunks in flight were lost with their
+workers' KeyboardInterrupts. Now the workers ignore SIGINT, the driver hands out no more chunks, waits for
+those in flight (committed as batches), prints the summary and one line saying how to go on, and exits 130.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from fpirhc.runs.sweep import INTERRUPTED_EXIT
+
+from test_faults import ENV, said, verified
+
+ARGS = ["scenario=fig9", "T=0.05", "optimizer.iterations=1", "cost.M=range(1,41)", "hydra.launcher.n_jobs=2"]
+
+
+def _stored(store) -> int:
+    from fpirhc.runs.store import read_runs
+
+    return len(read_runs(store)) if (store / "runs").exists() else 0
+
+
+@pytest.mark.slow
+def test_ctrl_c_stores_what_finished_says_so_and_a_rerun_runs_the_rest(tmp_path, capsys):
+    s = tmp_path / "s"
+    # pure-Python kernels (FPIRHC_NUMBA=0): each job takes long enough that the sweep is mid-way when stopped
+    p = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", *ARGS, f"store={s}"], cwd=tmp_path, env=ENV,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline and not list(s.glob("runs/*.parquet")) and p.poll() is None:
+            time.sleep(0.05)
+        assert p.poll() is None and list(s.glob("runs/*.parquet")), "no batch committed before the sweep ended"
+        os.killpg(p.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the driver and every worker
+        out, err = p.communicate(timeout=180)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == INTERRUPTED_EXIT, (p.returncode, err[-2000:])
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
+    assert re.search(r"interrupted: finishing the \d+ chunk\(s\) in flight", err), err[-2000:]
+    assert f"interrupted (exit {INTERRUPTED_EXIT}): the runs finished are stored" in err, err[-2000:]
+    n = _stored(s)
+    ok = said(out + err, "ok")
+    assert 0 < n < 40 and len(ok) == n, (n, len(ok))  # every job said ok is stored, and only those
+    m = re.search(r"ok (\d+) / cached (\d+)", out)
+    assert m and int(m.group(1)) == n, out[-2000:]  # the summary agrees with the store
+    verified(s, n, capsys)  # nothing half written, no lock left
+    again = subprocess.run([sys.executable, "-m", "fpirhc.sweep", *ARGS, f"store={s}"], cwd=tmp_path, env=ENV,
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert f"ok {40 - n} / cached {n}" in again.stdout, again.stdout[-2000:]
+    verified(s, 40, capsys)
