@@ -4,6 +4,9 @@
 - the chain rule: relaxed coupling springs at the uncoupled rest, every block's model error the paper's;
 - the third-order chain's plant function against its definition ``(a - q'') / tau`` and central differences;
 - grad Psi, the exact J and the exact reduced Hessian against central differences for D = 5, order 3;
+- the Riccati Newton step of D > 2 (the banded products over a_i's and b_i's nonzeros, P's lower half) against a dense
+  solve with the exact reduced Hessian, for a chain of 8 (order 2) and of 5 (order 3), and its convex model a bounded
+  descent direction;
 - the order-3 kinematic block (PD and PID type) driving a known linear third-order system to its reference, against
   the error's analytic solution (a matrix exponential);
 - bad ``plant.dof`` (0, 33, 2.5) rejected in one line before anything runs (ConfigError; the sweep exits 2).
@@ -22,6 +25,7 @@ from fpirhc.method.chains import (MAX_DOF, LaggedChainParams, ThirdOrderChain, b
                                   chain_start)
 from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
+from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
 from fpirhc.method.plant import TABLE1_EXACT, TABLE1_FACTORS, VanDerPolChain, VanDerPolParams, approximate_params
 from fpirhc.method.tracking import AdaptiveTracker, TrackingSettings
 from fpirhc.runs import config as C
@@ -29,7 +33,7 @@ from fpirhc.runs.config import ConfigError
 from fpirhc.runs.scenarios import scenario_config
 from fpirhc.runs.simulate import build
 
-from test_hessian import MILD, _exact_hessian, _reduced_grad  # noqa: E402 - tests/ helpers, the same checks
+from test_hessian import _direction, MILD, _exact_hessian, _reduced_grad  # noqa: E402 - tests/ helpers, the same checks
 
 
 def _numeric_columns(df):
@@ -161,6 +165,52 @@ def test_exact_reduced_hessian_d5_order3_equals_central_differences(kind):
     Hc = np.column_stack([_richardson(lambda v: _reduced_grad(hp, v), F, c, 1e-3 * max(1.0, abs(F[c])))
                           for c in range(F.size)])
     np.testing.assert_allclose(Hm, Hc, rtol=0, atol=1e-6 * np.abs(Hm).max())
+
+
+def _chain8(N=12):
+    """A D = 8 order-2 chain horizon off its nominal (the model with Table 1's errors), smooth costs."""
+    _, model, z0 = chain_plants(8)
+    rng = np.random.default_rng(8)
+    z = z0 + np.vstack([0.2 * rng.normal(size=8), 0.5 * rng.normal(size=8)])
+    return HorizonProblem(model, z, z0[0] + 0.05 * rng.normal(size=(N, 8)), 1e-2, MILD)
+
+
+@pytest.mark.parametrize("kind", ["zero", "random", "near"])
+@pytest.mark.parametrize("make", [_chain8, _problem_d5], ids=["chain8", "d5_order3"])
+def test_riccati_step_for_d_above_2_solves_the_newton_system(make, kind):
+    hp = make()
+    assert hp.D > 2  # the banded stage (method/_riccati_kernels.py, _stage_sparse)
+    DK = hp.D * hp.K
+    if kind == "zero":
+        F = np.zeros(DK)
+    elif kind == "random":
+        F = np.random.default_rng(5).normal(scale=0.5, size=DK)
+    else:  # near the minimum, where H is positive definite: the Cholesky path of the gains
+        sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60, record_eigenvalues=False))
+        F = hp.split(sol.x)[1].ravel() * (1.0 + 0.05 * np.random.default_rng(6).normal(size=DK))
+    F = np.ascontiguousarray(F)
+    Hm = _exact_hessian(hp, F)
+    d, g = np.empty(DK), np.empty(DK)
+    assert _direction(hp.H, hp.plant.second, F, -1.0, 0.0, False, d, g, True) == 0  # uncorrected: the inverse's path
+    np.testing.assert_allclose(g, _reduced_grad(hp, F), rtol=1e-12, atol=1e-12 * np.abs(g).max())
+    ref = np.linalg.solve(Hm, -g)
+    # the dense solve's and the recursion's round-off: O(eps cond(H)) relative; cond(H) is 2e1..2e4 for the chain of 8
+    # and up to 1.5e8 (d5 at F = 0): eps cond <= 3.4e-8, below the tolerance
+    assert np.linalg.cond(Hm) < 3e8
+    np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
+    code = _direction(hp.H, hp.plant.second, F, 0.0, 0.0, False, d, g, True)  # the Cholesky path
+    ev, big = np.linalg.eigvalsh(Hm), np.abs(Hm).max()
+    if ev.min() > 1e-9 * big:
+        assert code == 0
+        np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
+    elif ev.min() < -1e-9 * big:
+        assert code == -1
+    if kind == "near":
+        assert code == 0  # the point must exercise the Cholesky path
+    for mu in (1e-3, 1.0):  # the convex damped model: a descent direction of length <= |g| / mu
+        assert _direction(hp.H, hp.plant.second, F, 1e-8, mu, True, d, g, True) == 0
+        assert g @ d < 0
+        assert np.linalg.norm(d) <= np.linalg.norm(g) / mu * (1 + 1e-9)
 
 
 @pytest.mark.parametrize("pid", [False, True], ids=["PD", "PID"])

@@ -1,4 +1,5 @@
-"""The exact second derivatives of the shooting rule (method/_hessian_kernels.py) against independent references.
+"""The exact second derivatives of the shooting rule (method/_hessian_kernels.py) and its Riccati Newton step
+(method/_riccati_kernels.py) against independent references.
 
 - the second plant functions against central differences of the plants' first partials;
 - the exact reduced Hessian (second-order adjoint, H v column by column) against central differences of the
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from fpirhc.method import _hessian_kernels as hx
+from fpirhc.method import _riccati_kernels as rx
 from fpirhc.method._compile import Kernel, as_c
 from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
@@ -22,7 +24,7 @@ from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscil
                                  VanDerPolParams, approximate_params, evaluate)
 
 _hessian = Kernel(hx.reduced_hessian_into)
-_direction = Kernel(hx.newton_direction_into)
+_direction = Kernel(rx.newton_direction_into)
 _evaluate = Kernel(evaluate)
 
 from fig9_horizon import COSTS9, fig9_problem  # noqa: E402 - tests/ helper

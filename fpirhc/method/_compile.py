@@ -234,7 +234,7 @@ def symmetrise(M, n):
 @jit_inline
 def cholesky_n(A, L, n):
     """Lower Cholesky factor of A (n x n) into L; False if A is not (numerically) positive definite. Inlined, so
-    a caller whose n is a compile-time constant (a size token, see ``_hessian_kernels.newton_step``) gets the
+    a caller whose n is a compile-time constant (a size token, see ``_riccati_kernels.newton_step``) gets the
     loops unrolled."""
     for j in range(n):
         for kk in range(n):

@@ -10,6 +10,7 @@ import numpy as np
 
 from . import _hessian_kernels as hx
 from . import _horizon_kernels as hk
+from . import _riccati_kernels as rx
 from . import _jacobian_kernels as jk
 from ._compile import cho_solve, cholesky, jit, norm, symmetrise
 from ._eigen_kernels import gram_eigenvalues
@@ -168,7 +169,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
     Each step: the polished feasible point of F (every iterate satisfies the constraints, lambda from the
     adjoint), |grad Psi| <= tol stops; then the Newton direction, either
 
-    - ``exact``: the exact Hessian through the Riccati recursion of :func:`_hessian_kernels.newton_step` (the
+    - ``exact``: the exact Hessian through the Riccati recursion of :func:`_riccati_kernels.newton_step` (the
       second plant function f2; O(N)); where it is not positive definite (``tau`` the relative pivot margin)
       or its step is longer (max |dF|) than the trust radius (A_P at first, then twice the last full step or
       the last backtracked step's length), the convex model damped by mu I in a second O(N) pass (mu starts at
@@ -245,7 +246,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
             status = 2
             break
         if exact:
-            damped = hx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, 0.0, False, d) < 0
+            damped = rx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, 0.0, False, d) < 0
             if not damped:  # a minimiser's Hessian, but its step must stay within the trust radius
                 if radius < 0.0:
                     radius = H[5][2, 0]
@@ -259,7 +260,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
                     for r in range(DK):
                         mu = max(mu, abs(g[DK + r]))
                     mu /= H[5][2, 0]
-                hx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, mu, True, d)
+                rx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, mu, True, d)
             evals += 1
             if not np.all(np.isfinite(d)):
                 status = 1
