@@ -111,9 +111,44 @@ def stage_arrays(p, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_
         Lxu[:, :] = 0.0
     else:
         call_second(f2, z, Fi, p, lam_i, hzz, hzF)
-    # Lxx[(s,k),(t,l)] = -sum_{m,o} S[m,s] hzz[m,k,o,l] S[o,t] (S[m, s] = 0 for s > m). Every product below is
-    # summed with its terms' loops outside and the entries' inside, the innermost along a row (vectorised by the
-    # compiler): each entry gets the same terms in the same order as a sum per entry, so the same number
+    if D > 2:
+        _stage_rows(S, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, i, convex, n, D)
+        return
+    # Lxx[(s,k),(t,l)] = -sum_{m,o} S[m,s] hzz[m,k,o,l] S[o,t] (S[m, s] = 0 for s > m)
+    for s in range(n if not convex else 0):
+        for k in range(D):
+            for t in range(n):
+                for l in range(D):
+                    acc = 0.0
+                    for m in range(s, n):
+                        for o in range(t, n):
+                            acc += S[m, s] * hzz[m, k, o, l] * S[o, t]
+                    Lxx[s * D + k, t * D + l] = -acc
+            for l in range(D):
+                acc = 0.0
+                for m in range(s, n):
+                    acc += S[m, s] * hzF[m, k, l]
+                Lxu[s * D + k, l] = -acc
+    inv = 1.0 / S[n, n]  # a_i, b_i element by element: a slice assignment takes a view of the stage's block
+    for j in range(D):
+        for s in range(n):
+            for k in range(D):
+                acc = 0.0
+                for m in range(s, n):
+                    acc += DZ[i, j, m, k] * S[m, s]
+                if k == j:
+                    acc -= S[n, s]
+                As[i, j, s * D + k] = acc * inv
+        for k in range(D):
+            Bs[i, j, k] = DF[i, j, k] * inv
+
+
+@jit_inline
+def _stage_rows(S, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, i, convex, n, D):
+    """:func:`stage_arrays`'s Lxx, Lxu, a_i, b_i for D > 2 with the sums' loops outside and the entries' inside,
+    the innermost along a row of D (vectorised by the compiler): each entry gets the same terms in the same order
+    as a sum per entry, so the same numbers, at a few times the speed for D = 8, 16. (The paper's D = 2 keeps the
+    sums per entry, in registers: about 10% faster there.)"""
     for s in range(n if not convex else 0):
         for t in range(n):
             for k in range(D):
@@ -137,7 +172,7 @@ def stage_arrays(p, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_
         for k in range(D):
             for l in range(D):
                 Lxu[s * D + k, l] = -Lxu[s * D + k, l]
-    inv = 1.0 / S[n, n]  # a_i, b_i element by element: a slice assignment takes a view of the stage's block
+    inv = 1.0 / S[n, n]
     for j in range(D):
         for s in range(n):
             for k in range(D):
