@@ -30,7 +30,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "plant_function", "c_function", "call_plant", "call_plant_at", "LazyFunction",
+__all__ = ["ENABLED", "CACHE_DIR", "jit", "jit_inline", "jit_fma", "plant_function", "c_function", "call_plant", "call_plant_at", "LazyFunction",
            "PLANT_SIGNATURE", "Kernel", "ipow", "norm", "symmetrise", "cholesky", "cholesky_n", "cho_solve", "cho_solve_n", "solve_small",
            "matmul_into", "as_c"]
 
@@ -55,6 +55,9 @@ if ENABLED:
     # a function that calls a plant function costs ~85 ns per call even where the call is skipped (numba's
     # first-class function call); inlined into its callers (numba IR, so the same operations), it costs nothing
     jit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+    # a kernel whose rounding is free to change (the Riccati stage of D > 2): fused multiply-adds allowed, nothing
+    # else of fast-math (no reassociation, inf and nan kept)
+    jit_fma = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 
     @numba.extending.intrinsic
     def data_pointer(typingctx, arr):
@@ -124,6 +127,7 @@ else:  # pragma: no cover - the debugging mode
         return fn
 
     jit_inline = jit
+    jit_fma = jit
 
     def c_function(fn, template, signature):
         return fn

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _horizon_kernels as hk
-from ._compile import cho_solve_n, cholesky_n, jit, jit_inline, symmetrise
+from ._compile import cho_solve_n, cholesky_n, jit, jit_fma, jit_inline, symmetrise
 from ._hessian_kernels import cost_second, point_curvature, rollout_point, stage_arrays
 from .costs import cost_derivative
 
@@ -178,12 +178,14 @@ def _stage_dense(Pm, pv, As, Bs, i, PA, Lxx, Lxu, qx, Qux, Quu, qu, Kf, kf, L, I
     return True
 
 
-@jit_inline
+@jit_fma
 def _stage_sparse(Pm, pv, As, Bs, i, nz, M, Lxx, Lxu, qx, PB, Qux, Quu, qu, Kf, kf, L, Inv, Qs, e, col, F, cm, tau, mu,
                   convex, D, W):
     """Stage i of the recursion for D > 2: :func:`_stage_dense`'s quantities over the nonzero entries of a_i and b_i
     (:func:`nonzeros`), the gains by substitution with Quu's Cholesky factor, P's lower half (mirrored; P stays
-    exactly symmetric, which M = A^T P = (P A)^T uses). The inner loops run along rows of W entries."""
+    exactly symmetric, which M = A^T P = (P A)^T uses). The inner loops run along rows of W entries. Compiled on its
+    own with fused multiply-adds (:data:`fpirhc.method._compile.jit_fma`; not inlined, so the paper's window keeps
+    its rounding); the call per stage passes its arrays as borrowed references."""
     K, last = F.size // D, W - D
     for c in range(W):  # M = A^T P: row c is P's row c - D (the shift) plus a_i's column c against P's newest rows
         for r in range(W):
