@@ -147,8 +147,9 @@ def stage_arrays(p, S, E, f2, P, z, Fi, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, lam_
 def _stage_rows(S, DZ, DF, hzz, hzF, Lxx, Lxu, As, Bs, i, convex, n, D):
     """:func:`stage_arrays`'s Lxx, Lxu, a_i, b_i for D > 2 with the sums' loops outside and the entries' inside,
     the innermost along a row of D (vectorised by the compiler): each entry gets the same terms in the same order
-    as a sum per entry, so the same numbers, at a few times the speed for D = 8, 16. (The paper's D = 2 keeps the
-    sums per entry, in registers: about 10% faster there.)"""
+    as a sum per entry, so the same numbers, at about twice the speed for D = 16 (0.32 -> 0.15 ms of a Newton
+    step at N = 40, noisy). The paper's D = 2 keeps its sums per entry, in registers (the row form looked up to
+    10% slower there in a noisy comparison; not settled)."""
     for s in range(n if not convex else 0):
         for t in range(n):
             for k in range(D):
