@@ -13,8 +13,9 @@
   Hessian of the reduced gradient (the F block of grad Psi), made positive definite by a multiple of I
   where needed, and an Armijo backtracking line search on the reduced cost (a true merit function: every
   iterate is feasible). ``hessian='exact'`` (the default) takes the exact Hessian instead, through a Riccati
-  recursion over the horizon (:mod:`fpirhc.method._hessian_kernels`: O(N) per Newton step, stages whose
-  curvature block is not positive definite corrected in the same pass). It starts from the paper's F = 0 (so q = the model's free motion, not the
+  recursion over the horizon (:mod:`fpirhc.method._riccati_kernels`, the stages' blocks from
+  :mod:`fpirhc.method._hessian_kernels`: O(N) per Newton step, stages whose curvature block is not positive
+  definite corrected in the same pass). It starts from the paper's F = 0 (so q = the model's free motion, not the
   nominal) and stops when |grad Psi| <= ``tol`` or after ``iterations`` Newton steps.
 - ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
   (:mod:`fpirhc.method._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
