@@ -33,7 +33,7 @@ paper: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py --out analysis/paper_snapshot/horizon_study
 	$(BIN)/python -m fpirhc.paper --store results --out analysis/paper_snapshot --reproduction REPRODUCTION.md
 
-# the whole space of readings (sweeps/readings_full*.yaml, 11,664 jobs of 2 s: an hour or more on 2 cores) and the
+# the whole space of readings (sweeps/readings_full*.yaml, 11,664 jobs of 2 s: 1 h 46 min with the extras on 2 shared cores) and the
 # extra runs of the top readings, in a store of its own; readings.md and its figures into analysis/paper_snapshot/
 readings: $(STAMP)
 	$(BIN)/python -m fpirhc.paper --readings --readings-only --store results-readings --out analysis/paper_snapshot --reproduction REPRODUCTION.md

@@ -11,7 +11,7 @@
 # tracking.target is the scenario's here (qOpt for fig4, qRealEst for the others); its other reading,
 # `predicted`, applies only where the paper names qRealEst: sweeps/readings_full_target.yaml.
 #   python -m fpirhc.sweep sweep=readings_full store=...
-#   python -m fpirhc.paper --readings-full          # the ranking, main effects, Pareto front: readings.md
+#   python -m fpirhc.paper --readings --readings-only   # both halves, the leaders' extra runs, readings.md (make readings)
 description: the full product of the open-choice keys on fig4, fig5, fig5_nonadaptive, fig7, fig9 (T = 2 s)
 params:
   scenario: [fig4, fig5, fig5_nonadaptive, fig7, fig9]

@@ -149,8 +149,11 @@ def readings_markdown(table, claims, chosen, effects=None, inter=None, front=Non
     if effects is not None and len(effects):
         e = effects[["key", "value", "n", "mean_fidelity", "max_fidelity", "mean_claims", "max_claims", "key_spread"]]
         lines += ["## Which key decides what: main effects\n",
-                  "Over every complete reading with the value (balanced only where the measured part is a full "
-                  "product of the other keys; see \"The part of the space measured\"): the mean and best fidelity, the mean and most claims supported (of {n_base}); "
+                  "Over every complete reading with the value ("
+                  + ("the whole product: balanced, each value meets every combination of the other keys"
+                     if len(full) == SPACE_SIZE else "balanced only where the measured part is a full product of the "
+                     "other keys; see \"The part of the space measured\"")
+                  + f"): the mean and best fidelity, the mean and most claims supported (of {n_base}); "
                   "`key_spread` is the range of the key's mean fidelity over its values. Figure "
                   "`readings_effects.png`.\n", format_markdown(e), ""]
     if inter is not None and len(inter):
