@@ -188,7 +188,8 @@ def test_a_study_killed_mid_batch_resumes_with_the_same_name(tmp_path):
         while time.time() < deadline and len(running) < 2 and proc.poll() is None:
             time.sleep(0.5)
             study = load_study(storage, "killed")
-            running = [t for t in study.get_trials(deepcopy=False) if t.state.name == "RUNNING"]
+            # a trial is RUNNING from Optuna's ask(), its parameters are written a moment later: wait for both
+            running = [t for t in study.get_trials(deepcopy=False) if t.state.name == "RUNNING" and t.params]
         assert len(running) == 2, "the second batch never started"
         time.sleep(2.0)  # into the (delayed) write of their runs
         os.killpg(proc.pid, signal.SIGKILL)
@@ -196,7 +197,9 @@ def test_a_study_killed_mid_batch_resumes_with_the_same_name(tmp_path):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    asked = [dict(t.params) for t in running]
+    running = [t for t in load_study(storage, "killed").get_trials() if t.state.name == "RUNNING"]
+    asked = [dict(t.params) for t in running]  # as the killed driver left them in the study's storage
+    assert len(asked) == 2 and all(asked), asked
     again = sweep(tmp_path, *args, "hydra.sweeper.n_trials=4")
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     assert "2 trial(s) to run (2 of 4 done before)" in again.stdout
