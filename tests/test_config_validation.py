@@ -224,3 +224,17 @@ def test_n_jobs_is_capped_at_what_the_machine_can_run():
     assert n_jobs_problem(most) == "" and n_jobs_problem(-1) == ""
     why = n_jobs_problem(1_000_000)
     assert why.startswith("hydra.launcher.n_jobs=1000000 is more workers") and f"1..{most}" in why
+
+
+def test_n_jobs_is_not_capped_at_this_machine_when_a_dask_scheduler_runs_the_jobs():
+    """With ``hydra.launcher.address`` the cluster's workers run the jobs and n_jobs starts nothing here: the cap
+    of this machine does not apply (it still does to a local dask cluster and to the fork pool)."""
+    from fpirhc.runs.prepare import SweepError, plan
+    from fpirhc.runs.validate import max_workers
+
+    big = f"hydra.launcher.n_jobs={max_workers() + 1}"
+    for args in ([big], [big, "hydra.launcher.backend=dask"]):
+        with pytest.raises(SweepError, match="more workers than this machine can run"):
+            plan(args, full_check=0)
+    sp = plan([big, "hydra.launcher.backend=dask", "hydra.launcher.address=tcp://10.0.0.1:8786"], full_check=0)
+    assert sp.count == 1

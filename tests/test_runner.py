@@ -47,6 +47,81 @@ def test_the_fast_run_id_is_the_run_id_of_the_built_config(args):
     assert n >= min(20, len(combos) // 2)
 
 
+def test_run_ids_from_a_base_are_run_id_for_every_kind_of_change():
+    """RunIds reuses the base's JSON text for the values a config shares with it: the id must be run_id's for
+    changed scalars, lists, numpy scalars, a key of LATER_KEYS at its earlier-behaviour value and off it, and
+    a config with other keys (the plain path)."""
+    from fpirhc.runs import config as C
+    from fpirhc.runs.provenance import RunIds, run_id
+    from fpirhc.runs.scenarios import SCENARIOS
+
+    base = C.flatten(SCENARIOS["fig9"])
+    ids = RunIds(base)
+    later = next(k for k in C.LATER_KEYS if k in base)
+    lists = [k for k, v in base.items() if isinstance(v, (list, tuple))]
+    assert lists, "fig9 has list-valued keys"
+    cases = [{}, {"cost.M": 2.5}, {"cost.M": np.float64(2.5)}, {"T": 1}, {lists[0]: [0.5, 1e-300]},
+             {later: C.LATER_KEYS[later]}, {"T": float("nan")}, {"scenario": "fig9 \u00e9"}]
+    if not isinstance(C.LATER_KEYS[later], bool):
+        cases.append({later: None})
+    seen = set()
+    for change in cases:
+        flat = {**base, **change}
+        assert ids(flat) == run_id(flat), change
+        seen.add(ids(flat))
+    assert len(seen) >= len(cases) - 2  # the changes give other ids (the LATER_KEYS default and {} may coincide)
+    other = {**base, "extra.key": 1}
+    assert ids(other) == run_id(other)
+
+
+def test_a_file_hashed_ahead_gives_the_digest_of_the_file_as_it_is_when_asked(tmp_path):
+    import hashlib
+
+    from fpirhc.runs import hashing
+
+    paths = []
+    for i in range(4):
+        p = tmp_path / f"f{i}.bin"
+        p.write_bytes(os.urandom(300_000 + i))
+        paths.append(str(p))
+    hashing.ahead(paths)
+    for p in paths[:2]:
+        assert hashing.sha(p) == hashlib.sha256(Path(p).read_bytes()).hexdigest()
+    Path(paths[2]).write_bytes(b"changed after it was hashed ahead")  # size, mtime change
+    assert hashing.sha(paths[2]) == hashlib.sha256(b"changed after it was hashed ahead").hexdigest()
+    assert hashing.sha(str(tmp_path / "missing")) is None
+    assert hashing.sha(paths[3]) == hashlib.sha256(Path(paths[3]).read_bytes()).hexdigest()
+
+
+def test_a_forked_child_hashes_what_its_parent_was_hashing_ahead(tmp_path):
+    """A pool worker forked while the driver hashes ahead must not wait for a digest its thread-less copy of
+    the hasher would never compute: it hashes the file itself."""
+    import hashlib
+
+    from fpirhc.runs import hashing
+
+    big = tmp_path / "big.bin"
+    big.write_bytes(os.urandom(64 << 20))
+    want = hashlib.sha256(big.read_bytes()).hexdigest()
+    hashing.ahead([str(big)])
+    pid = os.fork()
+    if pid == 0:  # the child: one answer, then out (never back into pytest)
+        code = 0 if hashing.sha(str(big)) == want else 1
+        os._exit(code)
+    deadline = time.time() + 60
+    while time.time() < deadline:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        pytest.fail("the forked child waited for its parent's hash thread")
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert hashing.sha(str(big)) == want
+
+
 def test_composer_equals_hydras_full_composition_on_a_large_grid():
     sp = plan(["scenario=fig5,fig9", "cost.M=range(1,40)", "optimizer.iterations=1,21", "T=0.2"], full_check=0)
     full = plan(["scenario=fig5,fig9", "cost.M=range(1,40)", "optimizer.iterations=1,21", "T=0.2"], full_check=0,

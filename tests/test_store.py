@@ -307,22 +307,20 @@ def test_checksums_in_the_runs_row_and_rows_written_before_them(tmp_path, result
 
 
 def test_a_verified_run_is_not_hashed_again_but_a_damaged_one_is_caught(tmp_path, results, monkeypatch):
-    from fpirhc.runs import catalog
+    from fpirhc.runs import hashing
 
     store = st.Store(tmp_path)
     rid = _write(store, results[0])
     code = st.code_fingerprint()
     assert store.check(rid, code) == (True, "")
     hashed = []
-    real = catalog.hashlib.sha256
+    real = hashing._digest
 
-    class _Counting:
-        @staticmethod
-        def sha256(*a):
-            hashed.append(1)
-            return real(*a)
+    def counting(path):
+        hashed.append(1)
+        return real(path)
 
-    monkeypatch.setattr(catalog, "hashlib", _Counting)
+    monkeypatch.setattr(hashing, "_digest", counting)
     assert store.check(rid, code) == (True, "") and hashed == []  # unchanged files: the earlier verification holds
     p = store.data_file("steps", rid)
     data = bytearray(p.read_bytes())

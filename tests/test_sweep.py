@@ -656,7 +656,8 @@ def test_a_dead_array_task_does_not_stop_the_wait_for_the_others(tmp_path):
 def test_dask_against_a_scheduler_and_two_worker_processes_on_loopback(tmp_path):
     """The cluster path for real: a dask scheduler and two worker processes started here on 127.0.0.1 (as on
     a cluster: ``dask scheduler`` / ``dask worker``), the sweep sent to the scheduler's address; every run is
-    computed by those workers and stored; a cached rerun starts nothing; the processes are stopped by id."""
+    computed by those workers and stored; a cached rerun starts nothing; the processes are stopped by id. An
+    n_jobs above this machine's cap is not refused: it starts nothing here."""
     pytest.importorskip("distributed", reason="the [dask] extra (in [dev], so CI runs this)")
     import socket
 
@@ -679,8 +680,11 @@ def test_dask_against_a_scheduler_and_two_worker_processes_on_loopback(tmp_path)
             client.wait_for_workers(2, timeout=300)
             workers = set(client.run(os.getpid).values())
         assert workers == {p.pid for p in procs[1:]}
+        from fpirhc.runs.validate import max_workers
+
+        # n_jobs above this machine's cap: with an address it starts nothing here (the cluster's workers run)
         args = ["+horizon=6,10,20", *QUICK, "hydra.launcher.backend=dask", f"hydra.launcher.address={address}",
-                f"store={tmp_path / 's'}"]
+                f"hydra.launcher.n_jobs={max_workers() + 1}", f"store={tmp_path / 's'}"]
         p = sweep(tmp_path, *args, timeout=900)
         assert p.returncode == 0, p.stdout + p.stderr
         assert "ok 3 / cached 0 / diverged 0 / failed 0" in p.stdout

@@ -9,13 +9,13 @@ sweep's batches), or everything again if a file changed or vanished. A process h
 (:meth:`Catalog.of`), shared by all its :class:`~fpirhc.runs.store.Store` objects of that folder.
 
 The data files a row names are verified against the SHA-256 recorded in the row (:meth:`Catalog.damage`),
-each file hashed once per process while its size, modification time and inode stay the same; every row read is
+each file hashed once per process while its size, modification time and inode stay the same, the next batches'
+files hashed ahead on a background thread (:mod:`fpirhc.runs.hashing`); every row read is
 checked against its own checksum (``row_check``, :mod:`fpirhc.runs.checksums`), so a damaged row is never
 ``cached``.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -24,6 +24,7 @@ from typing import Optional
 import numpy as np
 import pyarrow as pa
 
+from . import hashing as _hashing
 from .checksums import check_rows
 from .index import _read_fresh, commit_key, latest_rows, read_runs_table, scan_runs, scan_segments
 from .tables import check_file, combine
@@ -35,10 +36,6 @@ KEY_COLUMNS = ("run_id", "status", "code", "batch", "steps_sha256", "steps_bytes
 """The runs columns a catalog keeps per run."""
 RECORD_LEVELS = ("summary", "horizons", "full")
 """What a run stores, least first: its runs row only; and its horizons table; and its steps table too."""
-
-_HASHED: dict = {}
-"""{(path, size, mtime_ns, ino): sha256 hex} of the data files hashed in this process."""
-
 
 def data_path(store, dataset: str, row: dict) -> Path:
     """The file holding ``dataset`` (steps or horizons) of the run of ``row``: its batch's, or its own
@@ -63,21 +60,6 @@ def covers(row: dict, record: str = "full", record_every: int = 1) -> bool:
     if have < want:
         return False
     return want < 2 or record_every % every == 0
-
-
-def _sha(path: Path) -> Optional[str]:
-    try:
-        st = os.stat(path)
-    except OSError:
-        return None
-    key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
-    if key not in _HASHED:
-        h = hashlib.sha256()
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        _HASHED[key] = h.hexdigest()
-    return _HASHED[key]
 
 
 class _Rows(Mapping):
@@ -168,6 +150,8 @@ class Catalog:
         self._files: Optional[dict] = None
         self._segments: Optional[dict] = None
         self._at = 0.0
+        self._batches: Optional[dict] = None
+        """{batch: its place} in the sorted batches of the table (:meth:`_next_batches`), made when first asked."""
         self._verified: set = set()
         """``(dataset, batch, sha256, bytes)`` of the batch files verified since the last listing: a batch's
         runs share its files, so a sweep's cached decisions hash and stat each file once, not once a run."""
@@ -208,6 +192,7 @@ class Catalog:
             return self
         self._at = now
         self._verified = set()  # data files are verified again after every listing
+        self._batches = None
         files, segs = scan_runs(self.path), scan_segments(self.path)
         if not force and self._files is not None and files == self._files and segs == self._segments:
             return self
@@ -247,10 +232,11 @@ class Catalog:
                 path = data_path(self.path, ds, row)
                 if not path.exists():
                     return f"{ds} file missing"
+                _hashing.ahead(self._next_batches(row["batch"]))
                 if size is not None and os.path.getsize(path) != int(size):
                     n = os.path.getsize(path)
                     return f"{ds} file {'truncated' if n < int(size) else 'damaged'} ({n} of {int(size)} bytes)"
-                if _sha(path) != sha:
+                if _hashing.sha(path) != sha:
                     return f"{ds} file damaged (checksum)"
                 self._verified.add(key)
                 continue
@@ -259,6 +245,25 @@ class Catalog:
             if why:
                 return f"{ds} file {why}"
         return ""
+
+
+    AHEAD = 8
+    """Batches whose data files are hashed ahead of a cached decision (:mod:`fpirhc.runs.hashing`)."""
+
+    def _next_batches(self, batch: str) -> list:
+        """The data files of the :data:`AHEAD` batches after ``batch`` in the table's order of commits (a
+        sweep's cached decisions ask for its batches about in that order)."""
+        if self._batches is None:
+            t = self.rows._table
+            names = sorted(set(t.column("batch").drop_null().to_pylist()) - {""}) \
+                if t is not None and "batch" in t.column_names else []
+            self._batches = {"order": names, "at": {b: i for i, b in enumerate(names)}}
+        i = self._batches["at"].get(batch)
+        if i is None:
+            return []
+        after = self._batches["order"][i + 1:i + 1 + self.AHEAD]
+        root = str(self.path)
+        return [os.path.join(root, ds, b + ".parquet") for b in after for ds in ("steps", "horizons")]
 
 
 def _newer(a: dict, b: dict) -> bool:

@@ -17,6 +17,7 @@ from . import hydra as _hydra
 from . import config as _config
 from .jobs import JobSpec
 from .scenarios import scenario_config
+from .provenance import RunIds
 from .store import run_id
 
 __all__ = ["Composer", "RUNNER_DEFAULTS", "shown_overrides", "compose_config"]
@@ -139,11 +140,11 @@ class Composer:
         if has_runs is not None and not has_runs(self.store or str(opts.get("store") or "")):
             return None
         try:
-            flat = self._flats.get(scenario)
-            if flat is None:
+            ids = self._flats.get(scenario)
+            if ids is None:
                 from .scenarios import SCENARIOS
-                flat = self._flats[scenario] = _config.flatten(SCENARIOS[scenario])
-            rid = run_id(_config.flat_overrides(flat, over))
+                ids = self._flats[scenario] = RunIds(_config.flatten(SCENARIOS[scenario]))
+            rid = ids(_config.flat_overrides(ids.base, over))
         except Exception:  # noqa: BLE001 - the full path says what is wrong
             return None
         spec = self._spec(num, combo, None, rid, opts)

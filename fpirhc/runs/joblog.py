@@ -44,7 +44,8 @@ class _Router(logging.Handler):
                 Path(self.path).parent.mkdir(parents=True, exist_ok=True)
                 f = self.files[self.path] = open(self.path, "a")
             f.write(self.format(record) + "\n")
-            f.flush()
+            if not getattr(record, LAZY, False):
+                f.flush()
         except Exception:  # noqa: BLE001 - a log that cannot be written never stops a job
             self.handleError(record)
 
@@ -70,6 +71,17 @@ class _Console(logging.StreamHandler):
     @stream.setter
     def stream(self, value):
         pass
+
+    def flush(self):
+        if not getattr(self, "_lazy", False):
+            super().flush()
+
+    def emit(self, record):
+        self._lazy = getattr(record, LAZY, False)  # StreamHandler.emit flushes after each record
+        try:
+            super().emit(record)
+        finally:
+            self._lazy = False
 
 
 def _restore(saved: tuple) -> None:
@@ -150,8 +162,11 @@ def job_logging(log_file: Optional[str] = None, console=True):
                 _ACTIVE.clear()
 
 
-def say(msg: str, *args, level=logging.INFO):
-    LOGGER.log(level, msg, *args)
-    for h in LOGGER.handlers:
-        with contextlib.suppress(Exception):
-            h.flush()
+LAZY = "fpirhc_lazy"
+"""A record attribute: the pool launcher's handlers write it without a flush (a cached job's line: thousands of
+them in a cached rerun; they are flushed with the next line that is, and when the block ends)."""
+
+
+def say(msg: str, *args, level=logging.INFO, flush: bool = True):
+    """Log ``msg`` to the job messages; ``flush=False``: the pool launcher's handlers need not flush it at once."""
+    LOGGER.log(level, msg, *args, **({} if flush else {"extra": {LAZY: True}}))

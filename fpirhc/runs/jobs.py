@@ -77,21 +77,23 @@ def _cached(spec: JobSpec, num_shown: str) -> dict:
 
 
 def cached_outcome(spec: JobSpec, store: Optional[Store] = None, code: Optional[str] = None,
-                   why: Optional[list] = None, max_age: float = None) -> Optional[dict]:
+                   why: Optional[list] = None, max_age: float = None, decided: bool = False) -> Optional[dict]:
     """The ``cached`` outcome if the store already has a complete ok result of this code whose files verify
     and that recorded what the job asks to record (and not force); else None, and why the stored result
-    (if any) is not reused is appended to ``why``."""
+    (if any) is not reused is appended to ``why``. ``decided``: the caller has just checked exactly that
+    (:meth:`~fpirhc.runs.store.Store.is_complete` with the same arguments): only the outcome is made."""
     if spec.force:
         return None
     store = store or Store(spec.store)
-    complete, reason = store.check(spec.run_id, code or code_fingerprint(), spec.record, spec.record_every,
-                                   max_age=BULK_AGE if max_age is None else max_age)
+    complete, reason = (True, "") if decided else \
+        store.check(spec.run_id, code or code_fingerprint(), spec.record, spec.record_every,
+                    max_age=BULK_AGE if max_age is None else max_age)
     if not complete:
         if why is not None:
             why.append(reason)
         return None
     _say(f"job {spec.num} cached   {spec.shown}: run {spec.run_id} already has a complete ok result in "
-         f"{store.path}, its files verified (force=true recomputes)")
+         f"{store.path}, its files verified (force=true recomputes)", flush=False)
     return _cached(spec, spec.shown)
 
 

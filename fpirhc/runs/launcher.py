@@ -144,13 +144,12 @@ def _estimator(store: Store) -> Callable:
 
 def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", address: Optional[str] = None,
               batch_size=1, progress: Optional[bool] = None, out: Optional[dict] = None,
-              total: Optional[int] = None, compose: Optional[Callable] = None, stores: Optional[dict] = None,
+              total: Optional[int] = None, stores: Optional[dict] = None,
               job_timeout: Optional[float] = None) -> dict:
     """Run jobs (steps 1-3 of the module docstring); returns ``{num: outcome}`` (``out``, filled as jobs end).
 
-    ``specs`` may be a lazy iterable (``total`` jobs, for the progress bar); a spec without its config (found
-    complete by the launcher) is composed by ``compose(num, combo)`` if it has to run after all. Never raises
-    for a job. If the
+    ``specs`` may be a lazy iterable (``total`` jobs, for the progress bar); a spec without its config is one
+    the launcher found complete (its cached decision is taken there, once). Never raises for a job. If the
     pool itself breaks (a dask scheduler unreachable) the error is logged and the jobs without an outcome
     are left out: the sweep reports them ``lost``.
     """
@@ -171,18 +170,14 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
         for s in specs:
             store = stores.setdefault(s.store, Store(s.store))
             _route(s)
-            c = cached_outcome(s, store, code)
+            # a spec without its config: the launcher's light path found the store holding it (decided there)
+            c = cached_outcome(s, store, code, decided=s.config is None)
             if c is not None:
                 out[s.num] = {**c, "wall_time": 0.0}
                 state["cached"] += 1
                 if bar:
                     bar.skip("cached")
                 continue
-            if s.config is None:  # found complete a moment ago, not now: it runs after all
-                light, s = s, compose(s.num, s.combo) if compose is not None and s.combo is not None else None
-                if s is None:
-                    continue
-                s.log_file = light.log_file
             state["todo"] += 1
             yield s
 
@@ -326,7 +321,7 @@ def launch(launcher, job_overrides: Sequence[Sequence[str]], initial_job_idx: in
     single = total == 1 and initial_job_idx == 0
     done = run_specs(specs(), n_jobs=int(opts["n_jobs"]), backend=str(opts["backend"]), address=opts["address"],
                      batch_size=opts["batch_size"], progress=opts["progress"] if not single else False,
-                     out=_STATE["outcomes"], total=total, compose=factory, stores=stores,
+                     out=_STATE["outcomes"], total=total, stores=stores,
                      job_timeout=opts.get("job_timeout"))
     from .tune import return_values
 

@@ -12,7 +12,7 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ["run_id", "SIMULATION_MODULES", "source_fingerprint", "code_fingerprint", "git_commit"]
+__all__ = ["run_id", "RunIds", "SIMULATION_MODULES", "source_fingerprint", "code_fingerprint", "git_commit"]
 
 
 def run_id(config) -> str:
@@ -28,6 +28,39 @@ def run_id(config) -> str:
     flat = {k: v for k, v in flat.items() if not (k in LATER_KEYS and v == LATER_KEYS[k])}
     text = json.dumps(flat, sort_keys=True, separators=(",", ":"), default=_json_default)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class RunIds:
+    """:func:`run_id` of many flat configs made from one ``base`` flat config by changing a few values (a
+    sweep's jobs): each value the config shares with the base (the same object) takes the base's JSON text,
+    made once, instead of being encoded again; the same text, so the same id, as :func:`run_id` (tested)."""
+
+    def __init__(self, base: dict):
+        from .config import LATER_KEYS
+
+        self.base = base
+        self._later = LATER_KEYS
+        self._items = [(k, base[k], None if k in LATER_KEYS and base[k] == LATER_KEYS[k] else _member(k, base[k]))
+                       for k in sorted(base)]
+        """(key, the base's value, its ``"key":value`` text or None where :func:`run_id` leaves it out), sorted."""
+
+    def __call__(self, flat: dict) -> str:
+        if flat.keys() != self.base.keys():
+            return run_id(flat)
+        parts, later = [], self._later
+        for k, b, t in self._items:
+            v = flat[k]
+            if v is b:
+                if t is not None:
+                    parts.append(t)
+            elif not (k in later and v == later[k]):
+                parts.append(_member(k, v))
+        return hashlib.sha256(("{" + ",".join(parts) + "}").encode()).hexdigest()[:16]
+
+
+def _member(k: str, v) -> str:
+    """``"k":v`` as :func:`run_id`'s ``json.dumps`` writes it inside the object."""
+    return json.dumps({k: v}, separators=(",", ":"), default=_json_default)[1:-1]
 
 
 def _json_default(v):

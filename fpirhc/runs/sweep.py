@@ -61,7 +61,7 @@ from typing import Optional
 from . import hydra as _hydra
 from .task import OUTCOME_FILE, run_job
 from .prepare import PROG, Job, SweepError, _one_line, available_sweeps, load_sweep, plan, prepare
-from .store import Store, check_writable, git_commit, resolve_store
+from .store import Store, check_writable, code_fingerprint, git_commit, resolve_store
 from . import tune as _tune
 from .warm import _LOOK_AHEAD, _arg, start_pool_early
 
@@ -292,7 +292,7 @@ def main(argv: Optional[list[str]] = None) -> int:
     hydra_code = 0
     with _launcher.prepared(sp.composer) as outcomes:
         try:
-            start_pool_early(args, _first_specs(sp))
+            start_pool_early(args, _first_specs(sp, store))
             sys.argv = [PROG] + args
             if sp.count:  # a study with every trial done already only reports
                 task()
@@ -357,12 +357,21 @@ def _merge_store(argv: list[str]) -> list[str]:
     return st[-1:] if st else []
 
 
-def _first_specs(sp):
-    """The sweep's first jobs, composed (for the early pool start); a job that does not compose is skipped."""
+def _first_specs(sp, store: Path):
+    """The sweep's first jobs that the store does not hold, composed (for the early pool start); a job the store
+    holds is found so by the light path (its id, no config built); a job that does not compose is skipped."""
+    from .jobs import BULK_AGE
+
+    st, code = Store(store), code_fingerprint()
+
+    def complete(spec) -> bool:
+        return not spec.force and st.is_complete(spec.run_id, code, spec.record, spec.record_every, max_age=BULK_AGE)
+
     for num, combo in enumerate(sp.combos()):
         if num >= _LOOK_AHEAD:
             return
         try:
-            yield sp.composer(num, combo)
+            if sp.composer.light(num, combo, complete) is None:
+                yield sp.composer(num, combo)
         except Exception:  # noqa: BLE001 - reported when the job runs
             continue

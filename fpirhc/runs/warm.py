@@ -51,12 +51,14 @@ def start_pool_early(args: list[str], specs):
     pool = _pool_settings(args)
     if pool is None or pool["n_jobs"] == 1 or (pool["backend"] == "dask" and _arg(args, "hydra.launcher.address")):
         return
+    from .jobs import BULK_AGE
+
     code, todo, store = code_fingerprint(), [], None
     for i, s in enumerate(specs):
         if i >= _LOOK_AHEAD:
             break
         store = store or Store(s.store)
-        if s.force or not store.is_complete(s.run_id, code, s.record, s.record_every):
+        if s.force or not store.is_complete(s.run_id, code, s.record, s.record_every, max_age=BULK_AGE):
             todo.append(s)
             if len(todo) == 2:
                 if pool["backend"] == "fork" and kernels_cached():
