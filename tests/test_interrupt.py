@@ -4,6 +4,7 @@ A terminal's Ctrl-C sends SIGINT to the whole foreground process group: the driv
 Before, the driver died with a KeyboardInterrupt traceback and the chunks in flight were lost with their
 workers' KeyboardInterrupts. Now the workers ignore SIGINT, the driver hands out no more chunks, waits for
 those in flight (committed as batches), prints the summary and one line saying how to go on, and exits 130.
+With one worker the chunks run in the driver, and a Ctrl-C lets the chunk running there finish the same way.
 """
 from __future__ import annotations
 
@@ -21,7 +22,9 @@ from fpirhc.runs.sweep import INTERRUPTED_EXIT
 
 from test_faults import ENV, said, verified
 
-ARGS = ["scenario=fig9", "T=0.05", "optimizer.iterations=1", "cost.M=range(1,41)", "hydra.launcher.n_jobs=2"]
+ARGS = ["scenario=fig9", "T=0.05", "optimizer.iterations=1", "cost.M=range(1,41)"]
+SAID = {2: r"interrupted: finishing the \d+ chunk\(s\) in flight",  # the fork pool (_drain)
+        1: r"interrupted: finishing the chunk in this process \(\d+ job\(s\)\)"}  # one worker: in the driver
 
 
 def _stored(store) -> int:
@@ -31,10 +34,12 @@ def _stored(store) -> int:
 
 
 @pytest.mark.slow
-def test_ctrl_c_stores_what_finished_says_so_and_a_rerun_runs_the_rest(tmp_path, capsys):
+@pytest.mark.parametrize("n_jobs", [2, 1])
+def test_ctrl_c_stores_what_finished_says_so_and_a_rerun_runs_the_rest(tmp_path, capsys, n_jobs):
     s = tmp_path / "s"
+    args = [*ARGS, f"hydra.launcher.n_jobs={n_jobs}"]
     # pure-Python kernels (FPIRHC_NUMBA=0): each job takes long enough that the sweep is mid-way when stopped
-    p = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", *ARGS, f"store={s}"], cwd=tmp_path, env=ENV,
+    p = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", *args, f"store={s}"], cwd=tmp_path, env=ENV,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.time() + 240
@@ -48,7 +53,7 @@ def test_ctrl_c_stores_what_finished_says_so_and_a_rerun_runs_the_rest(tmp_path,
             os.killpg(p.pid, signal.SIGKILL)
     assert p.returncode == INTERRUPTED_EXIT, (p.returncode, err[-2000:])
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err[-3000:]
-    assert re.search(r"interrupted: finishing the \d+ chunk\(s\) in flight", err), err[-2000:]
+    assert re.search(SAID[n_jobs], err), err[-2000:]
     assert f"interrupted (exit {INTERRUPTED_EXIT}): the runs finished are stored" in err, err[-2000:]
     n = _stored(s)
     ok = said(out + err, "ok")
@@ -56,7 +61,7 @@ def test_ctrl_c_stores_what_finished_says_so_and_a_rerun_runs_the_rest(tmp_path,
     m = re.search(r"ok (\d+) / cached (\d+)", out)
     assert m and int(m.group(1)) == n, out[-2000:]  # the summary agrees with the store
     verified(s, n, capsys)  # nothing half written, no lock left
-    again = subprocess.run([sys.executable, "-m", "fpirhc.sweep", *ARGS, f"store={s}"], cwd=tmp_path, env=ENV,
+    again = subprocess.run([sys.executable, "-m", "fpirhc.sweep", *args, f"store={s}"], cwd=tmp_path, env=ENV,
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-2000:]
     assert f"ok {40 - n} / cached {n}" in again.stdout, again.stdout[-2000:]

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import threading
 import time
 from collections import deque
 from typing import Iterable, Iterator, Optional
@@ -251,6 +253,32 @@ def _drain(inflight: dict, chunker: Chunker) -> Iterator[tuple]:
         yield chunk, outs
 
 
+@contextlib.contextmanager
+def _finish_first(n: int):
+    """A chunk run in this process (one worker): a first Ctrl-C lets it finish and commit (the caller then stops,
+    as :func:`_drain` does for a pool), a second abandons it (its uncommitted runs are lost, a rerun computes
+    them). Yields a list that is non-empty once a Ctrl-C came. Outside the main thread nothing changes."""
+    import sys
+
+    asked: list = []
+    if threading.current_thread() is not threading.main_thread():
+        yield asked
+        return
+
+    def handler(signum, frame):
+        if asked:
+            raise KeyboardInterrupt
+        asked.append(signum)
+        print(f"[fpirhc.sweep] interrupted: finishing the chunk in this process ({n} job(s)) so that its runs are "
+              f"stored; Ctrl-C again abandons it", file=sys.stderr, flush=True)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield asked
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _died_by_themselves(pool, grace: float = 5.0) -> set:
     """The pids of a broken pool's workers that died of their own (exit, crash, SIGKILL), not those the pool
     terminated after it broke (SIGTERM) or that still run after ``grace`` seconds: what each was computing is
@@ -347,10 +375,13 @@ def dispatch(jobs: Iterable, n_jobs: int, backend: str, run, chunker: Chunker, a
         return
     if backend != "dask" and workers == 1:
         for chunk in chunks:
-            t0 = time.perf_counter()
-            outs = run(chunk)
+            with _finish_first(len(chunk)) as asked:
+                t0 = time.perf_counter()
+                outs = run(chunk)
             chunker.observe(time.perf_counter() - t0, len(chunk))
             yield chunk, outs
+            if asked:
+                raise KeyboardInterrupt
         return
     if backend == "fork":
         yield from _fork_results(chunks, workers, run, chunker)
