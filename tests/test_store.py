@@ -362,3 +362,31 @@ def test_git_commit_is_the_checkouts_head(monkeypatch):
     monkeypatch.delenv("FPIRHC_GIT_COMMIT", raising=False)
     monkeypatch.setattr(provenance, "_GIT", {})
     assert provenance.git_commit() in (head.stdout.strip(), head.stdout.strip() + "-dirty")
+
+
+def test_the_catalog_reads_the_key_columns_and_the_whole_table_only_for_a_row(tmp_path, results, monkeypatch):
+    """A job not in a 100,000-run store costs the run ids and key columns (a few hundredths of a second), not the
+    ~150 columns of every row (a few tenths): the whole table is read when a row must be made (it is checked
+    against its checksum, which covers all columns), once. (A value changed behind its checksum, through the
+    sweep and its segments: tests/test_faults_28.py.)"""
+    from fpirhc.runs import catalog, index
+
+    store = st.Store(tmp_path)
+    rid = _write(store, results[0])
+    other = _write(store, results[1])
+    index.compact(tmp_path)
+    reads = []
+    real = index.read_runs_table
+
+    def counting(*a, **kw):
+        reads.append(kw.get("columns"))
+        return real(*a, **kw)
+
+    monkeypatch.setattr(catalog, "read_runs_table", counting)
+    cat = catalog.Catalog(tmp_path).refresh()
+    assert len(cat.rows) == 2 and "0" * 16 not in cat.rows and rid in cat.rows
+    assert cat.rows.get("0" * 16) is None and reads == [catalog.KEY_COLUMNS]  # the key columns only
+    row = cat.rows[rid]
+    assert reads == [catalog.KEY_COLUMNS, None] and row["status"] == "ok" and "_row_damage" not in row
+    assert cat.rows[other]["run_id"] == other and len(reads) == 2  # the whole table is read once
+    assert "rms_error" in cat.rows._table.column_names  # the rows were made from the whole table

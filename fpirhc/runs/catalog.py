@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 import pyarrow as pa
@@ -75,13 +75,30 @@ class _Rows(Mapping):
 
     ONE_BY_ONE = 8
 
-    def __init__(self, table: Optional[pa.Table] = None):
-        self._table = table if table is not None and table.num_rows else None
-        ids = self._table.column("run_id").to_pylist() if self._table is not None else []
-        self._pos = dict(zip(ids, range(len(ids))))  # read_runs_table gives one row per run id (latest_rows)
+    def __init__(self, table: Optional[pa.Table] = None, whole: Optional[Callable] = None):
+        self._keyed(table)
+        self._whole = whole
+        """None, or ``() -> (the whole table, leftovers)`` when ``table`` holds the key columns only: read (once) when the first
+        row must be made (a row is checked against its checksum, which covers all its columns)."""
         self._made: dict = {}
         self._new: dict = {}
         self._n_new = 0  # absorbed run ids the table does not have
+
+    def _keyed(self, table: Optional[pa.Table]):
+        self._table = table if table is not None and table.num_rows else None
+        ids = self._table.column("run_id").to_pylist() if self._table is not None else []
+        self._pos = dict(zip(ids, range(len(ids))))  # read_runs_table gives one row per run id (latest_rows)
+
+    def _read_whole(self):
+        """The whole table in place of the key columns (read now: it is the store as it is now, so it replaces
+        the key table, run ids and all; no row was made from the key table)."""
+        if self._whole is not None:
+            whole, self._whole = self._whole, None
+            table, left = whole()
+            self._keyed(table)
+            for t in left:  # a runs file of an old layout written since the key read: absorbed, as in a refresh
+                for row in _rows_of(t):
+                    self.put(row)
 
     def __len__(self):
         return len(self._pos) + self._n_new
@@ -101,6 +118,9 @@ class _Rows(Mapping):
         if row is not None:
             return row
         i = self._pos[rid]  # KeyError for a run the store does not have
+        if self._whole is not None:
+            self._read_whole()
+            i = self._pos[rid]  # gone meanwhile: KeyError, as for a run never stored
         if len(self._made) < self.ONE_BY_ONE + len(self._pos) // 1000:
             row = _rows_of(self._table.slice(i, 1))[0]
         else:
@@ -110,6 +130,7 @@ class _Rows(Mapping):
         return row
 
     def _make_all(self):
+        self._read_whole()
         if self._table is not None and len(self._made) < len(self._pos):
             self._made = dict(zip(self._pos, _rows_of(self._table)))
 
@@ -199,8 +220,13 @@ class Catalog:
         old = self._files
         if force or old is None or segs != self._segments or any(files.get(s) != ident for s, ident in old.items()):
             self.lost = {}
-            table, left = read_runs_table(self.path, with_file=True, lost=self.lost)
-            self.rows = _Rows(table)
+            table, left = read_runs_table(self.path, with_file=True, lost=self.lost, columns=KEY_COLUMNS)
+            if left:  # tables that do not combine (old layouts): the whole table at once, as before
+                self.lost = {}
+                table, left = read_runs_table(self.path, with_file=True, lost=self.lost)
+                self.rows = _Rows(table)
+            else:
+                self.rows = _Rows(table, whole=self._whole_table)
             for t in left:
                 self._absorb(t)
         else:  # only new files: read them alone
@@ -246,6 +272,10 @@ class Catalog:
                 return f"{ds} file {why}"
         return ""
 
+
+    def _whole_table(self) -> tuple:
+        """Every run's newest row, all columns, and the leftovers (:class:`_Rows` asks when it first makes a row)."""
+        return read_runs_table(self.path, with_file=True, lost=self.lost)
 
     AHEAD = 8
     """Batches whose data files are hashed ahead of a cached decision (:mod:`fpirhc.runs.hashing`)."""

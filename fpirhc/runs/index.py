@@ -212,17 +212,23 @@ def commit_key(stem: str) -> str:
     return ("1" if "-" in stem else "0") + stem
 
 
-def read_runs_table(store, with_file: bool = False, lost: Optional[dict] = None) -> tuple[Optional[pa.Table], list]:
+def read_runs_table(store, with_file: bool = False, lost: Optional[dict] = None,
+                    columns: Optional[tuple] = None) -> tuple[Optional[pa.Table], list]:
     """Every committed run's newest row: the valid part of the index + the runs files it does not cover.
 
     Returns :func:`fpirhc.runs.tables.combine`'s ``(table, leftovers)``; without ``with_file`` the identity
     columns are dropped (with it, ``_file`` names each row's runs file). ``lost``: filled with ``{stem: why}``
     of the runs files that could not be read (their runs are not in the table: :func:`indexed_rows` may know them).
+    ``columns``: only these columns (and the identity ones) of every row (a 100,000-row segment's run ids and
+    key columns decode in a few hundredths of a second, its ~150 columns in a few tenths).
     """
     files = scan_runs(store)
     if not files:
         return None, []
-    segs, fresh = _gather(store, files, lost=lost)
+    want = None if columns is None else tuple(dict.fromkeys((*columns, *_ID_COLS)))
+    segs, fresh = _gather(store, files, lost=lost, columns=want)
+    if want is not None:
+        fresh = [t.select([c for c in want if c in t.column_names]) for t in fresh]
     table, left = combine([v for _, _, v in segs] + fresh)
     table = latest_rows(table)
     if table is not None:
