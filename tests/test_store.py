@@ -386,7 +386,14 @@ def test_the_catalog_reads_the_key_columns_and_the_whole_table_only_for_a_row(tm
     cat = catalog.Catalog(tmp_path).refresh()
     assert len(cat.rows) == 2 and "0" * 16 not in cat.rows and rid in cat.rows
     assert cat.rows.get("0" * 16) is None and reads == [catalog.KEY_COLUMNS]  # the key columns only
+    first = cat.rows._table.column("_file").to_pylist()[cat.rows._pos[rid]]
+    _write(store, results[0])  # a recompute of rid committed since (another sweep's batch): absorbed cheaply
+    cat.refresh()
+    assert reads == [catalog.KEY_COLUMNS] and cat.rows._whole is not None
     row = cat.rows[rid]
-    assert reads == [catalog.KEY_COLUMNS, None] and row["status"] == "ok" and "_row_damage" not in row
-    assert cat.rows[other]["run_id"] == other and len(reads) == 2  # the whole table is read once
-    assert "rms_error" in cat.rows._table.column_names  # the rows were made from the whole table
+    assert row["_file"] != first and catalog.commit_key(row["_file"]) > catalog.commit_key(first)  # the newer
+    assert reads == [catalog.KEY_COLUMNS] and row["status"] == "ok"  # the absorbed batch's row, made from it
+    assert cat.rows[other]["run_id"] == other and reads == [catalog.KEY_COLUMNS, None]  # a row of the key table
+    assert "rms_error" in cat.rows._table.column_names and "_row_damage" not in cat.rows[other]
+    again = cat.rows[rid]  # now from the whole table (the absorbed rows are in it): still the newer commit
+    assert again["_file"] == row["_file"] and "_row_damage" not in again and len(reads) == 2  # read once

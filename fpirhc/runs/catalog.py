@@ -91,11 +91,13 @@ class _Rows(Mapping):
 
     def _read_whole(self):
         """The whole table in place of the key columns (read now: it is the store as it is now, so it replaces
-        the key table, run ids and all; no row was made from the key table)."""
+        the key table, run ids and all, and the rows absorbed since, whose runs files it holds; no row was made
+        from the key table)."""
         if self._whole is not None:
             whole, self._whole = self._whole, None
             table, left = whole()
             self._keyed(table)
+            self._new, self._n_new = {}, 0
             for t in left:  # a runs file of an old layout written since the key read: absorbed, as in a refresh
                 for row in _rows_of(t):
                     self.put(row)
@@ -137,11 +139,22 @@ class _Rows(Mapping):
     def put(self, row: dict):
         """Absorb ``row`` (a newer commit of its run wins; an older one is ignored)."""
         rid = row["run_id"]
-        old = self.get(rid)
-        if old is None or _newer(row, old):
+        old = self._file_of(rid)
+        if old is None or _newer(row, {"_file": old}):
             if rid not in self._new and rid not in self._pos:
                 self._n_new += 1
             self._new[rid] = row
+
+    def _file_of(self, rid: str) -> Optional[str]:
+        """The runs file of the newest row of ``rid`` held (None: none), without making the row (so without
+        reading the whole table behind a key table: a concurrent sweep's batch is absorbed cheaply)."""
+        for held in (self._new, self._made):
+            if rid in held:
+                return held[rid].get("_file") or ""
+        i = self._pos.get(rid)
+        if i is None:
+            return None
+        return (self._table.column("_file")[i].as_py() or "") if "_file" in self._table.column_names else ""
 
 
 def _rows_of(table: pa.Table) -> list:
@@ -172,7 +185,7 @@ class Catalog:
         self._segments: Optional[dict] = None
         self._at = 0.0
         self._batches: Optional[dict] = None
-        """{batch: its place} in the sorted batches of the table (:meth:`_next_batches`), made when first asked."""
+        """The sorted batches of the rows' table and each one's place (:meth:`_next_batches`), made once a table."""
         self._verified: set = set()
         """``(dataset, batch, sha256, bytes)`` of the batch files verified since the last listing: a batch's
         runs share its files, so a sweep's cached decisions hash and stat each file once, not once a run."""
@@ -213,7 +226,6 @@ class Catalog:
             return self
         self._at = now
         self._verified = set()  # data files are verified again after every listing
-        self._batches = None
         files, segs = scan_runs(self.path), scan_segments(self.path)
         if not force and self._files is not None and files == self._files and segs == self._segments:
             return self
@@ -283,11 +295,11 @@ class Catalog:
     def _next_batches(self, batch: str) -> list:
         """The data files of the :data:`AHEAD` batches after ``batch`` in the table's order of commits (a
         sweep's cached decisions ask for its batches about in that order)."""
-        if self._batches is None:
-            t = self.rows._table
+        t = self.rows._table
+        if self._batches is None or self._batches["table"] is not t:  # made once per table read
             names = sorted(set(t.column("batch").drop_null().to_pylist()) - {""}) \
                 if t is not None and "batch" in t.column_names else []
-            self._batches = {"order": names, "at": {b: i for i, b in enumerate(names)}}
+            self._batches = {"table": t, "order": names, "at": {b: i for i, b in enumerate(names)}}
         i = self._batches["at"].get(batch)
         if i is None:
             return []
