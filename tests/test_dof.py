@@ -33,7 +33,9 @@ from fpirhc.runs.config import ConfigError
 from fpirhc.runs.scenarios import scenario_config
 from fpirhc.runs.simulate import build
 
-from test_hessian import _direction, MILD, _exact_hessian, _reduced_grad  # noqa: E402 - tests/ helpers, the same checks
+from riccati_checks import check_convex_step, check_newton_system, exact_hessian as _exact_hessian  # noqa: E402
+from riccati_checks import reduced_grad as _reduced_grad  # noqa: E402 - tests/ helpers, the same checks as test_hessian's
+from test_hessian import MILD  # noqa: E402
 
 
 def _numeric_columns(df):
@@ -189,28 +191,13 @@ def test_riccati_step_for_d_above_2_solves_the_newton_system(make, kind):
         sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60, record_eigenvalues=False))
         F = hp.split(sol.x)[1].ravel() * (1.0 + 0.05 * np.random.default_rng(6).normal(size=DK))
     F = np.ascontiguousarray(F)
-    Hm = _exact_hessian(hp, F)
-    d, g = np.empty(DK), np.empty(DK)
-    assert _direction(hp.H, hp.plant.second, F, -1.0, 0.0, False, d, g, True) == 0  # uncorrected: the inverse's path
-    np.testing.assert_allclose(g, _reduced_grad(hp, F), rtol=1e-12, atol=1e-12 * np.abs(g).max())
-    ref = np.linalg.solve(Hm, -g)
-    # the dense solve's and the recursion's round-off: O(eps cond(H)) relative; cond(H) is 2e1..2e4 for the chain of 8
-    # and up to 1.5e8 (d5 at F = 0): eps cond <= 3.4e-8, below the tolerance
-    assert np.linalg.cond(Hm) < 3e8
-    np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
-    code = _direction(hp.H, hp.plant.second, F, 0.0, 0.0, False, d, g, True)  # the Cholesky path
-    ev, big = np.linalg.eigvalsh(Hm), np.abs(Hm).max()
-    if ev.min() > 1e-9 * big:
-        assert code == 0
-        np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
-    elif ev.min() < -1e-9 * big:
-        assert code == -1
+    # uncorrected (tau < 0: the inverse's path) and the Cholesky path against a dense solve; the dense solve's and
+    # the recursion's round-off: O(eps cond(H)) relative; cond(H) is 2e1..2e4 for the chain of 8 and up to 1.5e8
+    # (d5 at F = 0): eps cond <= 3.4e-8, below the tolerance
+    code = check_newton_system(hp, F, max_cond=3e8)
     if kind == "near":
         assert code == 0  # the point must exercise the Cholesky path
-    for mu in (1e-3, 1.0):  # the convex damped model: a descent direction of length <= |g| / mu
-        assert _direction(hp.H, hp.plant.second, F, 1e-8, mu, True, d, g, True) == 0
-        assert g @ d < 0
-        assert np.linalg.norm(d) <= np.linalg.norm(g) / mu * (1 + 1e-9)
+    check_convex_step(hp, F, (1e-3, 1.0))  # the convex damped model: a descent direction of length <= |g| / mu
 
 
 @pytest.mark.parametrize("pid", [False, True], ids=["PD", "PID"])

@@ -14,8 +14,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fpirhc.method import _hessian_kernels as hx
-from fpirhc.method import _riccati_kernels as rx
 from fpirhc.method._compile import Kernel, as_c
 from fpirhc.method.costs import HorizonCosts
 from fpirhc.method.horizon import HorizonProblem
@@ -23,11 +21,12 @@ from fpirhc.method.optimizer import OptimizerSettings, solve_horizon
 from fpirhc.method.plant import (TABLE1_EXACT, CoupledVanDerPol, ThirdOrderOscillator, VanDerPolChain,
                                  VanDerPolParams, approximate_params, evaluate)
 
-_hessian = Kernel(hx.reduced_hessian_into)
-_direction = Kernel(rx.newton_direction_into)
 _evaluate = Kernel(evaluate)
 
 from fig9_horizon import COSTS9, fig9_problem  # noqa: E402 - tests/ helper
+from riccati_checks import check_convex_step, check_newton_system  # noqa: E402 - tests/ helper
+from riccati_checks import direction as _direction  # noqa: E402
+from riccati_checks import exact_hessian as _exact_hessian, reduced_grad as _reduced_grad  # noqa: E402
 MILD = HorizonCosts.from_params(1e-1, 4, 2e-1, 4, 1.0, 4, 1e-1, 0.1)
 
 
@@ -50,16 +49,6 @@ def _third_order(N=12):
 
 
 PROBLEMS = {"coupled": _fig9_problem, "chain3": _chain3, "third_order": _third_order}
-
-
-def _reduced_grad(hp, F):
-    return hp.split(hp.grad(hp.feasible_point(F.reshape(hp.D, hp.K), polish=False)))[1].ravel()
-
-
-def _exact_hessian(hp, F):
-    Hm = np.empty((F.size, F.size))
-    _hessian(hp.H, hp.plant.second, as_c(F), Hm)
-    return Hm
 
 
 def _forces(hp, kind):
@@ -130,33 +119,15 @@ def test_exact_reduced_hessian_equals_central_differences(name, kind):
 @pytest.mark.parametrize("name", list(PROBLEMS))
 def test_riccati_step_solves_the_newton_system(name, kind):
     hp = PROBLEMS[name]()
-    F = as_c(_forces(hp, kind))
-    Hm = _exact_hessian(hp, F)
-    d, g = np.empty(F.size), np.empty(F.size)
-    assert _direction(hp.H, hp.plant.second, F, -1.0, 0.0, False, d, g, True) == 0  # uncorrected
-    np.testing.assert_allclose(g, _reduced_grad(hp, F), rtol=1e-12, atol=1e-12 * np.abs(g).max())
-    ref = np.linalg.solve(Hm, -g)
-    np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
     # the exact model reports whether H is positive definite (the recursion's pivots are its inertia; tau = 0:
     # no margin); eigenvalues within round-off of 0 (1e-9 of the largest) are not judged
-    code = _direction(hp.H, hp.plant.second, F, 0.0, 0.0, False, d, g, True)
-    ev, big = np.linalg.eigvalsh(Hm), np.abs(Hm).max()
-    if ev.min() > 1e-9 * big:
-        assert code == 0
-        np.testing.assert_allclose(d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
-    elif ev.min() < -1e-9 * big:
-        assert code == -1
+    check_newton_system(hp, as_c(_forces(hp, kind)))
 
 
 @pytest.mark.parametrize("name", list(PROBLEMS))
 def test_damped_convex_step_is_a_bounded_descent_direction(name):
     hp = PROBLEMS[name]()
-    F = as_c(_forces(hp, "zero"))
-    d, g = np.empty(F.size), np.empty(F.size)
-    for mu in (1e-6, 1e-3, 1.0):
-        assert _direction(hp.H, hp.plant.second, F, 1e-8, mu, True, d, g, True) == 0
-        assert g @ d < 0
-        assert np.linalg.norm(d) <= np.linalg.norm(g) / mu * (1 + 1e-9)
+    check_convex_step(hp, as_c(_forces(hp, "zero")), (1e-6, 1e-3, 1.0))
 
 
 @pytest.mark.parametrize("kind", ["zero", "random", "optimum"])

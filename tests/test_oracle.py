@@ -279,11 +279,11 @@ def test_uncompiled_mode_runs_the_same_code(tmp_path):
 
 _WARM_CHECK = """
 import json, fpirhc
-from fpirhc.method import _hessian_kernels, _horizon_kernels, _loop_kernels, _solver_kernels, costs, deformation
-from fpirhc.method import kinematics, plant, tracking
+from fpirhc.method import _hessian_kernels, _horizon_kernels, _loop_kernels, _riccati_kernels, _solver_kernels
+from fpirhc.method import costs, deformation, kinematics, plant, tracking
 from fpirhc.method.warmup import warm_up
-mods = (_horizon_kernels, _solver_kernels, _hessian_kernels, _loop_kernels, costs, deformation, kinematics, plant,
-        tracking)
+mods = (_horizon_kernels, _solver_kernels, _hessian_kernels, _riccati_kernels, _loop_kernels, costs, deformation,
+        kinematics, plant, tracking)
 disp = {m.__name__ + '.' + n: f for m in mods for n, f in vars(m).items() if hasattr(f, 'overloads')}
 seconds = warm_up()
 before = {k: len(f.overloads) for k, f in disp.items()}

@@ -32,8 +32,8 @@ from ._compile import ipow, jit, jit_inline
 from ._plant_functions import call_second
 from .costs import cost_derivative
 
-__all__ = ["cost_second", "hessian_workspace", "stage_into", "stage_arrays", "point_curvature", "hessian_vector",
-           "rollout_point", "reduced_hessian_into"]
+__all__ = ["cost_second", "hessian_workspace", "stage_into", "stage_arrays", "point_curvature", "tangent_into",
+           "hessian_vector", "rollout_point", "reduced_hessian_into"]
 
 
 @jit
@@ -196,6 +196,23 @@ def point_curvature(cm, qN, n, P, pt, K, j, convex):
     return -cost_derivative(e, cm, row), cost_second(e, cm, row, convex)
 
 
+@jit_inline
+def tangent_into(As, Bs, dx, v, i, K, D, W, last):
+    """The forward tangent of stage i, ``dx[i + 1] = A_i dx[i] + B_i v_i`` (v_i = ``v[a K + i]``): the window shifts
+    by one point (its ``last`` = (n - 1) D older entries) and the newest point's D entries are a_i dx[i] + b_i v_i.
+    The Riccati step's forward pass (v the step d) and :func:`hessian_vector` (v the vector) share it; inlined
+    (numba IR), so each caller runs the same operations as when it was written out in both."""
+    for r in range(last):
+        dx[i + 1, r] = dx[i, r + D]
+    for j in range(D):
+        acc = 0.0
+        for c in range(W):
+            acc += As[i, j, c] * dx[i, c]
+        for a in range(D):
+            acc += Bs[i, j, a] * v[a * K + i]
+        dx[i + 1, last + j] = acc
+
+
 @jit
 def hessian_vector(H, f2, ws, hws, F, lam, v, out):
     """out = H v (D K), H the exact Hessian of the reduced cost at F (ws as for :func:`fpirhc.method._riccati_kernels.newton_step`).
@@ -215,15 +232,7 @@ def hessian_vector(H, f2, ws, hws, F, lam, v, out):
     dx[0, :] = 0.0
     for i in range(K):
         stage_into(H, f2, ws, hws, F, lam, i, False)
-        for r in range(last):
-            dx[i + 1, r] = dx[i, r + D]
-        for j in range(D):
-            acc = 0.0
-            for c in range(W):
-                acc += As[i, j, c] * dx[i, c]
-            for a in range(D):
-                acc += Bs[i, j, a] * v[a * K + i]
-            dx[i + 1, last + j] = acc
+        tangent_into(As, Bs, dx, v, i, K, D, W, last)
     psi[:] = 0.0
     for j in range(D):
         psi[last + j] = point_curvature(cm, qN, n, P, n + K - 1, K, j, False)[1] * dx[K, last + j]

@@ -44,7 +44,7 @@ TARGET_CODES = {"nominal": 0, "optimized": 1, "estimated": 2, "predicted": 3}
 RULE_NONE, RULE_SHOOTING, RULE_EXTERNAL = -1, 5, 6
 """Rule codes besides :data:`fpirhc.method._solver_kernels.RULE_CODES`: no solve (the nominal is tracked),
 shooting, and a solve made outside the kernels (IPOPT)."""
-STATUS_NAMES = {-1: "skipped", 0: "done", 1: "nonfinite", 2: "not_converged", 3: "solver_failed"}
+STATUS_NAMES = {-1: "skipped", 0: "done", 1: "nonfinite", 2: "not_converged", 3: "solver_failed", 4: "stalled"}
 """The horizon record's status codes (the values of :class:`fpirhc.method.optimizer.HorizonStatus`)."""
 N_STATS = 7
 """Columns of the horizon record's statistics: |grad Psi| before and after, steps, |c|, cost, status, evaluations."""
@@ -200,8 +200,9 @@ def run_horizons(plants, consts, plan, solver, tracker, qN, z, prev, rec, Zrec, 
             if rule == RULE_SHOOTING:
                 x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = sk.solve_shooting(
                     H, f2, x0, iterations, tol, hessian_exact, hstep, record, dx, exact_J, colour, pattern, ncol,
-                    sc[0], sc[1], sc[2], sc[3], sc[4], sc[5])
-                code = min(code, 2)
+                    sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6])
+                if code == 3:  # line search failed: not converged (3 is IPOPT's failure in the record)
+                    code = 2
             else:
                 x, g, gnorm0, gnorm, done, code, J, have_J, evals, eig, cost, rnorm = sk.solve_rules(
                     H, f2, x0, rule, iterations, jac_every, dx, exact_J, deform, lm_mu, colour, pattern, ncol,

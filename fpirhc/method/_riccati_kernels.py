@@ -26,7 +26,7 @@ import numpy as np
 
 from . import _horizon_kernels as hk
 from ._compile import cho_solve_n, cholesky_n, jit, jit_fma, jit_inline, symmetrise
-from ._hessian_kernels import cost_second, point_curvature, rollout_point, stage_arrays
+from ._hessian_kernels import cost_second, point_curvature, rollout_point, stage_arrays, tangent_into
 from .costs import cost_derivative
 
 __all__ = ["newton_step", "newton_step_sized", "nonzeros", "newton_direction_into"]
@@ -343,15 +343,7 @@ def newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, nt, dt):
             for c in range(W):
                 acc += Kf[i, a, c] * dx[i, c]
             d[a * K + i] = acc
-        for r in range(last):
-            dx[i + 1, r] = dx[i, r + D]
-        for j in range(D):
-            acc = 0.0
-            for c in range(W):
-                acc += As[i, j, c] * dx[i, c]
-            for a in range(D):
-                acc += Bs[i, j, a] * d[a * K + i]
-            dx[i + 1, last + j] = acc
+        tangent_into(As, Bs, dx, d, i, K, D, W, last)
     return 0
 
 

@@ -2,7 +2,8 @@
 
 ``H`` and ``ws`` are those of :mod:`fpirhc.method._horizon_kernels`. Status codes: :func:`solve_rules`
 0 done, 1 non-finite; :func:`solve_shooting` 0 converged, 1 non-finite, 2 iteration limit, 3 line search
-failed. :mod:`fpirhc.method.optimizer` turns them into :class:`~fpirhc.method.optimizer.HorizonStatus`.
+failed, 4 stalled (``stall`` > 0 only). :mod:`fpirhc.method.optimizer` turns them into
+:class:`~fpirhc.method.optimizer.HorizonStatus`.
 """
 from __future__ import annotations
 
@@ -21,6 +22,10 @@ __all__ = ["solve_rules", "solve_shooting"]
 POLISH_AT = 100.0
 """exact: |grad Psi| (at the polished feasible point) is evaluated once the reduced gradient at the plain rollout
 is below POLISH_AT tol; above, the Newton step is taken from the rollout and its adjoint alone."""
+STALL_FACTOR = 0.5
+"""The stall rule (``stall`` > 0, ``optimizer.stop=stall``): |grad Psi| must fall below this times its reference
+value within ``stall`` Newton steps, or the solve stops (status 4); the reference is the first polished |grad Psi|
+within POLISH_AT tol, then each value that fell below it by this factor."""
 DAMP_DOWN, DAMP_UP = 0.2, 5.0
 """The exact-Hessian Newton step's damping mu (Levenberg-Marquardt, of the convex model) times these after a
 full / a backtracked step."""
@@ -162,12 +167,14 @@ def _record(H, ws, x, g, J, eigenvalues):
 
 @jit
 def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J, colour, pattern, ncol, tau, shift0,
-                   c1, backtrack, min_step, flat_slope):
+                   c1, backtrack, min_step, flat_slope, stall):
     """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from the forces F0 of x0 (|grad Psi| at x0
     is the record's 'before').
 
     Each step: the polished feasible point of F (every iterate satisfies the constraints, lambda from the
-    adjoint), |grad Psi| <= tol stops; then the Newton direction, either
+    adjoint), |grad Psi| <= tol stops; with ``stall`` > 0 (``optimizer.stop=stall``) so does a |grad Psi| <=
+    POLISH_AT tol that has not fallen below STALL_FACTOR times its reference in ``stall`` Newton steps (status 4:
+    the round-off floor; ``stall`` = 0 leaves the rule |grad Psi| <= tol alone); then the Newton direction, either
 
     - ``exact``: the exact Hessian through the Riccati recursion of :func:`_riccati_kernels.newton_step` (the
       second plant function f2; O(N)); where it is not positive definite (``tau`` the relative pivot margin)
@@ -217,6 +224,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
     damped = False
     fresh = False  # ws holds the rollout of F (the line search's last trial was the accepted one)
     gF = np.empty(DK)
+    ref, since = np.inf, 0  # the stall rule's reference |grad Psi| and the Newton step it was set at
     while True:
         full = True
         if exact:  # the reduced gradient at the rollout first; grad Psi at the polished point only near the end
@@ -242,6 +250,12 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
         if full and gn <= tol:
             status = 0
             break
+        if stall > 0 and full and gn <= POLISH_AT * tol:  # optimizer.stop=stall: no fall by STALL_FACTOR in stall steps
+            if gn < STALL_FACTOR * ref:
+                ref, since = gn, done
+            elif done - since >= stall:
+                status = 4
+                break
         if done == iterations:
             status = 2
             break
@@ -337,8 +351,8 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
                 mu = mu * DAMP_DOWN if a == 1.0 else mu * DAMP_UP
     J = np.zeros((nx, nx) if record else (1, 1))
     if record:
-        # converged or out of steps: the loop ended straight after grad Psi at x, so ws holds x's partials
-        at_x = status == 0 or status == 2
+        # converged, stalled or out of steps: the loop ended straight after grad Psi at x, so ws holds x's partials
+        at_x = status == 0 or status == 2 or status == 4
         evals += jk.estimate_jacobian(H, f2, ws, x, g, dx, exact_J, colour, pattern, ncol, J, at_x)
     eig, cost, rnorm = _record(H, ws, x, g, J, record)
     return x, g, gnorm0, gn, done, status, evals, J, record, eig, cost, rnorm

@@ -16,7 +16,8 @@
   recursion over the horizon (:mod:`fpirhc.method._riccati_kernels`, the stages' blocks from
   :mod:`fpirhc.method._hessian_kernels`: O(N) per Newton step, stages whose curvature block is not positive
   definite corrected in the same pass). It starts from the paper's F = 0 (so q = the model's free motion, not the
-  nominal) and stops when |grad Psi| <= ``tol`` or after ``iterations`` Newton steps.
+  nominal) and stops when |grad Psi| <= ``tol`` or after ``iterations`` Newton steps (``stop='stall'``: also when
+  |grad Psi|, within 100 tol, has stalled at its round-off floor for :data:`STALL_STEPS` steps; status ``stalled``).
 - ``ipopt``: not a step rule but the converged reference: the same NLP solved by CasADi + IPOPT
   (:mod:`fpirhc.method._ipopt`, optional ``casadi``), its multipliers as lambda; ``iterations`` is ignored.
 
@@ -65,7 +66,12 @@ EIGENVALUE_FLOOR = 1e-8
 """``hessian='exact'``: a stage's curvature block whose smallest Cholesky pivot^2 is below this times its largest
 diagonal entry (or that is indefinite) has its eigenvalues mu replaced by max(|mu|, EIGENVALUE_FLOOR max |mu|)."""
 SHOOTING_CONSTANTS = (EIGENVALUE_FLOOR, HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
-"""The shooting rule's constants in the order the compiled kernel takes them."""
+"""The shooting rule's constants in the order the compiled kernel takes them (then the stall rule's steps, which
+:meth:`HorizonOptimizer.kernel_settings` appends from ``stop``)."""
+STALL_STEPS = 3
+"""``stop='stall'``: the Newton steps within which |grad Psi| (<= 100 tol) must halve
+(:data:`fpirhc.method._solver_kernels.STALL_FACTOR`), else the solve stops with status ``stalled``. Newton's
+quadratic convergence halves it every step; a linear rate slower than 0.79 per step would be cut (not seen)."""
 
 
 class HorizonStatus(str, enum.Enum):
@@ -79,6 +85,9 @@ class HorizonStatus(str, enum.Enum):
     """The reference solver (ipopt) did not report success; its last iterate is returned."""
     NOT_CONVERGED = "not_converged"
     """The shooting rule stopped above ``tol`` (iteration limit or failed line search); last iterate returned."""
+    STALLED = "stalled"
+    """The shooting rule with ``stop='stall'`` stopped above ``tol`` (but within 100 tol) because |grad Psi| stopped
+    falling: its round-off floor. A success (the rule the settings chose ended the solve)."""
 
 
 @dataclass
@@ -108,7 +117,7 @@ class HorizonSolution:
 
     @property
     def success(self) -> bool:
-        return self.status is HorizonStatus.DONE
+        return self.status is HorizonStatus.DONE or self.status is HorizonStatus.STALLED
 
 
 class HorizonOptimizer:
@@ -136,7 +145,8 @@ class HorizonOptimizer:
     def kernel_settings(self, D: int, K: int, band: int) -> tuple:
         """The settings as the compiled solvers take them, for D degrees of freedom, K active points and a
         Jacobian coupling ``band`` time indices: (iterations, jacobian_every, dx, exact J, the deformation, lm_mu,
-        colour, pattern, ncol, blocks, nblocks, record, tol, exact Hessian, hessian_step, shooting constants).
+        colour, pattern, ncol, blocks, nblocks, record, tol, exact Hessian, hessian_step, shooting constants and the
+        stall rule's steps (0: ``stop='tol'``)).
         Made once per (D, K, band) and kept (the settings are frozen)."""
         cache = self.__dict__.setdefault("_settings_by_shape", {})
         key = (D, K, band)
@@ -150,7 +160,8 @@ class HorizonOptimizer:
         blocks, nblocks = _blocks(D, K, s.block)
         return (int(s.iterations), int(s.jacobian_every), float(s.dx), s.jacobian == "exact", self.deform_constants,
                 float(s.lm_mu), colour, pattern, int(ncol), blocks, nblocks, bool(s.record_eigenvalues), float(s.tol),
-                s.hessian == "exact", float(s.hessian_step), SHOOTING_CONSTANTS)
+                s.hessian == "exact", float(s.hessian_step),
+                SHOOTING_CONSTANTS + (int(STALL_STEPS if s.stop == "stall" else 0),))
 
     def _solve_rule(self, problem: HorizonProblem, x0) -> HorizonSolution:
         s = self.settings
@@ -205,11 +216,12 @@ class HorizonOptimizer:
         x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = _solve_shooting(
             problem.H, problem.plant.second, start, it, tol, exact_H, hstep, record, dx, exact_J, colour, pattern,
             ncol, *constants)
-        status = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED,
-                  HorizonStatus.NOT_CONVERGED)[code]
+        status = _STATUSES[code]
         message = ("", f"non-finite gradient or Hessian at Newton step {done}",
                    f"|grad Psi| > tol={s.tol:g} after {s.iterations} Newton steps",
-                   f"line search failed at Newton step {done}")[code]
+                   f"line search failed at Newton step {done}",
+                   f"|grad Psi| = {gnorm:.3g} > tol={s.tol:g} stalled (optimizer.stop=stall: not halved in "
+                   f"{STALL_STEPS} Newton steps) after {done} Newton steps")[code]
         out = self._solution(problem, x, g, gnorm0, gnorm, done, status, J if have_J else None, evals,
                              eig=eig if have_J else None, cost=cost, rnorm=rnorm)
         out.message = message
@@ -253,7 +265,9 @@ def solve_horizon(problem: HorizonProblem, settings: OptimizerSettings = Optimiz
     return _optimizer(settings).solve(problem, x0)
 
 
-_STATUSES = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED, HorizonStatus.NOT_CONVERGED)
+_STATUSES = (HorizonStatus.DONE, HorizonStatus.NONFINITE, HorizonStatus.NOT_CONVERGED, HorizonStatus.NOT_CONVERGED,
+             HorizonStatus.STALLED)
+"""The shooting kernel's status codes as :class:`HorizonStatus`."""
 SOLVER_SETTINGS = OptimizerSettings(rule="shooting", iterations=100, record_eigenvalues=False)
 """:class:`HorizonSolver`'s default: the shooting Newton to the default tol, no J^T J eigenvalue record."""
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 __all__ = ["JACOBIAN_MODES", "OptimizerSettings", "TrackingSettings", "ConstraintSettings", "STEP_RULES", "ITERATIVE_RULES",
            "CONVERGING_RULES", "BLOCKS", "WARM_STARTS", "HESSIANS", "TRACK_MODES", "TRACK_TARGETS", "INTEGRAL_REFS",
-           "INTEGRAL_FROM", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES", "CHAINS", "constraint_conflict"]
+           "INTEGRAL_FROM", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES", "CHAINS", "STOP_RULES", "constraint_conflict"]
 
 # ---- the horizon optimisation (fpirhc.method.optimizer) ---------------------------------------------------
 JACOBIAN_MODES = ("full", "coloured", "auto", "exact")
@@ -31,6 +31,9 @@ WARM_STARTS = ("none", "shift")
 
 HESSIANS = ("exact", "fd")
 """``optimizer.hessian`` of the shooting rule."""
+
+STOP_RULES = ("tol", "stall")
+"""``optimizer.stop`` of the shooting rule: |grad Psi| <= tol only, or also a stall at the round-off floor."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,13 @@ class OptimizerSettings:
     started from the 0 values, and the optimized trajectories were initiated with the nominal ones") or 'shift'
     (F and lambda of the previous horizon shifted by the horizon steps elapsed, the last one repeated; q still
     the nominal). 'ipopt' always starts from its own multiplier estimate."""
+    stop: str = "tol"
+    """'shooting': when the Newton iteration stops besides its ``iterations`` cap. 'tol' (the default): at |grad Psi|
+    <= tol. 'stall': also when |grad Psi| is within 100 tol (the polished regime, ``_solver_kernels.POLISH_AT``) and
+    has not fallen below half its reference value for 3 Newton steps (``optimizer.STALL_STEPS``,
+    ``_solver_kernels.STALL_FACTOR``): the round-off floor of |grad Psi| lies above tol (order 3, N = 40, D >= 8:
+    1e-8 .. 2e-8 at tol = 1e-8), where 'tol' runs to the cap. Such a solve ends with status 'stalled'. The other
+    rules ignore it (as they ignore tol); see docs/DESIGN.md, section 7."""
 
     def __post_init__(self):
         if self.rule not in STEP_RULES:
@@ -106,6 +116,8 @@ class OptimizerSettings:
             raise ValueError(f"optimizer.hessian_step={self.hessian_step!r} must be > 0")
         if self.hessian not in HESSIANS:
             raise ValueError(f"optimizer.hessian={self.hessian!r} unknown; allowed: {', '.join(HESSIANS)}")
+        if self.stop not in STOP_RULES:
+            raise ValueError(f"optimizer.stop={self.stop!r} unknown; allowed: {', '.join(STOP_RULES)}")
 
 
 # ---- the tracking controller (fpirhc.method.tracking, fpirhc.method.kinematics) ------------------------
