@@ -9,7 +9,10 @@ captured from a real closed loop of that chain (the plant state at a horizon's s
   (the endpoints) and by least squares over every D >= 2. The Riccati step's arithmetic is O(N D^3); the
   gradient's and the forward-difference J's O(N D) and O(N D^2);
 - CasADi/IPOPT on the same NLP for D = 2, 8, 16 (order 2) at N = 6 and 40, and shooting run to IPOPT's own
-  |grad Psi| (matched): ``ipopt_ratio_dof[N][D]`` = IPOPT time / shooting time at matched |grad Psi|.
+  |grad Psi| (matched): ``ipopt_ratio_dof[N][D]`` = IPOPT time / shooting time at matched |grad Psi|;
+- the converged shooting solve under each stopping rule (``optimizer.stop``: 'tol', the default, and 'stall', which
+  also ends a solve whose |grad Psi| stalls at its round-off floor above tol): ``times[..][D]['shooting_stop']``,
+  the steps, time and statuses per rule (issue 25c: order 3, N = 40, D >= 8 is where they differ).
 
 Targets: shooting >= 10x IPOPT at every D measured; growth in D no worse than D^2 up to D = 16.
 """
@@ -23,10 +26,12 @@ import numpy as np
 
 from ..method import _ipopt
 from ..method.horizon import HorizonProblem
+from ..method.optimizer import OptimizerSettings, solve_horizon
 from ..method.plant import free_motion
+from ..method.settings import STOP_RULES
 from ..runs.scenarios import scenario_config
 from ..runs.simulate import build, simulate_config
-from .common import PAPER_ITERATIONS, SHOOTING_MAX_ITER, _log, _med, _time_call
+from .common import PAPER_ITERATIONS, SHOOTING_MAX_ITER, SHOOTING_TOL, _log, _med, _time_call
 from .solvers import _solve
 
 __all__ = ["TARGETS", "QUICK", "FULL", "capture", "bench_dof", "verdicts", "tables"]
@@ -79,6 +84,28 @@ def _endpoints(ds, ts, lo=2, hi=16):
     return math.log(t[hi] / t[lo]) / math.log(hi / lo)
 
 
+def _shoot(hp, stop):
+    """The converged shooting solve as :func:`fpirhc.bench.solvers._solve` makes it, with ``optimizer.stop``."""
+    s = OptimizerSettings(rule="shooting", iterations=SHOOTING_MAX_ITER, record_eigenvalues=False, tol=SHOOTING_TOL,
+                          stop=stop)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return solve_horizon(hp, s)
+
+
+def _stop_rules(probs, repeats):
+    """{rule: time, Newton steps, |grad Psi| after (medians), per problem times, steps and statuses} of the converged
+    solve per stopping rule."""
+    out = {}
+    for stop in STOP_RULES:
+        sols = [_shoot(hp, stop) for hp in probs]
+        times = [_time_call(lambda hp=hp: _shoot(hp, stop), repeats, min_time=0.05, max_number=200) for hp in probs]
+        out[stop] = dict(time=_med(times), times=times,
+                         iterations=_med([s.iterations for s in sols]), steps=[s.iterations for s in sols],
+                         grad_after=_med([s.grad_after for s in sols]), statuses=[s.status.value for s in sols])
+    return out
+
+
 def _ipopt_matched(problems, repeats, tol=1e-8):
     """IPOPT per problem, then shooting to IPOPT's |grad Psi|: medians and the ratio."""
     hp0 = problems[0]
@@ -122,6 +149,7 @@ def bench_dof(quick: bool = False, log=_log) -> dict:
                                      grad_before=_med([s.grad_before for s in sols]),
                                      iterations=_med([s.iterations for s in sols]),
                                      statuses=[s.status.value for s in sols])
+                row["shooting_stop"] = _stop_rules(probs, p["repeats"])
                 rows[str(D)] = row
                 if order == 2 and D in p["ipopt_dofs"] and _ipopt.available():
                     log(f"dof: IPOPT at matched |grad Psi|, N={N}, D={D}")
@@ -164,6 +192,15 @@ def tables(out: dict) -> list:
     out_t = [("per-horizon solve against D (chains; medians)", ["order", "N", "D", "nx", "shooting [ms]", "Newton steps",
                                                                "shooting |grad|", "transpose 21 [ms]",
                                                                "transpose |grad| after / before"], rows)]
+    stops = [[key[5], key.split("_N")[1], D, *[v for rule in ("tol", "stall") for v in
+                                                (" ".join(str(n) for n in r["shooting_stop"][rule]["steps"]),
+                                                 _ms(r["shooting_stop"][rule]["time"]),
+                                                 ", ".join(sorted(set(r["shooting_stop"][rule]["statuses"]))))]]
+             for key, byD in sec["times"].items() for D, r in byD.items() if "shooting_stop" in r]
+    if stops:
+        out_t.append(("shooting's stopping rule (optimizer.stop; Newton steps per problem, median time per solve)",
+                      ["order", "N", "D", "tol: steps", "tol [ms]", "tol: status", "stall: steps", "stall [ms]",
+                       "stall: status"], stops))
     out_t.append(("growth exponent p (t ~ D^p)", ["solve", "D = 2 -> 16", "least squares, D >= 2"],
                   [[k, _num(g["endpoints_2_16"], ".2f"), _num(g["fit"], ".2f")] for k, g in sec["growth"].items()]))
     ip = [(N, D, m) for N, byD in sec.get("ipopt", {}).items() if isinstance(byD, dict) for D, m in byD.items()]
