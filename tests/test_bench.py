@@ -268,8 +268,10 @@ def test_quick_run_without_casadi_reports_ipopt_skipped(tmp_path):
     (shim / "casadi.py").write_text("raise ImportError('casadi hidden by the test')\n")
     path = tmp_path / "nocasadi.json"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(shim)] + os.environ.get("PYTHONPATH", "").split(os.pathsep)))
+    # the sections that reach casadi (IPOPT in horizon) and the real-time factor; the others cost 66 of its 70 s
     out = subprocess.run([sys.executable, "-m", "fpirhc.bench", "--quick", "--horizons", "6", "--no-sweep",
-                          "--json", str(path)], capture_output=True, text=True, timeout=1200, env=env)
+                          "--only", "horizon,closed_loop", "--json", str(path)], capture_output=True, text=True,
+                         timeout=1200, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     data = json.loads(path.read_text())
     assert data["machine"]["casadi"] is None
