@@ -353,7 +353,7 @@ def _joblib_results(chunks: Iterator[list], n_workers: int, backend: str, run, c
 
         with dask_client(address, n_workers) as client, parallel_config(backend="dask"):
             if address:  # a cluster's own workers run the chunks: size them for those (not for n_jobs)
-                chunker.workers = max(1, len(client.scheduler_info().get("workers", {})))
+                chunker.workers = max(1, sum(client.nthreads().values()))  # its workers' threads, all of them
             yield from consume(Parallel(n_jobs=-1, return_as="generator_unordered", batch_size=batch_size,
                                         pre_dispatch="2*n_jobs")(calls()))
         return
