@@ -61,7 +61,8 @@ def test_run_ids_from_a_base_are_run_id_for_every_kind_of_change():
     lists = [k for k, v in base.items() if isinstance(v, (list, tuple))]
     assert lists, "fig9 has list-valued keys"
     cases = [{}, {"cost.M": 2.5}, {"cost.M": np.float64(2.5)}, {"T": 1}, {lists[0]: [0.5, 1e-300]},
-             {later: C.LATER_KEYS[later]}, {"T": float("nan")}, {"scenario": "fig9 \u00e9"}]
+             {later: C.LATER_KEYS[later]}, {"T": float("nan")}, {"scenario": "fig9 \u00e9"},
+             {"cost.M": {"b": 1, "a": [2, {"d": 3, "c": None}]}}]  # a nested value: its keys sorted as run_id sorts
     if not isinstance(C.LATER_KEYS[later], bool):
         cases.append({later: None})
     seen = set()

@@ -60,7 +60,7 @@ class RunIds:
 
 def _member(k: str, v) -> str:
     """``"k":v`` as :func:`run_id`'s ``json.dumps`` writes it inside the object."""
-    return json.dumps({k: v}, separators=(",", ":"), default=_json_default)[1:-1]
+    return json.dumps({k: v}, sort_keys=True, separators=(",", ":"), default=_json_default)[1:-1]
 
 
 def _json_default(v):
