@@ -12,7 +12,12 @@ captured from a real closed loop of that chain (the plant state at a horizon's s
   |grad Psi| (matched): ``ipopt_ratio_dof[N][D]`` = IPOPT time / shooting time at matched |grad Psi|;
 - the converged shooting solve under each stopping rule (``optimizer.stop``: 'tol', the default, and 'stall', which
   also ends a solve whose |grad Psi| stalls at its round-off floor above tol): ``times[..][D]['shooting_stop']``,
-  the steps, time and statuses per rule (issue 25c: order 3, N = 40, D >= 8 is where they differ).
+  the steps, time and statuses per rule (issue 25c: order 3, N = 40, D >= 8 is where they differ);
+- the converged shooting solve under each rule for an exact Hessian refused for inertia (``optimizer.indefinite``:
+  'convex', the default, and 'shift', IPOPT's inertia correction): ``times[..][D]['shooting_indefinite']``, and at
+  IPOPT's |grad Psi| ``ipopt[N][D]['shift']`` with its ratio ``ipopt_ratio_dof_shift[N][D]`` (a reading beside
+  ``ipopt_ratio_dof``, which stays the default's and is the target's; issue 25d: order 2, N = 40, D = 8 / 16,
+  horizon 3 is indefinite on most Newton steps).
 
 Targets: shooting >= 10x IPOPT at every D measured; growth in D no worse than D^2 up to D = 16.
 """
@@ -28,7 +33,7 @@ from ..method import _ipopt
 from ..method.horizon import HorizonProblem
 from ..method.optimizer import OptimizerSettings, solve_horizon
 from ..method.plant import free_motion
-from ..method.settings import STOP_RULES
+from ..method.settings import INDEFINITE_RULES, STOP_RULES
 from ..runs.scenarios import scenario_config
 from ..runs.simulate import build, simulate_config
 from .common import PAPER_ITERATIONS, SHOOTING_MAX_ITER, SHOOTING_TOL, _log, _med, _time_call
@@ -84,25 +89,27 @@ def _endpoints(ds, ts, lo=2, hi=16):
     return math.log(t[hi] / t[lo]) / math.log(hi / lo)
 
 
-def _shoot(hp, stop):
-    """The converged shooting solve as :func:`fpirhc.bench.solvers._solve` makes it, with ``optimizer.stop``."""
-    s = OptimizerSettings(rule="shooting", iterations=SHOOTING_MAX_ITER, record_eigenvalues=False, tol=SHOOTING_TOL,
-                          stop=stop)
+def _shoot(hp, stop="tol", indefinite="convex", tol=SHOOTING_TOL):
+    """The converged shooting solve as :func:`fpirhc.bench.solvers._solve` makes it, with ``optimizer.stop`` and
+    ``optimizer.indefinite``."""
+    s = OptimizerSettings(rule="shooting", iterations=SHOOTING_MAX_ITER, record_eigenvalues=False, tol=tol,
+                          stop=stop, indefinite=indefinite)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return solve_horizon(hp, s)
 
 
-def _stop_rules(probs, repeats):
-    """{rule: time, Newton steps, |grad Psi| after (medians), per problem times, steps and statuses} of the converged
-    solve per stopping rule."""
+def _readings(probs, repeats, key, values):
+    """{value: time, Newton steps, |grad Psi| after (medians), per problem times, steps and statuses} of the converged
+    solve per value of the setting ``key`` ('stop' or 'indefinite', the keyword of :func:`_shoot`)."""
     out = {}
-    for stop in STOP_RULES:
-        sols = [_shoot(hp, stop) for hp in probs]
-        times = [_time_call(lambda hp=hp: _shoot(hp, stop), repeats, min_time=0.05, max_number=200) for hp in probs]
-        out[stop] = dict(time=_med(times), times=times,
-                         iterations=_med([s.iterations for s in sols]), steps=[s.iterations for s in sols],
-                         grad_after=_med([s.grad_after for s in sols]), statuses=[s.status.value for s in sols])
+    for v in values:
+        sols = [_shoot(hp, **{key: v}) for hp in probs]
+        times = [_time_call(lambda hp=hp: _shoot(hp, **{key: v}), repeats, min_time=0.05, max_number=200)
+                 for hp in probs]
+        out[v] = dict(time=_med(times), times=times,
+                      iterations=_med([s.iterations for s in sols]), steps=[s.iterations for s in sols],
+                      grad_after=_med([s.grad_after for s in sols]), statuses=[s.status.value for s in sols])
     return out
 
 
@@ -119,12 +126,19 @@ def _ipopt_matched(problems, repeats, tol=1e-8):
         sh = _solve(hp, "shooting", SHOOTING_MAX_ITER, tol=target)
         t_sh = _time_call(lambda: _solve(hp, "shooting", SHOOTING_MAX_ITER, tol=target), repeats, min_time=0.05,
                           max_number=200)
+        sf = _shoot(hp, indefinite="shift", tol=target)  # the 'shift' reading, to the same |grad Psi|
+        t_sf = _time_call(lambda: _shoot(hp, indefinite="shift", tol=target), repeats, min_time=0.05, max_number=200)
         rows.append(dict(ipopt_time=t_ip, ipopt_grad=g, ipopt_status=sol["status"], ipopt_iterations=sol["iterations"],
                          shooting_time=t_sh, shooting_grad=sh.grad_after, shooting_iterations=sh.iterations,
-                         matched=bool(np.isfinite(sh.grad_after) and sh.grad_after <= target)))
+                         matched=bool(np.isfinite(sh.grad_after) and sh.grad_after <= target),
+                         shift_time=t_sf, shift_grad=sf.grad_after, shift_iterations=sf.iterations,
+                         shift_matched=bool(np.isfinite(sf.grad_after) and sf.grad_after <= target)))
     ti, ts = _med([r["ipopt_time"] for r in rows]), _med([r["shooting_time"] for r in rows])
+    tf = _med([r["shift_time"] for r in rows])
     return dict(build_time=solver.build_time, ipopt_time=ti, shooting_time=ts, ratio=(ti / ts) if ti and ts else None,
-                matched=all(r["matched"] for r in rows), problems=rows)
+                matched=all(r["matched"] for r in rows), problems=rows,
+                shift=dict(shooting_time=tf, ratio=(ti / tf) if ti and tf else None,
+                           matched=all(r["shift_matched"] for r in rows)))
 
 
 def bench_dof(quick: bool = False, log=_log) -> dict:
@@ -132,7 +146,7 @@ def bench_dof(quick: bool = False, log=_log) -> dict:
     p = dict(QUICK if quick else FULL)
     t0 = time.perf_counter()
     out = dict(settings={k: list(v) if isinstance(v, tuple) else v for k, v in p.items()}, times={}, growth={},
-               ipopt={}, ipopt_ratio_dof={})
+               ipopt={}, ipopt_ratio_dof={}, ipopt_ratio_dof_shift={})
     for order in p["orders"]:
         for N in p["horizons"]:
             key = f"order{order}_N{N}"
@@ -149,12 +163,14 @@ def bench_dof(quick: bool = False, log=_log) -> dict:
                                      grad_before=_med([s.grad_before for s in sols]),
                                      iterations=_med([s.iterations for s in sols]),
                                      statuses=[s.status.value for s in sols])
-                row["shooting_stop"] = _stop_rules(probs, p["repeats"])
+                row["shooting_stop"] = _readings(probs, p["repeats"], "stop", STOP_RULES)
+                row["shooting_indefinite"] = _readings(probs, p["repeats"], "indefinite", INDEFINITE_RULES)
                 rows[str(D)] = row
                 if order == 2 and D in p["ipopt_dofs"] and _ipopt.available():
                     log(f"dof: IPOPT at matched |grad Psi|, N={N}, D={D}")
                     out["ipopt"].setdefault(f"N{N}", {})[str(D)] = m = _ipopt_matched(probs, p["repeats"])
                     out["ipopt_ratio_dof"].setdefault(f"N{N}", {})[str(D)] = m["ratio"]
+                    out["ipopt_ratio_dof_shift"].setdefault(f"N{N}", {})[str(D)] = m["shift"]["ratio"]
             out["times"][key] = rows
             ds = [int(d) for d in rows]
             for rule in ("shooting", "transpose"):
@@ -201,14 +217,27 @@ def tables(out: dict) -> list:
         out_t.append(("shooting's stopping rule (optimizer.stop; Newton steps per problem, median time per solve)",
                       ["order", "N", "D", "tol: steps", "tol [ms]", "tol: status", "stall: steps", "stall [ms]",
                        "stall: status"], stops))
+    ind = [[key[5], key.split("_N")[1], D, *[v for rule in INDEFINITE_RULES for v in
+                                              (" ".join(str(n) for n in r["shooting_indefinite"][rule]["steps"]),
+                                               " ".join(_ms(t) for t in r["shooting_indefinite"][rule]["times"]),
+                                               ", ".join(sorted(set(r["shooting_indefinite"][rule]["statuses"]))))]]
+           for key, byD in sec["times"].items() for D, r in byD.items() if "shooting_indefinite" in r]
+    if ind:
+        out_t.append(("shooting where the exact Hessian is refused for inertia (optimizer.indefinite; Newton steps and "
+                      "time per solve [ms], per problem)",
+                      ["order", "N", "D", *[f"{rule}: {c}" for rule in INDEFINITE_RULES for c in ("steps", "ms",
+                                                                                                   "status")]], ind))
     out_t.append(("growth exponent p (t ~ D^p)", ["solve", "D = 2 -> 16", "least squares, D >= 2"],
                   [[k, _num(g["endpoints_2_16"], ".2f"), _num(g["fit"], ".2f")] for k, g in sec["growth"].items()]))
     ip = [(N, D, m) for N, byD in sec.get("ipopt", {}).items() if isinstance(byD, dict) for D, m in byD.items()]
     if ip:
         out_t.append(("IPOPT against shooting at IPOPT's |grad Psi| (chains, order 2; ipopt_ratio_dof)",
-                      ["N", "D", "IPOPT [ms]", "IPOPT iters", "shooting [ms]", "ratio", "matched"],
+                      ["N", "D", "IPOPT [ms]", "IPOPT iters", "shooting [ms]", "ratio", "matched", "shift [ms]",
+                       "shift ratio", "shift matched"],
                       [[N[1:], D, _ms(m["ipopt_time"]), _num(_med([r["ipopt_iterations"] for r in m["problems"]]), ".0f"),
-                        _ms(m["shooting_time"]), _num(m["ratio"], ".1f"), "yes" if m["matched"] else "no"]
+                        _ms(m["shooting_time"]), _num(m["ratio"], ".1f"), "yes" if m["matched"] else "no",
+                        *((_ms(m["shift"]["shooting_time"]), _num(m["shift"]["ratio"], ".1f"),
+                           "yes" if m["shift"]["matched"] else "no") if "shift" in m else ("-", "-", "-"))]
                        for N, D, m in ip]))
     return out_t
 

@@ -200,7 +200,7 @@ def run_horizons(plants, consts, plan, solver, tracker, qN, z, prev, rec, Zrec, 
             if rule == RULE_SHOOTING:
                 x, g, gnorm0, gnorm, done, code, evals, J, have_J, eig, cost, rnorm = sk.solve_shooting(
                     H, f2, x0, iterations, tol, hessian_exact, hstep, record, dx, exact_J, colour, pattern, ncol,
-                    sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6])
+                    sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6], sc[7])
                 if code == 3:  # line search failed: not converged (3 is IPOPT's failure in the record)
                     code = 2
             else:

@@ -12,7 +12,11 @@ the step is taken on the *convex model* instead: each cost's curvature without i
 (``w M p'' / (1 + M p)`` of ``w log(1 + M p)``, p = |e/A|^alpha), no lambda f'' term, and ``mu I`` added to
 every Quu (Levenberg-Marquardt damping). That model's reduced Hessian is ``H+ + mu I`` with H+ positive
 semi-definite, so the step is a descent direction of length at most |grad phi| / mu, found in one more
-O(N) pass: at most two passes per Newton step, never a sequence of factorisations with growing shifts.
+O(N) pass: at most two passes per Newton step, never a sequence of factorisations with growing shifts (the
+default, ``optimizer.indefinite=convex``). The exact model takes a shift too: ``mu`` > 0 with ``convex`` False
+adds mu I to every stage's Quu, which is the exact reduced Hessian plus mu I (Ruu is the F-block's own curvature,
+so the linear-quadratic subproblem's cost gains mu |dF|^2 / 2); ``optimizer.indefinite=shift`` retries a refused
+exact step that way with growing mu (IPOPT's inertia correction; see :func:`fpirhc.method._solver_kernels.solve_shooting`).
 
 Structure (D > 2): a_i's row j reads only the points' DoFs that r_j depends on (a chain: j - 1, j, j + 1), and
 b_i = dr/dF / S[n, n] is diagonal for every plant of the package, so the products with A and B run over the
@@ -146,7 +150,7 @@ def _stage_dense(Pm, pv, As, Bs, i, PA, Lxx, Lxu, qx, Qux, Quu, qu, Kf, kf, L, I
                     bt += Pm[last + j, last + jj] * Bs[i, jj, b]
                 acc += Bs[i, j, a] * bt
             Quu[a, b] = acc
-        Quu[a, a] += cost_second(F[a * K + i], cm, 2, convex) + (mu if convex else 0.0)
+        Quu[a, a] += cost_second(F[a * K + i], cm, 2, convex) + mu
         acc = cost_derivative(F[a * K + i], cm, 2)
         for j in range(D):
             acc += Bs[i, j, a] * pv[last + j]
@@ -225,7 +229,7 @@ def _stage_sparse(Pm, pv, As, Bs, i, nz, M, Lxx, Lxu, qx, PB, Qux, Quu, qu, Kf, 
                 j = nz[W + a, t]
                 acc += Bs[i, j, a] * PB[j, b]
             Quu[a, b] = acc
-        Quu[a, a] += cost_second(F[a * K + i], cm, 2, convex) + (mu if convex else 0.0)
+        Quu[a, a] += cost_second(F[a * K + i], cm, 2, convex) + mu
         acc = cost_derivative(F[a * K + i], cm, 2)
         for t in range(1, nz[W + a, 0] + 1):
             j = nz[W + a, t]
@@ -292,9 +296,10 @@ def newton_step_sized(H, f2, ws, hws, F, lam, tau, mu, convex, d, nt, dt):
     with the sizes as constants), or () and () for the plant's sizes read at run time.
 
     ws must hold the points and partials of F's rollout (as after :func:`_horizon_kernels.feasible_into`).
-    ``convex`` False: the exact Hessian; returns -1 (d not set) as soon as a stage's Quu is not positive
-    definite with a margin (smallest Cholesky pivot^2 >= ``tau`` max |diag Quu|). ``convex`` True: the convex
-    model with ``mu I`` added to every Quu (see the module docstring). ``tau`` < 0: the exact Hessian whatever
+    ``convex`` False: the exact Hessian plus ``mu I`` (mu = 0: the exact Hessian itself, the same numbers as
+    before mu applied to it: x + 0.0 is x); returns -1 (d not set) as soon as a stage's Quu (then holding that
+    stage's symmetrised Quu) is not positive definite with a margin (smallest Cholesky pivot^2 >= ``tau``
+    max |diag Quu|). ``convex`` True: the convex model with ``mu I`` added to every Quu (see the module docstring). ``tau`` < 0: the exact Hessian whatever
     its inertia (d = -H^-1 grad phi when no Quu is singular; for the tests). Returns 0 on success.
 
     D <= 2 (the paper's window): :func:`_stage_dense`; D > 2: :func:`_stage_sparse`.

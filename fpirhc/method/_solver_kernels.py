@@ -29,6 +29,13 @@ within POLISH_AT tol, then each value that fell below it by this factor."""
 DAMP_DOWN, DAMP_UP = 0.2, 5.0
 """The exact-Hessian Newton step's damping mu (Levenberg-Marquardt, of the convex model) times these after a
 full / a backtracked step."""
+SHIFT_START, SHIFT_GROWTH, SHIFT_DECAY, SHIFT_CAP = 1e-4, 10.0, 1.0 / 3.0, 1e10
+"""``optimizer.indefinite=shift`` (``indefinite`` = 1): an exact step refused (for inertia or for the trust radius)
+is retried as H + delta I, delta starting at SHIFT_START s (s = max |diag Quu| of the stage the recursion stopped at:
+the refusing one, or stage 0 after a step refused for the radius; IPOPT's delta_0 = 1e-4) or, once a shift has
+succeeded in this solve, at SHIFT_DECAY times the last successful delta (IPOPT's kappa_minus), times SHIFT_GROWTH
+until the shifted step is positive definite and within the trust radius; past SHIFT_CAP s the convex model takes
+the step as under 'convex'."""
 
 RULE_CODES = {"transpose": 0, "newton": 1, "lm": 2, "gradient": 3, "newton_bounded": 4}
 """The FPI-side rules as :func:`solve_rules` numbers them."""
@@ -167,7 +174,7 @@ def _record(H, ws, x, g, J, eigenvalues):
 
 @jit
 def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J, colour, pattern, ncol, tau, shift0,
-                   c1, backtrack, min_step, flat_slope, stall):
+                   c1, backtrack, min_step, flat_slope, stall, indefinite):
     """Damped Newton on the reduced cost ``F -> cost(rollout(F), F)`` from the forces F0 of x0 (|grad Psi| at x0
     is the record's 'before').
 
@@ -181,7 +188,10 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
       or its step is longer (max |dF|) than the trust radius (A_P at first, then twice the last full step or
       the last backtracked step's length), the convex model damped by mu I in a second O(N) pass (mu starts at
       max |grad_F| / A_P, a gradient step of about the force scale, falls x DAMP_DOWN after a full step,
-      rises x DAMP_UP after a backtracked one), or
+      rises x DAMP_UP after a backtracked one); with ``indefinite`` = 1 (``optimizer.indefinite=shift``) a
+      refused exact step is first retried as H + delta I (inertia correction, see SHIFT_START: delta grown x
+      SHIFT_GROWTH while the shifted Hessian is refused or its step exceeds the trust radius, the convex model
+      only past SHIFT_CAP; a solve with no step refused is the same under both), or
     - forward differences of the reduced gradient (the F block of grad Psi), a column perturbing F(j, i)
       restarting the rollout at constraint i, a multiple of I (``shift0`` max |diag H|, then x10) added until
       Cholesky succeeds (O(N^2) columns of O(N), O(N^3) per factorisation);
@@ -222,6 +232,7 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
     mu = -1.0
     radius = -1.0  # exact: the longest exact Newton step taken (max |dF|), A_P at first
     damped = False
+    delta = 0.0  # optimizer.indefinite=shift: the last successful shift of the exact Hessian (0: none yet)
     fresh = False  # ws holds the rollout of F (the line search's last trial was the accepted one)
     gF = np.empty(DK)
     ref, since = np.inf, 0  # the stall rule's reference |grad Psi| and the Newton step it was set at
@@ -268,6 +279,24 @@ def solve_shooting(H, f2, x0, iterations, tol, exact, hstep, record, dx, exact_J
                 for r in range(DK):
                     big = max(big, abs(d[r]))
                 damped = big > radius
+            if damped and indefinite == 1:  # refused: H + delta I (IPOPT's inertia correction; the radius too)
+                Quu = hws[14]  # the Quu of the stage the recursion stopped at
+                hs = 1e-300
+                for r in range(D):
+                    hs = max(hs, abs(Quu[r, r]))
+                if radius < 0.0:
+                    radius = H[5][2, 0]
+                trial = delta * SHIFT_DECAY if delta > 0.0 else SHIFT_START * hs
+                while trial <= SHIFT_CAP * hs:
+                    if rx.newton_step(H, f2, ws, hws, F, x[2 * DK:], tau, trial, False, d) == 0:
+                        big = 0.0
+                        for r in range(DK):
+                            big = max(big, abs(d[r]))
+                        if big <= radius:
+                            damped = False
+                            delta = trial
+                            break
+                    trial *= SHIFT_GROWTH
             if damped:  # not a minimiser's Hessian or too long a step: the convex model, Levenberg-Marquardt damped
                 if mu < 0.0:  # first damping: a gradient step of about the force scale A_P
                     mu = 0.0

@@ -66,8 +66,8 @@ EIGENVALUE_FLOOR = 1e-8
 """``hessian='exact'``: a stage's curvature block whose smallest Cholesky pivot^2 is below this times its largest
 diagonal entry (or that is indefinite) has its eigenvalues mu replaced by max(|mu|, EIGENVALUE_FLOOR max |mu|)."""
 SHOOTING_CONSTANTS = (EIGENVALUE_FLOOR, HESSIAN_SHIFT0, ARMIJO_C1, BACKTRACK, MIN_STEP, FLAT_SLOPE)
-"""The shooting rule's constants in the order the compiled kernel takes them (then the stall rule's steps, which
-:meth:`HorizonOptimizer.kernel_settings` appends from ``stop``)."""
+"""The shooting rule's constants in the order the compiled kernel takes them (then the stall rule's steps and the
+indefinite rule's code, which :meth:`HorizonOptimizer.kernel_settings` appends from ``stop`` and ``indefinite``)."""
 STALL_STEPS = 3
 """``stop='stall'``: the Newton steps within which |grad Psi| (<= 100 tol) must halve
 (:data:`fpirhc.method._solver_kernels.STALL_FACTOR`), else the solve stops with status ``stalled``. Newton's
@@ -145,8 +145,8 @@ class HorizonOptimizer:
     def kernel_settings(self, D: int, K: int, band: int) -> tuple:
         """The settings as the compiled solvers take them, for D degrees of freedom, K active points and a
         Jacobian coupling ``band`` time indices: (iterations, jacobian_every, dx, exact J, the deformation, lm_mu,
-        colour, pattern, ncol, blocks, nblocks, record, tol, exact Hessian, hessian_step, shooting constants and the
-        stall rule's steps (0: ``stop='tol'``)).
+        colour, pattern, ncol, blocks, nblocks, record, tol, exact Hessian, hessian_step, shooting constants, the
+        stall rule's steps (0: ``stop='tol'``) and the indefinite rule (0: ``indefinite='convex'``, 1: 'shift')).
         Made once per (D, K, band) and kept (the settings are frozen)."""
         cache = self.__dict__.setdefault("_settings_by_shape", {})
         key = (D, K, band)
@@ -161,7 +161,7 @@ class HorizonOptimizer:
         return (int(s.iterations), int(s.jacobian_every), float(s.dx), s.jacobian == "exact", self.deform_constants,
                 float(s.lm_mu), colour, pattern, int(ncol), blocks, nblocks, bool(s.record_eigenvalues), float(s.tol),
                 s.hessian == "exact", float(s.hessian_step),
-                SHOOTING_CONSTANTS + (int(STALL_STEPS if s.stop == "stall" else 0),))
+                SHOOTING_CONSTANTS + (int(STALL_STEPS if s.stop == "stall" else 0), int(s.indefinite == "shift")))
 
     def _solve_rule(self, problem: HorizonProblem, x0) -> HorizonSolution:
         s = self.settings

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 __all__ = ["JACOBIAN_MODES", "OptimizerSettings", "TrackingSettings", "ConstraintSettings", "STEP_RULES", "ITERATIVE_RULES",
            "CONVERGING_RULES", "BLOCKS", "WARM_STARTS", "HESSIANS", "TRACK_MODES", "TRACK_TARGETS", "INTEGRAL_REFS",
-           "INTEGRAL_FROM", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES", "CHAINS", "STOP_RULES", "constraint_conflict"]
+           "INTEGRAL_FROM", "CONSTRAINT_SCALES", "CONSTRAINT_VELOCITIES", "CHAINS", "STOP_RULES", "INDEFINITE_RULES",
+           "constraint_conflict"]
 
 # ---- the horizon optimisation (fpirhc.method.optimizer) ---------------------------------------------------
 JACOBIAN_MODES = ("full", "coloured", "auto", "exact")
@@ -34,6 +35,8 @@ HESSIANS = ("exact", "fd")
 
 STOP_RULES = ("tol", "stall")
 """``optimizer.stop`` of the shooting rule: |grad Psi| <= tol only, or also a stall at the round-off floor."""
+INDEFINITE_RULES = ("convex", "shift")
+"""``optimizer.indefinite`` of the shooting rule: the step where the exact Hessian is refused for inertia."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,13 @@ class OptimizerSettings:
     ``_solver_kernels.STALL_FACTOR``): the round-off floor of |grad Psi| lies above tol (order 3, N = 40, D >= 8:
     1e-8 .. 2e-8 at tol = 1e-8), where 'tol' runs to the cap. Such a solve ends with status 'stalled'. The other
     rules ignore it (as they ignore tol); see docs/DESIGN.md, section 7."""
+    indefinite: str = "convex"
+    """'shooting' with hessian='exact': the Newton step where the exact Hessian is not positive definite. 'convex'
+    (the default): the convex model damped by mu I (Levenberg-Marquardt), also for an exact step longer than the
+    trust radius. 'shift': in both cases first the exact Hessian plus delta I (IPOPT's inertia correction), delta
+    grown x10 from 1e-4 of a stage's curvature scale (or a third of the last shift that worked) until positive
+    definite with its step within the trust radius, the convex model only past 1e10 of that scale
+    (``_solver_kernels.SHIFT_START`` etc.). The paper fixes neither; see docs/DESIGN.md, section 7."""
 
     def __post_init__(self):
         if self.rule not in STEP_RULES:
@@ -118,6 +128,9 @@ class OptimizerSettings:
             raise ValueError(f"optimizer.hessian={self.hessian!r} unknown; allowed: {', '.join(HESSIANS)}")
         if self.stop not in STOP_RULES:
             raise ValueError(f"optimizer.stop={self.stop!r} unknown; allowed: {', '.join(STOP_RULES)}")
+        if self.indefinite not in INDEFINITE_RULES:
+            raise ValueError(f"optimizer.indefinite={self.indefinite!r} unknown; allowed: "
+                             f"{', '.join(INDEFINITE_RULES)}")
 
 
 # ---- the tracking controller (fpirhc.method.tracking, fpirhc.method.kinematics) ------------------------

@@ -33,7 +33,7 @@ LATER_KEYS = {"horizon_dt": 0.0, "replan_every": 0, "tracking.mode": "track", "c
               "optimizer.warm_start": "none", "tracking.integral_ref": "track", "optimizer.block": "all",
               "optimizer.hessian": "exact", "constraint.scale": "acceleration", "constraint.velocity": "forward",
               "plant.dof": 0, "plant.tau": 0.05, "plant.factor_tau": 1.0,
-              "optimizer.stop": "tol"}
+              "optimizer.stop": "tol", "optimizer.indefinite": "convex"}
 """Keys added to the schema after results were stored, with their default: a run id leaves such a key out
 while it holds that value, so the ids of configs that do not set it stay those of the results stored before
 (results made by other code are still recomputed: the store compares the code fingerprint too)."""
