@@ -104,8 +104,10 @@ def test_shifted_step_solves_the_shifted_system_and_descends(name):
         assert np.linalg.norm(d) <= np.linalg.norm(g) / (mu - lo) * (1 + 1e-9)
 
 
-def test_zero_shift_of_the_exact_model_is_the_exact_step_bit_for_bit():
-    # mu = 0 with convex False is how the default rule calls the exact model: x + 0.0 == x, so nothing moved
+def test_unshifted_exact_step_is_the_newton_step_at_the_minimum():
+    # mu = 0 with convex False is how the default rule calls the exact model (now that mu reaches it): the Newton
+    # step of the dense exact Hessian, and the margin tau only decides acceptance, never the numbers. (That the
+    # default's solves did not move at all is checked against main's code outside the suite: BENCHMARKS.md, 25d.)
     for make in (PROBLEMS["coupled"], _chain8):
         hp = make()
         sol = solve_horizon(hp, OptimizerSettings(rule="shooting", iterations=60, record_eigenvalues=False))

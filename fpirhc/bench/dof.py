@@ -13,7 +13,7 @@ captured from a real closed loop of that chain (the plant state at a horizon's s
 - the converged shooting solve under each stopping rule (``optimizer.stop``: 'tol', the default, and 'stall', which
   also ends a solve whose |grad Psi| stalls at its round-off floor above tol): ``times[..][D]['shooting_stop']``,
   the steps, time and statuses per rule (issue 25c: order 3, N = 40, D >= 8 is where they differ);
-- the converged shooting solve under each rule for an exact Hessian refused for inertia (``optimizer.indefinite``:
+- the converged shooting solve under each rule for a refused exact step (inertia or radius; ``optimizer.indefinite``:
   'convex', the default, and 'shift', IPOPT's inertia correction): ``times[..][D]['shooting_indefinite']``, and at
   IPOPT's |grad Psi| ``ipopt[N][D]['shift']`` with its ratio ``ipopt_ratio_dof_shift[N][D]`` (a reading beside
   ``ipopt_ratio_dof``, which stays the default's and is the target's; issue 25d: order 2, N = 40, D = 8 / 16,
@@ -223,8 +223,8 @@ def tables(out: dict) -> list:
                                                ", ".join(sorted(set(r["shooting_indefinite"][rule]["statuses"]))))]]
            for key, byD in sec["times"].items() for D, r in byD.items() if "shooting_indefinite" in r]
     if ind:
-        out_t.append(("shooting where the exact Hessian is refused for inertia (optimizer.indefinite; Newton steps and "
-                      "time per solve [ms], per problem)",
+        out_t.append(("shooting where an exact step is refused, for inertia or the radius (optimizer.indefinite; "
+                      "Newton steps and time per solve [ms], per problem)",
                       ["order", "N", "D", *[f"{rule}: {c}" for rule in INDEFINITE_RULES for c in ("steps", "ms",
                                                                                                    "status")]], ind))
     out_t.append(("growth exponent p (t ~ D^p)", ["solve", "D = 2 -> 16", "least squares, D >= 2"],
