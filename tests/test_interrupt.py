@@ -23,7 +23,7 @@ from fpirhc.runs.sweep import INTERRUPTED_EXIT
 from test_faults import ENV, said, verified
 
 ARGS = ["scenario=fig9", "T=0.05", "optimizer.iterations=1", "cost.M=range(1,41)"]
-SAID = {2: r"interrupted: finishing the \d+ chunk\(s\) in flight",  # the fork pool (_drain)
+SAID = {2: r"interrupted: finishing the \d+ chunk\(s\) in flight",  # the fork pool (pool.dispatch)
         1: r"interrupted: finishing the chunk in this process \(\d+ job\(s\)\)"}  # one worker: in the driver
 
 
@@ -66,3 +66,49 @@ def test_ctrl_c_stores_what_finished_says_so_and_a_rerun_runs_the_rest(tmp_path,
     assert again.returncode == 0, again.stderr[-2000:]
     assert f"ok {40 - n} / cached {n}" in again.stdout, again.stdout[-2000:]
     verified(s, 40, capsys)
+
+
+# ------------------------------------------------------------------ the dispatch loop itself, no sweep around it
+class _Job:
+    def __init__(self, num):
+        self.num = num
+
+
+def _ran_job(chunk, where):
+    """A chunk run in a fork worker: notes each job it ran (a file), as a committed batch would be on disk."""
+    time.sleep(0.2)
+    for s in chunk:
+        (where / str(s.num)).touch()
+    return [{"num": s.num, "status": "ok", "wall_time": 0.2} for s in chunk]
+
+
+@pytest.mark.parametrize("n_jobs", [2, 1])
+def test_a_ctrl_c_while_the_caller_counts_a_chunk_loses_no_outcome(tmp_path, n_jobs):
+    """The interrupt lands where it used to lose outcomes: in the caller's loop body, after a chunk's outcomes
+    were handed over and before they are counted. Every chunk that ran (in flight at the Ctrl-C) is still
+    handed over and counted, then the loop raises KeyboardInterrupt; nothing is handed out after the Ctrl-C.
+    (With a handler that raised at once, the caller got the KeyboardInterrupt with this chunk uncounted and the
+    chunks in flight never handed over.)"""
+    import functools
+
+    from fpirhc.runs import pool
+
+    jobs = [_Job(i) for i in range(40)]
+    run = functools.partial(_ran_job, where=tmp_path)
+    counted, interrupted = [], False
+    try:
+        gen = pool.dispatch(iter(jobs), n_jobs, "fork", run, pool.Chunker(n_jobs))
+        try:
+            for i, (chunk, outs) in enumerate(gen):
+                if i == 1:
+                    os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C, delivered here, before this chunk is counted
+                counted += [o["num"] for o in outs]
+        except KeyboardInterrupt:
+            interrupted = True
+    finally:
+        pool.shutdown_fork(kill=True)  # the pool's workers (at most n_jobs), stopped by their handles
+    ran = sorted(int(p.name) for p in tmp_path.iterdir())
+    assert interrupted
+    assert sorted(counted) == ran  # every job that ran is counted, and only those
+    assert 0 < len(ran) < 40  # the sweep stopped: nothing was handed out after the Ctrl-C
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back

@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
-import threading
 import time
 from collections import deque
 from typing import Iterable, Iterator, Optional
 
 from .chunks import CHUNK_SECONDS, MAX_CHUNK, Chunker  # re-exported: the pool's chunks
+from .interrupt import Deferred
 from .locks import pid_alive
 
 __all__ = ["dispatch", "Chunker", "CHUNK_SECONDS", "MAX_CHUNK", "pool_size", "fork_pool", "shutdown_fork",
@@ -50,7 +49,7 @@ def one_thread_env(running_dir: Optional[str] = None):
     for k in _THREAD_VARS:
         os.environ[k] = "1"
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the driver decides
-    # (:func:`_drain`), so a worker finishes and commits its chunk instead of losing it to a KeyboardInterrupt
+    # (:class:`~fpirhc.runs.interrupt.Deferred`), so a worker finishes and commits its chunk instead of losing it
     from . import jobs
     from .joblog import forget_logging
 
@@ -170,113 +169,68 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
                 else:
                     retry.append([spec])  # once more, on its own
 
+    intr = Deferred(lambda: f"[fpirhc.sweep] interrupted: finishing the {len(inflight)} chunk(s) in flight "
+                    f"({sum(len(c) for c, _ in inflight.values())} job(s)) so that their runs are stored; Ctrl-C "
+                    f"again abandons them")
     try:
-        while True:
-            pool = fork_pool(n_workers)
-            refused = False
-            while len(inflight) < 2 * n_workers:
-                if retry:
-                    chunk = retry.popleft()
-                elif exhausted:
-                    break
-                else:
-                    chunk = next(source, None)
-                    if chunk is None:
-                        exhausted = True
+        with intr:  # a first Ctrl-C only notes: nothing more is handed out, what is in flight is yielded
+            while True:
+                pool = fork_pool(n_workers)
+                refused = False
+                while not intr.asked and len(inflight) < 2 * n_workers:
+                    if retry:
+                        chunk = retry.popleft()
+                    elif exhausted:
                         break
-                if not submit(pool, chunk):
-                    refused = True
-                    break
-            if not inflight:
-                if not refused:
-                    return
-                shutdown_fork(kill=True)  # broken with nothing of ours in it (a worker died idle): a new pool
-                _clear_notes()
-                continue
-            done, _ = wait(list(inflight), timeout=1.0 if job_timeout else None, return_when=FIRST_COMPLETED)
-            if job_timeout:
-                now = time.time()
-                for pid, (num, t0) in _running().items():
-                    if now - t0 > job_timeout and pid_alive(pid) and num not in timed_out:
-                        timed_out[num] = now - t0
-                        with contextlib.suppress(OSError):
-                            os.kill(pid, 9)
-            broken, gone = False, []
-            for f in done:
-                chunk, t0 = inflight.pop(f)
-                try:
-                    outs = f.result()
-                except BrokenProcessPool:
-                    broken = True
-                    gone.append(chunk)
+                    else:
+                        chunk = next(source, None)
+                        if chunk is None:
+                            exhausted = True
+                            break
+                    if not submit(pool, chunk):
+                        refused = True
+                        break
+                if not inflight:
+                    if intr.asked:  # everything in flight at the Ctrl-C is yielded: the sweep stops here
+                        raise KeyboardInterrupt
+                    if not refused:
+                        return
+                    shutdown_fork(kill=True)  # broken with nothing of ours in it (a worker died idle): a new pool
+                    _clear_notes()
                     continue
-                chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
-                yield chunk, outs
-            if broken:
-                for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
-                    inflight.pop(f)
-                    gone.append(chunk)
-                dead = _died_by_themselves(pool)  # before the survivors are killed below
-                notes = _running()
-                culprits = {num for pid, (num, _) in notes.items() if pid in dead}
-                shutdown_fork(kill=True)
-                _clear_notes()
-                yield from lost(gone, culprits | set(timed_out))
-    except KeyboardInterrupt:  # Ctrl-C: what is in flight is finished and stored, then the sweep stops
-        yield from _drain(inflight, chunker)
-        raise
-
-
-def _drain(inflight: dict, chunker: Chunker) -> Iterator[tuple]:
-    """After a Ctrl-C: no more chunks are handed out; those in flight (their workers ignore SIGINT) are waited
-    for and yielded, so that what they computed is committed and counted. A second Ctrl-C kills the workers:
-    their chunks' uncommitted runs are lost, as a killed batch's are (a rerun computes them)."""
-    import sys
-    from concurrent.futures import wait
-
-    print(f"[fpirhc.sweep] interrupted: finishing the {len(inflight)} chunk(s) in flight "
-          f"({sum(len(c) for c, _ in inflight.values())} job(s)) so that their runs are stored; Ctrl-C again abandons "
-          f"them", file=sys.stderr, flush=True)
-    try:
-        done, _ = wait(list(inflight))
-    except KeyboardInterrupt:
-        shutdown_fork(kill=True)
-        _clear_notes()
-        raise
-    for f in done:
-        chunk, _ = inflight.pop(f)
-        try:
-            outs = f.result()
-        except Exception:  # noqa: BLE001 - a broken pool: its chunks are not stored, a rerun computes them
-            continue
-        chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
-        yield chunk, outs
-
-
-@contextlib.contextmanager
-def _finish_first(n: int):
-    """A chunk run in this process (one worker): a first Ctrl-C lets it finish and commit (the caller then stops,
-    as :func:`_drain` does for a pool), a second abandons it (its uncommitted runs are lost, a rerun computes
-    them). Yields a list that is non-empty once a Ctrl-C came. Outside the main thread nothing changes."""
-    import sys
-
-    asked: list = []
-    if threading.current_thread() is not threading.main_thread():
-        yield asked
-        return
-
-    def handler(signum, frame):
-        if asked:
-            raise KeyboardInterrupt
-        asked.append(signum)
-        print(f"[fpirhc.sweep] interrupted: finishing the chunk in this process ({n} job(s)) so that its runs are "
-              f"stored; Ctrl-C again abandons it", file=sys.stderr, flush=True)
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield asked
+                done, _ = wait(list(inflight), timeout=1.0 if job_timeout else None, return_when=FIRST_COMPLETED)
+                if job_timeout:
+                    now = time.time()
+                    for pid, (num, t0) in _running().items():
+                        if now - t0 > job_timeout and pid_alive(pid) and num not in timed_out:
+                            timed_out[num] = now - t0
+                            with contextlib.suppress(OSError):
+                                os.kill(pid, 9)
+                broken, gone = False, []
+                for f in done:
+                    chunk, t0 = inflight.pop(f)
+                    try:
+                        outs = f.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        gone.append(chunk)
+                        continue
+                    chunker.observe(sum(o.get("wall_time", 0.0) or 0.0 for o in outs), len(outs))
+                    yield chunk, outs
+                if broken:
+                    for f, (chunk, _) in list(inflight.items()):  # every chunk of the broken pool is gone with it
+                        inflight.pop(f)
+                        gone.append(chunk)
+                    dead = _died_by_themselves(pool)  # before the survivors are killed below
+                    notes = _running()
+                    culprits = {num for pid, (num, _) in notes.items() if pid in dead}
+                    shutdown_fork(kill=True)
+                    _clear_notes()
+                    yield from lost(gone, culprits | set(timed_out))
     finally:
-        signal.signal(signal.SIGINT, previous)
+        if intr.count > 1:  # a second Ctrl-C (here or in the caller, which then closes us): the chunks are abandoned
+            shutdown_fork(kill=True)
+            _clear_notes()
 
 
 def _died_by_themselves(pool, grace: float = 5.0) -> set:
@@ -373,15 +327,21 @@ def dispatch(jobs: Iterable, n_jobs: int, backend: str, run, chunker: Chunker, a
     if backend == "fork" and job_timeout:
         yield from _fork_results(chunks, workers, run, chunker, job_timeout)
         return
-    if backend != "dask" and workers == 1:
-        for chunk in chunks:
-            with _finish_first(len(chunk)) as asked:
+    if backend != "dask" and workers == 1:  # in this process: a first Ctrl-C lets the running chunk finish
+        running = [0]
+        with Deferred(lambda: f"[fpirhc.sweep] interrupted: finishing the chunk in this process ({running[0]} "
+                              f"job(s)) so that its runs are stored; Ctrl-C again abandons it") as intr:
+            for chunk in chunks:
+                if intr.asked:  # the Ctrl-C came between chunks
+                    raise KeyboardInterrupt
+                running[0] = len(chunk)
                 t0 = time.perf_counter()
                 outs = run(chunk)
-            chunker.observe(time.perf_counter() - t0, len(chunk))
-            yield chunk, outs
-            if asked:
-                raise KeyboardInterrupt
+                running[0] = 0
+                chunker.observe(time.perf_counter() - t0, len(chunk))
+                yield chunk, outs
+                if intr.asked:
+                    raise KeyboardInterrupt
         return
     if backend == "fork":
         yield from _fork_results(chunks, workers, run, chunker)
