@@ -258,6 +258,25 @@ def test_quick_run_dof_section(quick):
     assert math.isclose(data["ipopt_ratio_dof"]["N6"]["2"], m["ipopt_time"] / m["shooting_time"], rel_tol=1e-9)
     for p in m["problems"]:
         assert p["matched"] == (p["shooting_grad"] <= max(p["ipopt_grad"], 1e-12))
+        # which minimum: the chain of 2 at N = 6 has one, which shooting (either rule) and IPOPT all reach
+        for who in ("shooting", "shift"):
+            assert math.isclose(p[f"{who}_cost_gap"], (p[f"{who}_cost"] - p["ipopt_cost"]) / max(1, abs(p["ipopt_cost"])))
+            assert p[f"{who}_same_minimum"] and abs(p[f"{who}_cost_gap"]) <= dof.SAME_MINIMUM
+    assert m["same_minimum"] and m["ratio_same_minimum"] is not None and _pos(m["ratio_same_minimum"])
+    assert "which minimum" in stdout
+
+
+def test_which_minimum_is_told_by_the_cost_gap():
+    """The bench's same-minimum flag and the ratio over the problems at IPOPT's minimum (issue 25d's horizon 3 at
+    N = 40: convex, shift and IPOPT end in three strict minima)."""
+    from fpirhc.bench import dof
+
+    assert dof.cost_gap(2.0, 1.0) == 1.0 and dof.cost_gap(0.5 + 1e-9, 0.5) == pytest.approx(1e-9)
+    assert dof.cost_gap(float("nan"), 1.0) is None and dof.cost_gap(1.0, float("inf")) is None
+    rows = [dict(ipopt_time=4.0, shooting_time=1.0, shooting_same_minimum=True),
+            dict(ipopt_time=9.0, shooting_time=0.5, shooting_same_minimum=False)]
+    assert dof._ratio_where(rows, "shooting") == 4.0  # the second problem ended elsewhere: left out
+    assert dof._ratio_where(rows[1:], "shooting") is None
 
 
 @pytest.mark.slow

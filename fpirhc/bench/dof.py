@@ -120,7 +120,8 @@ def _ipopt_matched(problems, repeats, tol=1e-8):
     rows = []
     for hp in problems:
         sol = solver.solve(hp)
-        g = solver.grad_at_solution(hp, sol)["grad"]
+        at = solver.grad_at_solution(hp, sol)
+        g = at["grad"]
         t_ip = _time_call(lambda: solver.solve(hp), repeats, min_time=0.05, max_number=50)
         target = max(g, 1e-12) if np.isfinite(g) else tol
         sh = _solve(hp, "shooting", SHOOTING_MAX_ITER, tol=target)
@@ -128,17 +129,51 @@ def _ipopt_matched(problems, repeats, tol=1e-8):
                           max_number=200)
         sf = _shoot(hp, indefinite="shift", tol=target)  # the 'shift' reading, to the same |grad Psi|
         t_sf = _time_call(lambda: _shoot(hp, indefinite="shift", tol=target), repeats, min_time=0.05, max_number=200)
+        c_ip = float(hp.cost(at["x"]))
         rows.append(dict(ipopt_time=t_ip, ipopt_grad=g, ipopt_status=sol["status"], ipopt_iterations=sol["iterations"],
-                         shooting_time=t_sh, shooting_grad=sh.grad_after, shooting_iterations=sh.iterations,
+                         ipopt_cost=c_ip, shooting_time=t_sh, shooting_grad=sh.grad_after,
+                         shooting_iterations=sh.iterations, shooting_cost=float(hp.cost(sh.x)),
                          matched=bool(np.isfinite(sh.grad_after) and sh.grad_after <= target),
                          shift_time=t_sf, shift_grad=sf.grad_after, shift_iterations=sf.iterations,
+                         shift_cost=float(hp.cost(sf.x)),
                          shift_matched=bool(np.isfinite(sf.grad_after) and sf.grad_after <= target)))
+        for who in ("shooting", "shift"):  # which minimum: the cost at the solution, against IPOPT's
+            gap = cost_gap(rows[-1][f"{who}_cost"], c_ip)
+            rows[-1][f"{who}_cost_gap"] = gap
+            rows[-1][f"{who}_same_minimum"] = bool(gap is not None and abs(gap) <= SAME_MINIMUM)
     ti, ts = _med([r["ipopt_time"] for r in rows]), _med([r["shooting_time"] for r in rows])
     tf = _med([r["shift_time"] for r in rows])
     return dict(build_time=solver.build_time, ipopt_time=ti, shooting_time=ts, ratio=(ti / ts) if ti and ts else None,
                 matched=all(r["matched"] for r in rows), problems=rows,
+                same_minimum=all(r["shooting_same_minimum"] for r in rows),
+                ratio_same_minimum=_ratio_where(rows, "shooting"),
                 shift=dict(shooting_time=tf, ratio=(ti / tf) if ti and tf else None,
-                           matched=all(r["shift_matched"] for r in rows)))
+                           matched=all(r["shift_matched"] for r in rows),
+                           same_minimum=all(r["shift_same_minimum"] for r in rows),
+                           ratio_same_minimum=_ratio_where(rows, "shift")))
+
+
+SAME_MINIMUM = 1e-8
+"""Two solutions at matched |grad Psi| (<= IPOPT's, ~1e-8) are taken for the same minimum when their costs agree to
+this relative gap. At one minimum the cost at |grad Psi| = g differs from the minimum's by O(g^2 / mu): round-off
+(test_constraint's shooting and IPOPT agree to 1e-12 at 3e-10); distinct strict minima of a horizon (issue 25d:
+N = 40, horizon 3) differ far more. The bench reports the gap itself, so the flag can be read against it."""
+
+
+def cost_gap(cost, reference):
+    """The relative gap (cost - reference) / max(1, |reference|); None if either is not finite."""
+    if not (np.isfinite(cost) and np.isfinite(reference)):
+        return None
+    return float((cost - reference) / max(1.0, abs(reference)))
+
+
+def _ratio_where(rows, who):
+    """IPOPT's median time / the solver's over the problems where it reached IPOPT's minimum (None if none)."""
+    same = [r for r in rows if r[f"{who}_same_minimum"]]
+    if not same:
+        return None
+    t_ip, t = _med([r["ipopt_time"] for r in same]), _med([r[f"{who}_time"] for r in same])
+    return (t_ip / t) if t_ip and t else None
 
 
 def bench_dof(quick: bool = False, log=_log) -> dict:
@@ -239,7 +274,20 @@ def tables(out: dict) -> list:
                         *((_ms(m["shift"]["shooting_time"]), _num(m["shift"]["ratio"], ".1f"),
                            "yes" if m["shift"]["matched"] else "no") if "shift" in m else ("-", "-", "-"))]
                        for N, D, m in ip]))
+        out_t.append(("which minimum: each problem's cost at IPOPT's solution and the relative gap of shooting's "
+                      "(convex, shift) to it; 'same' within SAME_MINIMUM; ratio over the problems at IPOPT's minimum",
+                      ["N", "D", "problem", "IPOPT cost", "convex gap", "convex same", "shift gap", "shift same",
+                       "ratio (same)", "shift ratio (same)"],
+                      [[N[1:], D, i, _num(r.get("ipopt_cost"), ".6g"), _num(r.get("shooting_cost_gap"), ".1e"),
+                        _yes(r.get("shooting_same_minimum")), _num(r.get("shift_cost_gap"), ".1e"),
+                        _yes(r.get("shift_same_minimum")), _num(m.get("ratio_same_minimum"), ".1f") if i == 0 else "",
+                        _num(m.get("shift", {}).get("ratio_same_minimum"), ".1f") if i == 0 else ""]
+                       for N, D, m in ip for i, r in enumerate(m["problems"])]))
     return out_t
+
+
+def _yes(v):
+    return "-" if v is None else ("yes" if v else "no")
 
 
 def _ms(t):
