@@ -279,6 +279,30 @@ def test_which_minimum_is_told_by_the_cost_gap():
     assert dof._ratio_where(rows[1:], "shooting") is None
 
 
+def test_quick_run_runner_section(quick):
+    """Issue 22's runner figures, made by whole sweeps (at --quick's sizes: no verdict on them)."""
+    from fpirhc.bench import runner_bench as rb
+
+    data, _ = quick
+    r, p = data["runner"], rb.QUICK
+    assert r["short"]["jobs"] == p["n_short"] and r["study"]["jobs"] == p["n_10k"]  # every job stored
+    for x in (r["short"], r["study"]):
+        assert 0 < x["startup"] < x["wall"] and _pos(x["loop_seconds"]) and 0 < x["efficiency"] <= 1.05
+        assert math.isclose(x["ideal"], x["loop_seconds"] / 2 + x["startup"], rel_tol=1e-12)
+        assert x["in_worker_overhead_ms_median"] > 0 and _pos(x["store_bytes"])
+    assert 0 < r["study"]["cached_rerun_seconds"] < r["study"]["wall"]
+    b = r["bytes_per_run"]
+    assert b["full"] > b["full_every_10"] > b["summary"] > 0 and b["full"] > b["horizons"] > b["summary"]
+    assert r["synthetic"]["runs"] == r["synthetic"]["n_read"] == p["synthetic"] and r["synthetic"]["n_steps_runs"] == 100
+    keys = data["runner_keys"]
+    assert keys["sweep_overhead_ms_per_run"] == r["short"]["overhead_ms_per_run"]
+    assert keys["first_job_100k_seconds"] is None and keys["new_job_into_100k_seconds"] is None  # no 100,000 in quick
+    v = rb.verdicts(data)
+    assert set(v) == set(rb.TARGETS) and all(x is None for x in v.values())  # quick's sizes are not the targets'
+    full = dict(data, runner=dict(r, settings=rb.FULL))
+    assert rb.verdicts(full)["sweep_overhead_ms_per_run"] == (keys["sweep_overhead_ms_per_run"] <= 5.0)
+
+
 @pytest.mark.slow
 def test_quick_run_without_casadi_reports_ipopt_skipped(tmp_path):
     """With casadi unimportable (a shim module that raises ImportError) the harness still runs."""

@@ -37,7 +37,10 @@ TARGETS = {
     "store_read_runs_100k": "read_runs of 100,000 runs <= 1 s",
     "store_steps_100_of_100k": "steps of 100 runs out of a 100,000-run store <= 1 s",
 }
-QUICK = dict(n_short=1000, n_10k=2000, t_10k=0.1, n_100k=0, synthetic=20000)
+QUICK = dict(n_short=200, n_10k=400, t_10k=0.1, n_100k=0, synthetic=2000)
+"""``--quick`` (the test suite's run: every figure made and checked for sense, at sizes that take ~15 s instead
+of the ~75 s the sizes before took, 1,000 / 2,000 jobs and a 20,000-run store); its runs are smaller than the
+targets name, so :func:`verdicts` gives no verdict on them."""
 FULL = dict(n_short=1000, n_10k=10000, t_10k=0.3, n_100k=100000, synthetic=100000)
 
 
@@ -191,11 +194,14 @@ def verdicts(out: dict) -> dict:
         v = k.get(key)
         return None if v is None else bool(v <= bound)
 
-    full = (out.get("runner") or {}).get("settings", {}).get("n_100k")
+    settings = (out.get("runner") or {}).get("settings", {})
+    full = settings.get("n_100k")
+    short_sized = settings.get("n_short", 0) >= 1000  # the sizes the targets name (not --quick's)
+    study_sized = settings.get("n_10k", 0) >= 10000
     eff = k.get("sweep_10k_efficiency")
-    return {"sweep_overhead_ms_per_run": at_most("sweep_overhead_ms_per_run", 5.0),
-            "sweep_10k_efficiency": None if eff is None else bool(eff >= 0.85),
-            "cached_rerun_10k_seconds": at_most("cached_rerun_10k_seconds", 3.0),
+    return {"sweep_overhead_ms_per_run": at_most("sweep_overhead_ms_per_run", 5.0) if short_sized else None,
+            "sweep_10k_efficiency": None if eff is None or not study_sized else bool(eff >= 0.85),
+            "cached_rerun_10k_seconds": at_most("cached_rerun_10k_seconds", 3.0) if study_sized else None,
             "new_job_into_100k_seconds": at_most("new_job_into_100k_seconds", 2.0),
             "first_job_100k_seconds": at_most("first_job_100k_seconds", 3.0),
             "driver_peak_rss_mb": at_most("driver_peak_rss_mb", 1024.0) if full else None,
