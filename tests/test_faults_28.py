@@ -53,10 +53,11 @@ def test_a_forced_recompute_killed_mid_write_keeps_the_old_result_and_its_orphan
     s, rid = copy
     before = st.Store(s).run_row(rid)
     # the writer pauses this long in the middle of each file: the steps file is committed after one pause, and the
-    # kill must land within the horizons file's pause, which this loop (polling every 50 ms) sees begin; 20 s is
-    # 400 polls of margin (60 s made the test wait a minute for the steps file)
+    # kill must land within the horizons file's pause, which this loop (polling every 50 ms) sees begin; 6 s is
+    # 120 polls of margin, a stall of seconds on a loaded machine included (the test waits one pause for the steps
+    # file: 60 s, then 20 s, made it the suite's longest wait)
     p = subprocess.Popen([sys.executable, "-m", "fpirhc.sweep", *QUICK, "force=true", f"store={s}"], cwd=tmp_path,
-                         env={**ENV, st.WRITE_DELAY_ENV: "20"}, stdout=subprocess.DEVNULL,
+                         env={**ENV, st.WRITE_DELAY_ENV: "6"}, stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.time() + 600
