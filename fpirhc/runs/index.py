@@ -29,7 +29,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from .tables import combine, read_file, write_file
+from .tables import combine, merged, read_file, write_file
 
 __all__ = ["INDEX_DIR", "INDEX_FILE", "compact", "read_runs_table", "index_path", "scan_runs", "summary_line",
            "latest_rows", "MAX_SEGMENTS", "segments", "read_index", "indexed_rows", "scan_segments"]
@@ -136,11 +136,12 @@ def _valid_rows(seg: pa.Table, files: dict) -> pa.Table:
     return seg.filter(pa.array(ok[idx], type=pa.bool_()))
 
 
-def _read_fresh(store, stems, bad: Optional[dict] = None) -> list:
+def _read_fresh(store, stems, bad: Optional[dict] = None, merge: bool = False) -> list:
     """The runs files ``stems``, read, each row with the identity of the file read (``_ID_COLS``).
 
     Many files are read by a few threads: pyarrow decodes without the GIL. ``bad``: filled with
-    ``{stem: why}`` of the files that could not be read (they are skipped with a warning).
+    ``{stem: why}`` of the files that could not be read (they are skipped with a warning). ``merge``: read
+    :data:`MERGE_FILES` at a time, consecutive files of one schema made one table (:func:`~fpirhc.runs.tables.merged`).
     """
     d = Path(store) / "runs"
 
@@ -160,20 +161,34 @@ def _read_fresh(store, stems, bad: Optional[dict] = None) -> list:
 
     stems = sorted(stems)
     if len(stems) < 64:
-        tables = [one(s) for s in stems]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-        with ThreadPoolExecutor(max_workers=4) as ex:
-            tables = list(ex.map(one, stems))
-    return [t for t in tables if t is not None]
+        tables = [t for t in (one(s) for s in stems) if t is not None]
+        return merged(tables) if merge else tables
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(max_workers=4) as ex:
+        if not merge:
+            return [t for t in ex.map(one, stems) if t is not None]
+        out: list = []
+        for i in range(0, len(stems), MERGE_FILES):
+            out.extend(merged([t for t in ex.map(one, stems[i:i + MERGE_FILES]) if t is not None]))
+        return out
 
 
-def _gather(store, files: dict, bad: Optional[list] = None, lost: Optional[dict] = None, columns=None):
+MERGE_FILES = 16
+"""Runs files a compaction reads before merging their tables (:func:`~fpirhc.runs.tables.merged`)."""
+
+
+def _n_files(tables: list) -> int:
+    """How many runs files the tables of :func:`_read_fresh` hold (an empty table is one file)."""
+    return sum(pc.count_distinct(t.column("_file")).as_py() if t.num_rows else 1 for t in tables)
+
+
+def _gather(store, files: dict, bad: Optional[list] = None, lost: Optional[dict] = None, columns=None,
+            merge: bool = False):
     """``(segments [(path, rows, valid rows)], fresh tables)``: every committed row once per file, with identity.
 
     ``bad``: filled with the paths of segments that could not be used (unreadable, of an unknown format);
     ``lost``: with ``{stem: why}`` of the runs files that could not be read; ``columns``: only these columns of
-    the segments (the fresh runs files are read whole)."""
+    the segments (the fresh runs files are read whole); ``merge``: see :func:`_read_fresh`."""
     segs, have = [], set()
     for p in _segment_paths(store):
         t = _load_segment(p, columns)
@@ -184,7 +199,7 @@ def _gather(store, files: dict, bad: Optional[list] = None, lost: Optional[dict]
         v = _valid_rows(t, files)
         segs.append((p, t.num_rows, v))
         have.update(pc.unique(v.column("_file")).to_pylist() if v.num_rows else [])
-    fresh = _read_fresh(store, set(files) - have, lost)
+    fresh = _read_fresh(store, set(files) - have, lost, merge=merge)
     return segs, fresh
 
 
@@ -271,7 +286,7 @@ def compact(store) -> dict:
     files = scan_runs(store)
     bad: list = []
     # the segments' key columns only (a 100,000-row segment is read whole only if it is merged or rewritten)
-    segs, fresh = _gather(store, files, bad, columns=_KEY_COLS) if files else ([], [])
+    segs, fresh = _gather(store, files, bad, columns=_KEY_COLS, merge=True) if files else ([], [])
     removed = _remove_superseded(store, [v for _, _, v in segs if v.num_rows] + fresh)
     gone = pa.array(sorted(removed), pa.string())
 
@@ -284,7 +299,7 @@ def compact(store) -> dict:
 
     if removed:  # their rows leave the index now
         segs = [(p, n, live(v)) for p, n, v in segs]
-        fresh = [t for t in fresh if t.num_rows and t.column("_file")[0].as_py() not in removed]
+        fresh = [v for v in (live(t) for t in fresh if t.num_rows) if v.num_rows]  # a table may hold many files
     reused = sum(v.num_rows for _, _, v in segs)
     written_rows = 0
     stale = [(p, n, v) for p, n, v in segs if v.num_rows < n]
@@ -292,7 +307,7 @@ def compact(store) -> dict:
     left_out = 0
     if fresh:
         table, left = combine(fresh)
-        left_out = len(left)
+        left_out = _n_files(left)
         if table is not None:
             written = _write_segment(store, table)
             written_rows = table.num_rows
@@ -325,7 +340,7 @@ def compact(store) -> dict:
         with contextlib.suppress(OSError):
             p.unlink()
     unchanged = written is None and not merged and not removed and not bad
-    return dict(rows=reused + written_rows, reused=reused, read=len(fresh), left_out=left_out,
+    return dict(rows=reused + written_rows, reused=reused, read=_n_files(fresh), left_out=left_out,
                 merged=merged, removed=len(removed), seconds=time.perf_counter() - t0,
                 path=str(store / INDEX_DIR), unchanged=unchanged)
 

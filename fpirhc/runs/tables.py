@@ -20,7 +20,7 @@ import pyarrow.compute as pc
 from .files import (COLUMNS_KEY, ROW_GROUP_ROWS, _conform, _file_bytes, _first_line, _nulls_untyped,  # noqa: F401
                     check_file, parquet_read, read_file, run_columns, unreadable_reason, write_file, write_tables)
 
-__all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file", "write_tables", "parquet_read", "check_file", "read_file", "combine", "runs_frame", "RUN_FIRST", "RUN_LAST"]
+__all__ = ["row_table", "rows_table", "data_table", "columns_table", "write_file", "write_tables", "parquet_read", "check_file", "read_file", "combine", "merged", "runs_frame", "RUN_FIRST", "RUN_LAST"]
 
 RUN_FIRST = ["run_id", "status", "error"]
 RUN_LAST = ["record", "record_every", "loop_seconds", "started", "finished", "pid", "host", "version", "git_commit", "code",
@@ -229,6 +229,30 @@ def combine(tables: Iterable[pa.Table]) -> tuple[Optional[pa.Table], list]:
         return pa.concat_tables(keep, promote_options="permissive"), left
     except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
         return keep[0], left + keep[1:]
+
+
+def merged(tables: list) -> list:
+    """``tables`` with each run of consecutive nonempty tables of one schema (all-null columns typed null, as
+    :func:`~fpirhc.runs.tables.combine` groups them) made one table of one chunk per column. ``combine`` makes
+    the same table of either list (it concatenates each schema's tables in their order); a table per runs file
+    cost Arrow ~1.5 KB per column (1,250 batches of 157 columns: ~300 MB of a compaction), the rows far less."""
+    out, run = [], []
+
+    def flush():
+        if run:
+            out.append(run[0] if len(run) == 1 else pa.concat_tables(run).combine_chunks())
+            run.clear()
+    for t in tables:
+        if t.num_rows:
+            t = _nulls_untyped(t)
+            if run and not t.schema.equals(run[0].schema, check_metadata=True):
+                flush()
+            run.append(t)
+        else:
+            flush()
+            out.append(t)
+    flush()
+    return out
 
 
 def _is_list(t) -> bool:
