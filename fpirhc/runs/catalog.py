@@ -115,6 +115,8 @@ class _Rows(Mapping):
     def __getitem__(self, rid):
         row = self._new.get(rid)
         if row is not None:
+            if isinstance(row, tuple):  # absorbed packed (put_values): made a dict once asked for
+                row = self._new[rid] = _row(row)
             return row
         row = self._made.get(rid)
         if row is not None:
@@ -145,12 +147,23 @@ class _Rows(Mapping):
                 self._n_new += 1
             self._new[rid] = row
 
+    def put_values(self, vals: tuple, damaged: bool = False):
+        """:meth:`put` of the row of :data:`KEY_COLUMNS` values ``vals``, kept as that tuple until it is asked for
+        (a sweep's driver absorbs every run it computes: ~1 KB a row as a dict, ~0.3 KB as a tuple)."""
+        rid = vals[0]
+        old = self._file_of(rid)
+        if old is None or commit_key(vals[_FILE_AT] or "") > commit_key(old):
+            if rid not in self._new and rid not in self._pos:
+                self._n_new += 1
+            self._new[rid] = _row(vals, True) if damaged else vals
+
     def _file_of(self, rid: str) -> Optional[str]:
         """The runs file of the newest row of ``rid`` held (None: none), without making the row (so without
         reading the whole table behind a key table: a concurrent sweep's batch is absorbed cheaply)."""
         for held in (self._new, self._made):
             if rid in held:
-                return held[rid].get("_file") or ""
+                row = held[rid]
+                return (row[_FILE_AT] if isinstance(row, tuple) else row.get("_file")) or ""
         i = self._pos.get(rid)
         if i is None:
             return None
@@ -160,13 +173,32 @@ class _Rows(Mapping):
 def _rows_of(table: pa.Table) -> list:
     """The :data:`KEY_COLUMNS` of every row of a runs table as dicts, each row checked against its own checksum
     (the whole row, not only these columns): a damaged one carries ``_row_damage``."""
+    return [_row(v, d) for v, d in zip(*_key_values(table))]
+
+
+_FILE_AT = KEY_COLUMNS.index("_file")
+_SHARED_TEXT = ("status", "code", "batch", "record", "_file")
+"""Text key columns of few distinct values: one str object per value, not one per row."""
+
+
+def _key_values(table: pa.Table) -> tuple:
+    """``(a tuple of the KEY_COLUMNS values per row, damaged per row)`` of a runs table (see :func:`_rows_of`)."""
     n = table.num_rows
-    cols = [table.column(c).to_pylist() if c in table.column_names else [None] * n for c in KEY_COLUMNS]
-    rows = [dict(zip(KEY_COLUMNS, vals)) for vals in zip(*cols)]
-    for row, damaged in zip(rows, check_rows(table)):
-        if damaged:
-            row["_row_damage"] = "runs row damaged (its values do not match its checksum)"
-    return rows
+    cols = []
+    for c in KEY_COLUMNS:
+        vals = table.column(c).to_pylist() if c in table.column_names else [None] * n
+        if c in _SHARED_TEXT and c in table.column_names and pa.types.is_string(table.schema.field(c).type):
+            seen: dict = {}
+            vals = [seen.setdefault(v, v) for v in vals]
+        cols.append(vals)
+    return list(zip(*cols)), check_rows(table)
+
+
+def _row(vals: tuple, damaged: bool = False) -> dict:
+    row = dict(zip(KEY_COLUMNS, vals))
+    if damaged:
+        row["_row_damage"] = "runs row damaged (its values do not match its checksum)"
+    return row
 
 
 _SHARED: dict = {}
@@ -210,8 +242,8 @@ class Catalog:
     def _absorb(self, table):
         if table is None or not table.num_rows:
             return
-        for row in _rows_of(table):
-            self.rows.put(row)
+        for vals, damaged in zip(*_key_values(table)):
+            self.rows.put_values(vals, damaged)
 
     def refresh(self, force: bool = False, max_age: float = 0.0) -> "Catalog":
         """Bring the catalog up to date with the store's runs files (cheap when nothing changed); with
