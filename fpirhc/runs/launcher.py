@@ -196,6 +196,7 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
             todo.sort(key=lambda s: (est[s.num] is not None, -(est[s.num] or 0.0)))  # unknown first, then longest
         if len(todo) <= 1 and backend != "dask":
             n_jobs = 1
+        todo = _drain(todo)
     warm = _STATE["warm"]
     if warm is not None and backend == "loky":
         warm.join()
@@ -228,6 +229,13 @@ def run_specs(specs: Iterable[JobSpec], n_jobs: int = 2, backend: str = "fork", 
         if bar:
             bar.close()
     return out
+
+
+def _drain(specs: list):
+    """The sorted specs in order, each let go once handed out (the list held every job's config to the end)."""
+    specs.reverse()
+    while specs:
+        yield specs.pop()
 
 
 def _timed_out(chunk: list, outs: list) -> None:
