@@ -177,8 +177,9 @@ def _rows_of(table: pa.Table) -> list:
 
 
 _FILE_AT = KEY_COLUMNS.index("_file")
-_SHARED_TEXT = ("status", "code", "batch", "record", "_file")
-"""Text key columns of few distinct values: one str object per value, not one per row."""
+_FEW = ("status", "code", "batch", "steps_sha256", "steps_bytes", "horizons_sha256", "horizons_bytes", "record",
+        "record_every", "_file")
+"""Key columns of a few values per batch (text or integers): one object per value, not one per row."""
 
 
 def _key_values(table: pa.Table) -> tuple:
@@ -187,7 +188,8 @@ def _key_values(table: pa.Table) -> tuple:
     cols = []
     for c in KEY_COLUMNS:
         vals = table.column(c).to_pylist() if c in table.column_names else [None] * n
-        if c in _SHARED_TEXT and c in table.column_names and pa.types.is_string(table.schema.field(c).type):
+        kind = table.schema.field(c).type if c in _FEW and c in table.column_names else None
+        if kind is not None and (pa.types.is_string(kind) or pa.types.is_integer(kind)):
             seen: dict = {}
             vals = [seen.setdefault(v, v) for v in vals]
         cols.append(vals)

@@ -235,7 +235,8 @@ def merged(tables: list) -> list:
     """``tables`` with each run of consecutive nonempty tables of one schema (all-null columns typed null, as
     :func:`~fpirhc.runs.tables.combine` groups them) made one table of one chunk per column. ``combine`` makes
     the same table of either list (it concatenates each schema's tables in their order); a table per runs file
-    cost Arrow ~1.5 KB per column (1,250 batches of 157 columns: ~300 MB of a compaction), the rows far less."""
+    costs Arrow ~1.5 KB per column (the 1,278 batches of 157 columns of a 100,000-job summary sweep: a compaction
+    peaked at 795 MB, 488 MB merged), the rows far less."""
     out, run = [], []
 
     def flush():
