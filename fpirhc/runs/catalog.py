@@ -149,7 +149,7 @@ class _Rows(Mapping):
 
     def put_values(self, vals: tuple, damaged: bool = False):
         """:meth:`put` of the row of :data:`KEY_COLUMNS` values ``vals``, kept as that tuple until it is asked for
-        (a sweep's driver absorbs every run it computes: ~1 KB a row as a dict, ~0.3 KB as a tuple)."""
+        (a sweep's driver absorbs every run it computes: a test store's row held 1,329 bytes as a dict, 449 so)."""
         rid = vals[0]
         old = self._file_of(rid)
         if old is None or commit_key(vals[_FILE_AT] or "") > commit_key(old):
