@@ -10,34 +10,13 @@ import tracemalloc
 import weakref
 
 import pyarrow.parquet as pq
-import pytest
 
-from fpirhc.bench.store_bench import _base_result, build_store
+from fpirhc.bench.store_bench import build_store
 from fpirhc.runs import catalog as cat
 from fpirhc.runs import index as ix
 from fpirhc.runs import store as st
 from fpirhc.runs.tables import combine
-
-
-@pytest.fixture(scope="module")
-def base():
-    return _base_result(20)
-
-
-@pytest.fixture()
-def fresh(monkeypatch):
-    """No catalog shared with the other tests of this process."""
-    monkeypatch.setattr(cat, "_SHARED", {})
-
-
-def newest_rows(path) -> dict:
-    """Independent reference: every runs file read with pyarrow, the last committed row of each run id."""
-    files = sorted((path / "runs").glob("[!.]*.parquet"), key=lambda p: ix.commit_key(p.stem))
-    out = {}
-    for p in files:
-        for row in pq.read_table(p).to_pylist():
-            out[row["run_id"]] = {**row, "_file": p.stem}
-    return out
+from store_checks import base, fresh, reference_rows  # noqa: F401 - fixtures and the reference (tests/ helper)
 
 
 def same(a: dict, b: dict) -> bool:
@@ -61,7 +40,7 @@ def test_a_compaction_holds_a_table_per_group_of_files_and_writes_the_rows_of_ev
     assert combine(grouped)[0].equals(combine(one_each)[0])
     r = ix.compact(tmp_path)
     assert (r["rows"], r["read"], r["removed"], r["left_out"]) == (2 * n_files, n_files, 1, 0)
-    want = newest_rows(tmp_path)
+    want = reference_rows(tmp_path)
     seg = pq.read_table(next((tmp_path / "index").glob("seg-*.parquet"))).to_pylist()
     assert len(seg) == len(want) == 2 * n_files
     for row in seg:
@@ -89,7 +68,7 @@ def test_the_rows_a_catalog_absorbs_are_kept_packed_and_made_the_same_when_asked
         tracemalloc.stop()
     assert len(catalog.rows) == 4 + n
     assert per_row < 600, f"{per_row:.0f} bytes held per absorbed row"  # as dicts: 1,329; packed: 449
-    want = newest_rows(tmp_path)
+    want = reference_rows(tmp_path)
     for rid in want:
         row = catalog.rows[rid]
         assert row is catalog.rows[rid]  # made once

@@ -13,34 +13,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from fpirhc.bench.store_bench import _base_result, build_store
+from fpirhc.bench.store_bench import build_store
 from fpirhc.runs import catalog as cat
 from fpirhc.runs import index as ix
 from fpirhc.runs import store as st
 from fpirhc.runs import tables
 from fpirhc.runs.jobs import JobSpec, execute_chunk
 from fpirhc.runs.scenarios import scenario_config
-
-
-@pytest.fixture(scope="module")
-def base():
-    return _base_result(20)
-
-
-@pytest.fixture()
-def fresh(monkeypatch):
-    """No catalog shared with the other tests of this process."""
-    monkeypatch.setattr(cat, "_SHARED", {})
-
-
-def reference_rows(path) -> dict:
-    """Independent reference: every runs file read with pyarrow, the last committed row of each run id."""
-    files = sorted((path / "runs").glob("[!.]*.parquet"), key=lambda p: ix.commit_key(p.stem))
-    out = {}
-    for p in files:
-        for row in pq.read_table(p).to_pylist():
-            out[row["run_id"]] = {**row, "_file": p.stem}
-    return out
+from store_checks import base, fresh, reference_rows  # noqa: F401 - fixtures and the reference (tests/ helper)
 
 
 def counting(monkeypatch, module, name):
