@@ -96,6 +96,7 @@ def test_a_ctrl_c_while_the_caller_counts_a_chunk_loses_no_outcome(tmp_path, n_j
     jobs = [_Job(i) for i in range(40)]
     run = functools.partial(_ran_job, where=tmp_path)
     counted, interrupted = [], False
+    before = signal.getsignal(signal.SIGINT)
     try:
         gen = pool.dispatch(iter(jobs), n_jobs, "fork", run, pool.Chunker(n_jobs))
         try:
@@ -111,4 +112,4 @@ def test_a_ctrl_c_while_the_caller_counts_a_chunk_loses_no_outcome(tmp_path, n_j
     assert interrupted
     assert sorted(counted) == ran  # every job that ran is counted, and only those
     assert 0 < len(ran) < 40  # the sweep stopped: nothing was handed out after the Ctrl-C
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+    assert signal.getsignal(signal.SIGINT) is before  # the handler is put back
