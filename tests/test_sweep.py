@@ -118,6 +118,28 @@ def test_default_launcher_is_the_pool_launcher_with_two_jobs():
     assert str(cfg.hydra.mode) == "RunMode.MULTIRUN" and cfg.hydra.job.chdir is False
 
 
+def test_the_mode_hydra_would_compose_a_config_for_is_the_confs_unless_overridden():
+    """Hydra's main composes the whole config once only to read hydra.mode (Hydra.get_mode). known_mode answers
+    with conf/config.yaml's MULTIRUN without that composition, unless an override names hydra.mode; it puts
+    Hydra back afterwards. The answer is checked against Hydra's own get_mode on fpirhc's conf."""
+    from hydra._internal.hydra import Hydra
+    from hydra.types import RunMode
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    original = Hydra.get_mode
+    with initialize_config_dir(str(_hydra.conf_dir()), version_base="1.3"):
+        h = GlobalHydra.instance().hydra
+        args = ["+horizon=6,10", "T=0.1"]
+        assert h.get_mode("config", list(args)) == RunMode.MULTIRUN  # Hydra's own answer, composed
+        with _hydra.known_mode(args):
+            assert Hydra.get_mode is not original and h.get_mode("config", list(args)) == RunMode.MULTIRUN
+        assert Hydra.get_mode is original
+        with _hydra.known_mode([*args, "hydra.mode=RUN"]):  # an override of the mode: Hydra composes, as before
+            assert Hydra.get_mode is original and h.get_mode("config", [*args, "hydra.mode=RUN"]) == RunMode.RUN
+    GlobalHydra.instance().clear()
+
+
 def test_prepare_expands_the_grid_like_hydra():
     args, jobs = prepare(["+horizon=6,10,20", "optimizer.iterations=1,21", "cost.alpha_c=6,8", "T=0.5"])
     assert len(jobs) == 12 and [j.num for j in jobs] == list(range(12))

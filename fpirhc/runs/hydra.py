@@ -10,6 +10,8 @@ the schema on purpose (``+horizon=N`` must be able to add it); the runner keys `
 """
 from __future__ import annotations
 
+import contextlib
+
 import dataclasses
 import typing
 from dataclasses import field, make_dataclass
@@ -145,6 +147,29 @@ def register_configs() -> None:
     # the sweep's primary schema (conf/config.yaml): the same fields, nullable, without `horizon`
     register_schema()
     register_launchers()
+
+
+@contextlib.contextmanager
+def known_mode(args: list):
+    """Hydra's ``main`` composes the whole config once only to read ``hydra.mode`` (``Hydra.get_mode``), then
+    again to run it. fpirhc's conf/config.yaml sets ``hydra.mode: MULTIRUN``; where no override of the sweep
+    (``args``, the sweep file merged in) names ``hydra.mode``, that is the answer, and the first composition is
+    skipped (~0.1 s of every sweep's start-up). Otherwise, or on a Hydra without ``get_mode``, nothing changes."""
+    try:
+        from hydra._internal.hydra import Hydra
+        from hydra.types import RunMode
+    except ImportError:  # another Hydra: its own way
+        yield
+        return
+    if not hasattr(Hydra, "get_mode") or any("hydra.mode" in a.split("=", 1)[0] for a in args):
+        yield
+        return
+    original = Hydra.get_mode
+    Hydra.get_mode = lambda self, config_name, overrides: RunMode.MULTIRUN
+    try:
+        yield
+    finally:
+        Hydra.get_mode = original
 
 
 def register_launchers() -> None:

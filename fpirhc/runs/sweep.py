@@ -295,7 +295,8 @@ def main(argv: Optional[list[str]] = None) -> int:
             start_pool_early(args, _first_specs(sp, store))
             sys.argv = [PROG] + args
             if sp.count:  # a study with every trial done already only reports
-                task()
+                with _hydra.known_mode(args):
+                    task()
         except SystemExit as e:  # Hydra reports its own errors and exits 1
             hydra_code = 1 if e.code not in (0, None) else 0
         except KeyboardInterrupt:  # Ctrl-C: what finished is stored; the summary below says what did not run
