@@ -92,14 +92,15 @@ def test_the_sorted_specs_are_let_go_as_they_are_handed_out(tmp_path, monkeypatc
     n, refs, alive = 30, [], []
 
     def dispatch(jobs, *a, **k):
-        for s in jobs:
-            gc.collect()
-            alive.append(sum(r() is not None for r in refs))  # of the specs handed out before s
+        for i, s in enumerate(jobs):
+            if i % 10 == 9:  # a full collection is ~0.1-0.3 s in a test process: at three points, not 30
+                gc.collect()
+                alive.append(sum(r() is not None for r in refs))  # of the specs handed out before s
             refs.append(weakref.ref(s))
             yield [s], [{"num": s.num, "status": "ok", "run_id": s.run_id}]
 
     monkeypatch.setattr(pool, "dispatch", dispatch)
     specs = (JobSpec(i, [f"cost.M={i}"], cfg, f"rid{i}", str(tmp_path / "s")) for i in range(n))
     out = L.run_specs(specs, n_jobs=2, backend="fork", progress=False, total=n)
-    assert sorted(out) == list(range(n)) and len(alive) == n
-    assert max(alive) <= 1, alive  # the last chunk's, at most; before: every spec handed out so far
+    assert sorted(out) == list(range(n)) and len(alive) == n // 10
+    assert max(alive) <= 1, alive  # the last chunk's, at most; before: every spec handed out so far (9, 19, 29)
