@@ -140,22 +140,21 @@ class _Rows(Mapping):
 
     def put(self, row: dict):
         """Absorb ``row`` (a newer commit of its run wins; an older one is ignored)."""
-        rid = row["run_id"]
-        old = self._file_of(rid)
-        if old is None or _newer(row, {"_file": old}):
-            if rid not in self._new and rid not in self._pos:
-                self._n_new += 1
-            self._new[rid] = row
+        self._keep(row["run_id"], row.get("_file") or "", row)
 
     def put_values(self, vals: tuple, damaged: bool = False):
         """:meth:`put` of the row of :data:`KEY_COLUMNS` values ``vals``, kept as that tuple until it is asked for
         (a sweep's driver absorbs every run it computes: a test store's row held 1,329 bytes as a dict, 449 so)."""
-        rid = vals[0]
+        self._keep(vals[0], vals[_FILE_AT] or "", _row(vals, True) if damaged else vals)
+
+    def _keep(self, rid: str, file: str, held):
+        """Hold ``held`` (a row, or its packed values) as ``rid``'s row committed in runs file ``file``, unless the
+        row held already was committed later."""
         old = self._file_of(rid)
-        if old is None or commit_key(vals[_FILE_AT] or "") > commit_key(old):
+        if old is None or commit_key(file) > commit_key(old):
             if rid not in self._new and rid not in self._pos:
                 self._n_new += 1
-            self._new[rid] = _row(vals, True) if damaged else vals
+            self._new[rid] = held
 
     def _file_of(self, rid: str) -> Optional[str]:
         """The runs file of the newest row of ``rid`` held (None: none), without making the row (so without
@@ -340,8 +339,3 @@ class Catalog:
         after = self._batches["order"][i + 1:i + 1 + self.AHEAD]
         root = str(self.path)
         return [os.path.join(root, ds, b + ".parquet") for b in after for ds in ("steps", "horizons")]
-
-
-def _newer(a: dict, b: dict) -> bool:
-    """True if row ``a`` was committed after row ``b`` of the same run id (the order of :func:`latest_rows`)."""
-    return commit_key(a.get("_file") or "") > commit_key(b.get("_file") or "")
