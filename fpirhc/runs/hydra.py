@@ -11,7 +11,6 @@ the schema on purpose (``+horizon=N`` must be able to add it); the runner keys `
 from __future__ import annotations
 
 import contextlib
-
 import dataclasses
 import typing
 from dataclasses import field, make_dataclass
