@@ -12,9 +12,7 @@ import os
 import traceback
 from pathlib import Path
 
-from .jobs import JOB_LOG, JobSpec, _PROGRESS_ENV, execute, execute_chunk, job_logging
 from .joblog import say as _say
-from .store import run_id
 
 __all__ = ["run_job", "deferred_jobs", "QUEUED", "OUTCOME_FILE", "write_outcome"]
 
@@ -38,6 +36,8 @@ def run_job(cfg) -> str:
     Writes the outcome to ``<job dir>/fpirhc_job.json`` for the driver. Never raises; returns the status.
     """
     from . import hydra as _hydra
+    from .jobs import JOB_LOG, JobSpec, _PROGRESS_ENV, execute
+    from .store import run_id
 
     num, overrides, outdir = _job_context()
     try:
@@ -81,6 +81,10 @@ def deferred_jobs():
         yield done
     finally:
         _DEFERRED.pop("jobs", None)
+        # the sweep's machinery (the store, pandas, the kernels) is loaded only by a task that queued fpirhc's jobs:
+        # an array task of another Hydra app runs its jobs without it
+        if queue:
+            from .jobs import execute_chunk, job_logging
         by_store: dict = {}
         for spec, outdir in queue:
             by_store.setdefault(spec.store, []).append((spec, outdir))

@@ -38,12 +38,13 @@ if SlurmQueueConf is not None:
             task queues its job, and the task's jobs then run as one chunk whose runs are committed as batches
             (:func:`fpirhc.runs.task.deferred_jobs`); each JobReturn then carries its job's final status."""
             from fpirhc.runs.task import QUEUED, deferred_jobs
-            from fpirhc.runs.tune import return_values
 
             with deferred_jobs() as done:
                 returns = [self._one(k, *p) for k, p in enumerate(chunk)]
             for r in returns:
                 if getattr(r, "_return_value", None) == QUEUED:  # its status (a search: its objective value)
+                    from fpirhc.runs.tune import return_values
+
                     num = int(r.hydra_cfg.hydra.job.num)
                     r._return_value = return_values([done.get(num, {"num": num, "status": "lost"})])[0]
             return returns
@@ -155,6 +156,7 @@ if SlurmQueueConf is not None:
         returns, dead = [], []
         for task, chunk in zip(tasks, chunks):
             try:
+                _wait(task)
                 r = task.results()[0]  # a chunk task's list of JobReturns, or the plain launcher's one
                 returns.extend(r if isinstance(r, list) else [r])
             except Exception as e:  # noqa: BLE001 - submitit's UncompletedJobError, a failed job's exception
@@ -179,6 +181,18 @@ if SlurmQueueConf is not None:
         if dead:
             log.error(f"{len(dead)} of {len(tasks)} array tasks ended without results: {', '.join(dead)}")
         return returns
+
+    def _wait(task, first: float = 0.02, most: float = 1.0) -> None:
+        """Until submitit says ``task`` is done, checking after 20 ms, then twice as long each time up to 1 s.
+
+        submitit's own wait (in ``results()``) sleeps a whole second between its checks, so each task's results
+        came up to 1 s after it ended (a sweep of short local tasks waited more than it ran). ``done()`` is as
+        cheap as submitit makes it: a file's existence, then the job's state (a local process's exit code; on
+        Slurm, the watcher's sacct reading, which submitit throttles itself)."""
+        pause = first
+        while not task.done():
+            time.sleep(pause)
+            pause = min(most, 2 * pause)
 
     class _ChunkTask:
         """The callable of one array task: ``run_chunk`` of the launcher, checkpointable as submitit's own tasks
