@@ -189,10 +189,16 @@ if SlurmQueueConf is not None:
         came up to 1 s after it ended (a sweep of short local tasks waited more than it ran). ``done()`` is as
         cheap as submitit makes it: a file's existence, then the job's state (a local process's exit code; on
         Slurm, the watcher's sacct reading, which submitit throttles itself)."""
+        done = getattr(task, "done", None)
+        if done is None:
+            return  # not a submitit job: its results() waits
         pause = first
-        while not task.done():
-            time.sleep(pause)
-            pause = min(most, 2 * pause)
+        try:
+            while not done():
+                time.sleep(pause)
+                pause = min(most, 2 * pause)
+        except Exception:  # noqa: BLE001 - e.g. sacct unreachable: results() waits (and reports) as submitit does
+            return
 
     class _ChunkTask:
         """The callable of one array task: ``run_chunk`` of the launcher, checkpointable as submitit's own tasks
