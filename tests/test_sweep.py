@@ -454,6 +454,37 @@ def test_a_chunked_array_task_is_checkpointable_as_submitits_tasks_are():
     assert delayed.args == ([("a",), ("b",)],) and delayed.function.launcher.chunk_size == 2
 
 
+def test_the_chunked_launcher_checks_a_task_from_20_ms_doubling_to_submitits_1_s(monkeypatch):
+    """submitit's own wait sleeps 1 s between checks; the launcher checks ``done()`` after 20, 40, 80 ... ms, never
+    more than 1 s apart, and stops at the first True. A task with no ``done()``, or whose ``done()`` raises, is
+    left to its ``results()`` (which waits as submitit does)."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    import hydra_plugins.fpirhc_launcher.chunked_submitit as cs
+
+    pauses = []
+    monkeypatch.setattr(cs.time, "sleep", pauses.append)
+
+    class Task:
+        calls = 0
+
+        def done(self):
+            self.calls += 1
+            return self.calls > 9
+
+    t = Task()
+    cs._wait(t)
+    assert t.calls == 10 and pauses == [0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.0, 1.0, 1.0]
+    pauses.clear()
+
+    class Broken:
+        def done(self):
+            raise OSError("sacct: unreachable")
+
+    cs._wait(Broken())
+    cs._wait(object())
+    assert pauses == []
+
+
 @pytest.mark.slow
 def test_built_wheel_runs_from_another_directory(tmp_path):
     """Build the wheel, install it (no deps) into a fresh venv that sees .venv's packages, sweep elsewhere."""
