@@ -301,6 +301,30 @@ def test_quick_run_runner_section(quick):
     assert set(v) == set(rb.TARGETS) and all(x is None for x in v.values())  # quick's sizes are not the targets'
     full = dict(data, runner=dict(r, settings=rb.FULL))
     assert rb.verdicts(full)["sweep_overhead_ms_per_run"] == (keys["sweep_overhead_ms_per_run"] <= 5.0)
+    for x in (r["short"], r["study"]):  # the breakdown of the overhead: two workers' core time, every part found
+        w = x["where_ms_per_run"]
+        assert math.isclose(w["total"], x["overhead_ms_per_run"], rel_tol=1e-9)
+        assert w["in_job"] > 0 and w["between_jobs"] > 0 and w["worker_idle"] >= 0 and w["driver_cpu"] > 0
+        assert abs(w["residual"]) < 0.05 * w["total"]  # two workers' whole time is accounted for
+
+
+def test_the_runner_breakdown_adds_each_workers_time_as_it_went():
+    """Two workers, hand-made: worker 1 runs jobs [0, 1] s (loop 0.6) and [1.5, 2] (loop 0.3); worker 2 starts
+    at 0.5 and runs [0.5, 2.5] (loop 1.5); the sweep's first job starts 1 s after the command and it ends at 3 s
+    after its first job. In the job: 0.4 + 0.2 + 0.5; between: 0.5; idle: worker 1 1 s after its last, worker 2
+    0.5 before its first and 0.5 after its last. Per run (3 runs), in ms."""
+    import pandas as pd
+
+    from fpirhc.bench.runner_bench import _where
+
+    t = pd.Timestamp("2026-12-25 12:00:00", tz="UTC")
+    sec = lambda x: t + pd.Timedelta(seconds=x)  # noqa: E731
+    runs = pd.DataFrame({"pid": [1, 1, 2], "started": [sec(0), sec(1.5), sec(0.5)],
+                         "finished": [sec(1), sec(2), sec(2.5)], "loop_seconds": [0.6, 0.3, 1.5]})
+    w = _where(runs, wall=4.0, t0=t.timestamp() - 1.0, driver_cpu=0.3)
+    assert math.isclose(w["in_job"], 1100 / 3) and math.isclose(w["between_jobs"], 500 / 3)
+    assert math.isclose(w["worker_idle"], 2000 / 3) and math.isclose(w["driver_cpu"], 100)
+    assert math.isclose(w["total"], (2 * 3.0 - 2.4) / 3 * 1e3) and abs(w["residual"]) < 1e-9
 
 
 @pytest.mark.slow

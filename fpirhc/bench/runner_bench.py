@@ -45,24 +45,37 @@ FULL = dict(n_short=1000, n_10k=10000, t_10k=0.3, n_100k=100000, synthetic=10000
 
 
 def _sweep(args, store, cwd, stream: bool = False):
-    """Run a sweep; ``(wall, launch time, first-job latency or None, driver VmHWM MB or None, stdout tail)``."""
+    """Run a sweep; ``(wall, launch time, first-job latency or None, driver VmHWM MB or None, stdout tail, driver CPU
+    seconds or None)`` (the driver's VmHWM and CPU time read from /proc at each line it prints, the last at its
+    summary)."""
     cmd = [sys.executable, "-m", "fpirhc.sweep", *args, f"store={store}", "hydra.launcher.n_jobs=2",
            f"hydra.sweep.dir={os.path.join(cwd, 'multirun', os.path.basename(store) + '-' + str(time.time_ns()))}"]
     env = {k: v for k, v in os.environ.items() if k != "FPIRHC_STORE"}
     t0 = time.time()
     p = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    first, hwm, tail = None, None, []
+    first, hwm, tail, cpu = None, None, [], None
     for line in p.stdout:
         if first is None and "] job " in line and " start " in line:
             first = time.time() - t0
         if "summary (" in line or " / cached " in line:
             tail.append(line.rstrip())
         hwm = _hwm(p.pid) or hwm
+        cpu = _cpu(p.pid) or cpu
     p.wait()
     wall = time.time() - t0
     if p.returncode != 0:
         raise RuntimeError(f"fpirhc.sweep exited {p.returncode}: {' | '.join(tail)}")
-    return wall, t0, first, hwm, tail
+    return wall, t0, first, hwm, tail, cpu
+
+
+def _cpu(pid) -> Optional[float]:
+    """CPU seconds (user + system) process ``pid`` has used itself (not its children), or None."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _hwm(pid) -> Optional[float]:
@@ -76,7 +89,7 @@ def _hwm(pid) -> Optional[float]:
     return None
 
 
-def _figures(store, wall, t0) -> dict:
+def _figures(store, wall, t0, driver_cpu: Optional[float] = None) -> dict:
     from ..runs.store import read_runs
 
     runs = read_runs(store)
@@ -89,7 +102,45 @@ def _figures(store, wall, t0) -> dict:
                 overhead_ms_per_run=(2 * (wall - startup) - loop) / n * 1e3,
                 in_worker_overhead_ms_median=float(((runs["finished"] - runs["started"]).dt.total_seconds()
                                                     - runs["loop_seconds"]).median() * 1e3),
-                store_bytes=sum(p.stat().st_size for p in __import__("pathlib").Path(store).rglob("*.parquet")))
+                store_bytes=sum(p.stat().st_size for p in __import__("pathlib").Path(store).rglob("*.parquet")),
+                where_ms_per_run=_where(runs, wall, t0, driver_cpu))
+
+
+def _where(runs, wall: float, t0: float, driver_cpu: Optional[float]) -> dict:
+    """Where the workers' time beyond the compiled loops went, in milliseconds per run (core time: the two workers'
+    sum over the runs), from each run's ``started`` / ``finished`` / ``loop_seconds`` / ``pid``:
+
+    - ``in_job``: from a job's start to its row (building, the nominal, the tables, the summary), minus its loop;
+    - ``between_jobs``: from a job's row to the same worker's next job's start (its chunk's commits, the cached
+      checks and locks of the next chunk, the wait for it);
+    - ``worker_idle``: before a worker's first job (after the sweep's first) and after its last (until the end);
+    - ``driver_cpu``: the driver's own CPU time over the sweep (composition, dispatch, the summary), which the
+      workers share their two cores with;
+    - ``total``: ``2 (wall - start-up) / runs`` minus the loops' share: what ``overhead_ms_per_run`` counts, which
+      the first three add up to (the rest, ``residual``, is the clocks' disagreement and a worker's replacement)."""
+    n = len(runs)
+    if not n or "pid" not in runs:
+        return {}
+    import pandas as pd
+
+    epoch = pd.Timestamp("1970-01-01", tz="UTC")
+    start = (pd.to_datetime(runs["started"], utc=True) - epoch).dt.total_seconds().to_numpy()  # [s] since the epoch
+    end = (pd.to_datetime(runs["finished"], utc=True) - epoch).dt.total_seconds().to_numpy()
+    loop = runs["loop_seconds"].astype(float).fillna(0.0).to_numpy()
+    first, finish = start.min(), t0 + wall
+    in_job = float(((end - start) - loop).clip(min=0).sum())
+    between = idle = 0.0
+    for pid in runs["pid"].unique():
+        pick = (runs["pid"] == pid).to_numpy()
+        order = start[pick].argsort()
+        s, e = start[pick][order], end[pick][order]
+        between += float((s[1:] - e[:-1]).clip(min=0).sum())
+        idle += float((s[0] - first) + max(0.0, finish - e[-1]))
+    total = (2 * (wall - (first - t0)) - loop.sum()) / n * 1e3
+    out = dict(in_job=in_job / n * 1e3, between_jobs=between / n * 1e3, worker_idle=idle / n * 1e3, total=total,
+               driver_cpu=None if driver_cpu is None else driver_cpu / n * 1e3)
+    out["residual"] = total - out["in_job"] - out["between_jobs"] - out["worker_idle"]
+    return out
 
 
 def _bytes_per_run(tmp, log) -> dict:
@@ -136,15 +187,15 @@ def bench_runner(quick: bool = False, log=print, root: Optional[str] = None, **o
     try:
         s = os.path.join(tmp, "short")
         log(f"runner: {p['n_short']} short jobs (T = 0.05 s)")
-        wall, t0, first, hwm, _ = _sweep(["T=0.05", f"cost.M=range(1,{p['n_short'] + 1})"], s, tmp)
-        out["short"] = dict(_figures(s, wall, t0), first_job_seconds=first, driver_peak_rss_mb=hwm)
+        wall, t0, first, hwm, _, cpu = _sweep(["T=0.05", f"cost.M=range(1,{p['n_short'] + 1})"], s, tmp)
+        out["short"] = dict(_figures(s, wall, t0, cpu), first_job_seconds=first, driver_peak_rss_mb=hwm)
         log(f"runner: overhead {out['short']['overhead_ms_per_run']:.2f} ms per run, wall {wall:.1f} s")
         s = os.path.join(tmp, "study")
         n = p["n_10k"]
         log(f"runner: {n} jobs of T = {p['t_10k']} s")
         args = [f"T={p['t_10k']}", f"cost.M=range(1,{n + 1})"]
-        wall, t0, first, hwm, _ = _sweep(args, s, tmp)
-        out["study"] = dict(_figures(s, wall, t0), first_job_seconds=first, driver_peak_rss_mb=hwm)
+        wall, t0, first, hwm, _, cpu = _sweep(args, s, tmp)
+        out["study"] = dict(_figures(s, wall, t0, cpu), first_job_seconds=first, driver_peak_rss_mb=hwm)
         wall_c, *_ = _sweep(args, s, tmp)
         out["study"]["cached_rerun_seconds"] = wall_c
         log(f"runner: efficiency {out['study']['efficiency']:.3f}, cached rerun {wall_c:.2f} s")
@@ -153,8 +204,8 @@ def bench_runner(quick: bool = False, log=print, root: Optional[str] = None, **o
             n = p["n_100k"]
             log(f"runner: {n} jobs of T = 0.01 s, record=summary")
             args = ["T=0.01", "record=summary", f"cost.M=range(1,{n + 1})"]
-            wall, t0, first, hwm, _ = _sweep(args, s, tmp)
-            big = dict(_figures(s, wall, t0), first_job_seconds=first, driver_peak_rss_mb=hwm)
+            wall, t0, first, hwm, _, cpu = _sweep(args, s, tmp)
+            big = dict(_figures(s, wall, t0, cpu), first_job_seconds=first, driver_peak_rss_mb=hwm)
             from ..runs.store import read_runs
             t1 = time.perf_counter()
             big["read_runs_seconds"] = (read_runs(s), time.perf_counter() - t1)[1]
@@ -231,6 +282,12 @@ def rows(out: dict) -> list:
                  ["sweep", "jobs", "wall [s]", "start-up [s]", "sum loop [s]", "efficiency", "overhead [ms/run]",
                   "in-worker overhead [ms]", "first job [s]", "driver peak [MB]", "cached rerun [s]", "bytes/run"],
                  body))
+    parts = ("in_job", "between_jobs", "worker_idle", "residual", "total", "driver_cpu")
+    body = [[name, *(f((r[name].get("where_ms_per_run") or {}).get(k)) for k in parts)]
+            for name in ("short", "study", "large") if r.get(name)]
+    tabs.append(("runner: where the workers' time beyond the loops went [ms per run, core time of both workers]",
+                 ["sweep", "in the job", "between jobs (commits, next chunk)", "worker idle (first, last)",
+                  "residual", "total (= overhead)", "driver CPU"], body))
     b = r.get("bytes_per_run") or {}
     tabs.append(("runner: bytes a paper-length fig9 run stores, by recording level", list(b), [list(b.values())]))
     return tabs
