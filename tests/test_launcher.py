@@ -105,6 +105,36 @@ def test_fork_workers_run_blas_on_one_thread_and_the_driver_keeps_its_own():
     assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
 
 
+def _die_once_then_blas(chunk):
+    mark = os.environ["FPIRHC_TEST_DIE_MARK"]
+    if chunk[0].num == 0 and not os.path.exists(mark):
+        open(mark, "w").close()
+        os._exit(3)
+    return [{**o, "num": c.num} for c, o in zip(chunk, _blas_threads([c.num for c in chunk]))]
+
+
+def test_a_replacement_pools_workers_run_blas_on_one_thread_too(tmp_path, monkeypatch):
+    """The BLAS limit is taken around a pool's first submit only (when it forks): a pool made after a worker died
+    forks its own workers, and they too start with one BLAS thread while the driver keeps its own."""
+    from threadpoolctl import threadpool_info
+
+    from fpirhc.runs import pool
+
+    L.shutdown()
+    monkeypatch.setenv("FPIRHC_TEST_DIE_MARK", str(tmp_path / "died"))
+    before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    first = pool.fork_pool(2)
+    from types import SimpleNamespace
+
+    chunks = iter([[SimpleNamespace(num=k)] for k in range(4)])
+    got = [o for _, outs in pool._fork_results(chunks, 2, _die_once_then_blas, pool.Chunker(2)) for o in (outs or [])]
+    replaced = pool.fork_pool(2)
+    L.shutdown()
+    assert (tmp_path / "died").exists() and replaced is not first  # a worker died and the pool was made again
+    assert sorted(o["num"] for o in got) == [0, 1, 2, 3] and {o["threads"] for o in got} == {1}
+    assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
+
+
 def test_a_worker_that_always_dies_loses_its_jobs_not_the_sweep(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr("fpirhc.runs.jobs.run_chunk_in_worker", _die)
     specs = [spec(0, tmp_path, 6), spec(1, tmp_path, 8)]

@@ -111,6 +111,7 @@ def fork_early(n_jobs: int, config=None):
         pool = _pool.fork_pool(_pool.pool_size(n_jobs))
         for _ in range(_pool.pool_size(n_jobs)):
             pool.submit(warm_worker, config)
+        _pool.FORKED.add(pool)
 
 
 def shutdown():

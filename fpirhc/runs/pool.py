@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+import weakref
 from collections import deque
 from typing import Iterable, Iterator, Optional
 
@@ -55,6 +56,11 @@ def one_thread_env(running_dir: Optional[str] = None):
 
     forget_logging()  # the driver's logging blocks are not this worker's
     jobs.RUNNING["dir"] = running_dir
+
+
+FORKED: "weakref.WeakSet" = weakref.WeakSet()
+"""The fork pools that have forked their workers (a ``ProcessPoolExecutor`` on the fork context starts all of them
+at its first submit, and never again)."""
 
 
 def fork_pool(n_workers: int):
@@ -136,8 +142,12 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
 
     def submit(pool, chunk) -> bool:
         try:
-            with threadpool_limits(1):  # forked workers inherit one BLAS thread (two workers on two cores)
+            if pool in FORKED:
                 f = pool.submit(run, chunk)
+            else:  # the pool forks its workers at its first submit: they inherit one BLAS thread (two on two cores)
+                with threadpool_limits(1):  # (2 ms a call: around every submit it was a third of the driver's CPU)
+                    f = pool.submit(run, chunk)
+                FORKED.add(pool)
         except BrokenProcessPool:  # a worker died since the pool was made: this chunk never started, it is
             retry.appendleft(chunk)  # the next pool's first (not a try: it was never run)
             return False
