@@ -41,10 +41,16 @@ readings: $(STAMP)
 study: $(STAMP)
 	$(BIN)/python analysis/horizon_study.py
 
+# the package byte-compiled first: where PYTHONDONTWRITEBYTECODE is set (our machines set it), Python writes no .pyc
+# itself, and each of the suite's ~200 Python processes compiled the package's sources again (~0.07-0.2 s each)
+COMPILE := $(BIN)/python -m compileall -q fpirhc hydra_plugins > /dev/null
+
 test: $(STAMP)
+	$(COMPILE)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=30
 
 test-fast: $(STAMP)
+	$(COMPILE)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 # the Slurm path against a real single-node Slurm on 127.0.0.1: scripts/slurm-local.sh starts it (installing
