@@ -145,7 +145,7 @@ def _fork_results(chunks: Iterator[list], n_workers: int, run, chunker: Chunker,
             if pool in FORKED:
                 f = pool.submit(run, chunk)
             else:  # the pool forks its workers at its first submit: they inherit one BLAS thread (two on two cores)
-                with threadpool_limits(1):  # (2 ms a call: around every submit it was a third of the driver's CPU)
+                with threadpool_limits(1):  # (2 ms a call: around every submit, 43% of the driver's busy samples)
                     f = pool.submit(run, chunk)
                 FORKED.add(pool)
         except BrokenProcessPool:  # a worker died since the pool was made: this chunk never started, it is
