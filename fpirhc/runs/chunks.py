@@ -8,8 +8,8 @@ __all__ = ["Chunker", "CHUNK_SECONDS", "MAX_CHUNK"]
 
 CHUNK_SECONDS = 1.0
 """Target compute per chunk (s). Each chunk costs a worker a commit and the next chunk's checks (~50 ms on a
-2-core EPYC): 4,000 fig9 jobs of T = 0.3 s were 0.025 more efficient end to end at 1 s than at 0.5 s (median of 8
-alternating pairs, 7 better). Longer would cost a Ctrl-C's wait (it finishes the chunks in flight, two a worker)."""
+2-core EPYC): sweeps of 3,000-4,000 fig9 jobs of T = 0.3 s were 0.025 more efficient end to end at 1 s than at
+0.5 s (median of 8 alternating pairs, 7 better). Longer would cost a Ctrl-C's wait (it finishes the chunks in flight, two a worker)."""
 MAX_CHUNK = 128
 """Most jobs in one chunk."""
 
