@@ -60,6 +60,9 @@ def test_quick_run_schema(quick):
     m = data["machine"]
     assert m["cpu_count"] >= 1 and 1 <= m["affinity_cores"] <= m["cpu_count"]
     assert m["python"] and m["numpy"]
+    # the host-speed probe at both ends, and in the machine line: a fig9 T = 0.3 s loop is milliseconds
+    assert 0.5 < m["reference_loop_ms"] < 500 and 0.5 < m["reference_loop_ms_end"] < 500
+    assert "host speed (a fig9 T = 0.3 s loop)" in stdout
     assert data["quick"] is True
     assert sorted(data["horizon"], key=int) == ["6", "10"]
     assert set(data["ipopt_ratio"]) == {"6", "10"}
@@ -306,6 +309,15 @@ def test_quick_run_runner_section(quick):
         assert math.isclose(w["total"], x["overhead_ms_per_run"], rel_tol=1e-9)
         assert w["in_job"] > 0 and w["between_jobs"] > 0 and w["worker_idle"] >= 0 and w["driver_cpu"] > 0
         assert abs(w["residual"]) < 0.05 * w["total"]  # two workers' whole time is accounted for
+
+
+def test_the_host_speed_probe_times_compiled_loops_only(monkeypatch):
+    """With the kernels off there is no compiled loop to time: the probe says None rather than timing Python."""
+    import fpirhc.method._compile as C
+    from fpirhc.bench.common import reference_loop_ms
+
+    monkeypatch.setattr(C, "ENABLED", False)
+    assert reference_loop_ms() is None
 
 
 def test_the_runner_breakdown_adds_each_workers_time_as_it_went():

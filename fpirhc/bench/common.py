@@ -10,6 +10,7 @@ import sys
 import time
 
 from statistics import median
+from typing import Optional
 
 import numpy as np
 
@@ -118,6 +119,28 @@ def machine_info() -> dict:
                 thread_env={k: os.environ[k] for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
                             if k in os.environ},
                 load_average=_loadavg(), date_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
+
+
+REFERENCE_JOBS = 40
+"""Runs of the host-speed probe (:func:`reference_loop_ms`): fig9, T = 0.3 s, about 0.3 s in all on a quiet core."""
+
+
+def reference_loop_ms(n: int = REFERENCE_JOBS) -> Optional[float]:
+    """The host's speed now: the median compiled-loop time [ms] of ``n`` short fig9 runs (T = 0.3 s) in this process.
+
+    The same work, so the same figure on the same host when it is steady. The bench takes it at its start and end
+    (``machine['reference_loop_ms']`` and ``..._end``): a shared host's speed was seen to change 1.6x within an hour
+    at a load average under 0.5, which the load does not show; figures of runs taken at different times compare
+    only in proportion to it. None with the kernels off (``FPIRHC_NUMBA=0``: no compiled loop to time)."""
+    from ..method._compile import ENABLED
+    from ..runs.scenarios import scenario_config
+    from ..runs.simulate import simulate_config
+
+    if not ENABLED:
+        return None
+    cfg = scenario_config("fig9", T=0.3)
+    simulate_config(cfg)  # the kernels loaded
+    return float(median(simulate_config(cfg).loop_time for _ in range(n)) * 1e3)
 
 
 def _loadavg():

@@ -43,7 +43,7 @@ from . import dof as dof_bench
 from . import runner_bench, store_bench, sweep_bench
 from .common import (FULL, MATCH_RULES, PAPER_ITERATIONS, PAPER_JACOBIAN_EVERY, PAPER_T, QUICK, SECTIONS,  # noqa: F401
                      SHOOTING_TOL, STEP_RULES, TARGETS, _clean, _exponent, _loadavg, _log, core_fingerprint,
-                     machine_info)
+                     machine_info, reference_loop_ms)
 from .report import BEGIN, END, _verdicts, to_markdown, to_text, update_markdown_file  # noqa: F401
 from .scaling import bench_sweep
 from .solvers import (_IpoptCache, _solve, _solve_timed, bench_closed_loop, bench_fpirhc, bench_ipopt,
@@ -76,6 +76,7 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     out = dict(schema=1, quick=bool(quick), settings=dict(p, iterations=PAPER_ITERATIONS,
                                                          jacobian_every=PAPER_JACOBIAN_EVERY, ipopt_tol=ipopt_tol),
                machine=machine_info(), horizon={}, ipopt={}, targets=dict(TARGETS), sections=list(only))
+    out["machine"]["reference_loop_ms"] = reference_loop_ms()
     have_ipopt = ipopt and _ipopt.available() and "horizon" in only
     if not have_ipopt:
         reason = "disabled (--no-ipopt)" if not ipopt else "not in --only" if "horizon" not in only else \
@@ -166,6 +167,7 @@ def run(quick=False, horizons=None, repeats=None, problems=None, ipopt=True, swe
     end_fp = core_fingerprint()
     out["code"] = dict(fingerprint_start=fingerprint, fingerprint_end=end_fp, changed_during_run=end_fp != fingerprint)
     out["machine"]["load_average_end"] = _loadavg()
+    out["machine"]["reference_loop_ms_end"] = reference_loop_ms()
     if end_fp != fingerprint:
         _log("WARNING: fpirhc sources changed during the run; the numbers mix code versions, run again")
     return _clean(out)

@@ -130,6 +130,9 @@ def _machine_line(out):
             f"({m['git_commit'] or 'no git'}); {m['date_utc']}"
             + (f"; load average {m['load_average'][0]:.2f} at start" if m.get("load_average") else "")
             + (f", {m['load_average_end'][0]:.2f} at end" if m.get("load_average_end") else "")
+            + (f"; host speed (a fig9 T = 0.3 s loop) {m['reference_loop_ms']:.2f} ms at start"
+               if m.get("reference_loop_ms") else "")
+            + (f", {m['reference_loop_ms_end']:.2f} ms at end" if m.get("reference_loop_ms_end") else "")
             + ("; QUICK configuration" if out["quick"] else ""))
 
 
