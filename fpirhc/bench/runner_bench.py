@@ -44,23 +44,30 @@ targets name, so :func:`verdicts` gives no verdict on them."""
 FULL = dict(n_short=1000, n_10k=10000, t_10k=0.3, n_100k=100000, synthetic=100000)
 
 
+PROC_EVERY = 0.25
+"""Seconds between two readings of the sweep driver's /proc figures while it prints (see :func:`_sweep`)."""
+
+
 def _sweep(args, store, cwd, stream: bool = False):
     """Run a sweep; ``(wall, launch time, first-job latency or None, driver VmHWM MB or None, stdout tail, driver CPU
-    seconds or None)`` (the driver's VmHWM and CPU time read from /proc at each line it prints, the last at its
-    summary)."""
+    seconds or None)``. The driver's VmHWM (a high-water mark) and CPU time (cumulative) are read from /proc at most
+    every :data:`PROC_EVERY` seconds of its output and at its summary lines (the last ones it prints): not at each of
+    the ~2 lines a job, which cost this process (sharing the sweep's two cores) two file reads a line."""
     cmd = [sys.executable, "-m", "fpirhc.sweep", *args, f"store={store}", "hydra.launcher.n_jobs=2",
            f"hydra.sweep.dir={os.path.join(cwd, 'multirun', os.path.basename(store) + '-' + str(time.time_ns()))}"]
     env = {k: v for k, v in os.environ.items() if k != "FPIRHC_STORE"}
     t0 = time.time()
     p = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    first, hwm, tail, cpu = None, None, [], None
+    first, hwm, tail, cpu, read_at = None, None, [], None, 0.0
     for line in p.stdout:
+        now = time.time()
         if first is None and "] job " in line and " start " in line:
-            first = time.time() - t0
-        if "summary (" in line or " / cached " in line:
+            first = now - t0
+        last = "summary (" in line or " / cached " in line
+        if last:
             tail.append(line.rstrip())
-        hwm = _hwm(p.pid) or hwm
-        cpu = _cpu(p.pid) or cpu
+        if last or now - read_at >= PROC_EVERY:
+            hwm, cpu, read_at = _hwm(p.pid) or hwm, _cpu(p.pid) or cpu, now
     p.wait()
     wall = time.time() - t0
     if p.returncode != 0:
